@@ -1,0 +1,181 @@
+//! The estimator's output.
+//!
+//! Published by the estimator on [`crate::topics::state`] at IMU rate (or a
+//! configured decimation of it). Subscribed by the validator, the logger and
+//! any consumer on the vehicle or the base station.
+
+use crate::geometry::Pose;
+use serde::{Deserialize, Serialize};
+
+/// Status bits of a [`StateEstimate`]. A set bit is a warning: a consumer
+/// that sees none may trust the estimate within its covariance.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct StatusFlags(pub u32);
+
+impl StatusFlags {
+    /// The filter has not started yet (waiting for its first IMU samples or
+    /// for the camera-IMU rotation to be found).
+    pub const INITIALIZING: StatusFlags = StatusFlags(1 << 0);
+    /// No camera update for a while: the estimate is inertial only and
+    /// drifting.
+    pub const VISION_LOST: StatusFlags = StatusFlags(1 << 1);
+    /// The camera-to-IMU rotation is not yet observable (σ above threshold).
+    pub const CALIB_ROTATION_UNCONVERGED: StatusFlags = StatusFlags(1 << 2);
+    /// The camera-to-IMU translation is not yet observable.
+    pub const CALIB_TRANSLATION_UNCONVERGED: StatusFlags = StatusFlags(1 << 3);
+    /// The gravity direction is not yet observable.
+    pub const GRAVITY_UNCONVERGED: StatusFlags = StatusFlags(1 << 4);
+    /// The gyroscope bias is not yet observable.
+    pub const GYRO_BIAS_UNCONVERGED: StatusFlags = StatusFlags(1 << 5);
+    /// The accelerometer bias is not yet observable.
+    pub const ACCEL_BIAS_UNCONVERGED: StatusFlags = StatusFlags(1 << 6);
+    /// Vision is disabled by configuration (inertial-only run).
+    pub const INERTIAL_ONLY: StatusFlags = StatusFlags(1 << 7);
+    /// Fewer than three reference features hold the gauge; the estimate may
+    /// drift in the unobservable directions until new ones are chosen.
+    pub const GAUGE_FREE: StatusFlags = StatusFlags(1 << 8);
+
+    /// Every flag with its name, for printing.
+    pub const NAMES: [(StatusFlags, &'static str); 9] = [
+        (StatusFlags::INITIALIZING, "initializing"),
+        (StatusFlags::VISION_LOST, "vision_lost"),
+        (
+            StatusFlags::CALIB_ROTATION_UNCONVERGED,
+            "calib_rotation_unconverged",
+        ),
+        (
+            StatusFlags::CALIB_TRANSLATION_UNCONVERGED,
+            "calib_translation_unconverged",
+        ),
+        (StatusFlags::GRAVITY_UNCONVERGED, "gravity_unconverged"),
+        (StatusFlags::GYRO_BIAS_UNCONVERGED, "gyro_bias_unconverged"),
+        (
+            StatusFlags::ACCEL_BIAS_UNCONVERGED,
+            "accel_bias_unconverged",
+        ),
+        (StatusFlags::INERTIAL_ONLY, "inertial_only"),
+        (StatusFlags::GAUGE_FREE, "gauge_free"),
+    ];
+
+    /// No flag set.
+    pub const fn empty() -> StatusFlags {
+        StatusFlags(0)
+    }
+
+    /// Whether every bit of `other` is set.
+    pub const fn contains(self, other: StatusFlags) -> bool {
+        self.0 & other.0 == other.0
+    }
+
+    /// Sets or clears the bits of `other`.
+    pub fn set(&mut self, other: StatusFlags, on: bool) {
+        if on {
+            self.0 |= other.0
+        } else {
+            self.0 &= !other.0
+        }
+    }
+
+    /// The names of the set flags.
+    pub fn names(self) -> Vec<&'static str> {
+        StatusFlags::NAMES
+            .iter()
+            .filter(|(f, _)| self.contains(*f))
+            .map(|(_, n)| *n)
+            .collect()
+    }
+}
+
+impl std::ops::BitOr for StatusFlags {
+    type Output = StatusFlags;
+    fn bitor(self, rhs: StatusFlags) -> StatusFlags {
+        StatusFlags(self.0 | rhs.0)
+    }
+}
+
+/// A camera's estimated mounting.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CameraExtrinsics {
+    /// Camera index.
+    pub camera: u8,
+    /// Camera-to-IMU transform (EuRoC's `T_BS`): maps camera coordinates to
+    /// body coordinates.
+    pub body_from_camera: Pose,
+}
+
+/// A symmetric covariance matrix, row-major.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Covariance {
+    /// Side of the matrix.
+    pub dim: u32,
+    /// `dim × dim` values, row-major.
+    pub data: Vec<f64>,
+}
+
+impl Covariance {
+    /// Element `(r, c)`, or `None` outside the matrix.
+    pub fn get(&self, r: usize, c: usize) -> Option<f64> {
+        let d = self.dim as usize;
+        (r < d && c < d).then(|| self.data.get(r * d + c).copied())?
+    }
+}
+
+/// Index of the first row of each block in [`StateEstimate::covariance`].
+/// Rotation errors are right perturbations in the rotated frame's own
+/// coordinates: `R = R̂ · Exp(δθ)`.
+pub mod cov_index {
+    /// Body rotation `δθ` (rad), body frame.
+    pub const ROTATION: usize = 0;
+    /// Body position (m), world frame.
+    pub const POSITION: usize = 3;
+    /// Velocity (m/s), world frame.
+    pub const VELOCITY: usize = 6;
+    /// Angular velocity (rad/s), body frame.
+    pub const ANGULAR_VELOCITY: usize = 9;
+    /// Gravity (m/s²), world frame.
+    pub const GRAVITY: usize = 12;
+    /// Gyroscope bias (rad/s).
+    pub const GYRO_BIAS: usize = 15;
+    /// Accelerometer bias (m/s²).
+    pub const ACCEL_BIAS: usize = 18;
+    /// First row of camera 0's block: its rotation `δθ` (camera frame),
+    /// then its translation (body frame). Camera `k` starts at
+    /// `CAMERAS + 6 k`.
+    pub const CAMERAS: usize = 21;
+}
+
+/// The estimator's state at one instant.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StateEstimate {
+    /// Sensor-clock time, ns.
+    pub stamp_ns: i64,
+    /// Pose of the IMU in the world (the IMU frame at start).
+    pub world_from_body: Pose,
+    /// Velocity of the IMU, world frame, m/s.
+    pub velocity_world_m_s: [f64; 3],
+    /// Angular velocity, body frame, rad/s.
+    pub angular_velocity_body_rad_s: [f64; 3],
+    /// Linear acceleration, world frame, m/s².
+    pub acceleration_world_m_s2: [f64; 3],
+    /// Gravity, world frame, m/s² (points down).
+    pub gravity_world_m_s2: [f64; 3],
+    /// Gyroscope bias, rad/s.
+    pub gyro_bias_rad_s: [f64; 3],
+    /// Accelerometer bias, m/s².
+    pub accel_bias_m_s2: [f64; 3],
+    /// The estimated mounting of each camera.
+    pub cameras: Vec<CameraExtrinsics>,
+    /// Joint covariance of the blocks above, in the order of [`cov_index`].
+    pub covariance: Covariance,
+    /// Points in the filter's state.
+    pub num_points: u32,
+    /// Warnings.
+    pub flags: StatusFlags,
+}
+
+impl crate::Message for StateEstimate {
+    const KIND: crate::MessageKind = crate::MessageKind::State;
+    fn stamp_ns(&self) -> i64 {
+        self.stamp_ns
+    }
+}
