@@ -10,7 +10,8 @@ use serde::{Deserialize, Serialize};
 /// Lens distortion, applied to normalised coordinates before the pinhole
 /// intrinsics.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[non_exhaustive]
+// Not `non_exhaustive`: a new model is a schema change (SCHEMA_VERSION),
+// and every match on it must be revisited.
 pub enum Distortion {
     /// An ideal pinhole.
     None,

@@ -1,0 +1,26 @@
+//! # isfm-dataset: the files a user brings and gets
+//!
+//! - [`euroc`]: datasets in the EuRoC ASL layout (`mav0/imu0/data.csv`,
+//!   `mav0/cam{n}/data.csv` with `data/*.png` or a pre-tracked
+//!   `features.csv`, `sensor.yaml`, ground truth). The simulator writes this
+//!   layout, so one reader serves real and simulated data.
+//! - [`yaml`]: EuRoC `sensor.yaml` files and Kalibr camchains.
+//! - [`tum`]: TUM trajectories (`t tx ty tz qx qy qz qw`, seconds).
+//!
+//! Readers never stop at the first bad row: a malformed, non-finite or
+//! out-of-order row is skipped and recorded in [`Loaded::rejected`] with its
+//! line and cause, so that the caller can report it and go on. A missing
+//! file or an unusable calibration is an [`Error`] naming the path.
+#![deny(missing_docs)]
+
+pub mod euroc;
+pub mod tum;
+pub mod yaml;
+
+mod error;
+mod rows;
+
+pub use error::{Error, Result};
+pub use euroc::Dataset;
+pub use rows::{Loaded, Rejected};
+pub use yaml::{CameraSensor, ImuNoise};
