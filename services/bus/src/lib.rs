@@ -1,0 +1,90 @@
+//! # isfm-bus: how every isfm service reaches the bus
+//!
+//! - [`ZenohArgs`]: the shared command-line arguments (`--config`,
+//!   `--mode`, `--connect`, `--listen`, `--no-multicast-scouting`,
+//!   `--vehicle`, …) and their translation into a [`zenoh::Config`];
+//!   [`open`] turns them into a session. No service calls `zenoh::open`
+//!   itself.
+//! - [`TypedPublisher`] / [`TypedSubscriber`]: the `isfm-proto` envelope
+//!   codec with per-publisher sequence numbers on one side, decoding,
+//!   validation and counting by cause on the other.
+//! - [`HealthCounters`] and [`spawn_health`]: a service's counters,
+//!   published as [`isfm_proto::Health`] about once a second.
+//! - [`Shutdown`]: the stop signal a service's `run` takes (ctrl-c in
+//!   `main`, a trigger in tests).
+#![deny(missing_docs)]
+
+mod args;
+mod health;
+mod pubsub;
+pub mod router;
+mod shutdown;
+pub mod testing;
+
+pub use args::{Mode, OnOff, ZenohArgs};
+pub use health::{publish_health, spawn_health, HealthCounters, HEALTH_PERIOD};
+pub use pubsub::{TypedPublisher, TypedSubscriber, DEFAULT_SUBSCRIBER_CAPACITY};
+pub use shutdown::{Shutdown, ShutdownTrigger};
+pub use zenoh::Session;
+
+use std::path::PathBuf;
+
+/// What can go wrong on the way to or on the bus.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum BusError {
+    /// The config file is missing or does not parse.
+    #[error("zenoh config file {path}: {reason}")]
+    ConfigFile {
+        /// The file.
+        path: PathBuf,
+        /// Zenoh's message.
+        reason: String,
+    },
+    /// A flag's value does not fit its config key.
+    #[error("zenoh config key {key}: {reason}")]
+    Config {
+        /// The key.
+        key: String,
+        /// What was wrong.
+        reason: String,
+    },
+    /// Zenoh refused to open the session (an endpoint in use, a bad
+    /// certificate, …).
+    #[error("cannot open the zenoh session: {0}")]
+    Open(String),
+    /// A publisher or subscriber could not be declared.
+    #[error("cannot declare on {key}: {reason}")]
+    Declare {
+        /// The key expression.
+        key: String,
+        /// Zenoh's message.
+        reason: String,
+    },
+    /// A message could not be encoded.
+    #[error(transparent)]
+    Encode(#[from] isfm_proto::EncodeError),
+    /// A put failed (the session is closed).
+    #[error("cannot publish on {key}: {reason}")]
+    Put {
+        /// The key.
+        key: String,
+        /// Zenoh's message.
+        reason: String,
+    },
+}
+
+/// Opens a Zenoh session as `args` say. Must run inside a multi-threaded
+/// tokio runtime (Zenoh's own tasks need one).
+pub async fn open(args: &ZenohArgs) -> Result<Session, BusError> {
+    open_config(args.to_config()?).await
+}
+
+/// Opens a Zenoh session from a ready config.
+pub async fn open_config(config: zenoh::Config) -> Result<Session, BusError> {
+    let session = zenoh::open(config)
+        .await
+        .map_err(|e| BusError::Open(e.to_string()))?;
+    tracing::debug!(zid = %session.zid(), "zenoh session open");
+    Ok(session)
+}

@@ -1,0 +1,200 @@
+//! Typed publishers and subscribers: the envelope codec, sequence numbers,
+//! validation and counting in one place, so that no service handles raw
+//! bytes.
+
+use crate::{BusError, HealthCounters};
+use isfm_proto::{Envelope, Invalid, Message, Validate};
+use std::marker::PhantomData;
+use std::time::Duration;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::sample::Sample;
+
+/// How many received messages a subscriber buffers before Zenoh's receive
+/// path waits for it: two seconds of 200 Hz IMU with room to spare, so a
+/// slow consumer is noticed as latency, not as loss.
+pub const DEFAULT_SUBSCRIBER_CAPACITY: usize = 4096;
+
+/// Publishes messages of type `T` on one key, numbering them 0, 1, 2, … so
+/// that a receiver sees loss as a gap.
+pub struct TypedPublisher<T> {
+    publisher: Publisher<'static>,
+    key: String,
+    seq: u64,
+    counters: Option<HealthCounters>,
+    _type: PhantomData<fn(&T)>,
+}
+
+impl<T: Message> TypedPublisher<T> {
+    /// Declares a publisher on `key` (build it with `isfm_proto::topics`).
+    pub async fn new(session: &zenoh::Session, key: String) -> Result<Self, BusError> {
+        let publisher =
+            session
+                .declare_publisher(key.clone())
+                .await
+                .map_err(|e| BusError::Declare {
+                    key: key.clone(),
+                    reason: e.to_string(),
+                })?;
+        Ok(TypedPublisher {
+            publisher,
+            key,
+            seq: 0,
+            counters: None,
+            _type: PhantomData,
+        })
+    }
+
+    /// Counts every message put as `published` on `counters`.
+    pub fn with_counters(mut self, counters: &HealthCounters) -> Self {
+        self.counters = Some(counters.clone());
+        self
+    }
+
+    /// The key published on.
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+
+    /// The sequence number the next message gets.
+    pub fn next_seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Encodes and publishes one message.
+    pub async fn put(&mut self, msg: &T) -> Result<(), BusError> {
+        let bytes = isfm_proto::encode(self.seq, msg)?;
+        self.put_encoded(bytes).await
+    }
+
+    /// Publishes bytes already encoded (replay, or tests that send
+    /// malformed payloads on purpose). Still takes a sequence number.
+    pub async fn put_encoded(&mut self, bytes: Vec<u8>) -> Result<(), BusError> {
+        self.publisher.put(bytes).await.map_err(|e| BusError::Put {
+            key: self.key.clone(),
+            reason: e.to_string(),
+        })?;
+        self.seq += 1;
+        if let Some(c) = &self.counters {
+            c.published();
+        }
+        Ok(())
+    }
+
+    /// Waits until at least one subscriber matches this publisher, or
+    /// `timeout` passes (then `false`). What a test or a flat-out source
+    /// awaits instead of sleeping before its first message.
+    pub async fn wait_for_subscriber(&self, timeout: Duration) -> Result<bool, BusError> {
+        let declare = |e: zenoh::Error| BusError::Declare {
+            key: self.key.clone(),
+            reason: e.to_string(),
+        };
+        let listener = self.publisher.matching_listener().await.map_err(declare)?;
+        if self
+            .publisher
+            .matching_status()
+            .await
+            .map_err(declare)?
+            .matching()
+        {
+            return Ok(true);
+        }
+        let wait = async {
+            while let Ok(status) = listener.recv_async().await {
+                if status.matching() {
+                    return true;
+                }
+            }
+            false
+        };
+        Ok(tokio::time::timeout(timeout, wait).await.unwrap_or(false))
+    }
+}
+
+/// A plausibility check run on each decoded message.
+type Check<T> = fn(&T) -> Result<(), Invalid>;
+
+/// Receives messages of type `T` from a key expression: decodes, optionally
+/// validates, counts `received` and `invalid` by cause on the service's
+/// [`HealthCounters`] and logs each cause the first time it appears. Bad
+/// messages never reach the caller.
+pub struct TypedSubscriber<T> {
+    subscriber: Subscriber<FifoChannelHandler<Sample>>,
+    key: String,
+    counters: HealthCounters,
+    validate: Option<Check<T>>,
+}
+
+impl<T: Message> TypedSubscriber<T> {
+    /// Subscribes to `key` (a key or a key expression with wildcards).
+    pub async fn new(
+        session: &zenoh::Session,
+        key: String,
+        counters: &HealthCounters,
+    ) -> Result<Self, BusError> {
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .with(FifoChannel::new(DEFAULT_SUBSCRIBER_CAPACITY))
+            .await
+            .map_err(|e| BusError::Declare {
+                key: key.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(TypedSubscriber {
+            subscriber,
+            key,
+            counters: counters.clone(),
+            validate: None,
+        })
+    }
+
+    /// The key expression subscribed to.
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+
+    /// The next valid message; `None` once the session is closed.
+    pub async fn recv(&mut self) -> Option<Envelope<T>> {
+        loop {
+            let sample = self.subscriber.recv_async().await.ok()?;
+            if let Some(msg) = self.accept(&sample) {
+                return Some(msg);
+            }
+        }
+    }
+
+    /// Decodes, validates and counts one sample.
+    fn accept(&self, sample: &Sample) -> Option<Envelope<T>> {
+        self.counters.received();
+        let bytes = sample.payload().to_bytes();
+        let envelope = match isfm_proto::decode::<T>(&bytes) {
+            Ok(e) => e,
+            Err(e) => {
+                if self.counters.invalid(e.cause()) {
+                    tracing::warn!(key = %sample.key_expr(), cause = e.cause(), error = %e,
+                        "dropping malformed message (logged once per cause)");
+                }
+                return None;
+            }
+        };
+        if let Some(check) = self.validate {
+            if let Err(e) = check(&envelope.payload) {
+                if self.counters.invalid(e.cause()) {
+                    tracing::warn!(key = %sample.key_expr(), cause = e.cause(), error = %e,
+                        "dropping implausible message (logged once per cause)");
+                }
+                return None;
+            }
+        }
+        self.counters.stamp(envelope.header.stamp_ns);
+        Some(envelope)
+    }
+}
+
+impl<T: Message + Validate> TypedSubscriber<T> {
+    /// Also drops messages that fail [`Validate::validate`].
+    pub fn validated(mut self) -> Self {
+        self.validate = Some(|m: &T| m.validate());
+        self
+    }
+}

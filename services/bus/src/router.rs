@@ -1,0 +1,54 @@
+//! `isfm router`: a Zenoh session in router mode from our own binary, where
+//! vehicles and base stations meet, so that no separate `zenohd` install is
+//! needed.
+
+use crate::{BusError, Mode, Shutdown, ZenohArgs};
+
+/// Where a router listens when no `--listen` is given: Zenoh's usual port on
+/// every interface.
+pub const DEFAULT_ROUTER_LISTEN: &str = "tcp/0.0.0.0:7447";
+
+/// Arguments of `isfm router`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct RouterArgs {
+    /// How to reach the bus; `--mode` is forced to `router`.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+impl RouterArgs {
+    /// The session arguments with the mode set to router and the default
+    /// listen endpoint when neither the flags nor a file give one.
+    pub fn router_args(&self) -> ZenohArgs {
+        let mut z = self.zenoh.clone();
+        z.mode = Some(Mode::Router);
+        if z.listen.is_empty() && z.config.is_none() {
+            z.listen.push(DEFAULT_ROUTER_LISTEN.to_owned());
+        }
+        z
+    }
+}
+
+/// Runs a router until `shutdown` fires, then closes the session.
+pub async fn run(args: &RouterArgs, mut shutdown: Shutdown) -> Result<(), BusError> {
+    let z = args.router_args();
+    let session = crate::open(&z).await?;
+    tracing::info!(zid = %session.zid(), listen = ?z.listen, "router running");
+    shutdown.wait().await;
+    session
+        .close()
+        .await
+        .map_err(|e| BusError::Open(format!("closing the router: {e}")))?;
+    tracing::info!("router stopped");
+    Ok(())
+}
+
+/// `isfm router`: builds a runtime and runs [`run`] until ctrl-c.
+pub fn run_cli(args: RouterArgs) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| anyhow::anyhow!("cannot start the tokio runtime: {e}"))?;
+    rt.block_on(async { run(&args, Shutdown::ctrl_c()).await })?;
+    Ok(())
+}

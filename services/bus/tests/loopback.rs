@@ -1,0 +1,374 @@
+//! Real Zenoh sessions on loopback: explicit `tcp/127.0.0.1:PORT`
+//! endpoints, multicast scouting off, every await under a timeout, and no
+//! sleep used to wait for anything (publishers wait for a matching
+//! subscriber instead).
+
+use isfm_bus::testing::free_endpoint;
+use isfm_bus::{HealthCounters, Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs};
+use isfm_proto::{topics, Health, ImuSample, VehicleId};
+use std::future::Future;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+const T: Duration = Duration::from_secs(20);
+
+/// Awaits `f` or fails the test after [`T`], naming what was awaited.
+async fn within<F: Future>(what: &str, f: F) -> F::Output {
+    match tokio::time::timeout(T, f).await {
+        Ok(v) => v,
+        Err(_) => panic!("timed out after {T:?} waiting for {what}"),
+    }
+}
+
+/// Two peers linked directly: `a` listens, `b` dials it.
+async fn pair() -> (zenoh::Session, zenoh::Session) {
+    let ep = free_endpoint().unwrap();
+    let a = within(
+        "peer a",
+        isfm_bus::open(&ZenohArgs::loopback_peer(std::slice::from_ref(&ep), &[])),
+    )
+    .await
+    .unwrap();
+    let b = within(
+        "peer b",
+        isfm_bus::open(&ZenohArgs::loopback_peer(&[], std::slice::from_ref(&ep))),
+    )
+    .await
+    .unwrap();
+    (a, b)
+}
+
+fn imu(stamp_ns: i64) -> ImuSample {
+    ImuSample {
+        stamp_ns,
+        gyro_rad_s: [0.01, 0.0, 0.0],
+        accel_m_s2: [0.0, 0.0, 9.81],
+    }
+}
+
+/// A validated IMU subscriber on `to` and a publisher on `from` that it
+/// matches.
+async fn imu_link(
+    from: &zenoh::Session,
+    to: &zenoh::Session,
+    counters: &HealthCounters,
+) -> (TypedPublisher<ImuSample>, TypedSubscriber<ImuSample>) {
+    let v = VehicleId::default();
+    let sub = within(
+        "subscriber",
+        TypedSubscriber::<ImuSample>::new(to, topics::imu(&v), counters),
+    )
+    .await
+    .unwrap()
+    .validated();
+    let publisher = within("publisher", TypedPublisher::new(from, topics::imu(&v)))
+        .await
+        .unwrap();
+    assert!(
+        within("match", publisher.wait_for_subscriber(T))
+            .await
+            .unwrap(),
+        "no subscriber matched: the sessions are not linked"
+    );
+    (publisher, sub)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn typed_messages_cross_with_sequence_numbers() {
+    let (a, b) = pair().await;
+    let counters = HealthCounters::new("test");
+    let (mut publisher, mut sub) = imu_link(&a, &b, &counters).await;
+    for i in 0..10 {
+        within("put", publisher.put(&imu(i * 5_000_000)))
+            .await
+            .unwrap();
+    }
+    for i in 0..10u64 {
+        let msg = within("message", sub.recv()).await.expect("session open");
+        assert_eq!(msg.header.seq, i);
+        assert_eq!(msg.payload, imu(i as i64 * 5_000_000));
+    }
+    assert_eq!(counters.snapshot().received, 10);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_and_implausible_input_is_counted_not_delivered() {
+    let (a, b) = pair().await;
+    let counters = HealthCounters::new("test");
+    let (mut publisher, mut sub) = imu_link(&a, &b, &counters).await;
+    let mut trailing = isfm_proto::encode(0, &imu(1)).unwrap();
+    trailing.push(0);
+    let health = isfm_proto::encode(0, &HealthCounters::new("x").snapshot()).unwrap();
+    for bad in [vec![], vec![0xff; 7], trailing, health] {
+        within("put", publisher.put_encoded(bad)).await.unwrap();
+    }
+    let mut nan = imu(2);
+    nan.accel_m_s2[1] = f64::NAN;
+    within("put", publisher.put(&nan)).await.unwrap();
+    // One good message last: messages from one publisher arrive in order,
+    // so once it is out every bad one before it has been counted.
+    within("put", publisher.put(&imu(3))).await.unwrap();
+    let good = within("good message", sub.recv()).await.unwrap();
+    assert_eq!(good.payload, imu(3));
+    let h = counters.snapshot();
+    assert_eq!(h.received, 6);
+    let invalid: Vec<(&str, u64)> = h
+        .invalid
+        .iter()
+        .map(|c| (c.cause.as_str(), c.count))
+        .collect();
+    assert_eq!(
+        invalid,
+        [
+            ("malformed_header", 2),
+            ("non_finite", 1),
+            ("trailing_bytes", 1),
+            ("wrong_kind", 1)
+        ]
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_is_published_periodically_and_on_shutdown() {
+    let (a, b) = pair().await;
+    let v = VehicleId::new("veh").unwrap();
+    let watcher = HealthCounters::new("watcher");
+    let mut sub = within(
+        "subscriber",
+        TypedSubscriber::<Health>::new(&b, topics::health(&v, "svc"), &watcher),
+    )
+    .await
+    .unwrap();
+    let counters = HealthCounters::new("svc");
+    counters.invalid("non_finite");
+    counters.set_status("running");
+    let (trigger, shutdown) = Shutdown::new();
+    let task = isfm_bus::spawn_health(&a, &v, &counters, &shutdown);
+    let first = within("first health", sub.recv()).await.unwrap();
+    assert_eq!(first.payload.service, "svc");
+    assert_eq!(first.payload.status, "running");
+    assert_eq!(first.payload.invalid[0].count, 1);
+    counters.set_status("stopping");
+    trigger.trigger();
+    within("health task", task).await.unwrap();
+    // The last message says "stopping" (a periodic one may come before it).
+    loop {
+        let h = within("last health", sub.recv()).await.unwrap();
+        if h.payload.status == "stopping" {
+            break;
+        }
+    }
+}
+
+fn deploy(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../deploy")
+        .join(name)
+}
+
+/// Checks that the two sessions reach each other: a message crosses.
+async fn assert_linked(from: &zenoh::Session, to: &zenoh::Session) {
+    let counters = HealthCounters::new("t");
+    let (mut publisher, mut sub) = imu_link(from, to, &counters).await;
+    within("put", publisher.put(&imu(7))).await.unwrap();
+    assert_eq!(within("message", sub.recv()).await.unwrap().payload, imu(7));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn deploy_configs_parse_and_open() {
+    // The files' fixed ports are replaced by free ones; everything else in
+    // them is used as written.
+    let ep = free_endpoint().unwrap();
+    let router = within(
+        "router",
+        isfm_bus::open(&ZenohArgs {
+            config: Some(deploy("router.json5")),
+            listen: vec![ep.clone()],
+            no_multicast_scouting: true,
+            ..ZenohArgs::default()
+        }),
+    )
+    .await
+    .unwrap();
+    let client = within(
+        "client",
+        isfm_bus::open(&ZenohArgs {
+            config: Some(deploy("client.json5")),
+            connect: vec![ep.clone()],
+            ..ZenohArgs::default()
+        }),
+    )
+    .await
+    .unwrap();
+    let peer = within(
+        "peer",
+        isfm_bus::open(&ZenohArgs {
+            config: Some(deploy("peer.json5")),
+            listen: vec![free_endpoint().unwrap()],
+            connect: vec![ep],
+            no_multicast_scouting: true,
+            ..ZenohArgs::default()
+        }),
+    )
+    .await
+    .unwrap();
+    assert_linked(&client, &router).await;
+    assert_linked(&peer, &client).await;
+}
+
+#[test]
+fn every_deploy_file_parses() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "json5") {
+            zenoh::Config::from_file(&path)
+                .unwrap_or_else(|e| panic!("{} does not parse: {e}", path.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 5, "only {n} configs in {}", dir.display());
+}
+
+/// Makes a CA and a `localhost` certificate signed by it with the openssl
+/// command; `None` (and the test skips) where openssl is not installed.
+fn make_certs(dir: &Path) -> Option<()> {
+    let run = |args: &[&str]| -> Option<()> {
+        let out = std::process::Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .ok()?;
+        assert!(
+            out.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        Some(())
+    };
+    let ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1"];
+    run(&[
+        &["req", "-x509", "-nodes", "-days", "2"][..],
+        &ec,
+        &[
+            "-keyout",
+            "ca-key.pem",
+            "-out",
+            "ca.pem",
+            "-subj",
+            "/CN=isfm test CA",
+            "-addext",
+            "basicConstraints=critical,CA:TRUE",
+            "-addext",
+            "keyUsage=critical,keyCertSign,cRLSign",
+        ],
+    ]
+    .concat())?;
+    run(&[
+        &["req", "-nodes"][..],
+        &ec,
+        &[
+            "-keyout",
+            "router-key.pem",
+            "-out",
+            "router.csr",
+            "-subj",
+            "/CN=localhost",
+        ],
+    ]
+    .concat())?;
+    std::fs::write(
+        dir.join("ext.cnf"),
+        "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n",
+    )
+    .unwrap();
+    run(&[
+        &["req", "-x509", "-nodes", "-days", "2"][..],
+        &ec,
+        &[
+            "-keyout",
+            "other-ca-key.pem",
+            "-out",
+            "other-ca.pem",
+            "-subj",
+            "/CN=another CA",
+            "-addext",
+            "basicConstraints=critical,CA:TRUE",
+        ],
+    ]
+    .concat())?;
+    run(&[
+        "x509",
+        "-req",
+        "-in",
+        "router.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca-key.pem",
+        "-CAcreateserial",
+        "-out",
+        "router.pem",
+        "-days",
+        "2",
+        "-extfile",
+        "ext.cnf",
+    ])
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tls_configs_link_with_the_right_ca_only() {
+    let dir = tempfile::tempdir().unwrap();
+    if make_certs(dir.path()).is_none() {
+        eprintln!("skipping: the openssl command is not installed");
+        return;
+    }
+    let p = |f: &str| format!("{:?}", dir.path().join(f).display().to_string());
+    let port = free_endpoint()
+        .unwrap()
+        .rsplit(':')
+        .next()
+        .unwrap()
+        .to_owned();
+    let router = within(
+        "tls router",
+        isfm_bus::open(&ZenohArgs {
+            config: Some(deploy("router-tls.json5")),
+            listen: vec![format!("tls/127.0.0.1:{port}")],
+            cfg: vec![
+                format!("transport/link/tls/listen_certificate:{}", p("router.pem")),
+                format!(
+                    "transport/link/tls/listen_private_key:{}",
+                    p("router-key.pem")
+                ),
+                format!("transport/link/tls/root_ca_certificate:{}", p("ca.pem")),
+            ],
+            ..ZenohArgs::default()
+        }),
+    )
+    .await
+    .unwrap();
+    let client_args = |ca: String| ZenohArgs {
+        config: Some(deploy("client-tls.json5")),
+        connect: vec![format!("tls/localhost:{port}")],
+        cfg: vec![
+            format!("transport/link/tls/root_ca_certificate:{ca}"),
+            "connect/timeout_ms:3000".to_owned(),
+        ],
+        ..ZenohArgs::default()
+    };
+    let client = within("tls client", isfm_bus::open(&client_args(p("ca.pem"))))
+        .await
+        .unwrap();
+    assert_linked(&client, &router).await;
+
+    // A client that trusts another CA must not get through: the handshake
+    // fails and, a client being unable to reach its router, open fails.
+    let wrong = within(
+        "untrusting client",
+        isfm_bus::open(&client_args(p("other-ca.pem"))),
+    )
+    .await;
+    assert!(wrong.is_err(), "a client without the CA opened a session");
+}

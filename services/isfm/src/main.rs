@@ -1,0 +1,63 @@
+//! `isfm`: the command line of every isfm service and tool.
+//!
+//! `main` only parses, sets up tracing and dispatches; each subcommand's
+//! arguments and work live in the crate that owns it, as
+//! `XxxArgs: clap::Args` plus `run_cli(args) -> anyhow::Result<()>`. To add
+//! one, add a variant to [`Command`] with its doc comment (that is its
+//! `--help` line) and one arm to the `match` in [`run`].
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// isfm: visual-inertial navigation with camera-IMU autocalibration.
+///
+/// Every service is a subcommand and a separate process; they talk over
+/// Zenoh topics `isfm/{vehicle}/…`. Every bus subcommand takes the same
+/// session flags (--config, --mode, --connect, --listen,
+/// --no-multicast-scouting, --vehicle). Log verbosity comes from RUST_LOG
+/// (default `info`).
+#[derive(Debug, Parser)]
+#[command(name = "isfm", version, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run a Zenoh router where vehicles and base stations meet (no zenohd
+    /// install needed); listens on tcp/0.0.0.0:7447 unless told otherwise.
+    Router(isfm_bus::router::RouterArgs),
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            // `{:#}` prints the whole context chain on one line.
+            eprintln!("isfm: error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> anyhow::Result<()> {
+    // clap prints usage errors and --help itself and exits with code 2 / 0.
+    let cli = Cli::parse();
+    init_tracing();
+    match cli.command {
+        Command::Router(args) => isfm_bus::router::run_cli(args),
+    }
+}
+
+/// Logs to stderr, filtered by `RUST_LOG` (`info` when unset). Zenoh's
+/// own info lines are noise for an operator, so they start at `warn`.
+fn init_tracing() {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
