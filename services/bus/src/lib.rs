@@ -10,12 +10,15 @@
 //!   validation and counting by cause on the other.
 //! - [`HealthCounters`] and [`spawn_health`]: a service's counters,
 //!   published as [`isfm_proto::Health`] about once a second.
+//! - [`Pacer`]: replaying a recorded stream at its timing × a rate, or
+//!   flat out.
 //! - [`Shutdown`]: the stop signal a service's `run` takes (ctrl-c in
 //!   `main`, a trigger in tests).
 #![deny(missing_docs)]
 
 mod args;
 mod health;
+mod pacing;
 mod pubsub;
 pub mod router;
 mod shutdown;
@@ -23,6 +26,7 @@ pub mod testing;
 
 pub use args::{Mode, OnOff, ZenohArgs};
 pub use health::{publish_health, spawn_health, HealthCounters, HEALTH_PERIOD};
+pub use pacing::{Pacer, Pacing};
 pub use pubsub::{TypedPublisher, TypedSubscriber, DEFAULT_SUBSCRIBER_CAPACITY};
 pub use shutdown::{Shutdown, ShutdownTrigger};
 pub use zenoh::Session;
@@ -87,4 +91,12 @@ pub async fn open_config(config: zenoh::Config) -> Result<Session, BusError> {
         .map_err(|e| BusError::Open(e.to_string()))?;
     tracing::debug!(zid = %session.zid(), "zenoh session open");
     Ok(session)
+}
+
+/// The tokio runtime a service's `run_cli` drives its `run` on: multi-
+/// threaded, because Zenoh's own tasks need it, and with timers and I/O.
+pub fn runtime() -> std::io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
 }

@@ -45,10 +45,8 @@ pub async fn run(args: &RouterArgs, mut shutdown: Shutdown) -> Result<(), BusErr
 
 /// `isfm router`: builds a runtime and runs [`run`] until ctrl-c.
 pub fn run_cli(args: RouterArgs) -> anyhow::Result<()> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .map_err(|e| anyhow::anyhow!("cannot start the tokio runtime: {e}"))?;
+    use anyhow::Context;
+    let rt = crate::runtime().context("cannot start the tokio runtime")?;
     rt.block_on(async { run(&args, Shutdown::ctrl_c()).await })?;
     Ok(())
 }

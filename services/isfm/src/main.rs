@@ -28,6 +28,11 @@ enum Command {
     /// Run a Zenoh router where vehicles and base stations meet (no zenohd
     /// install needed); listens on tcp/0.0.0.0:7447 unless told otherwise.
     Router(isfm_bus::router::RouterArgs),
+    /// Publish IMU samples from an EuRoC csv on isfm/{vehicle}/imu, paced at
+    /// dataset time × --rate or --flat-out; bad samples (NaN, time going
+    /// backwards or repeating, implausible values) are dropped and counted,
+    /// gaps counted, on isfm/{vehicle}/health/imu-ingest.
+    ImuIngest(isfm_imu_ingest::ImuIngestArgs),
 }
 
 fn main() -> ExitCode {
@@ -47,6 +52,7 @@ fn run() -> anyhow::Result<()> {
     init_tracing();
     match cli.command {
         Command::Router(args) => isfm_bus::router::run_cli(args),
+        Command::ImuIngest(args) => isfm_imu_ingest::run_cli(args),
     }
 }
 

@@ -1,0 +1,95 @@
+//! Pacing a recorded stream: at its own timing scaled by a rate, or flat
+//! out. Shared by the sources that replay files (imu-ingest, replay, sim).
+
+use crate::Shutdown;
+use std::time::Duration;
+use tokio::time::Instant;
+
+/// How fast recorded messages go out.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Pacing {
+    /// At the recording's own timing times this factor (1 = real time,
+    /// 2 = twice as fast). Must be finite and positive.
+    Rate(f64),
+    /// As fast as the bus takes them.
+    FlatOut,
+}
+
+impl Pacing {
+    /// `Rate(rate)`, or `FlatOut` when `flat_out`; an error for a rate that
+    /// is not a positive number.
+    pub fn new(rate: f64, flat_out: bool) -> Result<Pacing, String> {
+        if flat_out {
+            Ok(Pacing::FlatOut)
+        } else if rate.is_finite() && rate > 0.0 {
+            Ok(Pacing::Rate(rate))
+        } else {
+            Err(format!("rate {rate} must be a positive number"))
+        }
+    }
+}
+
+/// Waits until each message of a stream is due.
+#[derive(Debug)]
+pub struct Pacer {
+    pacing: Pacing,
+    // (wall time, stream time in ns) of the first message.
+    origin: Option<(Instant, i64)>,
+}
+
+impl Pacer {
+    /// A pacer; the first message is due at once.
+    pub fn new(pacing: Pacing) -> Pacer {
+        Pacer {
+            pacing,
+            origin: None,
+        }
+    }
+
+    /// Waits until the message stamped `stamp_ns` (in the stream's own
+    /// clock) is due. Returns `false` if `shutdown` fired first.
+    ///
+    /// Due times are counted from the first message, not the previous one,
+    /// so sleep overshoot does not accumulate into drift.
+    pub async fn wait(&mut self, stamp_ns: i64, shutdown: &mut Shutdown) -> bool {
+        let Pacing::Rate(rate) = self.pacing else {
+            return !shutdown.is_shutdown();
+        };
+        let (wall0, t0) = *self.origin.get_or_insert((Instant::now(), stamp_ns));
+        let ahead_s = (stamp_ns.saturating_sub(t0)) as f64 * 1e-9 / rate;
+        // A stamp before the first one is due at once.
+        let due = wall0 + Duration::try_from_secs_f64(ahead_s).unwrap_or(Duration::ZERO);
+        tokio::select! {
+            _ = tokio::time::sleep_until(due) => true,
+            _ = shutdown.wait() => false,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test(start_paused = true)]
+    async fn rate_scales_the_recorded_timing() {
+        let (_trigger, mut shutdown) = Shutdown::new();
+        let mut pacer = Pacer::new(Pacing::Rate(2.0));
+        let start = Instant::now();
+        assert!(pacer.wait(1_000_000_000, &mut shutdown).await);
+        assert!(pacer.wait(3_000_000_000, &mut shutdown).await);
+        // 2 s of recording at twice the speed: 1 s of (paused, auto-advanced)
+        // wall time.
+        assert_eq!(start.elapsed(), Duration::from_secs(1));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn shutdown_cuts_a_wait_short() {
+        let (trigger, mut shutdown) = Shutdown::new();
+        let mut pacer = Pacer::new(Pacing::Rate(1.0));
+        assert!(pacer.wait(0, &mut shutdown).await);
+        trigger.trigger();
+        assert!(!pacer.wait(3_600_000_000_000, &mut shutdown).await);
+        assert!(Pacing::new(0.0, false).is_err());
+        assert_eq!(Pacing::new(f64::NAN, true), Ok(Pacing::FlatOut));
+    }
+}

@@ -1,0 +1,202 @@
+//! # isfm-imu-ingest: IMU samples onto the bus
+//!
+//! Reads IMU samples from a source (an EuRoC `imu0/data.csv`, real or
+//! written by the simulator), checks each one with an [`ImuChecker`] and
+//! publishes the good ones on `isfm/{vehicle}/imu`, paced at dataset time
+//! × `rate` or flat out. Bad samples are dropped and counted on
+//! `isfm/{vehicle}/health/imu-ingest`:
+//!
+//! | cause | counted as | what |
+//! | --- | --- | --- |
+//! | `malformed` | invalid | a csv row that does not parse |
+//! | `non_finite` | invalid | a NaN or infinity |
+//! | `implausible` | invalid | a reading beyond any sensor of the kind ([`isfm_proto::validate`] limits) |
+//! | `negative_stamp` | invalid | a time stamp before the epoch |
+//! | `time_backwards` | invalid | a time stamp before the previous one |
+//! | `duplicate_time` | invalid | a time stamp equal to the previous one |
+//! | `gap` | dropped | more than `max_gap` since the previous sample: the sample is published, the gap (samples lost upstream) is counted |
+#![deny(missing_docs)]
+
+mod check;
+mod cli;
+
+pub use check::{ImuChecker, Verdict};
+pub use cli::{run_cli, ImuIngestArgs};
+
+pub use isfm_bus::Pacing;
+
+use isfm_bus::{HealthCounters, Pacer, Shutdown, TypedPublisher};
+use isfm_proto::{ImuSample, VehicleId};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// The service's name on its health topic.
+pub const SERVICE: &str = "imu-ingest";
+
+/// What `run` does.
+#[derive(Clone, Debug)]
+pub struct IngestConfig {
+    /// The vehicle whose `imu` topic is written.
+    pub vehicle: VehicleId,
+    /// An EuRoC IMU csv, or a dataset folder holding `mav0/imu0/data.csv`.
+    pub source: PathBuf,
+    /// How fast.
+    pub pacing: Pacing,
+    /// A longer interval between two samples is counted as a `gap`.
+    pub max_gap: Duration,
+    /// Before the first sample, wait this long at most for a subscriber to
+    /// the IMU topic (so a flat-out run is not lost to nobody); `None`
+    /// starts at once.
+    pub wait_for_subscriber: Option<Duration>,
+}
+
+/// What a run did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IngestReport {
+    /// Samples published.
+    pub published: u64,
+    /// The final health counters.
+    pub health: isfm_proto::Health,
+    /// Whether the run stopped on shutdown before the source's end.
+    pub interrupted: bool,
+}
+
+/// Why ingest failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum IngestError {
+    /// The source could not be read.
+    #[error(transparent)]
+    Source(#[from] isfm_dataset::Error),
+    /// The bus failed.
+    #[error(transparent)]
+    Bus(#[from] isfm_bus::BusError),
+    /// The configuration is unusable.
+    #[error("{0}")]
+    Config(String),
+}
+
+/// The IMU csv that `source` names: the file itself, or the EuRoC layout's
+/// `mav0/imu0/data.csv` (or `imu0/data.csv`) under a folder.
+pub fn imu_csv(source: &Path) -> Result<PathBuf, IngestError> {
+    if source.is_file() {
+        return Ok(source.to_owned());
+    }
+    for rel in ["mav0/imu0/data.csv", "imu0/data.csv"] {
+        let p = source.join(rel);
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    Err(IngestError::Config(format!(
+        "{}: neither an IMU csv nor a folder with mav0/imu0/data.csv",
+        source.display()
+    )))
+}
+
+/// Publishes the source's samples as `config` says, until its end or
+/// `shutdown`; publishes health about once a second and a last time before
+/// returning.
+pub async fn run(
+    session: &isfm_bus::Session,
+    config: IngestConfig,
+    shutdown: Shutdown,
+) -> Result<IngestReport, IngestError> {
+    let counters = HealthCounters::new(SERVICE);
+    let path = imu_csv(&config.source)?;
+    // Reading the whole file first keeps pacing free of disk stalls; an
+    // EuRoC sequence's IMU is a few MB.
+    let loaded = isfm_dataset::euroc::read_imu(&path)?;
+    for r in &loaded.rejected {
+        counters.received();
+        if counters.invalid(r.cause) {
+            tracing::warn!(file = %path.display(), line = r.line, cause = r.cause, detail = %r.detail,
+                "dropping IMU row (logged once per cause)");
+        }
+    }
+    tracing::info!(file = %path.display(), samples = loaded.rows.len(),
+        rejected = loaded.rejected.len(), "IMU source read");
+
+    // The health task stops when the run does or on shutdown, whichever
+    // comes first, and sends the final counts before it ends.
+    let (done, health_shutdown) = Shutdown::new();
+    let health = isfm_bus::spawn_health(session, &config.vehicle, &counters, &health_shutdown);
+
+    let result = publish(session, &config, &loaded.rows, &counters, shutdown).await;
+    counters.set_status(match &result {
+        Ok(false) => "finished".to_owned(),
+        Ok(true) => "stopped".to_owned(),
+        Err(e) => format!("failed: {e}"),
+    });
+    done.trigger();
+    if health.await.is_err() {
+        tracing::warn!("health task panicked");
+    }
+    let interrupted = result?;
+    let health = counters.snapshot();
+    Ok(IngestReport {
+        published: health.published,
+        health,
+        interrupted,
+    })
+}
+
+/// The publishing loop; `Ok(true)` when shutdown cut it short.
+async fn publish(
+    session: &isfm_bus::Session,
+    config: &IngestConfig,
+    samples: &[ImuSample],
+    counters: &HealthCounters,
+    mut shutdown: Shutdown,
+) -> Result<bool, IngestError> {
+    let mut publisher =
+        TypedPublisher::<ImuSample>::new(session, isfm_proto::topics::imu(&config.vehicle))
+            .await?
+            .with_counters(counters);
+    if let Some(wait) = config.wait_for_subscriber {
+        if !publisher.wait_for_subscriber(wait).await? {
+            tracing::warn!(
+                key = publisher.key(),
+                ?wait,
+                "no subscriber yet; publishing anyway"
+            );
+        }
+    }
+    counters.set_status("publishing");
+    let mut checker = ImuChecker::new(config.max_gap);
+    let mut pacer = Pacer::new(config.pacing);
+    for sample in samples {
+        if shutdown.is_shutdown() {
+            return Ok(true);
+        }
+        counters.received();
+        match checker.check(sample) {
+            Verdict::Invalid(cause) => {
+                if counters.invalid(cause) {
+                    tracing::warn!(
+                        stamp_ns = sample.stamp_ns,
+                        cause,
+                        "dropping IMU sample (logged once per cause)"
+                    );
+                }
+                continue;
+            }
+            Verdict::Gap(gap_ns) => {
+                if counters.dropped("gap") {
+                    tracing::warn!(
+                        stamp_ns = sample.stamp_ns,
+                        gap_ms = gap_ns as f64 * 1e-6,
+                        "gap in the IMU stream (logged once)"
+                    );
+                }
+            }
+            Verdict::Ok => {}
+        }
+        if !pacer.wait(sample.stamp_ns, &mut shutdown).await {
+            return Ok(true);
+        }
+        publisher.put(sample).await?;
+        counters.stamp(sample.stamp_ns);
+    }
+    Ok(false)
+}

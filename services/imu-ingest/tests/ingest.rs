@@ -1,0 +1,110 @@
+//! imu-ingest on real loopback sessions: a csv with every kind of defect,
+//! published flat out; the good samples arrive in order and the bad ones
+//! are counted on the final health message.
+
+use isfm_bus::testing::free_endpoint;
+use isfm_bus::{HealthCounters, Pacing, Shutdown, TypedSubscriber, ZenohArgs};
+use isfm_imu_ingest::IngestConfig;
+use isfm_proto::{topics, Health, ImuSample, VehicleId};
+use std::time::Duration;
+
+const T: Duration = Duration::from_secs(20);
+
+const CSV: &str = "\
+#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]
+1000000000,0,0,0,0,0,9.81
+1005000000,0,0,0,0,0,9.81
+1010000000,0,0,nan,0,0,9.81
+1015000000,0,0,0,0,0,9.81
+1015000000,0,0,0,0,0,9.81
+1012000000,0,0,0,0,0,9.81
+1020000000,0,0,0,0,0,5000
+1025000000,0,0,0,not-a-number,0,9.81
+1030000000,0,0,0,0,0,9.81
+1500000000,0,0,0,0,0,9.81
+";
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_samples_are_dropped_and_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("data.csv");
+    std::fs::write(&csv, CSV).unwrap();
+
+    let ep = free_endpoint().unwrap();
+    let open = |listen: Vec<String>, connect: Vec<String>| async move {
+        tokio::time::timeout(
+            T,
+            isfm_bus::open(&ZenohArgs::loopback_peer(&listen, &connect)),
+        )
+        .await
+        .expect("open in time")
+        .expect("open")
+    };
+    let ingest_session = open(vec![ep.clone()], vec![]).await;
+    let test_session = open(vec![], vec![ep]).await;
+
+    let v = VehicleId::new("ingest-test").unwrap();
+    let counters = HealthCounters::new("test");
+    let mut imu = TypedSubscriber::<ImuSample>::new(&test_session, topics::imu(&v), &counters)
+        .await
+        .unwrap();
+    let mut health =
+        TypedSubscriber::<Health>::new(&test_session, topics::health(&v, "imu-ingest"), &counters)
+            .await
+            .unwrap();
+
+    let config = IngestConfig {
+        vehicle: v.clone(),
+        source: csv,
+        pacing: Pacing::FlatOut,
+        max_gap: Duration::from_millis(50),
+        wait_for_subscriber: Some(T),
+    };
+    let report = tokio::time::timeout(
+        T,
+        isfm_imu_ingest::run(&ingest_session, config, Shutdown::never()),
+    )
+    .await
+    .expect("ingest in time")
+    .expect("ingest");
+    assert_eq!(report.published, 5);
+    assert!(!report.interrupted);
+
+    let mut stamps = Vec::new();
+    for _ in 0..5 {
+        let m = tokio::time::timeout(T, imu.recv()).await.unwrap().unwrap();
+        stamps.push(m.payload.stamp_ns);
+    }
+    assert_eq!(
+        stamps,
+        [
+            1_000_000_000,
+            1_005_000_000,
+            1_015_000_000,
+            1_030_000_000,
+            1_500_000_000
+        ]
+    );
+
+    // The last health message has the final counts.
+    let last = loop {
+        let h = tokio::time::timeout(T, health.recv())
+            .await
+            .unwrap()
+            .unwrap();
+        if h.payload.status == "finished" {
+            break h.payload;
+        }
+    };
+    let count = |list: &[isfm_proto::CauseCount], cause: &str| {
+        list.iter().find(|c| c.cause == cause).map(|c| c.count)
+    };
+    assert_eq!(count(&last.invalid, "non_finite"), Some(1), "{last:?}");
+    assert_eq!(count(&last.invalid, "malformed"), Some(1), "{last:?}");
+    assert_eq!(count(&last.invalid, "duplicate_time"), Some(1), "{last:?}");
+    assert_eq!(count(&last.invalid, "time_backwards"), Some(1), "{last:?}");
+    assert_eq!(count(&last.invalid, "implausible"), Some(1), "{last:?}");
+    assert_eq!(count(&last.dropped, "gap"), Some(1), "{last:?}");
+    assert_eq!(last.received, 10);
+    assert_eq!(last.published, 5);
+}
