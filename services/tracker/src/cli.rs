@@ -1,0 +1,105 @@
+//! `isfm track`: the arguments and what the command does. The `isfm`
+//! binary only flattens [`TrackArgs`] into its subcommand and calls
+//! [`run_cli`].
+
+use crate::offline::{make_tracker, track_images};
+use crate::{KltConfig, Progress};
+use anyhow::{bail, Context as _};
+use isfm_dataset::{euroc, yaml, Dataset};
+use std::path::PathBuf;
+
+/// Track the features of one camera of an EuRoC dataset and write them as
+/// `features.csv` (`#timestamp [ns],feature_id,u [px],v [px]`).
+#[derive(clap::Args, Clone, Debug)]
+pub struct TrackArgs {
+    /// EuRoC dataset folder (the one holding `mav0`, or `mav0` itself).
+    #[arg(long, value_name = "DIR")]
+    pub dataset: PathBuf,
+    /// Camera index: images from `mav0/cam<N>`.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub cam: u8,
+    /// Output file [default: DIR/mav0/cam<N>/features.csv, which later runs
+    /// use instead of the images].
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Take the camera model from this Kalibr camchain instead of
+    /// `mav0/cam<N>/sensor.yaml`.
+    #[arg(long, value_name = "FILE")]
+    pub camchain: Option<PathBuf>,
+    /// Mask image of the camera's size: features are never tracked where
+    /// it is black.
+    #[arg(long, value_name = "FILE")]
+    pub mask: Option<PathBuf>,
+    /// Features to keep alive per frame.
+    #[arg(long, value_name = "N", default_value_t = KltConfig::default().target_features)]
+    pub features: usize,
+}
+
+/// Runs `isfm track`: tracks, writes the file and prints a one-line
+/// summary. Fails when nothing could be tracked; individual bad images are
+/// counted in the summary.
+pub fn run_cli(args: TrackArgs) -> anyhow::Result<()> {
+    let dataset = Dataset::open(&args.dataset)
+        .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
+    let cam = args.cam;
+    let from_yaml = dataset.camera(cam);
+    let intrinsics = match &args.camchain {
+        Some(path) => {
+            // A camchain has no rate; it does not matter for tracking.
+            let rate = from_yaml.map_or(20.0, |s| s.rate_hz);
+            let cams = yaml::read_kalibr_camchain(path, rate)
+                .with_context(|| format!("reading camchain {}", path.display()))?;
+            match cams.get(cam as usize) {
+                Some(c) => c.intrinsics,
+                None => bail!("{}: no cam{cam} in the camchain", path.display()),
+            }
+        }
+        None => match from_yaml {
+            Some(s) => s.intrinsics,
+            None => bail!(
+                "{}: missing (camera calibration); pass --camchain",
+                dataset.camera_dir(cam).join("sensor.yaml").display()
+            ),
+        },
+    };
+    let config = KltConfig {
+        target_features: args.features,
+        ..KltConfig::default()
+    };
+    let tracker = make_tracker(cam, intrinsics, &config, args.mask.as_deref())
+        .context("setting up the tracker")?;
+    let listing = dataset
+        .read_images(cam)
+        .with_context(|| format!("listing the images of cam{cam}"))?;
+    let mut progress = |p: Progress| {
+        if p.done.is_multiple_of(200) || p.done == p.total {
+            tracing::info!(done = p.done, total = p.total, "tracking");
+        }
+    };
+    let mut tracked = track_images(&listing.rows, tracker, &mut progress)?;
+    tracked.summary.listing_rejected = listing.rejected.len();
+    let s = &tracked.summary;
+    if s.tracked == 0 {
+        bail!(
+            "no image of cam{cam} could be tracked ({} listed, {} unreadable, {} of the wrong size, {} failed)",
+            s.images, s.unreadable, s.wrong_size, s.failed
+        );
+    }
+    let out = args.out.unwrap_or_else(|| dataset.features_csv(cam));
+    euroc::write_features(&out, &tracked.frames)
+        .with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "cam{cam}: {} of {} images tracked, {:.0} features per frame, {} tracks; \
+         skipped: {} unreadable, {} wrong size, {} failed, {} bad rows in data.csv; wrote {}",
+        s.tracked,
+        s.images,
+        tracked.mean_features(),
+        s.klt.detected,
+        s.unreadable,
+        s.wrong_size,
+        s.failed,
+        s.listing_rejected,
+        out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,815 @@
+//! The OpenCV KLT tracker.
+//!
+//! Each frame goes through these stages, in this order:
+//!
+//! 1. **Pyramid**: one image pyramid with Scharr derivatives per frame
+//!    (`buildOpticalFlowPyramid`). It serves the forward flow of this frame,
+//!    the backward check and the forward flow of the next frame, so no level
+//!    is computed twice.
+//! 2. **Pyramidal Lucas–Kanade** from the previous pyramid to this one.
+//! 3. **Forward–backward check**: every point is tracked back to the
+//!    previous image and dropped when it does not land within
+//!    [`KltConfig::fb_threshold_px`] of where it started. This catches the
+//!    failures LK itself reports as converged (occlusion, repeated texture,
+//!    a patch sliding along an edge).
+//! 4. **Border, mask and lens**: points near the image border or in a
+//!    masked pixel are dropped, the rest undistorted with the camera model
+//!    from `isfm-proto` (radial-tangential or equidistant).
+//! 5. **Epipolar RANSAC**: a fundamental matrix between the undistorted
+//!    points of the two frames (in ideal pinhole pixels, so the threshold is
+//!    in pixels), and a homography beside it. Between two frames of a camera
+//!    that only rotates, or stands still, every point fits a whole family of
+//!    fundamental matrices, and RANSAC would pick the one that also admits
+//!    a group of consistently wrong tracks. When the homography explains
+//!    (almost) as many points as the fundamental matrix, the motion is
+//!    treated as degenerate and a point must fit both.
+//! 6. **Bucketing and detection**: tracks closer than half the minimum
+//!    distance to an older track are merged into it (dropped), then, while
+//!    fewer than [`KltConfig::target_features`] live, `goodFeaturesToTrack`
+//!    runs in the grid cells that hold fewer than their share, away from
+//!    existing tracks, so features stay spread over the image. A cell that
+//!    yields nothing is left alone for a few frames (sky, a blank wall),
+//!    which keeps detection off the per-frame cost.
+
+use crate::{GrayImage, ImageInput, Result, TrackError, Tracker};
+use isfm_proto::{CameraIntrinsics, Feature, FeatureFrame};
+use opencv::core::{self, Mat, Point2f, Rect, Size, TermCriteria, Vector};
+use opencv::prelude::*;
+use opencv::{calib3d, imgcodecs, imgproc, video};
+use std::path::Path;
+
+/// Tuning of the [`KltTracker`]. The defaults suit 752×480 images at
+/// 20 Hz (EuRoC); each field says what it trades.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KltConfig {
+    /// Features to keep alive per frame. Default 200: enough that the
+    /// estimator can drop outliers and still hold several dozen, few enough
+    /// to track in well under 3 ms.
+    pub target_features: usize,
+    /// Columns of the detection grid. Default 8.
+    pub grid_cols: u32,
+    /// Rows of the detection grid. Default 6 (cells of 94×80 px on
+    /// 752×480).
+    pub grid_rows: u32,
+    /// Minimum distance between features, pixels. Default 20: at 200
+    /// features over 752×480 the mean spacing is about 40 px.
+    pub min_distance_px: f64,
+    /// `goodFeaturesToTrack` quality level, relative to the strongest corner
+    /// of the cell. Default 0.01.
+    pub quality_level: f64,
+    /// Corner detector block size, pixels. Default 3.
+    pub block_size: i32,
+    /// Lucas–Kanade window side, pixels (odd). Default 21.
+    pub window_px: i32,
+    /// Pyramid levels above the full image. Default 3: with a 21 px window
+    /// this follows about 80 px of motion between frames.
+    pub pyramid_levels: i32,
+    /// LK iterations per level. Default 30.
+    pub max_iterations: i32,
+    /// LK stops when an update is smaller than this, pixels. Default 0.01.
+    pub epsilon_px: f64,
+    /// LK's minimum eigenvalue of the window's gradient matrix (OpenCV's
+    /// normalised units); weaker windows are lost. Default 1e-4.
+    pub min_eigen_threshold: f64,
+    /// Forward–backward error above which a track is dropped, pixels.
+    /// Default 0.5.
+    pub fb_threshold_px: f64,
+    /// Distance to the epipolar line above which a track is an outlier,
+    /// ideal pixels. Default 1.0.
+    pub ransac_threshold_px: f64,
+    /// Homography transfer error above which a track is an outlier when the
+    /// motion is degenerate (see the module docs), ideal pixels.
+    /// Default 2.0.
+    pub homography_threshold_px: f64,
+    /// The motion counts as degenerate when the homography's inliers are at
+    /// least this fraction of the fundamental matrix's. Default 0.9.
+    pub degenerate_ratio: f64,
+    /// RANSAC confidence. Default 0.99.
+    pub ransac_confidence: f64,
+    /// Points closer than this to the image border are dropped and none
+    /// are detected there, pixels. Default 5.
+    pub border_px: u32,
+    /// Frames a grid cell is skipped after a detection found nothing in it.
+    /// Default 5.
+    pub empty_cell_backoff_frames: u32,
+    /// Rescale each image's brightness to the previous one's before
+    /// tracking. Default true: auto-exposure steps the gain by a few per
+    /// cent, and LK, which assumes constant brightness, then loses the
+    /// weakly textured tracks (seen on EuRoC V1_01).
+    pub compensate_gain: bool,
+    /// How fast the compensated brightness follows the real one, per frame
+    /// (0 = never, 1 = no compensation). Default 0.05: a step of exposure
+    /// is 95 % compensated at once and fully absorbed in about a second at
+    /// 20 Hz, so a slow change of the scene cannot push the gain far.
+    pub gain_follow: f64,
+}
+
+impl Default for KltConfig {
+    fn default() -> KltConfig {
+        KltConfig {
+            target_features: 200,
+            grid_cols: 8,
+            grid_rows: 6,
+            min_distance_px: 20.0,
+            quality_level: 0.01,
+            block_size: 3,
+            window_px: 21,
+            pyramid_levels: 3,
+            max_iterations: 30,
+            epsilon_px: 0.01,
+            min_eigen_threshold: 1e-4,
+            fb_threshold_px: 0.5,
+            ransac_threshold_px: 1.0,
+            homography_threshold_px: 2.0,
+            degenerate_ratio: 0.9,
+            ransac_confidence: 0.99,
+            border_px: 5,
+            empty_cell_backoff_frames: 5,
+            compensate_gain: true,
+            gain_follow: 0.05,
+        }
+    }
+}
+
+impl KltConfig {
+    /// Checks every value is in its range.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: &str| Err(TrackError::Config(what.to_owned()));
+        if self.target_features == 0 {
+            return bad("target_features must be at least 1");
+        }
+        if self.grid_cols == 0 || self.grid_rows == 0 {
+            return bad("the grid needs at least one cell");
+        }
+        if self.window_px < 3 || self.window_px % 2 == 0 {
+            return bad("window_px must be odd and at least 3");
+        }
+        if !(0..=8).contains(&self.pyramid_levels) {
+            return bad("pyramid_levels must be 0..=8");
+        }
+        if self.max_iterations < 1 {
+            return bad("max_iterations must be at least 1");
+        }
+        if self.block_size < 3 || self.block_size % 2 == 0 {
+            return bad("block_size must be odd and at least 3");
+        }
+        let positive = [
+            ("min_distance_px", self.min_distance_px),
+            ("quality_level", self.quality_level),
+            ("epsilon_px", self.epsilon_px),
+            ("fb_threshold_px", self.fb_threshold_px),
+            ("ransac_threshold_px", self.ransac_threshold_px),
+            ("homography_threshold_px", self.homography_threshold_px),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(TrackError::Config(format!("{name} must be positive")));
+            }
+        }
+        if !(self.min_eigen_threshold.is_finite() && self.min_eigen_threshold >= 0.0) {
+            return bad("min_eigen_threshold must be non-negative");
+        }
+        if !(self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0) {
+            return bad("ransac_confidence must be in (0, 1)");
+        }
+        if !(0.0..=1.0).contains(&self.gain_follow) {
+            return bad("gain_follow must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.degenerate_ratio) {
+            return bad("degenerate_ratio must be in [0, 1]");
+        }
+        Ok(())
+    }
+}
+
+/// Where features may be tracked: a byte per pixel, zero = never (the
+/// vehicle's own body in view, a lens vignette).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mask {
+    width: u32,
+    height: u32,
+    data: Vec<u8>,
+}
+
+impl Mask {
+    /// A mask from row-major bytes; `None` unless `data` holds
+    /// `width × height` bytes.
+    pub fn new(width: u32, height: u32, data: Vec<u8>) -> Option<Mask> {
+        (data.len() == width as usize * height as usize).then_some(Mask {
+            width,
+            height,
+            data,
+        })
+    }
+
+    /// Reads a mask image (any format OpenCV reads, taken as grey).
+    pub fn from_image_file(path: &Path) -> Result<Mask> {
+        let mat = imgcodecs::imread(path, imgcodecs::IMREAD_GRAYSCALE)?;
+        if mat.empty() {
+            return Err(TrackError::Config(format!(
+                "mask {} could not be read as an image",
+                path.display()
+            )));
+        }
+        let data = mat.data_bytes()?.to_vec();
+        let (w, h) = (mat.cols() as u32, mat.rows() as u32);
+        Mask::new(w, h, data).ok_or_else(|| {
+            TrackError::Config(format!("mask {} has an unexpected layout", path.display()))
+        })
+    }
+
+    fn allows(&self, u: f32, v: f32) -> bool {
+        let (x, y) = (u.round(), v.round());
+        if x < 0.0 || y < 0.0 || x >= self.width as f32 || y >= self.height as f32 {
+            return false;
+        }
+        self.data[y as usize * self.width as usize + x as usize] != 0
+    }
+}
+
+/// Counters of what the tracker did, since it was made. Health reports and
+/// tuning read them; nothing in the tracker depends on them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct KltStats {
+    /// Frames tracked.
+    pub frames: u64,
+    /// New tracks started.
+    pub detected: u64,
+    /// Tracks LK reported lost (no convergence, weak texture, left the
+    /// image).
+    pub lost_flow: u64,
+    /// Tracks that failed the forward–backward check.
+    pub lost_forward_backward: u64,
+    /// Tracks that came too close to the border or into the mask.
+    pub lost_border_mask: u64,
+    /// Tracks whose pixel could not be undistorted.
+    pub lost_undistort: u64,
+    /// Tracks rejected by the epipolar RANSAC.
+    pub lost_ransac: u64,
+    /// Tracks merged into an older neighbour.
+    pub merged: u64,
+    /// Frames where the homography check was applied (degenerate motion).
+    pub degenerate_frames: u64,
+}
+
+/// One live track.
+#[derive(Clone, Copy, Debug)]
+struct Track {
+    id: u64,
+    /// Frames it has been tracked over; older tracks win when two merge.
+    age: u32,
+    normalized: [f64; 2],
+}
+
+/// The OpenCV pyramidal-KLT tracker of one camera.
+pub struct KltTracker {
+    camera: u8,
+    intrinsics: CameraIntrinsics,
+    config: KltConfig,
+    mask: Option<Mask>,
+    /// The previous frame's pyramid; empty before the first frame and after
+    /// a reset.
+    prev_pyramid: Vector<Mat>,
+    /// Live tracks and their pixels in the previous frame (parallel).
+    tracks: Vec<Track>,
+    points: Vector<Point2f>,
+    next_id: u64,
+    /// Per grid cell, the frame number from which it may be searched again.
+    cell_retry_at: Vec<u64>,
+    /// Mean brightness the previous pyramid was scaled to; `None` before
+    /// the first frame.
+    reference_mean: Option<f64>,
+    /// Reused buffer for the gain-compensated image.
+    scaled: Mat,
+    /// Reused buffer: 255 where a new feature may be detected.
+    detect_mask: Vec<u8>,
+    /// The border (and user mask) part of `detect_mask`, built once.
+    static_mask: Vec<u8>,
+    stats: KltStats,
+}
+
+impl KltTracker {
+    /// A tracker for camera `camera` with lens model `intrinsics`.
+    pub fn new(camera: u8, intrinsics: CameraIntrinsics, config: KltConfig) -> Result<KltTracker> {
+        config.validate()?;
+        if intrinsics.width == 0 || intrinsics.height == 0 {
+            return Err(TrackError::Config(
+                "the calibration has a zero image size".into(),
+            ));
+        }
+        let cells = (config.grid_cols * config.grid_rows) as usize;
+        let mut t = KltTracker {
+            camera,
+            intrinsics,
+            config,
+            mask: None,
+            prev_pyramid: Vector::new(),
+            tracks: Vec::new(),
+            points: Vector::new(),
+            next_id: 0,
+            reference_mean: None,
+            scaled: Mat::default(),
+            cell_retry_at: vec![0; cells],
+            detect_mask: Vec::new(),
+            static_mask: Vec::new(),
+            stats: KltStats::default(),
+        };
+        t.build_static_mask();
+        Ok(t)
+    }
+
+    /// Restricts tracking to the non-zero pixels of `mask`, which must have
+    /// the calibration's size.
+    pub fn with_mask(mut self, mask: Mask) -> Result<KltTracker> {
+        if mask.width != self.intrinsics.width || mask.height != self.intrinsics.height {
+            return Err(TrackError::Config(format!(
+                "mask is {}×{}, the calibration says {}×{}",
+                mask.width, mask.height, self.intrinsics.width, self.intrinsics.height
+            )));
+        }
+        self.mask = Some(mask);
+        self.build_static_mask();
+        Ok(self)
+    }
+
+    /// The camera this tracker serves.
+    pub fn camera(&self) -> u8 {
+        self.camera
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &KltConfig {
+        &self.config
+    }
+
+    /// The camera model in use.
+    pub fn intrinsics(&self) -> &CameraIntrinsics {
+        &self.intrinsics
+    }
+
+    /// What the tracker has done so far.
+    pub fn stats(&self) -> KltStats {
+        self.stats
+    }
+
+    /// Number of live tracks after the last frame.
+    pub fn live_tracks(&self) -> usize {
+        self.tracks.len()
+    }
+
+    fn build_static_mask(&mut self) {
+        let (w, h) = (
+            self.intrinsics.width as usize,
+            self.intrinsics.height as usize,
+        );
+        let b = self.config.border_px as usize;
+        let mut m = vec![0u8; w * h];
+        for y in b.min(h)..h.saturating_sub(b) {
+            for x in b.min(w)..w.saturating_sub(b) {
+                let allowed = self.mask.as_ref().is_none_or(|mk| mk.data[y * w + x] != 0);
+                m[y * w + x] = if allowed { 255 } else { 0 };
+            }
+        }
+        self.static_mask = m;
+    }
+
+    fn inside(&self, p: Point2f) -> bool {
+        let b = self.config.border_px as f32;
+        p.x >= b
+            && p.y >= b
+            && p.x <= self.intrinsics.width as f32 - 1.0 - b
+            && p.y <= self.intrinsics.height as f32 - 1.0 - b
+            && self.mask.as_ref().is_none_or(|m| m.allows(p.x, p.y))
+    }
+
+    fn ideal_pixel(&self, n: [f64; 2]) -> Point2f {
+        let k = &self.intrinsics;
+        Point2f::new((k.fx * n[0] + k.cx) as f32, (k.fy * n[1] + k.cy) as f32)
+    }
+
+    fn criteria(&self) -> Result<TermCriteria> {
+        Ok(TermCriteria::new(
+            core::TermCriteria_COUNT | core::TermCriteria_EPS,
+            self.config.max_iterations,
+            self.config.epsilon_px,
+        )?)
+    }
+
+    /// Pyramidal LK of `points` from one pyramid to the other, from zero
+    /// flow: the new points and their status (0 = lost).
+    fn lucas_kanade(
+        &self,
+        from: &Vector<Mat>,
+        to: &Vector<Mat>,
+        points: &Vector<Point2f>,
+    ) -> Result<(Vector<Point2f>, Vector<u8>)> {
+        let mut next = Vector::<Point2f>::new();
+        let mut status = Vector::<u8>::new();
+        let mut err = Vector::<f32>::new();
+        video::calc_optical_flow_pyr_lk(
+            from,
+            to,
+            points,
+            &mut next,
+            &mut status,
+            &mut err,
+            Size::new(self.config.window_px, self.config.window_px),
+            self.config.pyramid_levels,
+            self.criteria()?,
+            0,
+            self.config.min_eigen_threshold,
+        )?;
+        Ok((next, status))
+    }
+
+    /// Stages 2–5: moves the live tracks from the previous pyramid into
+    /// `pyramid`, keeping the survivors.
+    fn flow(&mut self, pyramid: &Vector<Mat>) -> Result<()> {
+        let (next, status) = self.lucas_kanade(&self.prev_pyramid, pyramid, &self.points)?;
+        // Backward from where the points landed, starting with zero flow:
+        // seeding it with the original points would bias the check towards
+        // passing.
+        let (back, back_status) = self.lucas_kanade(pyramid, &self.prev_pyramid, &next)?;
+
+        let fb2 = (self.config.fb_threshold_px * self.config.fb_threshold_px) as f32;
+        let mut kept: Vec<(Track, Point2f, [f64; 2])> = Vec::with_capacity(self.tracks.len());
+        for (i, track) in self.tracks.iter().enumerate() {
+            let (p0, p1, pb) = (self.points.get(i)?, next.get(i)?, back.get(i)?);
+            if status.get(i)? == 0 || !(p1.x.is_finite() && p1.y.is_finite()) {
+                self.stats.lost_flow += 1;
+                continue;
+            }
+            let (dx, dy) = (pb.x - p0.x, pb.y - p0.y);
+            // Written so that a NaN error fails the check.
+            let fb_ok = (dx * dx + dy * dy)
+                .partial_cmp(&fb2)
+                .is_some_and(|o| o.is_le());
+            if back_status.get(i)? == 0 || !fb_ok {
+                self.stats.lost_forward_backward += 1;
+                continue;
+            }
+            if !self.inside(p1) {
+                self.stats.lost_border_mask += 1;
+                continue;
+            }
+            let Some(n) = self
+                .intrinsics
+                .pixel_to_normalized([p1.x as f64, p1.y as f64])
+            else {
+                self.stats.lost_undistort += 1;
+                continue;
+            };
+            kept.push((*track, p1, n));
+        }
+
+        let inlier = self.epipolar_inliers(&kept)?;
+        self.tracks.clear();
+        self.points.clear();
+        for ((mut track, p1, n), ok) in kept.into_iter().zip(inlier) {
+            if !ok {
+                self.stats.lost_ransac += 1;
+                continue;
+            }
+            track.age += 1;
+            track.normalized = n;
+            self.tracks.push(track);
+            self.points.push(p1);
+        }
+        Ok(())
+    }
+
+    /// Stage 5: which of the `kept` (track, new pixel, new normalised)
+    /// triples are consistent with one two-view geometry.
+    fn epipolar_inliers(&mut self, kept: &[(Track, Point2f, [f64; 2])]) -> Result<Vec<bool>> {
+        // Eight points is the minimum for a fundamental matrix; with fewer
+        // there is nothing to test against.
+        if kept.len() < 8 {
+            return Ok(vec![true; kept.len()]);
+        }
+        let mut src = Vector::<Point2f>::with_capacity(kept.len());
+        let mut dst = Vector::<Point2f>::with_capacity(kept.len());
+        for (t, _, n) in kept {
+            src.push(self.ideal_pixel(t.normalized));
+            dst.push(self.ideal_pixel(*n));
+        }
+        let mut f_mask = Vector::<u8>::new();
+        let f = calib3d::find_fundamental_mat(
+            &src,
+            &dst,
+            calib3d::FM_RANSAC,
+            self.config.ransac_threshold_px,
+            self.config.ransac_confidence,
+            1000,
+            &mut f_mask,
+        )?;
+        let mut h_mask = Vector::<u8>::new();
+        let h = calib3d::find_homography_ext(
+            &src,
+            &dst,
+            calib3d::RANSAC,
+            self.config.homography_threshold_px,
+            &mut h_mask,
+            2000,
+            self.config.ransac_confidence,
+        )?;
+        let f_ok = !f.empty() && f_mask.len() == kept.len();
+        let h_ok = !h.empty() && h_mask.len() == kept.len();
+        let count = |m: &Vector<u8>| m.iter().filter(|&v| v != 0).count();
+        let out = match (f_ok, h_ok) {
+            (true, true) => {
+                let (nf, nh) = (count(&f_mask), count(&h_mask));
+                if nh as f64 >= self.config.degenerate_ratio * nf as f64 {
+                    self.stats.degenerate_frames += 1;
+                    f_mask
+                        .iter()
+                        .zip(h_mask.iter())
+                        .map(|(a, b)| a != 0 && b != 0)
+                        .collect()
+                } else {
+                    f_mask.iter().map(|a| a != 0).collect()
+                }
+            }
+            (true, false) => f_mask.iter().map(|a| a != 0).collect(),
+            // No fundamental matrix but a homography: the points are
+            // (nearly) all on one plane or the camera only rotated.
+            (false, true) => {
+                self.stats.degenerate_frames += 1;
+                h_mask.iter().map(|a| a != 0).collect()
+            }
+            (false, false) => vec![true; kept.len()],
+        };
+        Ok(out)
+    }
+
+    /// Stage 6a: drops tracks that converged onto an older one.
+    fn merge_close_tracks(&mut self) -> Result<()> {
+        let r = self.config.min_distance_px as f32 * 0.5;
+        let r2 = r * r;
+        let mut order: Vec<usize> = (0..self.tracks.len()).collect();
+        // Oldest first; ids break ties so the result does not depend on
+        // the sort's stability.
+        order.sort_by_key(|&i| (std::cmp::Reverse(self.tracks[i].age), self.tracks[i].id));
+        let mut keep = vec![true; self.tracks.len()];
+        let mut kept_points: Vec<Point2f> = Vec::with_capacity(order.len());
+        for &i in &order {
+            let p = self.points.get(i)?;
+            let close = kept_points.iter().any(|q| {
+                let (dx, dy) = (p.x - q.x, p.y - q.y);
+                dx * dx + dy * dy < r2
+            });
+            if close {
+                keep[i] = false;
+                self.stats.merged += 1;
+            } else {
+                kept_points.push(p);
+            }
+        }
+        if keep.iter().all(|&k| k) {
+            return Ok(());
+        }
+        let mut tracks = Vec::with_capacity(self.tracks.len());
+        let mut points = Vector::<Point2f>::with_capacity(self.tracks.len());
+        for (i, k) in keep.iter().enumerate() {
+            if *k {
+                tracks.push(self.tracks[i]);
+                points.push(self.points.get(i)?);
+            }
+        }
+        self.tracks = tracks;
+        self.points = points;
+        Ok(())
+    }
+
+    fn cell_of(&self, p: Point2f) -> usize {
+        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        let cx = ((p.x.max(0.0) as u32 * self.config.grid_cols) / w).min(self.config.grid_cols - 1);
+        let cy = ((p.y.max(0.0) as u32 * self.config.grid_rows) / h).min(self.config.grid_rows - 1);
+        (cy * self.config.grid_cols + cx) as usize
+    }
+
+    fn cell_rect(&self, cell: usize) -> Rect {
+        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        let (cols, rows) = (self.config.grid_cols, self.config.grid_rows);
+        let (cx, cy) = (cell as u32 % cols, cell as u32 / cols);
+        let (x0, x1) = (cx * w / cols, (cx + 1) * w / cols);
+        let (y0, y1) = (cy * h / rows, (cy + 1) * h / rows);
+        Rect::new(x0 as i32, y0 as i32, (x1 - x0) as i32, (y1 - y0) as i32)
+    }
+
+    /// Clears a disc of radius `min_distance_px` round `p` in the
+    /// detection mask, so no new feature starts next to an existing one.
+    fn block_disc(&mut self, p: Point2f) {
+        let (w, h) = (self.intrinsics.width as i64, self.intrinsics.height as i64);
+        let r = self.config.min_distance_px;
+        let ri = r.ceil() as i64;
+        let (cx, cy) = (p.x.round() as i64, p.y.round() as i64);
+        let r2 = (r * r) as i64;
+        for y in (cy - ri).max(0)..=(cy + ri).min(h - 1) {
+            let dy = y - cy;
+            for x in (cx - ri).max(0)..=(cx + ri).min(w - 1) {
+                let dx = x - cx;
+                if dx * dx + dy * dy <= r2 {
+                    self.detect_mask[(y * w + x) as usize] = 0;
+                }
+            }
+        }
+    }
+
+    /// Stage 6b: detects new features in under-populated cells.
+    fn detect(&mut self, image: &impl MatTraitConst) -> Result<()> {
+        let target = self.config.target_features;
+        if self.tracks.len() >= target {
+            return Ok(());
+        }
+        let frame = self.stats.frames;
+        let cells = self.cell_retry_at.len();
+        let quota = target.div_ceil(cells);
+        let mut counts = vec![0usize; cells];
+        for i in 0..self.points.len() {
+            counts[self.cell_of(self.points.get(i)?)] += 1;
+        }
+        let mut wanted: Vec<(usize, usize)> = (0..cells)
+            .filter(|&c| counts[c] < quota && self.cell_retry_at[c] <= frame)
+            .map(|c| (c, quota - counts[c]))
+            .collect();
+        if wanted.is_empty() {
+            return Ok(());
+        }
+        // Emptiest cells first, so that when the global target is reached
+        // part-way the features went where they were missing most.
+        wanted.sort_by_key(|&(c, n)| (std::cmp::Reverse(n), c));
+
+        self.detect_mask.clone_from(&self.static_mask);
+        for i in 0..self.points.len() {
+            let p = self.points.get(i)?;
+            self.block_disc(p);
+        }
+        let (w, h) = (self.intrinsics.width as i32, self.intrinsics.height as i32);
+        let mut corners = Vector::<Point2f>::new();
+        for (cell, n) in wanted {
+            let room = target.saturating_sub(self.tracks.len());
+            if room == 0 {
+                break;
+            }
+            let rect = self.cell_rect(cell);
+            {
+                let mask = Mat::new_rows_cols_with_data(h, w, &self.detect_mask)?;
+                let mask_roi = mask.roi(rect)?;
+                let image_roi = image.roi(rect)?;
+                corners.clear();
+                imgproc::good_features_to_track(
+                    &image_roi,
+                    &mut corners,
+                    n.min(room) as i32,
+                    self.config.quality_level,
+                    self.config.min_distance_px,
+                    &mask_roi,
+                    self.config.block_size,
+                    false,
+                    0.04,
+                )?;
+            }
+            if corners.is_empty() {
+                self.cell_retry_at[cell] = frame + self.config.empty_cell_backoff_frames as u64;
+                continue;
+            }
+            for c in corners.iter() {
+                let p = Point2f::new(c.x + rect.x as f32, c.y + rect.y as f32);
+                let Some(n) = self
+                    .intrinsics
+                    .pixel_to_normalized([p.x as f64, p.y as f64])
+                else {
+                    continue;
+                };
+                self.tracks.push(Track {
+                    id: self.next_id,
+                    age: 0,
+                    normalized: n,
+                });
+                self.next_id += 1;
+                self.points.push(p);
+                self.stats.detected += 1;
+                // Later cells must keep their distance from these too.
+                self.block_disc(p);
+            }
+        }
+        Ok(())
+    }
+
+    /// The factor this image's brightness is scaled by before tracking
+    /// (see [`KltConfig::compensate_gain`]).
+    fn gain(&mut self, image: &impl core::ToInputArray) -> Result<f64> {
+        if !self.config.compensate_gain {
+            return Ok(1.0);
+        }
+        let mean = core::mean(image, &core::no_array())?[0];
+        let reference = match self.reference_mean {
+            Some(r) if !self.tracks.is_empty() => r + self.config.gain_follow * (mean - r),
+            // Nothing to track against: start from this image as it is.
+            _ => mean,
+        };
+        self.reference_mean = Some(reference);
+        // A black frame (lens cap, a dropped exposure) is tracked as it is:
+        // no gain can make it match.
+        if mean < 1.0 {
+            self.reference_mean = Some(mean);
+            return Ok(1.0);
+        }
+        Ok(reference / mean)
+    }
+
+    fn build_pyramid(
+        &self,
+        image: &impl core::ToInputArray,
+        pyramid: &mut Vector<Mat>,
+    ) -> Result<()> {
+        // `try_reuse_input_image = false`: level 0 must be a copy, because
+        // the pyramid outlives this call (it is the next frame's previous
+        // pyramid) and the pixels are only borrowed.
+        video::build_optical_flow_pyramid(
+            image,
+            pyramid,
+            Size::new(self.config.window_px, self.config.window_px),
+            self.config.pyramid_levels,
+            true,
+            core::BORDER_REFLECT_101,
+            core::BORDER_CONSTANT,
+            false,
+        )?;
+        Ok(())
+    }
+
+    fn check_image<'a>(&self, input: &ImageInput<'a>) -> Result<GrayImage<'a>> {
+        if input.camera != self.camera {
+            return Err(TrackError::WrongCamera {
+                expected: self.camera,
+                got: input.camera,
+            });
+        }
+        let image = input.image.ok_or(TrackError::NoImage)?;
+        let k = &self.intrinsics;
+        if image.width != k.width || image.height != k.height {
+            return Err(TrackError::ImageSize {
+                width: k.width,
+                height: k.height,
+                got_width: image.width,
+                got_height: image.height,
+            });
+        }
+        let expected = k.width as usize * k.height as usize;
+        if image.data.len() != expected {
+            return Err(TrackError::ImageData {
+                expected,
+                got: image.data.len(),
+            });
+        }
+        Ok(image)
+    }
+}
+
+impl Tracker for KltTracker {
+    fn track(&mut self, input: &ImageInput<'_>) -> Result<FeatureFrame> {
+        let image = self.check_image(input)?;
+        let mat =
+            Mat::new_rows_cols_with_data(image.height as i32, image.width as i32, image.data)?;
+        let gain = self.gain(&mat)?;
+        let mut pyramid = Vector::<Mat>::new();
+        if gain != 1.0 {
+            mat.convert_to(&mut self.scaled, core::CV_8U, gain, 0.0)?;
+            self.build_pyramid(&self.scaled, &mut pyramid)?;
+        } else {
+            self.build_pyramid(&mat, &mut pyramid)?;
+        }
+        if !self.tracks.is_empty() && !self.prev_pyramid.is_empty() {
+            self.flow(&pyramid)?;
+        }
+        self.merge_close_tracks()?;
+        self.detect(&mat)?;
+        self.prev_pyramid = pyramid;
+        self.stats.frames += 1;
+
+        let mut features = Vec::with_capacity(self.tracks.len());
+        for (i, t) in self.tracks.iter().enumerate() {
+            let p = self.points.get(i)?;
+            features.push(Feature {
+                track_id: t.id,
+                pixel: [p.x as f64, p.y as f64],
+                normalized: t.normalized,
+            });
+        }
+        Ok(FeatureFrame {
+            stamp_ns: input.stamp_ns,
+            camera: self.camera,
+            features,
+        })
+    }
+
+    fn reset(&mut self) {
+        // `next_id` is kept: ids are never reused.
+        self.tracks.clear();
+        self.points.clear();
+        self.prev_pyramid.clear();
+        self.reference_mean = None;
+        self.cell_retry_at.iter_mut().for_each(|c| *c = 0);
+    }
+}
