@@ -1,0 +1,190 @@
+//! `isfm eval`: ATE and RPE of an estimated TUM trajectory against ground
+//! truth, with evo's association and alignment, printed as a table or as
+//! JSON.
+
+use crate::align::Alignment;
+use crate::stats::ErrorStats;
+use crate::trajectory::{ate, rpe, Associated, AteResult, RpeDelta, RpeResult};
+use anyhow::{bail, Context};
+use isfm_dataset::tum::{self, StampedPose};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `isfm eval`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct EvalArgs {
+    /// Reference (ground-truth) trajectory, TUM format. Like evo's first
+    /// file, it is the one the estimate is aligned to.
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// Estimated trajectory, TUM format.
+    #[arg(long)]
+    pub est: PathBuf,
+    /// How the estimate is aligned before the errors are taken: se3 is
+    /// `evo_ape -a`, sim3 `-a -s`, scale `-s`, posyaw yaw and translation
+    /// only (gravity-aligned worlds), none no alignment.
+    #[arg(long, value_enum, default_value = "se3")]
+    pub align: Alignment,
+    /// Largest time difference for pairing poses, seconds (evo's
+    /// `--t_max_diff`).
+    #[arg(long, default_value_t = 0.01)]
+    pub max_diff: f64,
+    /// Added to the estimate's stamps before pairing, seconds (evo's
+    /// `--t_offset`).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub offset: f64,
+    /// RPE spacing in poses (evo's `--delta N --delta_unit f`).
+    #[arg(long, default_value_t = 1, conflicts_with = "delta_m")]
+    pub delta: usize,
+    /// RPE spacing in metres of path instead (evo's `--delta_unit m`).
+    #[arg(long)]
+    pub delta_m: Option<f64>,
+    /// Print JSON instead of tables.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Everything `isfm eval` computes, as its JSON output.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// Reference file.
+    pub reference: PathBuf,
+    /// Its usable poses.
+    pub reference_poses: usize,
+    /// Estimate file.
+    pub estimate: PathBuf,
+    /// Its usable poses.
+    pub estimate_poses: usize,
+    /// Pairing tolerance, s.
+    pub max_diff_s: f64,
+    /// Offset added to the estimate's stamps, s.
+    pub offset_s: f64,
+    /// Absolute trajectory error.
+    pub ate: AteResult,
+    /// Relative pose error.
+    pub rpe: RpeResult,
+}
+
+fn load(path: &Path, what: &str) -> anyhow::Result<Vec<StampedPose>> {
+    let loaded = tum::read(path)
+        .with_context(|| format!("reading the {what} trajectory {}", path.display()))?;
+    if !loaded.rejected.is_empty() {
+        let causes: Vec<String> = loaded
+            .rejected_by_cause()
+            .iter()
+            .map(|(c, n)| format!("{n} {c}"))
+            .collect();
+        eprintln!(
+            "warning: {}: skipped {} row(s) ({})",
+            path.display(),
+            loaded.rejected.len(),
+            causes.join(", ")
+        );
+    }
+    Ok(loaded.rows)
+}
+
+/// Computes the report for `args` (reads the two files).
+pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
+    if args.max_diff.is_nan() || args.max_diff < 0.0 || !args.offset.is_finite() {
+        bail!("--max-diff must be a non-negative number and --offset finite");
+    }
+    let delta = match args.delta_m {
+        Some(m) if m > 0.0 && m.is_finite() => RpeDelta::Meters(m),
+        Some(m) => bail!("--delta-m must be a positive number of metres, not {m}"),
+        None if args.delta == 0 => bail!("--delta must be at least 1"),
+        None => RpeDelta::Frames(args.delta),
+    };
+    let reference = load(&args.gt, "reference")?;
+    let estimate = load(&args.est, "estimated")?;
+    let assoc = Associated::new(&reference, &estimate, args.max_diff, args.offset)
+        .context("associating the trajectories by time")?;
+    let ate = ate(&assoc.reference, &assoc.estimate, args.align).context("computing the ATE")?;
+    let rpe =
+        rpe(&assoc.reference, &assoc.estimate, delta, args.align).context("computing the RPE")?;
+    Ok(EvalReport {
+        reference: args.gt.clone(),
+        reference_poses: reference.len(),
+        estimate: args.est.clone(),
+        estimate_poses: estimate.len(),
+        max_diff_s: args.max_diff,
+        offset_s: args.offset,
+        ate,
+        rpe,
+    })
+}
+
+fn alignment_title(a: Alignment) -> &'static str {
+    match a {
+        Alignment::None => "not aligned",
+        Alignment::Se3 => "with SE(3) Umeyama alignment",
+        Alignment::Sim3 => "with Sim(3) Umeyama alignment",
+        Alignment::Scale => "scale corrected",
+        Alignment::PosYaw => "with position and yaw alignment",
+    }
+}
+
+/// The report as the tables `isfm eval` prints.
+pub fn format_report(r: &EvalReport) -> String {
+    let mut out = String::new();
+    out += &format!(
+        "reference {} ({} poses), estimate {} ({} poses)\n",
+        r.reference.display(),
+        r.reference_poses,
+        r.estimate.display(),
+        r.estimate_poses
+    );
+    let t = &r.ate.transform;
+    out += &format!(
+        "{} pairs (max. time diff {} s, offset {} s); {}, scale {:.9}\n\n",
+        r.ate.pairs,
+        r.max_diff_s,
+        r.offset_s,
+        alignment_title(r.ate.alignment),
+        t.scale
+    );
+    out += &format!(
+        "{:>8}  {:>14}  {:>14}  {:>14}  {:>14}\n",
+        "", "APE trans (m)", "APE rot (deg)", "RPE trans (m)", "RPE rot (deg)"
+    );
+    let cols: [&ErrorStats; 4] = [
+        &r.ate.translation_m,
+        &r.ate.rotation_deg,
+        &r.rpe.translation_m,
+        &r.rpe.rotation_deg,
+    ];
+    type Row = (&'static str, fn(&ErrorStats) -> f64);
+    // evo's order (alphabetical), so the tables read side by side.
+    let rows: [Row; 7] = [
+        ("max", |s| s.max),
+        ("mean", |s| s.mean),
+        ("median", |s| s.median),
+        ("min", |s| s.min),
+        ("rmse", |s| s.rmse),
+        ("sse", |s| s.sse),
+        ("std", |s| s.std),
+    ];
+    for (name, f) in rows {
+        out += &format!("{name:>8}");
+        for c in cols {
+            out += &format!("  {:>14.6}", f(c));
+        }
+        out += "\n";
+    }
+    out += &format!(
+        "\nRPE: {} consecutive pairs, delta {}\n",
+        r.rpe.pairs, r.rpe.delta
+    );
+    out
+}
+
+/// Runs `isfm eval`.
+pub fn run_cli(args: EvalArgs) -> anyhow::Result<()> {
+    let report = evaluate(&args)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", format_report(&report));
+    }
+    Ok(())
+}
