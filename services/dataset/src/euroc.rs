@@ -8,6 +8,7 @@
 //! DIR/mav0/cam{n}/features.csv                   #timestamp [ns],feature_id,u [px],v [px]
 //! DIR/mav0/state_groundtruth_estimate0/data.csv  17 columns: p, q (w x y z), v, b_w, b_a
 //! DIR/mav0/points0/data.csv                      #point_id,p_W_x [m],p_W_y [m],p_W_z [m] (simulator)
+//! DIR/mav0/cam{n}/tracks.csv                     #feature_id,point_id (simulator; -1 = outlier track)
 //! ```
 //!
 //! `DIR` may be the folder holding `mav0` or `mav0` itself.
@@ -30,6 +31,8 @@ pub const FEATURES_HEADER: &str = "#timestamp [ns],feature_id,u [px],v [px]";
 pub const GROUNDTRUTH_HEADER: &str = "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]";
 /// The header of the simulator's `points0/data.csv`.
 pub const POINTS_HEADER: &str = "#point_id,p_W_x [m],p_W_y [m],p_W_z [m]";
+/// The header of the simulator's `cam{n}/tracks.csv`.
+pub const TRACKS_HEADER: &str = "#feature_id,point_id";
 /// Gravity in EuRoC's world frame (z up), for ground truth read from a file.
 pub const EUROC_GRAVITY_M_S2: [f64; 3] = [0.0, 0.0, -9.81];
 
@@ -49,6 +52,16 @@ pub struct WorldPoint {
     pub id: u64,
     /// Position in the world frame, m.
     pub world_m: [f64; 3],
+}
+
+/// Which point a simulated track follows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TrackPoint {
+    /// The track (`feature_id` in `features.csv`).
+    pub track_id: u64,
+    /// The point it follows in `points0/data.csv`; `None` for a gross
+    /// outlier track, which follows no point (written `-1`).
+    pub point_id: Option<u64>,
 }
 
 /// An opened dataset: where its files are and the calibration it ships.
@@ -132,6 +145,11 @@ impl Dataset {
     /// `mav0/points0/data.csv`.
     pub fn points_csv(&self) -> PathBuf {
         self.mav0.join("points0").join("data.csv")
+    }
+
+    /// `mav0/cam{n}/tracks.csv` (simulator: track → point).
+    pub fn tracks_csv(&self, n: u8) -> PathBuf {
+        self.camera_dir(n).join("tracks.csv")
     }
 
     /// Whether camera `n` has a pre-tracked feature file.
@@ -446,6 +464,66 @@ pub fn read_points(path: &Path) -> Result<Loaded<WorldPoint>> {
     Ok(Loaded { rows, rejected })
 }
 
+/// Reads a simulator `tracks.csv`; `-1` or an empty field is an outlier
+/// track.
+pub fn read_tracks(path: &Path) -> Result<Loaded<TrackPoint>> {
+    let text = read_text(path)?;
+    let mut rows = Vec::new();
+    let mut rejected = Vec::new();
+    let mut ids: HashSet<u64> = HashSet::new();
+    for (line, f) in data_lines(&text, false) {
+        let Ok(track_id) = f[0].trim().parse::<u64>() else {
+            reject(
+                &mut rejected,
+                line,
+                "malformed",
+                format!("feature id {:?}", f[0]),
+            );
+            continue;
+        };
+        let point = f.get(1).map(|s| s.trim()).unwrap_or("");
+        let point_id = match point {
+            "" | "-1" => None,
+            p => match p.parse::<u64>() {
+                Ok(p) => Some(p),
+                Err(_) => {
+                    reject(&mut rejected, line, "malformed", format!("point id {p:?}"));
+                    continue;
+                }
+            },
+        };
+        if !ids.insert(track_id) {
+            reject(
+                &mut rejected,
+                line,
+                "duplicate_track",
+                format!("track {track_id} listed twice"),
+            );
+            continue;
+        }
+        rows.push(TrackPoint { track_id, point_id });
+    }
+    Ok(Loaded { rows, rejected })
+}
+
+/// Writes a simulator `tracks.csv` (`-1` for an outlier track).
+pub fn write_tracks(path: &Path, tracks: &[TrackPoint]) -> Result<()> {
+    let mut s = String::with_capacity(tracks.len() * 16 + 32);
+    s.push_str(TRACKS_HEADER);
+    s.push('\n');
+    for t in tracks {
+        match t.point_id {
+            Some(p) => {
+                let _ = writeln!(s, "{},{p}", t.track_id);
+            }
+            None => {
+                let _ = writeln!(s, "{},-1", t.track_id);
+            }
+        }
+    }
+    write_file(path, s.as_bytes())
+}
+
 /// Writes `text` to `path`, creating the parent folders.
 pub fn write_file(path: &Path, text: &[u8]) -> Result<()> {
     if let Some(dir) = path.parent() {
@@ -631,6 +709,43 @@ mod tests {
                 ("non_finite", 1),
                 ("time_backwards", 1)
             ]
+        );
+    }
+
+    #[test]
+    fn tracks_round_trip_and_outliers_are_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("cam0/tracks.csv");
+        let tracks = vec![
+            TrackPoint {
+                track_id: 0,
+                point_id: Some(17),
+            },
+            TrackPoint {
+                track_id: 1,
+                point_id: None,
+            },
+            TrackPoint {
+                track_id: 5,
+                point_id: Some(0),
+            },
+        ];
+        write_tracks(&p, &tracks).unwrap();
+        let back = read_tracks(&p).unwrap();
+        assert!(back.rejected.is_empty());
+        assert_eq!(back.rows, tracks);
+        std::fs::write(&p, format!("{TRACKS_HEADER}\n3,\n4,x\n3,2\n")).unwrap();
+        let l = read_tracks(&p).unwrap();
+        assert_eq!(
+            l.rows,
+            [TrackPoint {
+                track_id: 3,
+                point_id: None
+            }]
+        );
+        assert_eq!(
+            l.rejected_by_cause(),
+            [("malformed", 1), ("duplicate_track", 1)]
         );
     }
 

@@ -1,0 +1,164 @@
+//! `isfm sim`: run a scenario and write it as an EuRoC dataset.
+
+use crate::{simulate_with_progress, write_dataset, Scenario, SimConfig};
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Simulate a rig (IMU + cameras) with ground truth and write it in the
+/// EuRoC layout (`mav0/imu0`, `mav0/cam0/features.csv`, ground truth,
+/// points, `groundtruth.tum`). The same seed gives the same bytes.
+#[derive(Clone, Debug, clap::Args)]
+pub struct SimArgs {
+    /// Motion: circle (the paper's Fig. 1), generic (exciting, for
+    /// calibration), or the degenerate planar, cruise, rotation, still.
+    #[arg(long, default_value = "generic")]
+    pub scenario: Scenario,
+    /// A TUM trajectory (`t tx ty tz qx qy qz qw`, extra columns ignored)
+    /// to follow through a C2 spline, instead of --scenario.
+    #[arg(long, value_name = "FILE")]
+    pub trajectory: Option<PathBuf>,
+    /// Seconds to simulate [default: 60, or the whole trajectory file].
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Seed of every random choice.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output folder.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Fraction of tracks that are gross outliers, 0 to 1.
+    #[arg(long, value_name = "F", default_value_t = 0.0)]
+    pub outliers: f64,
+    /// A window without any features, START,LEN in seconds (repeatable).
+    #[arg(long, value_name = "START,LEN", value_parser = parse_dropout)]
+    pub dropout: Vec<(f64, f64)>,
+    /// Pixel noise σ, px.
+    #[arg(long, value_name = "PX", default_value_t = 0.5)]
+    pub pixel_sigma: f64,
+    /// No IMU white noise, no bias random walk, no pixel noise.
+    #[arg(long)]
+    pub noiseless: bool,
+    /// Zero IMU biases (with --noiseless: perfect readings).
+    #[arg(long)]
+    pub no_bias: bool,
+    /// IMU rate, Hz.
+    #[arg(long, value_name = "HZ", default_value_t = 200.0)]
+    pub imu_rate: f64,
+    /// Camera rate, Hz.
+    #[arg(long, value_name = "HZ", default_value_t = 20.0)]
+    pub camera_rate: f64,
+    /// Add a second camera (EuRoC's stereo pair, 11 cm baseline).
+    #[arg(long)]
+    pub stereo: bool,
+    /// Use this EuRoC camera `sensor.yaml` (intrinsics, T_BS) instead of
+    /// the scenario's camera; repeat for several cameras.
+    #[arg(long, value_name = "YAML")]
+    pub camera: Vec<PathBuf>,
+    /// Most features per image.
+    #[arg(long, value_name = "N", default_value_t = 150)]
+    pub max_features: usize,
+    /// Do not draw a progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn parse_dropout(s: &str) -> std::result::Result<(f64, f64), String> {
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("{s:?}: expected START,LEN in seconds"))?;
+    let parse = |x: &str| {
+        x.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite() && *v >= 0.0)
+            .ok_or_else(|| format!("{x:?} is not a non-negative number of seconds"))
+    };
+    Ok((parse(a)?, parse(b)?))
+}
+
+/// The configuration the arguments describe.
+pub fn config_from_args(args: &SimArgs) -> Result<SimConfig> {
+    let (scenario, duration) = match &args.trajectory {
+        Some(path) => {
+            let span = crate::spline::Se3Spline::from_tum(path)?.duration_s();
+            let d = args.duration.unwrap_or(span);
+            if d > span + 1e-9 {
+                bail!(
+                    "{} lasts {span:.3} s; --duration {d} is longer",
+                    path.display()
+                );
+            }
+            (Scenario::Trajectory(path.clone()), d)
+        }
+        None => (args.scenario.clone(), args.duration.unwrap_or(60.0)),
+    };
+    let mut c = SimConfig::new(scenario, duration, args.seed);
+    if !args.camera.is_empty() {
+        c.cameras = args
+            .camera
+            .iter()
+            .map(|p| {
+                isfm_dataset::yaml::read_camera_sensor(p)
+                    .with_context(|| format!("camera {}", p.display()))
+            })
+            .collect::<Result<_>>()?;
+    }
+    if args.stereo {
+        c = c.with_stereo();
+    }
+    if args.no_bias {
+        c = c.without_bias();
+    }
+    c.outlier_fraction = args.outliers;
+    c.dropouts = args.dropout.clone();
+    c.pixel_sigma_px = args.pixel_sigma;
+    c.noiseless = args.noiseless;
+    c.imu_rate_hz = args.imu_rate;
+    c.camera_rate_hz = args.camera_rate;
+    c.max_features = args.max_features;
+    Ok(c)
+}
+
+/// Runs `isfm sim`.
+pub fn run_cli(args: SimArgs) -> Result<()> {
+    let config = config_from_args(&args)?;
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::new(1000);
+        b.set_style(
+            ProgressStyle::with_template("sim {bar:40} {percent:>3}% {elapsed} (eta {eta})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        b
+    };
+    let started = Instant::now();
+    let sim = simulate_with_progress(&config, &mut |f| bar.set_position((f * 1000.0) as u64))?;
+    bar.set_message("writing");
+    write_dataset(&args.out, &sim)
+        .with_context(|| format!("writing the dataset to {}", args.out.display()))?;
+    bar.finish_and_clear();
+    let s = &sim.stats;
+    eprintln!(
+        "{}: {:.1} s, {} IMU samples, {} camera frames, {} tracks ({} outliers), \
+         {:.0} points visible per frame (min {}), {:.0} features (min {}), {} points \
+         ({} scattered on demand); {:.2} s; wrote {}",
+        config.scenario,
+        config.duration_s,
+        sim.imu.len(),
+        sim.frames.len(),
+        s.tracks,
+        s.outlier_tracks,
+        s.visible_mean,
+        s.visible_min,
+        s.features_mean,
+        s.features_min,
+        sim.points.len(),
+        s.spawned_points,
+        started.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,104 @@
+//! IMU synthesis: angular velocity and specific force in the body frame,
+//! with white noise and bias random walks in the EuRoC/Kalibr convention.
+
+use crate::motion::Motion;
+use isfm_dataset::ImuNoise;
+use isfm_proto::{GroundTruth, ImuSample, Pose, Quat};
+use nalgebra::{Isometry3, Translation3, Vector3};
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+/// Gravity in the sim's world, m/s².
+pub const GRAVITY_WORLD_M_S2: [f64; 3] = [0.0, 0.0, -9.81];
+
+/// The i-th sample time of a clock at `rate_hz` starting at 0, in ns.
+/// Rounding each stamp separately keeps a non-integer period from
+/// drifting.
+pub fn stamp_ns(i: u64, rate_hz: f64) -> i64 {
+    (i as f64 * 1e9 / rate_hz).round() as i64
+}
+
+fn gaussian3(rng: &mut impl Rng) -> Vector3<f64> {
+    Vector3::new(
+        rng.sample(StandardNormal),
+        rng.sample(StandardNormal),
+        rng.sample(StandardNormal),
+    )
+}
+
+/// Everything [`synthesize`] needs besides the motion.
+pub struct ImuSpec {
+    /// Sample rate, Hz.
+    pub rate_hz: f64,
+    /// Number of samples (the last at `(count − 1) / rate`).
+    pub count: u64,
+    /// Noise densities; zeroed for a noiseless run.
+    pub noise: ImuNoise,
+    /// Bias at the first sample.
+    pub gyro_bias: Vector3<f64>,
+    /// Bias at the first sample.
+    pub accel_bias: Vector3<f64>,
+    /// Added to every stamp, ns.
+    pub start_stamp_ns: i64,
+}
+
+/// Samples the IMU and the ground truth (same stamps, the true biases of
+/// each sample).
+///
+/// Sample k reads `ω(t_k) + b_g,k + n_g` and `R(t_k)ᵀ (a(t_k) − g) + b_a,k
+/// + n_a` with `n ~ N(0, (density · √rate)²)` per axis; then
+/// `b_{k+1} = b_k + N(0, (random_walk / √rate)²)`.
+pub fn synthesize(
+    motion: &Motion,
+    spec: &ImuSpec,
+    rng: &mut impl Rng,
+    progress: &mut dyn FnMut(f64),
+) -> (Vec<ImuSample>, Vec<GroundTruth>) {
+    let sqrt_rate = spec.rate_hz.sqrt();
+    let sg = spec.noise.gyro_noise_density * sqrt_rate;
+    let sa = spec.noise.accel_noise_density * sqrt_rate;
+    let rg = spec.noise.gyro_random_walk / sqrt_rate;
+    let ra = spec.noise.accel_random_walk / sqrt_rate;
+    let g = Vector3::from(GRAVITY_WORLD_M_S2);
+    let (mut bg, mut ba) = (spec.gyro_bias, spec.accel_bias);
+    let mut imu = Vec::with_capacity(spec.count as usize);
+    let mut gt = Vec::with_capacity(spec.count as usize);
+    let every = (spec.count / 100).max(1);
+    for k in 0..spec.count {
+        let rel = stamp_ns(k, spec.rate_hz);
+        let t = rel as f64 * 1e-9;
+        let m = motion.eval(t);
+        let gyro = m.angular_velocity_body + bg + gaussian3(rng) * sg;
+        let accel = m.rotation.inverse() * (m.acceleration - g) + ba + gaussian3(rng) * sa;
+        let stamp = spec.start_stamp_ns + rel;
+        imu.push(ImuSample {
+            stamp_ns: stamp,
+            gyro_rad_s: gyro.into(),
+            accel_m_s2: accel.into(),
+        });
+        gt.push(GroundTruth {
+            stamp_ns: stamp,
+            world_from_body: Pose {
+                translation: m.position.into(),
+                rotation: Quat::from_nalgebra(&m.rotation),
+            },
+            velocity_world_m_s: m.velocity.into(),
+            angular_velocity_body_rad_s: m.angular_velocity_body.into(),
+            gyro_bias_rad_s: bg.into(),
+            accel_bias_m_s2: ba.into(),
+            gravity_world_m_s2: GRAVITY_WORLD_M_S2,
+        });
+        bg += gaussian3(rng) * rg;
+        ba += gaussian3(rng) * ra;
+        if k % every == 0 {
+            progress(k as f64 / spec.count as f64);
+        }
+    }
+    (imu, gt)
+}
+
+/// The `world_from_body` isometry of a motion at `t`.
+pub fn pose_at(motion: &Motion, t: f64) -> Isometry3<f64> {
+    let m = motion.eval(t);
+    Isometry3::from_parts(Translation3::from(m.position), m.rotation)
+}

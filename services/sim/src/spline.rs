@@ -1,0 +1,360 @@
+//! A C2 spline on SE(3) that passes exactly through a recorded trajectory.
+//!
+//! Position: on each interval `[t_i, t_{i+1}]` a quintic Hermite polynomial
+//! that matches the samples' positions and, at both ends, a velocity and an
+//! acceleration estimated from the neighbouring samples (three-point
+//! differences, correct for uneven spacing). Adjacent pieces share those
+//! end values, so position, velocity and acceleration are continuous (C2)
+//! and the curve interpolates every sample.
+//!
+//! Orientation: on each interval `R(t) = R_i · exp(φ(t))` with `φ` a
+//! quintic in the tangent space at `R_i`: `φ(t_i) = 0`,
+//! `φ(t_{i+1}) = log(R_iᵀ R_{i+1})` (so the spline passes through both
+//! samples), and the end derivatives chosen so that the body angular
+//! velocity `ω = J_r(φ) φ̇` and its rate `ω̇ = J_r φ̈ + J̇_r φ̇` take the
+//! knot values estimated from the samples. Hence `R` is C2 (ω and ω̇
+//! continuous) and the IMU has a well defined angular velocity. Being
+//! local, this never has to unwrap angles across many turns (a spline on
+//! global rotation vectors would ring there), and a quaternion sign flip in
+//! the file does nothing (only relative rotations `R_iᵀ R_{i+1}` are used).
+
+use crate::motion::Kinematics;
+use anyhow::{bail, Context, Result};
+use isfm_dataset::tum::{self, StampedPose};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use std::path::Path;
+
+/// Six polynomial coefficients in the local time `s = t − t_i`.
+type Quintic = [Vector3<f64>; 6];
+
+/// The spline; see the module documentation.
+#[derive(Clone, Debug)]
+pub struct Se3Spline {
+    /// Knot times, seconds since the first sample.
+    knots: Vec<f64>,
+    /// Position pieces, one per interval.
+    position: Vec<Quintic>,
+    /// `R_i` of each interval.
+    rotation_base: Vec<UnitQuaternion<f64>>,
+    /// `φ` pieces, one per interval.
+    rotation: Vec<Quintic>,
+    /// Stamp of the first sample, ns (sim time 0).
+    start_stamp_ns: i64,
+}
+
+fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    v.cross_matrix()
+}
+
+/// The right Jacobian of SO(3): `d/dt exp(φ) = exp(φ) [J_r(φ) φ̇]×`.
+pub fn right_jacobian(phi: &Vector3<f64>) -> Matrix3<f64> {
+    let th2 = phi.norm_squared();
+    let th = th2.sqrt();
+    let (a, b) = if th < 1e-4 {
+        (0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0)
+    } else {
+        ((1.0 - th.cos()) / th2, (th - th.sin()) / (th2 * th))
+    };
+    let k = skew(phi);
+    Matrix3::identity() - k * a + k * k * b
+}
+
+/// The inverse of [`right_jacobian`], defined for `|φ| < 2π`.
+pub fn right_jacobian_inverse(phi: &Vector3<f64>) -> Matrix3<f64> {
+    let th2 = phi.norm_squared();
+    let th = th2.sqrt();
+    let c = if th < 1e-4 {
+        1.0 / 12.0 + th2 / 720.0
+    } else {
+        1.0 / th2 - (1.0 + th.cos()) / (2.0 * th * th.sin())
+    };
+    let k = skew(phi);
+    Matrix3::identity() + k * 0.5 + k * k * c
+}
+
+/// Coefficients of the quintic with value, slope and curvature
+/// `(p0, v0, a0)` at `s = 0` and `(p1, v1, a1)` at `s = h`.
+fn quintic_hermite(
+    p0: Vector3<f64>,
+    v0: Vector3<f64>,
+    a0: Vector3<f64>,
+    p1: Vector3<f64>,
+    v1: Vector3<f64>,
+    a1: Vector3<f64>,
+    h: f64,
+) -> Quintic {
+    let (h2, h3) = (h * h, h * h * h);
+    let dp = p1 - p0;
+    [
+        p0,
+        v0,
+        a0 * 0.5,
+        (dp * 20.0 - (v1 * 8.0 + v0 * 12.0) * h - (a0 * 3.0 - a1) * h2) / (2.0 * h3),
+        (dp * -30.0 + (v1 * 14.0 + v0 * 16.0) * h + (a0 * 3.0 - a1 * 2.0) * h2) / (2.0 * h3 * h),
+        (dp * 12.0 - (v1 + v0) * 6.0 * h - (a0 - a1) * h2) / (2.0 * h3 * h2),
+    ]
+}
+
+/// Value and first three derivatives of a quintic at `s`.
+fn eval_quintic(c: &Quintic, s: f64) -> [Vector3<f64>; 4] {
+    let p = c[0] + (c[1] + (c[2] + (c[3] + (c[4] + c[5] * s) * s) * s) * s) * s;
+    let v = c[1] + (c[2] * 2.0 + (c[3] * 3.0 + (c[4] * 4.0 + c[5] * 5.0 * s) * s) * s) * s;
+    let a = c[2] * 2.0 + (c[3] * 6.0 + (c[4] * 12.0 + c[5] * 20.0 * s) * s) * s;
+    let j = c[3] * 6.0 + (c[4] * 24.0 + c[5] * 60.0 * s) * s;
+    [p, v, a, j]
+}
+
+/// Velocity and acceleration at sample `i` of a sequence from its forward
+/// and backward differences (`d_prev` over `h_prev`, `d_next` over
+/// `h_next`); the ends take the one-sided slope and zero curvature.
+fn knot_derivatives(
+    d_prev: Option<(Vector3<f64>, f64)>,
+    d_next: Option<(Vector3<f64>, f64)>,
+) -> (Vector3<f64>, Vector3<f64>) {
+    match (d_prev, d_next) {
+        (Some((dp, hp)), Some((dn, hn))) => {
+            let (sp, sn) = (dp / hp, dn / hn);
+            // Three-point formulas for uneven spacing: the derivative of
+            // the parabola through the three samples.
+            let v = (sp * hn + sn * hp) / (hp + hn);
+            let a = (sn - sp) * 2.0 / (hp + hn);
+            (v, a)
+        }
+        (Some((d, h)), None) | (None, Some((d, h))) => (d / h, Vector3::zeros()),
+        (None, None) => (Vector3::zeros(), Vector3::zeros()),
+    }
+}
+
+impl Se3Spline {
+    /// Builds the spline through `poses` (at least two, strictly
+    /// increasing in time).
+    pub fn through(poses: &[StampedPose]) -> Result<Se3Spline> {
+        let n = poses.len();
+        if n < 2 {
+            bail!("a trajectory needs at least two poses, it has {n}");
+        }
+        let start_stamp_ns = poses[0].stamp_ns;
+        let knots: Vec<f64> = poses
+            .iter()
+            .map(|p| (p.stamp_ns - start_stamp_ns) as f64 * 1e-9)
+            .collect();
+        if knots.windows(2).any(|w| w[1] <= w[0]) {
+            bail!("trajectory times must increase strictly");
+        }
+        let pos: Vec<Vector3<f64>> = poses
+            .iter()
+            .map(|p| p.world_from_body.translation.vector)
+            .collect();
+        let rot: Vec<UnitQuaternion<f64>> =
+            poses.iter().map(|p| p.world_from_body.rotation).collect();
+        let h: Vec<f64> = knots.windows(2).map(|w| w[1] - w[0]).collect();
+        // Relative rotation of each interval, as a rotation vector (the
+        // same in the frames of both of its ends).
+        let dphi: Vec<Vector3<f64>> = rot
+            .windows(2)
+            .map(|w| (w[0].inverse() * w[1]).scaled_axis())
+            .collect();
+        let dpos: Vec<Vector3<f64>> = pos.windows(2).map(|w| w[1] - w[0]).collect();
+        let at = |d: &[Vector3<f64>], i: usize| -> (Vector3<f64>, Vector3<f64>) {
+            let prev = (i > 0).then(|| (d[i - 1], h[i - 1]));
+            let next = (i + 1 < n).then(|| (d[i], h[i]));
+            knot_derivatives(prev, next)
+        };
+        let mut position = Vec::with_capacity(n - 1);
+        let mut rotation = Vec::with_capacity(n - 1);
+        let mut rotation_base = Vec::with_capacity(n - 1);
+        for i in 0..n - 1 {
+            let (v0, a0) = at(&dpos, i);
+            let (v1, a1) = at(&dpos, i + 1);
+            position.push(quintic_hermite(pos[i], v0, a0, pos[i + 1], v1, a1, h[i]));
+
+            let (w0, wd0) = at(&dphi, i);
+            let (w1, wd1) = at(&dphi, i + 1);
+            let phi1 = dphi[i];
+            let jinv = right_jacobian_inverse(&phi1);
+            let phid1 = jinv * w1;
+            // J̇ = D J_r(φ)[φ̇] by central differences: exact enough (1e-10)
+            // and only evaluated once per knot.
+            let eps = 1e-6;
+            let jdot = (right_jacobian(&(phi1 + phid1 * eps))
+                - right_jacobian(&(phi1 - phid1 * eps)))
+                / (2.0 * eps);
+            let phidd1 = jinv * (wd1 - jdot * phid1);
+            rotation.push(quintic_hermite(
+                Vector3::zeros(),
+                w0,
+                wd0,
+                phi1,
+                phid1,
+                phidd1,
+                h[i],
+            ));
+            rotation_base.push(rot[i]);
+        }
+        Ok(Se3Spline {
+            knots,
+            position,
+            rotation_base,
+            rotation,
+            start_stamp_ns,
+        })
+    }
+
+    /// Reads a TUM file (`t tx ty tz qx qy qz qw`, extra columns ignored)
+    /// and builds the spline. Rows the reader rejects are skipped; a gap
+    /// longer than a second and ten times the typical spacing is refused,
+    /// since no spline can say what happened in it.
+    pub fn from_tum(path: &Path) -> Result<Se3Spline> {
+        let loaded = tum::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let rows = &loaded.rows;
+        let mut dts: Vec<i64> = rows
+            .windows(2)
+            .map(|w| w[1].stamp_ns - w[0].stamp_ns)
+            .collect();
+        dts.sort_unstable();
+        if let Some(&median) = dts.get(dts.len() / 2) {
+            let limit = (10 * median).max(1_000_000_000);
+            if let Some(w) = rows
+                .windows(2)
+                .find(|w| w[1].stamp_ns - w[0].stamp_ns > limit)
+            {
+                bail!(
+                    "{}: gap of {:.3} s after t = {} (typical spacing {:.3} s); split the file",
+                    path.display(),
+                    (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9,
+                    tum::format_seconds(w[0].stamp_ns),
+                    median as f64 * 1e-9
+                );
+            }
+        }
+        Se3Spline::through(rows).with_context(|| format!("{}", path.display()))
+    }
+
+    /// Seconds from the first to the last sample.
+    pub fn duration_s(&self) -> f64 {
+        self.knots.last().copied().unwrap_or(0.0)
+    }
+
+    /// Stamp of the first sample, ns.
+    pub fn start_stamp_ns(&self) -> i64 {
+        self.start_stamp_ns
+    }
+
+    /// Knot times, seconds since the first sample.
+    pub fn knots(&self) -> &[f64] {
+        &self.knots
+    }
+
+    /// The state at `t` seconds after the first sample (clamped to the
+    /// sampled span).
+    pub fn eval(&self, t: f64) -> Kinematics {
+        let t = t.clamp(0.0, self.duration_s());
+        let i = self
+            .knots
+            .partition_point(|&k| k <= t)
+            .saturating_sub(1)
+            .min(self.position.len() - 1);
+        let s = t - self.knots[i];
+        let [p, v, a, j] = eval_quintic(&self.position[i], s);
+        let [phi, phid, _, _] = eval_quintic(&self.rotation[i], s);
+        Kinematics {
+            position: p,
+            velocity: v,
+            acceleration: a,
+            jerk: j,
+            rotation: self.rotation_base[i] * UnitQuaternion::from_scaled_axis(phi),
+            angular_velocity_body: right_jacobian(&phi) * phid,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Isometry3, Translation3};
+
+    /// A wobbly, turning trajectory sampled unevenly, with a quaternion
+    /// sign flip thrown in.
+    fn samples() -> Vec<StampedPose> {
+        (0..60)
+            .map(|i| {
+                let t = i as f64 * 0.05 + if i % 3 == 0 { 0.004 } else { 0.0 };
+                let q = UnitQuaternion::from_euler_angles(
+                    0.4 * (1.3 * t).sin(),
+                    0.3 * (0.7 * t).cos(),
+                    2.5 * t,
+                );
+                let q = if i == 17 {
+                    UnitQuaternion::new_unchecked(-q.into_inner())
+                } else {
+                    q
+                };
+                StampedPose {
+                    stamp_ns: 1_000_000_000 + (t * 1e9).round() as i64,
+                    world_from_body: Isometry3::from_parts(
+                        Translation3::new((2.0 * t).sin(), t * t * 0.1, (3.0 * t).cos()),
+                        q,
+                    ),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn jacobian_inverse_inverts() {
+        for phi in [
+            Vector3::new(0.0, 0.0, 0.0),
+            Vector3::new(1e-6, 0.0, 2e-6),
+            Vector3::new(0.3, -1.2, 0.5),
+            Vector3::new(2.9, 0.1, -0.2),
+        ] {
+            let e = right_jacobian(&phi) * right_jacobian_inverse(&phi) - Matrix3::identity();
+            assert!(e.norm() < 1e-12, "{phi}: {e}");
+        }
+    }
+
+    #[test]
+    fn passes_through_every_sample() {
+        let poses = samples();
+        let s = Se3Spline::through(&poses).unwrap();
+        for p in &poses {
+            let k = s.eval((p.stamp_ns - poses[0].stamp_ns) as f64 * 1e-9);
+            assert!((k.position - p.world_from_body.translation.vector).norm() < 1e-12);
+            assert!(k.rotation.angle_to(&p.world_from_body.rotation) < 1e-9);
+        }
+    }
+
+    #[test]
+    fn derivatives_agree_with_finite_differences_and_are_continuous() {
+        let s = Se3Spline::through(&samples()).unwrap();
+        let h = 1e-6;
+        for i in 0..2000 {
+            let t = 0.001 + i as f64 * 0.0014;
+            let (a, m, b) = (s.eval(t - h), s.eval(t), s.eval(t + h));
+            assert!(((b.position - a.position) / (2.0 * h) - m.velocity).norm() < 1e-6);
+            let ea = ((b.velocity - a.velocity) / (2.0 * h) - m.acceleration).norm();
+            assert!(
+                ea < 1e-5 * (1.0 + m.jerk.norm()),
+                "t={t} {ea} jerk {}",
+                m.jerk.norm()
+            );
+            let w = (a.rotation.inverse() * b.rotation).scaled_axis() / (2.0 * h);
+            assert!((w - m.angular_velocity_body).norm() < 1e-6, "t={t}");
+        }
+        // C2 across every knot: ω, ω̇, v and a agree from both sides.
+        let e = 1e-7;
+        for &k in &s.knots()[1..s.knots().len() - 1] {
+            let (l, r) = (s.eval(k - e), s.eval(k + e));
+            let da = (l.acceleration - r.acceleration).norm();
+            assert!(
+                da < 1e-6 * (1.0 + l.jerk.norm() + r.jerk.norm()),
+                "a at {k}: {da}"
+            );
+            assert!((l.angular_velocity_body - r.angular_velocity_body).norm() < 1e-5);
+            let (l2, r2) = (s.eval(k - 2.0 * e), s.eval(k + 2.0 * e));
+            let wd_l = (l.angular_velocity_body - l2.angular_velocity_body) / e;
+            let wd_r = (r2.angular_velocity_body - r.angular_velocity_body) / e;
+            assert!((wd_l - wd_r).norm() < 1e-2, "ω̇ at {k}: {wd_l} vs {wd_r}");
+        }
+    }
+}
