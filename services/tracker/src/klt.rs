@@ -813,3 +813,134 @@ impl Tracker for KltTracker {
         self.cell_retry_at.iter_mut().for_each(|c| *c = 0);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::GrayImage;
+
+    fn camera() -> CameraIntrinsics {
+        CameraIntrinsics {
+            width: 64,
+            height: 48,
+            ..CameraIntrinsics::euroc_cam0()
+        }
+    }
+
+    #[test]
+    fn the_defaults_are_valid_and_bad_values_are_refused() {
+        assert!(KltConfig::default().validate().is_ok());
+        assert!(KltConfig::default().target_features >= 150);
+        let bad = [
+            KltConfig {
+                target_features: 0,
+                ..KltConfig::default()
+            },
+            KltConfig {
+                window_px: 20,
+                ..KltConfig::default()
+            },
+            KltConfig {
+                fb_threshold_px: f64::NAN,
+                ..KltConfig::default()
+            },
+            KltConfig {
+                ransac_confidence: 1.0,
+                ..KltConfig::default()
+            },
+            KltConfig {
+                grid_rows: 0,
+                ..KltConfig::default()
+            },
+        ];
+        for c in bad {
+            assert!(
+                matches!(
+                    KltTracker::new(0, camera(), c.clone()),
+                    Err(TrackError::Config(_))
+                ),
+                "{c:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn inputs_that_do_not_fit_are_errors_not_panics() {
+        let mut t = KltTracker::new(1, camera(), KltConfig::default()).expect("tracker");
+        let pixels = vec![0u8; 64 * 48];
+        let image = GrayImage {
+            width: 64,
+            height: 48,
+            data: &pixels,
+        };
+        let input = |camera, image| ImageInput {
+            stamp_ns: 0,
+            camera,
+            image,
+        };
+        assert!(matches!(
+            t.track(&input(0, Some(image))),
+            Err(TrackError::WrongCamera {
+                expected: 1,
+                got: 0
+            })
+        ));
+        assert!(matches!(t.track(&input(1, None)), Err(TrackError::NoImage)));
+        let wide = GrayImage { width: 32, ..image };
+        assert!(matches!(
+            t.track(&input(1, Some(wide))),
+            Err(TrackError::ImageSize { .. })
+        ));
+        let short = GrayImage {
+            data: &pixels[..100],
+            ..image
+        };
+        assert!(matches!(
+            t.track(&input(1, Some(short))),
+            Err(TrackError::ImageData { .. })
+        ));
+        // A blank image: nothing to track, and no failure either.
+        let frame = t.track(&input(1, Some(image))).expect("blank image");
+        assert!(frame.features.is_empty());
+        assert!(Mask::new(10, 10, vec![0; 99]).is_none());
+        assert!(t
+            .with_mask(Mask::new(10, 10, vec![0; 100]).expect("mask"))
+            .is_err());
+    }
+
+    #[test]
+    fn ids_are_never_reused_after_a_reset() {
+        let (w, h) = (160usize, 120usize);
+        // A chequerboard gives corners everywhere.
+        let pixels: Vec<u8> = (0..w * h)
+            .map(|i| {
+                if ((i % w) / 10 + (i / w) / 10) % 2 == 0 {
+                    40
+                } else {
+                    220
+                }
+            })
+            .collect();
+        let k = CameraIntrinsics {
+            width: w as u32,
+            height: h as u32,
+            ..CameraIntrinsics::euroc_cam0()
+        };
+        let mut t = KltTracker::new(0, k, KltConfig::default()).expect("tracker");
+        let input = ImageInput {
+            stamp_ns: 0,
+            camera: 0,
+            image: Some(GrayImage {
+                width: w as u32,
+                height: h as u32,
+                data: &pixels,
+            }),
+        };
+        let a = t.track(&input).expect("tracks");
+        assert!(!a.features.is_empty());
+        t.reset();
+        let b = t.track(&input).expect("tracks");
+        let max_a = a.features.iter().map(|f| f.track_id).max().expect("some");
+        assert!(b.features.iter().all(|f| f.track_id > max_a));
+    }
+}

@@ -13,26 +13,17 @@
 mod common;
 
 use isfm_proto::FeatureFrame;
-use isfm_tracker::offline::gray_view;
-use isfm_tracker::{ImageInput, KltConfig, KltTracker, Tracker};
+use isfm_tracker::{KltConfig, KltTracker};
 use std::collections::HashMap;
 
 fn track_cam0(test: &str) -> Option<Vec<FeatureFrame>> {
     let ds = common::micro_dataset(test)?;
     let k = ds.camera(0).expect("cam0 calibration").intrinsics;
     let mut tracker = KltTracker::new(0, k, KltConfig::default()).expect("default config");
-    let frames = common::load_images(&ds, 0)
-        .iter()
-        .map(|(t, m)| {
-            let input = ImageInput {
-                stamp_ns: *t,
-                camera: 0,
-                image: gray_view(m),
-            };
-            tracker.track(&input).expect("a real image tracks")
-        })
-        .collect();
-    Some(frames)
+    Some(common::track_all(
+        &mut tracker,
+        &common::load_images(&ds, 0),
+    ))
 }
 
 #[test]

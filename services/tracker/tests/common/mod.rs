@@ -44,3 +44,21 @@ pub fn load_images(ds: &Dataset, cam: u8) -> Vec<(i64, Mat)> {
         })
         .collect()
 }
+
+/// Tracks the images in order with `tracker`, as camera 0.
+pub fn track_all(
+    tracker: &mut impl isfm_tracker::Tracker,
+    images: &[(i64, Mat)],
+) -> Vec<isfm_proto::FeatureFrame> {
+    images
+        .iter()
+        .map(|(t, m)| {
+            let input = isfm_tracker::ImageInput {
+                stamp_ns: *t,
+                camera: 0,
+                image: gray_view(m),
+            };
+            tracker.track(&input).expect("a real image tracks")
+        })
+        .collect()
+}
