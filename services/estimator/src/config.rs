@@ -1,0 +1,143 @@
+//! What the filter is told before it starts: noise models, the prior on
+//! each camera's mounting, gravity, and how many points it may carry.
+
+use nalgebra::{Isometry3, Vector3};
+
+/// The prior on one camera's mounting (`body_from_camera`, EuRoC's `T_BS`).
+#[derive(Clone, Debug)]
+pub struct CameraPrior {
+    /// Camera index, as in the feature frames.
+    pub camera: u8,
+    /// Where the filter starts.
+    pub body_from_camera: Isometry3<f64>,
+    /// 1σ of the rotation, per axis, radians.
+    pub rotation_sigma_rad: f64,
+    /// 1σ of the translation, per axis, metres.
+    pub translation_sigma_m: f64,
+    /// Focal length in pixels, to turn the pixel noise into normalised
+    /// coordinates (the filter never sees pixels).
+    pub focal_px: f64,
+}
+
+/// How the gravity state starts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GravityPrior {
+    /// From the first accelerometer readings, assuming the vehicle does not
+    /// accelerate much at the start; `sigma` per axis, m/s².
+    FromAccelerometer {
+        /// 1σ per axis, m/s².
+        sigma_m_s2: f64,
+    },
+    /// Known, in the filter's world frame (the IMU frame at start).
+    Known {
+        /// Gravity in the world frame, m/s².
+        gravity_world_m_s2: Vector3<f64>,
+        /// 1σ per axis, m/s².
+        sigma_m_s2: f64,
+    },
+}
+
+/// Every tuning of the filter, with defaults for an EuRoC-class IMU and a
+/// 752×480 camera.
+#[derive(Clone, Debug)]
+pub struct FilterConfig {
+    /// Gyroscope white noise, rad/s/√Hz.
+    pub gyro_noise_density: f64,
+    /// Accelerometer white noise, m/s²/√Hz.
+    pub accel_noise_density: f64,
+    /// Gyroscope bias random walk, rad/s²/√Hz.
+    pub gyro_random_walk: f64,
+    /// Accelerometer bias random walk, m/s³/√Hz.
+    pub accel_random_walk: f64,
+    /// The IMU's sample rate, Hz (sets the discrete measurement noise).
+    pub imu_rate_hz: f64,
+    /// Density of the random walk of the angular acceleration `w`
+    /// (paper §4: `w(t+1) = w(t) + n_w`), rad/s³/√Hz. Large: the gyro at
+    /// 200 Hz pins ω, and a small value would make the model lag real motion.
+    pub angular_accel_random_walk: f64,
+    /// Density of the random walk of the translational jerk `ξ`, m/s⁴/√Hz.
+    pub jerk_random_walk: f64,
+    /// Pixel noise of the tracker, 1σ, px.
+    pub pixel_sigma_px: f64,
+    /// Points carried in the state.
+    pub max_points: usize,
+    /// A track must have been seen this many frames before its point enters
+    /// the state: tracking failures are mostly short-lived.
+    pub min_track_frames: u32,
+    /// Depth assumed for a new point when none of the state's points gives
+    /// a better guess, m.
+    pub default_depth_m: f64,
+    /// 1σ of a new point's log-depth.
+    pub log_depth_sigma: f64,
+    /// Inlier threshold of the 1-point RANSAC, px.
+    pub ransac_threshold_px: f64,
+    /// RANSAC hypotheses per frame.
+    pub ransac_hypotheses: usize,
+    /// χ² gate (2 dof) for a single feature's innovation.
+    pub chi2_gate: f64,
+    /// A point that fails the gate this many frames in a row is dropped.
+    pub max_consecutive_rejections: u32,
+    /// Norm of gravity, m/s² (the pseudo-measurement `‖γ‖`).
+    pub gravity_norm_m_s2: f64,
+    /// How gravity starts.
+    pub gravity: GravityPrior,
+    /// 1σ of the initial velocity, m/s, per axis.
+    pub velocity_sigma_m_s: f64,
+    /// 1σ of the initial acceleration, m/s², per axis.
+    pub accel_sigma_m_s2: f64,
+    /// 1σ of the initial gyro bias, rad/s, per axis.
+    pub gyro_bias_sigma_rad_s: f64,
+    /// 1σ of the initial accelerometer bias, m/s², per axis.
+    pub accel_bias_sigma_m_s2: f64,
+    /// Vision counts as lost after this long without a camera update, s.
+    pub vision_lost_after_s: f64,
+    /// Convergence thresholds for the status flags (1σ): calibration
+    /// rotation, rad.
+    pub converged_rotation_sigma_rad: f64,
+    /// Calibration translation, m.
+    pub converged_translation_sigma_m: f64,
+    /// Gravity direction, rad.
+    pub converged_gravity_sigma_rad: f64,
+    /// Gyro bias, rad/s.
+    pub converged_gyro_bias_sigma: f64,
+    /// Accelerometer bias, m/s².
+    pub converged_accel_bias_sigma: f64,
+    /// Seed of the RANSAC's sampling.
+    pub seed: u64,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        FilterConfig {
+            gyro_noise_density: 1.6968e-4,
+            accel_noise_density: 2.0e-3,
+            gyro_random_walk: 1.9393e-5,
+            accel_random_walk: 3.0e-3,
+            imu_rate_hz: 200.0,
+            angular_accel_random_walk: 20.0,
+            jerk_random_walk: 40.0,
+            pixel_sigma_px: 0.7,
+            max_points: 45,
+            min_track_frames: 3,
+            default_depth_m: 5.0,
+            log_depth_sigma: 1.0,
+            ransac_threshold_px: 2.5,
+            ransac_hypotheses: 24,
+            chi2_gate: 11.8,
+            max_consecutive_rejections: 3,
+            gravity_norm_m_s2: 9.81,
+            gravity: GravityPrior::FromAccelerometer { sigma_m_s2: 0.5 },
+            velocity_sigma_m_s: 1.0,
+            accel_sigma_m_s2: 1.0,
+            gyro_bias_sigma_rad_s: 0.02,
+            accel_bias_sigma_m_s2: 0.2,
+            vision_lost_after_s: 0.5,
+            converged_rotation_sigma_rad: 0.3_f64.to_radians(),
+            converged_translation_sigma_m: 0.02,
+            converged_gravity_sigma_rad: 0.3_f64.to_radians(),
+            converged_gyro_bias_sigma: 2e-3,
+            converged_accel_bias_sigma: 0.05,
+            seed: 0,
+        }
+    }
+}

@@ -1,0 +1,1395 @@
+//! The filter of the paper's §4, as an error-state EKF.
+//!
+//! Error-state layout (`n = 30 + 6·cameras + 3·points`):
+//!
+//! | index | state | model |
+//! | --- | --- | --- |
+//! | 0  | δθ, body rotation (right perturbation) | `R ← R·Exp(ω dt + ½ w dt²)` |
+//! | 3  | T, position in W | `T ← T + v dt + ½α dt² + ⅙ξ dt³` |
+//! | 6  | v, velocity in W | `v ← v + α dt + ½ξ dt²` |
+//! | 9  | ω, angular velocity in B | `ω ← ω + w dt` |
+//! | 12 | w, angular acceleration in B | random walk |
+//! | 15 | α, acceleration in W | `α ← α + ξ dt` |
+//! | 18 | ξ, jerk in W | random walk |
+//! | 21 | γ, gravity in W | constant, `‖γ‖` pseudo-measured |
+//! | 24 | gyro bias | random walk |
+//! | 27 | accelerometer bias | random walk |
+//! | 30 + 6k | camera k mounting: δφ (right perturbation), T_bc | constant |
+//! | 30 + 6K + 3i | point i: y0 (2), log-depth ρ | constant |
+//!
+//! The IMU readings are measurements of (ω, α, γ, R, biases), not inputs of
+//! an integration. W is the IMU frame at the first sample, `R(0) = I,
+//! T(0) = 0`, held with zero initial covariance.
+//!
+//! Points are anchored in the camera frame where each was first seen; the
+//! anchor's pose is kept as the *numbers* estimated at that time (not a
+//! state), and the point's initial covariance carries its correlation with
+//! the pose and mounting through the Jacobian of that initialisation, so
+//! the parametrisation is exact and no anchor needs to be cloned.
+//!
+//! Gauge: three reference points have their `y0` frozen as Schmidt
+//! "consider" states — never updated, their covariance and cross-covariances
+//! kept — which pins three directions in space as in §3 (footnote 2).
+//! When a reference point leaves the view, another long-lived point is
+//! frozen in its place; freezing changes no number in the state or the
+//! covariance, so the hand-over cannot make the filter jump.
+
+use crate::config::{CameraPrior, FilterConfig, GravityPrior};
+use crate::model::{point_world, predict_imu, predict_point, PointPrediction};
+use crate::so3::{exp, right_jacobian};
+use isfm_proto::{
+    CameraExtrinsics, Covariance, FeatureFrame, ImuSample, Pose, StateEstimate, StatusFlags,
+};
+use nalgebra::{
+    DMatrix, DVector, Isometry3, Matrix3, SMatrix, Translation3, UnitQuaternion, Vector2, Vector3,
+};
+use std::collections::HashMap;
+
+const TH: usize = 0;
+const POS: usize = 3;
+const VEL: usize = 6;
+const OMEGA: usize = 9;
+const ANG_ACC: usize = 12;
+const ACC: usize = 15;
+const JERK: usize = 18;
+const GRAV: usize = 21;
+const BG: usize = 24;
+const BA: usize = 27;
+/// Size of the motion, gravity and bias part of the error state.
+pub const CORE: usize = 30;
+
+/// A camera's mounting in the state.
+#[derive(Clone, Debug)]
+struct Mount {
+    camera: u8,
+    r_bc: UnitQuaternion<f64>,
+    p_bc: Vector3<f64>,
+    sigma_n: f64,
+}
+
+/// A point in the state.
+#[derive(Clone, Debug)]
+struct Point {
+    track_id: u64,
+    camera: u8,
+    world_from_anchor: Isometry3<f64>,
+    y0: Vector2<f64>,
+    rho: f64,
+    reference: bool,
+    rejections: u32,
+    updates: u32,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Track {
+    frames: u32,
+    last_pixel: [f64; 2],
+}
+
+/// Counters of what the filter did and refused.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FilterStats {
+    /// IMU samples used.
+    pub imu_updates: u64,
+    /// Camera frames that updated the state.
+    pub camera_updates: u64,
+    /// Feature observations used in updates.
+    pub features_used: u64,
+    /// Observations refused by the 1-point RANSAC and the χ² gate.
+    pub features_rejected: u64,
+    /// Points added to the state.
+    pub points_added: u64,
+    /// Points removed from the state.
+    pub points_dropped: u64,
+    /// Reference points designated after the first three.
+    pub reference_handovers: u64,
+    /// Inputs refused: IMU or frames older than the filter's time.
+    pub late_inputs: u64,
+    /// Inputs refused: non-finite values.
+    pub invalid_inputs: u64,
+    /// Frames of a camera the filter was not configured with.
+    pub unknown_camera: u64,
+    /// Updates skipped because the innovation covariance was not positive
+    /// definite (numerical trouble, should stay zero).
+    pub singular_updates: u64,
+}
+
+/// What one camera update did, for innovation plots.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CameraUpdateReport {
+    /// Observations of points in the state.
+    pub observed: usize,
+    /// Used in the update.
+    pub inliers: usize,
+    /// RMS innovation of the inliers before the update, px.
+    pub rms_innovation_px: f64,
+    /// Mean innovation of the inliers before the update, px (x, y).
+    pub mean_innovation_px: [f64; 2],
+}
+
+/// The paper's filter. Feed it IMU samples and feature frames in time
+/// order; read [`Filter::estimate`] at any time.
+pub struct Filter {
+    cfg: FilterConfig,
+    initialized: bool,
+    stamp_ns: i64,
+    r: UnitQuaternion<f64>,
+    p: Vector3<f64>,
+    v: Vector3<f64>,
+    omega: Vector3<f64>,
+    ang_acc: Vector3<f64>,
+    acc: Vector3<f64>,
+    jerk: Vector3<f64>,
+    gravity: Vector3<f64>,
+    bg: Vector3<f64>,
+    ba: Vector3<f64>,
+    mounts: Vec<Mount>,
+    points: Vec<Point>,
+    cov: DMatrix<f64>,
+    tracks: HashMap<(u8, u64), Track>,
+    last_vision_ns: Option<i64>,
+    references_ever: u64,
+    rng: u64,
+    stats: FilterStats,
+    last_imu_innovation: [f64; 6],
+    last_camera: CameraUpdateReport,
+    priors: Vec<CameraPrior>,
+}
+
+/// The error-state transition of one prediction step. It differs from the
+/// identity only in a few 3×3 blocks of the core, so it is applied as row
+/// operations instead of a matrix product.
+struct Transition {
+    a: Matrix3<f64>,
+    b: Matrix3<f64>,
+    c: Matrix3<f64>,
+    dt: f64,
+}
+
+impl Transition {
+    /// `m ← F·m`. Each block reads only rows not yet rewritten.
+    fn apply_rows(&self, m: &mut DMatrix<f64>) {
+        let dt = self.dt;
+        let dt2 = dt * dt;
+        let dt3 = dt2 * dt;
+        let new_th =
+            self.a * m.rows(TH, 3) + self.b * m.rows(OMEGA, 3) + self.c * m.rows(ANG_ACC, 3);
+        let add_p =
+            m.rows(VEL, 3) * dt + m.rows(ACC, 3) * (0.5 * dt2) + m.rows(JERK, 3) * (dt3 / 6.0);
+        let add_v = m.rows(ACC, 3) * dt + m.rows(JERK, 3) * (0.5 * dt2);
+        let add_a = m.rows(JERK, 3) * dt;
+        let add_w = m.rows(ANG_ACC, 3) * dt;
+        m.rows_mut(TH, 3).copy_from(&new_th);
+        m.rows_mut(POS, 3).zip_apply(&add_p, |x, y| *x += y);
+        m.rows_mut(VEL, 3).zip_apply(&add_v, |x, y| *x += y);
+        m.rows_mut(ACC, 3).zip_apply(&add_a, |x, y| *x += y);
+        m.rows_mut(OMEGA, 3).zip_apply(&add_w, |x, y| *x += y);
+    }
+}
+
+/// Re-normalises a quaternion after a product, against rounding drift.
+fn renorm(mut q: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    q.renormalize();
+    q
+}
+
+fn splitmix(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl Filter {
+    /// A filter for the given cameras; it initialises itself on the first
+    /// IMU sample.
+    pub fn new(cfg: FilterConfig, cameras: Vec<CameraPrior>) -> Filter {
+        let mounts = cameras
+            .iter()
+            .map(|c| Mount {
+                camera: c.camera,
+                r_bc: c.body_from_camera.rotation,
+                p_bc: c.body_from_camera.translation.vector,
+                sigma_n: cfg.pixel_sigma_px / c.focal_px.max(1.0),
+            })
+            .collect();
+        let rng = cfg.seed ^ 0x5DEE_CE66;
+        Filter {
+            cfg,
+            initialized: false,
+            stamp_ns: 0,
+            r: UnitQuaternion::identity(),
+            p: Vector3::zeros(),
+            v: Vector3::zeros(),
+            omega: Vector3::zeros(),
+            ang_acc: Vector3::zeros(),
+            acc: Vector3::zeros(),
+            jerk: Vector3::zeros(),
+            gravity: Vector3::zeros(),
+            bg: Vector3::zeros(),
+            ba: Vector3::zeros(),
+            mounts,
+            points: Vec::new(),
+            cov: DMatrix::zeros(0, 0),
+            tracks: HashMap::new(),
+            last_vision_ns: None,
+            references_ever: 0,
+            rng,
+            stats: FilterStats::default(),
+            last_imu_innovation: [0.0; 6],
+            last_camera: CameraUpdateReport::default(),
+            priors: cameras,
+        }
+    }
+
+    #[cfg(test)]
+    fn clone_state(&self) -> Filter {
+        Filter {
+            cfg: self.cfg.clone(),
+            mounts: self.mounts.clone(),
+            points: self.points.clone(),
+            cov: self.cov.clone(),
+            tracks: self.tracks.clone(),
+            priors: self.priors.clone(),
+            stats: self.stats.clone(),
+            last_camera: self.last_camera.clone(),
+            ..*self
+        }
+    }
+
+    /// Whether the first IMU sample has arrived.
+    pub fn is_initialized(&self) -> bool {
+        self.initialized
+    }
+
+    /// The filter's time, ns.
+    pub fn stamp_ns(&self) -> i64 {
+        self.stamp_ns
+    }
+
+    /// What the filter did so far.
+    pub fn stats(&self) -> &FilterStats {
+        &self.stats
+    }
+
+    /// Innovation of the last IMU update (gyro, accel), in the IMU's units.
+    pub fn last_imu_innovation(&self) -> [f64; 6] {
+        self.last_imu_innovation
+    }
+
+    /// What the last camera update did.
+    pub fn last_camera_update(&self) -> &CameraUpdateReport {
+        &self.last_camera
+    }
+
+    /// Dimension of the error state.
+    pub fn dim(&self) -> usize {
+        self.cov.nrows()
+    }
+
+    /// Number of points in the state.
+    pub fn num_points(&self) -> usize {
+        self.points.len()
+    }
+
+    fn mount_index(&self, k: usize) -> usize {
+        CORE + 6 * k
+    }
+
+    fn point_base(&self) -> usize {
+        CORE + 6 * self.mounts.len()
+    }
+
+    fn initialize(&mut self, s: &ImuSample) {
+        let cfg = &self.cfg;
+        let a = Vector3::from(s.accel_m_s2);
+        let (gravity, g_sigma) = match cfg.gravity {
+            GravityPrior::FromAccelerometer { sigma_m_s2 } => {
+                // At rest the accelerometer reads −Rᵀγ with R = I.
+                let n = a.norm();
+                let g = if n > 1.0 {
+                    -a * (cfg.gravity_norm_m_s2 / n)
+                } else {
+                    Vector3::new(0.0, 0.0, -cfg.gravity_norm_m_s2)
+                };
+                (g, sigma_m_s2)
+            }
+            GravityPrior::Known {
+                gravity_world_m_s2,
+                sigma_m_s2,
+            } => (gravity_world_m_s2, sigma_m_s2),
+        };
+        self.gravity = gravity;
+        self.omega = Vector3::from(s.gyro_rad_s);
+        // The accelerometer gives α − γ; with γ as above α starts at what
+        // is left over.
+        self.acc = self.gravity + a;
+        let n = CORE + 6 * self.mounts.len();
+        let mut cov = DMatrix::zeros(n, n);
+        let mut set = |i: usize, sigma: f64| {
+            for d in 0..3 {
+                cov[(i + d, i + d)] = sigma * sigma;
+            }
+        };
+        let gyro_sigma = cfg.gyro_noise_density * cfg.imu_rate_hz.sqrt();
+        set(VEL, cfg.velocity_sigma_m_s);
+        set(OMEGA, cfg.gyro_bias_sigma_rad_s + 3.0 * gyro_sigma);
+        set(ANG_ACC, 1.0);
+        set(ACC, cfg.accel_sigma_m_s2);
+        set(JERK, 1.0);
+        set(GRAV, g_sigma);
+        set(BG, cfg.gyro_bias_sigma_rad_s);
+        set(BA, cfg.accel_bias_sigma_m_s2);
+        for (k, prior) in self.priors.iter().enumerate() {
+            set(CORE + 6 * k, prior.rotation_sigma_rad);
+            set(CORE + 6 * k + 3, prior.translation_sigma_m);
+        }
+        self.cov = cov;
+        self.stamp_ns = s.stamp_ns;
+        self.initialized = true;
+    }
+
+    /// Uses one IMU sample. Returns `false` (and counts it) when the sample
+    /// is refused: non-finite, or not after the filter's time.
+    pub fn process_imu(&mut self, s: &ImuSample) -> bool {
+        if !s
+            .gyro_rad_s
+            .iter()
+            .chain(&s.accel_m_s2)
+            .all(|x| x.is_finite())
+        {
+            self.stats.invalid_inputs += 1;
+            return false;
+        }
+        if !self.initialized {
+            self.initialize(s);
+            self.stats.imu_updates += 1;
+            return true;
+        }
+        if s.stamp_ns <= self.stamp_ns {
+            self.stats.late_inputs += 1;
+            return false;
+        }
+        self.predict_to(s.stamp_ns);
+        self.imu_update(s);
+        self.symmetrize();
+        self.stats.imu_updates += 1;
+        true
+    }
+
+    /// Propagates the state to `stamp_ns` with the random-walk model.
+    fn predict_to(&mut self, stamp_ns: i64) {
+        let dt = (stamp_ns - self.stamp_ns) as f64 * 1e-9;
+        if dt <= 0.0 {
+            return;
+        }
+        let dt2 = dt * dt;
+        let dt3 = dt2 * dt;
+        let phi = self.omega * dt + 0.5 * self.ang_acc * dt2;
+        // Error-state transition, applied as row then column operations:
+        // F differs from the identity only in a few 3×3 blocks of the core.
+        let a = exp(&phi).inverse().to_rotation_matrix().into_inner();
+        let jr = right_jacobian(&phi);
+        let b = jr * dt;
+        let c = jr * (0.5 * dt2);
+        let t = Transition { a, b, c, dt };
+        // F·P·Fᵀ = F·(F·P)ᵀ for a symmetric P: two passes of row operations.
+        t.apply_rows(&mut self.cov);
+        self.cov.transpose_mut();
+        t.apply_rows(&mut self.cov);
+        let p = &mut self.cov;
+        // Process noise: white w-dot and ξ-dot integrated over the step,
+        // bias random walks.
+        let qw = self.cfg.angular_accel_random_walk.powi(2);
+        let qj = self.cfg.jerk_random_walk.powi(2);
+        let qbg = self.cfg.gyro_random_walk.powi(2) * dt;
+        let qba = self.cfg.accel_random_walk.powi(2) * dt;
+        for d in 0..3 {
+            p[(OMEGA + d, OMEGA + d)] += qw * dt3 / 3.0;
+            p[(OMEGA + d, ANG_ACC + d)] += qw * dt2 / 2.0;
+            p[(ANG_ACC + d, OMEGA + d)] += qw * dt2 / 2.0;
+            p[(ANG_ACC + d, ANG_ACC + d)] += qw * dt;
+            p[(ACC + d, ACC + d)] += qj * dt3 / 3.0;
+            p[(ACC + d, JERK + d)] += qj * dt2 / 2.0;
+            p[(JERK + d, ACC + d)] += qj * dt2 / 2.0;
+            p[(JERK + d, JERK + d)] += qj * dt;
+            p[(BG + d, BG + d)] += qbg;
+            p[(BA + d, BA + d)] += qba;
+        }
+        // Nominal state.
+        self.r = renorm(self.r * exp(&phi));
+        self.p += self.v * dt + 0.5 * self.acc * dt2 + self.jerk * (dt3 / 6.0);
+        self.v += self.acc * dt + 0.5 * self.jerk * dt2;
+        self.acc += self.jerk * dt;
+        self.omega += self.ang_acc * dt;
+        self.stamp_ns = stamp_ns;
+    }
+
+    fn imu_update(&mut self, s: &ImuSample) {
+        let pred = predict_imu(
+            &self.r,
+            &self.omega,
+            &self.acc,
+            &self.gravity,
+            &self.bg,
+            &self.ba,
+        );
+        let z =
+            SMatrix::<f64, 6, 1>::from_iterator(s.gyro_rad_s.iter().chain(&s.accel_m_s2).copied());
+        let r = z - pred.h;
+        self.last_imu_innovation = r.into();
+        let mut h = SMatrix::<f64, 6, CORE>::zeros();
+        h.fixed_view_mut::<3, 3>(0, OMEGA)
+            .copy_from(&Matrix3::identity());
+        h.fixed_view_mut::<3, 3>(0, BG)
+            .copy_from(&Matrix3::identity());
+        h.fixed_view_mut::<3, 3>(3, TH)
+            .copy_from(&pred.accel_by_theta);
+        h.fixed_view_mut::<3, 3>(3, ACC)
+            .copy_from(&pred.r_transpose);
+        h.fixed_view_mut::<3, 3>(3, GRAV)
+            .copy_from(&(-pred.r_transpose));
+        h.fixed_view_mut::<3, 3>(3, BA)
+            .copy_from(&Matrix3::identity());
+        let sg = self.cfg.gyro_noise_density.powi(2) * self.cfg.imu_rate_hz;
+        let sa = self.cfg.accel_noise_density.powi(2) * self.cfg.imu_rate_hz;
+        let n = self.dim();
+        let pht = DMatrix::from_column_slice(
+            n,
+            6,
+            (self.cov.columns(0, CORE) * h.transpose()).as_slice(),
+        );
+        let mut s_mat: DMatrix<f64> =
+            DMatrix::from_iterator(6, 6, (h * pht.rows(0, CORE)).iter().copied());
+        for d in 0..3 {
+            s_mat[(d, d)] += sg;
+            s_mat[(3 + d, 3 + d)] += sa;
+        }
+        let rv = DVector::from_iterator(6, r.iter().copied());
+        self.apply_update(pht, s_mat, rv);
+        self.gravity_norm_update();
+    }
+
+    /// `‖γ‖ = g`, with a variance small enough to hold the norm but not so
+    /// small that it makes the covariance lose positive definiteness.
+    fn gravity_norm_update(&mut self) {
+        let n = self.gravity.norm();
+        if n < 1e-6 {
+            return;
+        }
+        let hrow = self.gravity.transpose() / n;
+        let pht = DMatrix::from_column_slice(
+            self.dim(),
+            1,
+            (self.cov.columns(GRAV, 3) * hrow.transpose()).as_slice(),
+        );
+        let s = (hrow * pht.rows(GRAV, 3))[(0, 0)] + 1e-6;
+        let r = self.cfg.gravity_norm_m_s2 - n;
+        self.apply_update(
+            pht,
+            DMatrix::from_element(1, 1, s),
+            DVector::from_element(1, r),
+        );
+    }
+
+    /// Indices of the consider states (reference points' `y0`).
+    fn consider_indices(&self) -> Vec<usize> {
+        let base = self.point_base();
+        let mut out = Vec::new();
+        for (i, pt) in self.points.iter().enumerate() {
+            if pt.reference {
+                out.push(base + 3 * i);
+                out.push(base + 3 * i + 1);
+            }
+        }
+        out
+    }
+
+    /// The Kalman update from `P·Hᵀ` (n×m), `S` (m×m) and the innovation,
+    /// with the Schmidt treatment of consider states: they get no
+    /// correction and their own block of the covariance is left as is,
+    /// which is what keeps the filter consistent while they are frozen.
+    fn apply_update(&mut self, pht: DMatrix<f64>, s: DMatrix<f64>, r: DVector<f64>) -> bool {
+        let Some(chol) = s.cholesky() else {
+            self.stats.singular_updates += 1;
+            return false;
+        };
+        let l = chol.l();
+        let Some(wt) = l.solve_lower_triangular(&pht.transpose()) else {
+            self.stats.singular_updates += 1;
+            return false;
+        };
+        let Some(v) = l.solve_lower_triangular(&r) else {
+            self.stats.singular_updates += 1;
+            return false;
+        };
+        let mut dx: DVector<f64> = wt.transpose() * v;
+        let consider = self.consider_indices();
+        let saved: Vec<(usize, usize, f64)> = consider
+            .iter()
+            .flat_map(|&i| consider.iter().map(move |&j| (i, j)))
+            .map(|(i, j)| (i, j, self.cov[(i, j)]))
+            .collect();
+        self.cov.gemm_tr(-1.0, &wt, &wt, 1.0);
+        for (i, j, x) in saved {
+            self.cov[(i, j)] = x;
+        }
+        for &i in &consider {
+            dx[i] = 0.0;
+        }
+        self.inject(&dx);
+        true
+    }
+
+    fn inject(&mut self, dx: &DVector<f64>) {
+        let v3 = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
+        self.r = renorm(self.r * exp(&v3(TH)));
+        self.p += v3(POS);
+        self.v += v3(VEL);
+        self.omega += v3(OMEGA);
+        self.ang_acc += v3(ANG_ACC);
+        self.acc += v3(ACC);
+        self.jerk += v3(JERK);
+        self.gravity += v3(GRAV);
+        self.bg += v3(BG);
+        self.ba += v3(BA);
+        for k in 0..self.mounts.len() {
+            let i = self.mount_index(k);
+            let m = &mut self.mounts[k];
+            m.r_bc = renorm(m.r_bc * exp(&v3(i)));
+            m.p_bc += v3(i + 3);
+        }
+        let base = self.point_base();
+        for (i, pt) in self.points.iter_mut().enumerate() {
+            let j = base + 3 * i;
+            pt.y0 += Vector2::new(dx[j], dx[j + 1]);
+            pt.rho += dx[j + 2];
+        }
+    }
+
+    fn predict_obs(&self, pt: &Point, k: usize) -> Option<PointPrediction> {
+        let m = &self.mounts[k];
+        predict_point(
+            &self.r,
+            &self.p,
+            &m.r_bc,
+            &m.p_bc,
+            &pt.world_from_anchor,
+            &pt.y0,
+            pt.rho,
+        )
+    }
+
+    /// Uses one frame of features. Frames must come in time order with the
+    /// IMU; a frame older than the filter's time is refused and counted.
+    pub fn process_frame(&mut self, frame: &FeatureFrame) -> bool {
+        if !self.initialized {
+            self.stats.late_inputs += 1;
+            return false;
+        }
+        let Some(k) = self.mounts.iter().position(|m| m.camera == frame.camera) else {
+            self.stats.unknown_camera += 1;
+            return false;
+        };
+        if frame.stamp_ns < self.stamp_ns {
+            self.stats.late_inputs += 1;
+            return false;
+        }
+        if frame
+            .features
+            .iter()
+            .any(|f| !f.normalized.iter().chain(&f.pixel).all(|x| x.is_finite()))
+        {
+            self.stats.invalid_inputs += 1;
+            return false;
+        }
+        self.predict_to(frame.stamp_ns);
+        // Track ages.
+        let cam = frame.camera;
+        let mut seen: HashMap<u64, [f64; 2]> = HashMap::with_capacity(frame.features.len());
+        for f in &frame.features {
+            seen.insert(f.track_id, f.normalized);
+            let t = self.tracks.entry((cam, f.track_id)).or_default();
+            t.frames += 1;
+            t.last_pixel = f.pixel;
+        }
+        self.tracks
+            .retain(|(c, id), _| *c != cam || seen.contains_key(id));
+
+        let report = self.camera_update(k, &seen);
+        if report.inliers > 0 {
+            self.stats.camera_updates += 1;
+            self.last_vision_ns = Some(frame.stamp_ns);
+        }
+        self.last_camera = report;
+        self.manage_points(k, &seen);
+        self.symmetrize();
+        true
+    }
+
+    fn camera_update(&mut self, k: usize, seen: &HashMap<u64, [f64; 2]>) -> CameraUpdateReport {
+        let cam = self.mounts[k].camera;
+        let sigma_n = self.mounts[k].sigma_n;
+        let r_var = sigma_n * sigma_n;
+        let base = self.point_base();
+        let mi = self.mount_index(k);
+        // Observations of points in the state.
+        let mut obs: Vec<Obs> = Vec::new();
+        for (i, pt) in self.points.iter().enumerate() {
+            if pt.camera != cam {
+                continue;
+            }
+            let Some(z) = seen.get(&pt.track_id) else {
+                continue;
+            };
+            let Some(pred) = self.predict_obs(pt, k) else {
+                continue;
+            };
+            obs.push(Obs {
+                point: i,
+                r: Vector2::new(z[0], z[1]) - pred.h,
+                pred,
+            });
+        }
+        let mut report = CameraUpdateReport {
+            observed: obs.len(),
+            ..Default::default()
+        };
+        if obs.is_empty() {
+            return report;
+        }
+        // The 15 columns each observation touches, and its Jacobian there.
+        let cols = |o: &Obs| -> [usize; 15] {
+            let j = base + 3 * o.point;
+            [
+                TH,
+                TH + 1,
+                TH + 2,
+                POS,
+                POS + 1,
+                POS + 2,
+                mi,
+                mi + 1,
+                mi + 2,
+                mi + 3,
+                mi + 4,
+                mi + 5,
+                j,
+                j + 1,
+                j + 2,
+            ]
+        };
+        let hrow = |o: &Obs, row: usize| -> [f64; 15] {
+            let mut out = [0.0; 15];
+            for c in 0..3 {
+                out[c] = o.pred.by_theta[(row, c)];
+                out[3 + c] = o.pred.by_position[(row, c)];
+                out[6 + c] = o.pred.by_mount_rotation[(row, c)];
+                out[9 + c] = o.pred.by_mount_translation[(row, c)];
+                out[12 + c] = o.pred.by_point[(row, c)];
+            }
+            out
+        };
+        let n = self.dim();
+        // P·Hᵀ for one observation (n×2).
+        let pht_of = |cov: &DMatrix<f64>, o: &Obs| -> DMatrix<f64> {
+            let cs = cols(o);
+            let mut out = DMatrix::zeros(n, 2);
+            for row in 0..2 {
+                let hr = hrow(o, row);
+                for (c, &h) in cs.iter().zip(hr.iter()) {
+                    if h != 0.0 {
+                        out.column_mut(row).axpy(h, &cov.column(*c), 1.0);
+                    }
+                }
+            }
+            out
+        };
+        let s_of = |o: &Obs, pht: &DMatrix<f64>| -> nalgebra::Matrix2<f64> {
+            let cs = cols(o);
+            let mut s = nalgebra::Matrix2::zeros();
+            for row in 0..2 {
+                let hr = hrow(o, row);
+                for col in 0..2 {
+                    s[(row, col)] = cs
+                        .iter()
+                        .zip(hr.iter())
+                        .map(|(c, h)| h * pht[(*c, col)])
+                        .sum();
+                }
+            }
+            s + nalgebra::Matrix2::identity() * r_var
+        };
+        // Individual gate, then 1-point RANSAC among the survivors.
+        let phts: Vec<DMatrix<f64>> = obs.iter().map(|o| pht_of(&self.cov, o)).collect();
+        let mut gated: Vec<usize> = Vec::new();
+        for (i, o) in obs.iter().enumerate() {
+            let s = s_of(o, &phts[i]);
+            let d2 = s
+                .try_inverse()
+                .map(|si| (o.r.transpose() * si * o.r)[(0, 0)]);
+            // A loose gate here (×4): RANSAC decides; this removes only the
+            // absurd.
+            if d2.is_some_and(|d| d < 4.0 * self.cfg.chi2_gate) {
+                gated.push(i);
+            }
+        }
+        let thr2 = (self.cfg.ransac_threshold_px / self.cfg.pixel_sigma_px).powi(2) * r_var;
+        let mut best: Vec<usize> = Vec::new();
+        let hyps = self.cfg.ransac_hypotheses.min(gated.len());
+        for hyp in 0..hyps {
+            let pick = if hyps == gated.len() {
+                gated[hyp]
+            } else {
+                gated[(splitmix(&mut self.rng) % gated.len() as u64) as usize]
+            };
+            let o = &obs[pick];
+            let s = s_of(o, &phts[pick]);
+            let Some(si) = s.try_inverse() else { continue };
+            let k_gain = &phts[pick] * DMatrix::from_iterator(2, 2, si.iter().copied());
+            let dx = k_gain * DVector::from_iterator(2, o.r.iter().copied());
+            let inl: Vec<usize> = gated
+                .iter()
+                .copied()
+                .filter(|&i| {
+                    let oi = &obs[i];
+                    let cs = cols(oi);
+                    let mut e = oi.r;
+                    for row in 0..2 {
+                        let hr = hrow(oi, row);
+                        e[row] -= cs
+                            .iter()
+                            .zip(hr.iter())
+                            .map(|(c, h)| h * dx[*c])
+                            .sum::<f64>();
+                    }
+                    e.norm_squared() < thr2
+                })
+                .collect();
+            if inl.len() > best.len() {
+                best = inl;
+            }
+        }
+        let mut rejected = vec![true; obs.len()];
+        let mut used = 0usize;
+        let mut sum = [0.0; 2];
+        let mut sum2 = 0.0;
+        if !best.is_empty() {
+            for &i in &best {
+                rejected[i] = false;
+                sum[0] += obs[i].r.x;
+                sum[1] += obs[i].r.y;
+                sum2 += obs[i].r.norm_squared();
+            }
+            used += best.len();
+            self.batch_update(
+                best.iter()
+                    .map(|&i| (&obs[i], &phts[i]))
+                    .collect::<Vec<_>>()
+                    .as_slice(),
+                &cols,
+                &hrow,
+                r_var,
+            );
+            // Second chance for the rest, against the corrected state.
+            let mut rescue: Vec<(Obs, DMatrix<f64>)> = Vec::new();
+            for (i, o) in obs.iter().enumerate() {
+                if !rejected[i] {
+                    continue;
+                }
+                let pt = &self.points[o.point];
+                let Some(z) = seen.get(&pt.track_id) else {
+                    continue;
+                };
+                let Some(pred) = self.predict_obs(pt, k) else {
+                    continue;
+                };
+                let o2 = Obs {
+                    point: o.point,
+                    r: Vector2::new(z[0], z[1]) - pred.h,
+                    pred,
+                };
+                let pht = pht_of(&self.cov, &o2);
+                let s = s_of(&o2, &pht);
+                let ok = s
+                    .try_inverse()
+                    .is_some_and(|si| (o2.r.transpose() * si * o2.r)[(0, 0)] < self.cfg.chi2_gate);
+                if ok {
+                    rejected[i] = false;
+                    rescue.push((o2, pht));
+                }
+            }
+            if !rescue.is_empty() {
+                used += rescue.len();
+                for (o, _) in &rescue {
+                    sum[0] += o.r.x;
+                    sum[1] += o.r.y;
+                    sum2 += o.r.norm_squared();
+                }
+                let pairs: Vec<(&Obs, &DMatrix<f64>)> =
+                    rescue.iter().map(|(o, p)| (o, p)).collect();
+                self.batch_update(&pairs, &cols, &hrow, r_var);
+            }
+        }
+        for (i, o) in obs.iter().enumerate() {
+            let pt = &mut self.points[o.point];
+            if rejected[i] {
+                pt.rejections += 1;
+                self.stats.features_rejected += 1;
+            } else {
+                pt.rejections = 0;
+                pt.updates += 1;
+            }
+        }
+        self.stats.features_used += used as u64;
+        let f = self.priors[k].focal_px;
+        if used > 0 {
+            report.inliers = used;
+            report.rms_innovation_px = (sum2 / used as f64).sqrt() * f;
+            report.mean_innovation_px = [sum[0] / used as f64 * f, sum[1] / used as f64 * f];
+        }
+        report
+    }
+
+    fn batch_update(
+        &mut self,
+        items: &[(&Obs, &DMatrix<f64>)],
+        cols: &dyn Fn(&Obs) -> [usize; 15],
+        hrow: &dyn Fn(&Obs, usize) -> [f64; 15],
+        r_var: f64,
+    ) {
+        let m = 2 * items.len();
+        let n = self.dim();
+        let mut pht = DMatrix::zeros(n, m);
+        let mut r = DVector::zeros(m);
+        for (j, (o, p)) in items.iter().enumerate() {
+            pht.columns_mut(2 * j, 2).copy_from(p);
+            let res = o.r;
+            r[2 * j] = res.x;
+            r[2 * j + 1] = res.y;
+        }
+        let mut s = DMatrix::zeros(m, m);
+        for (j, (o, _)) in items.iter().enumerate() {
+            let cs = cols(o);
+            for row in 0..2 {
+                let hr = hrow(o, row);
+                for col in 0..m {
+                    s[(2 * j + row, col)] = cs
+                        .iter()
+                        .zip(hr.iter())
+                        .map(|(c, h)| h * pht[(*c, col)])
+                        .sum();
+                }
+            }
+        }
+        for d in 0..m {
+            s[(d, d)] += r_var;
+        }
+        // S is symmetric up to rounding; make it exactly so for Cholesky.
+        let s = (&s + s.transpose()) * 0.5;
+        self.apply_update(pht, s, r);
+    }
+
+    /// Drops points whose tracks ended or that keep failing, hands the
+    /// reference role over when needed, and adds new points.
+    fn manage_points(&mut self, k: usize, seen: &HashMap<u64, [f64; 2]>) {
+        let cam = self.mounts[k].camera;
+        let max_rej = self.cfg.max_consecutive_rejections;
+        let drop: Vec<usize> = self
+            .points
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| {
+                p.camera == cam && (!seen.contains_key(&p.track_id) || p.rejections >= max_rej)
+            })
+            .map(|(i, _)| i)
+            .collect();
+        if !drop.is_empty() {
+            self.remove_points(&drop);
+        }
+        self.choose_references();
+        self.add_points(k, seen);
+    }
+
+    fn remove_points(&mut self, idx: &[usize]) {
+        let base = self.point_base();
+        let n = self.dim();
+        let mut keep_state = vec![true; n];
+        for &i in idx {
+            for d in 0..3 {
+                keep_state[base + 3 * i + d] = false;
+            }
+        }
+        let keep: Vec<usize> = (0..n).filter(|&i| keep_state[i]).collect();
+        let m = keep.len();
+        let old = &self.cov;
+        self.cov = DMatrix::from_fn(m, m, |i, j| old[(keep[i], keep[j])]);
+        let mut i = 0;
+        self.points.retain(|_| {
+            let k = !idx.contains(&i);
+            i += 1;
+            k
+        });
+        self.stats.points_dropped += idx.len() as u64;
+    }
+
+    fn choose_references(&mut self) {
+        let have = self.points.iter().filter(|p| p.reference).count();
+        if have >= 3 {
+            return;
+        }
+        let base = self.point_base();
+        // Long-lived, well-localised points make stable references.
+        let mut cands: Vec<(usize, f64)> = self
+            .points
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| !p.reference && p.updates >= 5)
+            .map(|(i, _)| (i, self.cov[(base + 3 * i + 2, base + 3 * i + 2)]))
+            .collect();
+        cands.sort_by(|a, b| a.1.total_cmp(&b.1));
+        for (i, _) in cands.into_iter().take(3 - have) {
+            self.points[i].reference = true;
+            self.references_ever += 1;
+            if self.references_ever > 3 {
+                self.stats.reference_handovers += 1;
+            }
+        }
+    }
+
+    fn add_points(&mut self, k: usize, seen: &HashMap<u64, [f64; 2]>) {
+        let cam = self.mounts[k].camera;
+        let room = self.cfg.max_points.saturating_sub(self.points.len());
+        if room == 0 {
+            return;
+        }
+        let in_state: std::collections::HashSet<u64> = self
+            .points
+            .iter()
+            .filter(|p| p.camera == cam)
+            .map(|p| p.track_id)
+            .collect();
+        // Buckets of 96 px: spread the points over the image.
+        let bucket = |px: [f64; 2]| ((px[0] / 96.0).floor() as i64, (px[1] / 96.0).floor() as i64);
+        let mut occupancy: HashMap<(i64, i64), usize> = HashMap::new();
+        for id in &in_state {
+            if let Some(t) = self.tracks.get(&(cam, *id)) {
+                *occupancy.entry(bucket(t.last_pixel)).or_default() += 1;
+            }
+        }
+        let mut cands: Vec<(u64, u32, [f64; 2])> = seen
+            .keys()
+            .filter(|id| !in_state.contains(id))
+            .filter_map(|id| {
+                self.tracks
+                    .get(&(cam, *id))
+                    .map(|t| (*id, t.frames, t.last_pixel))
+            })
+            .filter(|(_, frames, _)| *frames >= self.cfg.min_track_frames)
+            .collect();
+        // Deterministic order whatever the hash map did.
+        cands.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        let depth = self.typical_depth(k).unwrap_or(self.cfg.default_depth_m);
+        let mut added = 0;
+        while added < room && !cands.is_empty() {
+            let (best, _) = cands
+                .iter()
+                .enumerate()
+                .map(|(i, c)| {
+                    let occ = occupancy.get(&bucket(c.2)).copied().unwrap_or(0) as f64;
+                    (i, c.1.min(20) as f64 - 6.0 * occ)
+                })
+                .fold(
+                    (0, f64::NEG_INFINITY),
+                    |acc, x| if x.1 > acc.1 { x } else { acc },
+                );
+            let (id, _, px) = cands.swap_remove(best);
+            *occupancy.entry(bucket(px)).or_default() += 1;
+            let z = seen[&id];
+            self.add_point(k, id, Vector2::new(z[0], z[1]), depth);
+            added += 1;
+        }
+    }
+
+    /// Median depth of this camera's points, the prior for new ones.
+    fn typical_depth(&self, k: usize) -> Option<f64> {
+        let cam = self.mounts[k].camera;
+        let mut d: Vec<f64> = self
+            .points
+            .iter()
+            .filter(|p| p.camera == cam && p.updates >= 3)
+            .filter_map(|p| self.predict_obs(p, k).map(|o| o.camera_m.z))
+            .collect();
+        if d.len() < 3 {
+            return None;
+        }
+        d.sort_by(f64::total_cmp);
+        Some(d[d.len() / 2])
+    }
+
+    fn world_from_camera(&self, k: usize, dx: &[f64; 12]) -> Isometry3<f64> {
+        let v = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
+        let m = &self.mounts[k];
+        let wb = Isometry3::from_parts(Translation3::from(self.p + v(3)), self.r * exp(&v(0)));
+        let bc = Isometry3::from_parts(Translation3::from(m.p_bc + v(9)), m.r_bc * exp(&v(6)));
+        wb * bc
+    }
+
+    /// Undelayed initialisation: the point is anchored at the current
+    /// camera estimate; the covariance of its parameters with respect to
+    /// that fixed anchor comes from how the true parameters would move with
+    /// the pose and mounting errors (numerical Jacobian), the pixel noise
+    /// and the depth prior.
+    fn add_point(&mut self, k: usize, track_id: u64, z: Vector2<f64>, depth: f64) {
+        let anchor = self.world_from_camera(k, &[0.0; 12]);
+        let anchor_inv = anchor.inverse();
+        let rho = depth.ln();
+        let xc = depth * Vector3::new(z.x, z.y, 1.0);
+        let params = |dx: &[f64; 12]| -> Vector3<f64> {
+            let xa = anchor_inv * (self.world_from_camera(k, dx) * nalgebra::Point3::from(xc));
+            Vector3::new(xa.x / xa.z, xa.y / xa.z, xa.z.ln())
+        };
+        let mut jx = SMatrix::<f64, 3, 12>::zeros();
+        let h = 1e-6;
+        for i in 0..12 {
+            let mut a = [0.0; 12];
+            let mut b = [0.0; 12];
+            a[i] = h;
+            b[i] = -h;
+            jx.set_column(i, &((params(&a) - params(&b)) / (2.0 * h)));
+        }
+        let mi = self.mount_index(k);
+        let idx: [usize; 12] = [
+            TH,
+            TH + 1,
+            TH + 2,
+            POS,
+            POS + 1,
+            POS + 2,
+            mi,
+            mi + 1,
+            mi + 2,
+            mi + 3,
+            mi + 4,
+            mi + 5,
+        ];
+        let n = self.dim();
+        let mut cross = DMatrix::zeros(3, n);
+        for (c, &i) in idx.iter().enumerate() {
+            for row in 0..3 {
+                let j = jx[(row, c)];
+                if j != 0.0 {
+                    // The covariance is symmetric: its column i is row i.
+                    for (c, x) in self.cov.column(i).iter().enumerate() {
+                        cross[(row, c)] += j * x;
+                    }
+                }
+            }
+        }
+        let mut pss = nalgebra::Matrix3::zeros();
+        for a in 0..3 {
+            for b in 0..3 {
+                pss[(a, b)] = (0..12).map(|c| cross[(a, idx[c])] * jx[(b, c)]).sum();
+            }
+        }
+        let sn = self.mounts[k].sigma_n;
+        pss[(0, 0)] += sn * sn;
+        pss[(1, 1)] += sn * sn;
+        pss[(2, 2)] += self.cfg.log_depth_sigma.powi(2);
+        let mut cov = DMatrix::zeros(n + 3, n + 3);
+        cov.view_mut((0, 0), (n, n)).copy_from(&self.cov);
+        cov.view_mut((n, 0), (3, n)).copy_from(&cross);
+        cov.view_mut((0, n), (n, 3)).copy_from(&cross.transpose());
+        cov.view_mut((n, n), (3, 3)).copy_from(&pss);
+        self.cov = cov;
+        self.points.push(Point {
+            track_id,
+            camera: self.mounts[k].camera,
+            world_from_anchor: anchor,
+            y0: z,
+            rho,
+            reference: false,
+            rejections: 0,
+            updates: 0,
+        });
+        self.stats.points_added += 1;
+    }
+
+    fn symmetrize(&mut self) {
+        let n = self.dim();
+        for i in 0..n {
+            for j in 0..i {
+                let m = 0.5 * (self.cov[(i, j)] + self.cov[(j, i)]);
+                self.cov[(i, j)] = m;
+                self.cov[(j, i)] = m;
+            }
+        }
+    }
+
+    fn sigma3(&self, i: usize) -> [f64; 3] {
+        [0, 1, 2].map(|d| self.cov[(i + d, i + d)].max(0.0).sqrt())
+    }
+
+    /// The current estimate, with the covariance of its non-point blocks in
+    /// the order of [`isfm_proto::cov_index`].
+    pub fn estimate(&self) -> StateEstimate {
+        let mut blocks = vec![TH, POS, VEL, OMEGA, GRAV, BG, BA];
+        for k in 0..self.mounts.len() {
+            blocks.push(self.mount_index(k));
+            blocks.push(self.mount_index(k) + 3);
+        }
+        let idx: Vec<usize> = blocks.iter().flat_map(|&b| b..b + 3).collect();
+        let dim = idx.len();
+        let mut data = Vec::with_capacity(dim * dim);
+        if self.dim() > 0 {
+            for &i in &idx {
+                for &j in &idx {
+                    data.push(self.cov[(i, j)]);
+                }
+            }
+        } else {
+            data.resize(dim * dim, 0.0);
+        }
+        let cameras = self
+            .mounts
+            .iter()
+            .map(|m| CameraExtrinsics {
+                camera: m.camera,
+                body_from_camera: Pose::from_nalgebra(&Isometry3::from_parts(
+                    Translation3::from(m.p_bc),
+                    m.r_bc,
+                )),
+            })
+            .collect();
+        StateEstimate {
+            stamp_ns: self.stamp_ns,
+            world_from_body: Pose::from_nalgebra(&Isometry3::from_parts(
+                Translation3::from(self.p),
+                self.r,
+            )),
+            velocity_world_m_s: self.v.into(),
+            angular_velocity_body_rad_s: self.omega.into(),
+            acceleration_world_m_s2: self.acc.into(),
+            gravity_world_m_s2: self.gravity.into(),
+            gyro_bias_rad_s: self.bg.into(),
+            accel_bias_m_s2: self.ba.into(),
+            cameras,
+            covariance: Covariance {
+                dim: dim as u32,
+                data,
+            },
+            num_points: self.points.len() as u32,
+            flags: self.flags(),
+        }
+    }
+
+    /// Status flags from the σ of each quantity: a quantity is reported as
+    /// unconverged while its σ is above its threshold.
+    pub fn flags(&self) -> StatusFlags {
+        let mut f = StatusFlags::empty();
+        if !self.initialized {
+            f.set(StatusFlags::INITIALIZING, true);
+            return f;
+        }
+        let c = &self.cfg;
+        let max = |s: [f64; 3]| s.into_iter().fold(0.0, f64::max);
+        for k in 0..self.mounts.len() {
+            let i = self.mount_index(k);
+            if max(self.sigma3(i)) > c.converged_rotation_sigma_rad {
+                f.set(StatusFlags::CALIB_ROTATION_UNCONVERGED, true);
+            }
+            if max(self.sigma3(i + 3)) > c.converged_translation_sigma_m {
+                f.set(StatusFlags::CALIB_TRANSLATION_UNCONVERGED, true);
+            }
+        }
+        if self.gravity_direction_sigma_rad() > c.converged_gravity_sigma_rad {
+            f.set(StatusFlags::GRAVITY_UNCONVERGED, true);
+        }
+        if max(self.sigma3(BG)) > c.converged_gyro_bias_sigma {
+            f.set(StatusFlags::GYRO_BIAS_UNCONVERGED, true);
+        }
+        if max(self.sigma3(BA)) > c.converged_accel_bias_sigma {
+            f.set(StatusFlags::ACCEL_BIAS_UNCONVERGED, true);
+        }
+        let lost = match self.last_vision_ns {
+            None => true,
+            Some(t) => (self.stamp_ns - t) as f64 * 1e-9 > c.vision_lost_after_s,
+        };
+        if lost {
+            f.set(StatusFlags::VISION_LOST, true);
+            f.set(StatusFlags::INERTIAL_ONLY, true);
+        }
+        if self.points.iter().filter(|p| p.reference).count() < 3 {
+            f.set(StatusFlags::GAUGE_FREE, true);
+        }
+        f
+    }
+
+    /// 1σ of the gravity direction, rad: the largest σ of γ across its
+    /// direction, divided by its norm.
+    pub fn gravity_direction_sigma_rad(&self) -> f64 {
+        if self.dim() == 0 {
+            return f64::INFINITY;
+        }
+        let g = self.gravity;
+        let n = g.norm().max(1e-9);
+        let pg: Matrix3<f64> = self.cov.fixed_view::<3, 3>(GRAV, GRAV).into_owned();
+        // Project out the norm direction.
+        let u = g / n;
+        let proj = Matrix3::identity() - u * u.transpose();
+        let pt = proj * pg * proj;
+        let ev = pt.symmetric_eigenvalues();
+        ev.max().max(0.0).sqrt() / n
+    }
+
+    /// The points in the state: track id, world position, and 1σ of the
+    /// log-depth.
+    pub fn points(&self) -> Vec<(u8, u64, Vector3<f64>, f64)> {
+        let base = self.point_base();
+        self.points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let j = base + 3 * i + 2;
+                (
+                    p.camera,
+                    p.track_id,
+                    point_world(&p.world_from_anchor, &p.y0, p.rho),
+                    self.cov[(j, j)].max(0.0).sqrt(),
+                )
+            })
+            .collect()
+    }
+
+    /// The full error-state covariance (for tests and diagnostics).
+    pub fn covariance(&self) -> &DMatrix<f64> {
+        &self.cov
+    }
+}
+
+/// An observation of a point in the state, with its innovation.
+struct Obs {
+    point: usize,
+    r: Vector2<f64>,
+    pred: PointPrediction,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn moving_filter() -> Filter {
+        let mut f = Filter::new(
+            FilterConfig::default(),
+            vec![CameraPrior {
+                camera: 0,
+                body_from_camera: Isometry3::from_parts(
+                    Translation3::new(0.1, -0.05, 0.02),
+                    exp(&Vector3::new(1.2, -0.3, 0.4)),
+                ),
+                rotation_sigma_rad: 0.01,
+                translation_sigma_m: 0.01,
+                focal_px: 450.0,
+            }],
+        );
+        f.process_imu(&ImuSample {
+            stamp_ns: 0,
+            gyro_rad_s: [0.0; 3],
+            accel_m_s2: [0.0, 0.0, 9.81],
+        });
+        f.r = exp(&Vector3::new(0.3, -2.0, 1.0));
+        f.p = Vector3::new(1.0, 2.0, 3.0);
+        f.v = Vector3::new(0.5, -0.2, 0.1);
+        f.omega = Vector3::new(0.8, -0.4, 1.5);
+        f.ang_acc = Vector3::new(2.0, 1.0, -3.0);
+        f.acc = Vector3::new(1.0, -2.0, 0.5);
+        f.jerk = Vector3::new(-3.0, 2.0, 1.0);
+        f
+    }
+
+    /// The error between two filters' nominal states, in the error-state
+    /// coordinates (core only).
+    fn core_error(a: &Filter, b: &Filter) -> [f64; CORE] {
+        let mut e = [0.0; CORE];
+        let mut put = |i: usize, v: Vector3<f64>| e[i..i + 3].copy_from_slice(v.as_slice());
+        put(TH, (a.r.inverse() * b.r).scaled_axis());
+        put(POS, b.p - a.p);
+        put(VEL, b.v - a.v);
+        put(OMEGA, b.omega - a.omega);
+        put(ANG_ACC, b.ang_acc - a.ang_acc);
+        put(ACC, b.acc - a.acc);
+        put(JERK, b.jerk - a.jerk);
+        put(GRAV, b.gravity - a.gravity);
+        put(BG, b.bg - a.bg);
+        put(BA, b.ba - a.ba);
+        e
+    }
+
+    #[test]
+    fn transition_matches_finite_differences() {
+        let base = moving_filter();
+        let dt_ns = 5_000_000;
+        let dt = dt_ns as f64 * 1e-9;
+        let mut ahead = base.clone_state();
+        ahead.predict_to(dt_ns);
+        // Analytic F, by applying the row operations to the identity.
+        let phi = base.omega * dt + 0.5 * base.ang_acc * dt * dt;
+        let jr = right_jacobian(&phi);
+        let t = Transition {
+            a: exp(&phi).inverse().to_rotation_matrix().into_inner(),
+            b: jr * dt,
+            c: jr * (0.5 * dt * dt),
+            dt,
+        };
+        let mut f = DMatrix::identity(CORE, CORE);
+        t.apply_rows(&mut f);
+        let h = 1e-6;
+        for i in 0..CORE {
+            let mut dx = DVector::zeros(base.dim());
+            dx[i] = h;
+            let mut pert = base.clone_state();
+            pert.inject(&dx);
+            pert.predict_to(dt_ns);
+            let e = core_error(&ahead, &pert);
+            for r in 0..CORE {
+                let num = e[r] / h;
+                assert!(
+                    (num - f[(r, i)]).abs() < 1e-5,
+                    "F[{r},{i}]: analytic {} numeric {num}",
+                    f[(r, i)]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn point_initialisation_jacobian_is_consistent_with_the_model() {
+        // A point added from a noiseless observation predicts that same
+        // observation, and its covariance is positive definite.
+        let mut f = moving_filter();
+        let z = Vector2::new(0.1, -0.05);
+        f.add_point(0, 7, z, 4.0);
+        let pt = f.points[0].clone();
+        let pred = f.predict_obs(&pt, 0).expect("in front");
+        assert!((pred.h - z).norm() < 1e-12);
+        assert!((pred.camera_m.z - 4.0).abs() < 1e-9);
+        let n = f.dim();
+        let block = f.cov.view((n - 3, n - 3), (3, 3)).into_owned();
+        assert!(block.cholesky().is_some());
+    }
+
+    #[test]
+    fn gravity_norm_is_held() {
+        let mut f = moving_filter();
+        f.gravity = Vector3::new(0.3, 0.2, -9.5);
+        for _ in 0..5 {
+            f.gravity_norm_update();
+        }
+        assert!(
+            (f.gravity.norm() - 9.81).abs() < 1e-3,
+            "{}",
+            f.gravity.norm()
+        );
+    }
+}

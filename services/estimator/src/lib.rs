@@ -1,0 +1,23 @@
+//! # isfm-estimator: the paper's filter
+//!
+//! Inertial structure from motion with autocalibration (Jones, Vedaldi,
+//! Soatto): an EKF whose state holds the motion (pose on the manifold,
+//! velocity, angular velocity and acceleration with random-walk
+//! derivatives), gravity, the IMU biases, the camera-to-IMU mounting of each
+//! camera, and the points in view as first projection plus log-depth. The
+//! IMU readings are measurements of that state, and so are the tracked
+//! features.
+//!
+//! This crate is pure math: no bus, no files, no threads. The same
+//! [`Filter`] runs in the estimator service, in `isfm run` on a dataset, in
+//! Monte Carlo sweeps and in the benchmarks.
+#![deny(missing_docs)]
+
+pub mod config;
+pub mod filter;
+pub mod model;
+pub mod runner;
+pub mod so3;
+
+pub use config::{CameraPrior, FilterConfig, GravityPrior};
+pub use filter::{CameraUpdateReport, Filter, FilterStats};

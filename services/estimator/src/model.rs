@@ -1,0 +1,215 @@
+//! The measurement models of the filter and their Jacobians, as pure
+//! functions so that the tests can check each against finite differences.
+//!
+//! Error-state conventions (see [`crate::filter`] for the layout): body
+//! rotation `R = R̂·Exp(δθ)`, camera mounting `R_bc = R̂_bc·Exp(δφ)`, every
+//! other state additive.
+
+use crate::so3::skew;
+use nalgebra::{Isometry3, Matrix2x3, Matrix3, SMatrix, UnitQuaternion, Vector2, Vector3, Vector6};
+
+/// The predicted IMU reading and its Jacobian.
+#[derive(Clone, Debug)]
+pub struct ImuPrediction {
+    /// `[ω + b_g ; Rᵀ(α − γ) + b_a]`.
+    pub h: Vector6<f64>,
+    /// ∂h/∂(δθ, α, γ, ω, b_g, b_a), as blocks:
+    /// accelerometer rows by δθ.
+    pub accel_by_theta: Matrix3<f64>,
+    /// Accelerometer rows by α (and −γ): `Rᵀ`.
+    pub r_transpose: Matrix3<f64>,
+}
+
+/// The IMU measurement model of the paper's §4: the gyro measures the
+/// angular-velocity state, the accelerometer the specific force
+/// `Rᵀ(α − γ)`, both plus their biases.
+pub fn predict_imu(
+    r: &UnitQuaternion<f64>,
+    omega: &Vector3<f64>,
+    accel_world: &Vector3<f64>,
+    gravity: &Vector3<f64>,
+    gyro_bias: &Vector3<f64>,
+    accel_bias: &Vector3<f64>,
+) -> ImuPrediction {
+    let rt = r.to_rotation_matrix().matrix().transpose();
+    let f = rt * (accel_world - gravity);
+    let mut h = Vector6::zeros();
+    h.fixed_rows_mut::<3>(0).copy_from(&(omega + gyro_bias));
+    h.fixed_rows_mut::<3>(3).copy_from(&(f + accel_bias));
+    ImuPrediction {
+        h,
+        accel_by_theta: skew(&f),
+        r_transpose: rt,
+    }
+}
+
+/// A point's predicted projection and the Jacobian blocks of it.
+#[derive(Clone, Debug)]
+pub struct PointPrediction {
+    /// Predicted normalised image coordinates.
+    pub h: Vector2<f64>,
+    /// The point in the camera frame (its depth must stay positive).
+    pub camera_m: Vector3<f64>,
+    /// ∂h/∂δθ (body rotation).
+    pub by_theta: Matrix2x3<f64>,
+    /// ∂h/∂p (body position).
+    pub by_position: Matrix2x3<f64>,
+    /// ∂h/∂δφ (mounting rotation).
+    pub by_mount_rotation: Matrix2x3<f64>,
+    /// ∂h/∂p_bc (mounting translation).
+    pub by_mount_translation: Matrix2x3<f64>,
+    /// ∂h/∂(y0, ρ) (the point's own states).
+    pub by_point: Matrix2x3<f64>,
+}
+
+/// The world position of a point held as its first projection `y0` and
+/// log-depth `ρ` in the camera frame `world_from_anchor` where it was
+/// first seen.
+pub fn point_world(
+    world_from_anchor: &Isometry3<f64>,
+    y0: &Vector2<f64>,
+    rho: f64,
+) -> Vector3<f64> {
+    let xa = rho.exp() * Vector3::new(y0.x, y0.y, 1.0);
+    world_from_anchor.rotation * xa + world_from_anchor.translation.vector
+}
+
+/// The paper's vision measurement: the projection of a point into the
+/// current camera, `π(R_bcᵀ(Rᵀ(X_w − T) − T_bc))`. `None` when the point is
+/// not in front of the camera (depth below 1 cm).
+#[allow(clippy::too_many_arguments)]
+pub fn predict_point(
+    r: &UnitQuaternion<f64>,
+    p: &Vector3<f64>,
+    r_bc: &UnitQuaternion<f64>,
+    p_bc: &Vector3<f64>,
+    world_from_anchor: &Isometry3<f64>,
+    y0: &Vector2<f64>,
+    rho: f64,
+) -> Option<PointPrediction> {
+    let e = rho.exp();
+    let xw = point_world(world_from_anchor, y0, rho);
+    let rt = r.to_rotation_matrix().matrix().transpose();
+    let rbct = r_bc.to_rotation_matrix().matrix().transpose();
+    let xb = rt * (xw - p);
+    let xc = rbct * (xb - p_bc);
+    if xc.z < 0.01 {
+        return None;
+    }
+    let iz = 1.0 / xc.z;
+    let h = Vector2::new(xc.x * iz, xc.y * iz);
+    let jpi = Matrix2x3::new(iz, 0.0, -xc.x * iz * iz, 0.0, iz, -xc.y * iz * iz);
+    let ra = world_from_anchor.rotation.to_rotation_matrix().into_inner();
+    let mut dxa: SMatrix<f64, 3, 3> = SMatrix::zeros();
+    dxa[(0, 0)] = e;
+    dxa[(1, 1)] = e;
+    dxa.set_column(2, &(e * Vector3::new(y0.x, y0.y, 1.0)));
+    let c_from_w = rbct * rt;
+    Some(PointPrediction {
+        h,
+        camera_m: xc,
+        by_theta: jpi * rbct * skew(&xb),
+        by_position: -(jpi * c_from_w),
+        by_mount_rotation: jpi * skew(&xc),
+        by_mount_translation: -(jpi * rbct),
+        by_point: jpi * c_from_w * ra * dxa,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::so3::exp;
+    use nalgebra::Translation3;
+
+    fn num_jac<const M: usize>(
+        f: impl Fn(&Vector3<f64>) -> SMatrix<f64, M, 1>,
+    ) -> SMatrix<f64, M, 3> {
+        let h = 1e-6;
+        let mut j = SMatrix::<f64, M, 3>::zeros();
+        for i in 0..3 {
+            let mut d = Vector3::zeros();
+            d[i] = h;
+            let mut m = Vector3::zeros();
+            m[i] = -h;
+            j.set_column(i, &((f(&d) - f(&m)) / (2.0 * h)));
+        }
+        j
+    }
+
+    fn assert_close<const R: usize>(a: &SMatrix<f64, R, 3>, b: &SMatrix<f64, R, 3>, what: &str) {
+        let err = (a - b).abs().max();
+        let scale = b.abs().max().max(1.0);
+        assert!(err < 1e-6 * scale, "{what}: analytic {a} numeric {b}");
+    }
+
+    #[test]
+    fn imu_jacobians_match_finite_differences() {
+        let r = exp(&Vector3::new(0.4, -2.0, 1.1));
+        let w = Vector3::new(0.1, 0.2, -0.3);
+        let a = Vector3::new(0.5, -1.0, 0.2);
+        let g = Vector3::new(0.3, 0.1, -9.8);
+        let bg = Vector3::new(0.01, 0.0, -0.02);
+        let ba = Vector3::new(0.1, -0.1, 0.05);
+        let p = predict_imu(&r, &w, &a, &g, &bg, &ba);
+        let acc = |pr: ImuPrediction| -> Vector3<f64> { pr.h.fixed_rows::<3>(3).into() };
+        let n = num_jac(|d| acc(predict_imu(&(r * exp(d)), &w, &a, &g, &bg, &ba)));
+        assert_close(&p.accel_by_theta, &n, "accel by theta");
+        let n = num_jac(|d| acc(predict_imu(&r, &w, &(a + d), &g, &bg, &ba)));
+        assert_close(&p.r_transpose, &n, "accel by alpha");
+        let n = num_jac(|d| acc(predict_imu(&r, &w, &a, &(g + d), &bg, &ba)));
+        assert_close(&(-p.r_transpose), &n, "accel by gravity");
+        let n = num_jac(|d| acc(predict_imu(&r, &w, &a, &g, &bg, &(ba + d))));
+        assert_close(&Matrix3::identity(), &n, "accel by bias");
+        let gyro = |pr: ImuPrediction| -> Vector3<f64> { pr.h.fixed_rows::<3>(0).into() };
+        let n = num_jac(|d| gyro(predict_imu(&r, &(w + d), &a, &g, &bg, &ba)));
+        assert_close(&Matrix3::identity(), &n, "gyro by omega");
+        let n = num_jac(|d| gyro(predict_imu(&r, &w, &a, &g, &(bg + d), &ba)));
+        assert_close(&Matrix3::identity(), &n, "gyro by bias");
+    }
+
+    #[test]
+    fn point_jacobians_match_finite_differences() {
+        let r = exp(&Vector3::new(0.3, 2.5, -0.4));
+        let p = Vector3::new(1.0, -2.0, 0.5);
+        let r_bc = exp(&Vector3::new(-1.2, 0.3, 0.9));
+        let p_bc = Vector3::new(0.05, -0.1, 0.3);
+        let anchor = Isometry3::from_parts(
+            Translation3::new(0.5, -1.5, 0.2),
+            exp(&Vector3::new(0.2, 2.4, -0.5)) * r_bc,
+        );
+        let y0 = Vector2::new(0.1, -0.2);
+        let rho = 1.3_f64;
+        let f = |r: UnitQuaternion<f64>,
+                 p: Vector3<f64>,
+                 r_bc: UnitQuaternion<f64>,
+                 p_bc: Vector3<f64>,
+                 y0: Vector2<f64>,
+                 rho: f64| {
+            predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, rho).expect("in front")
+        };
+        let base = f(r, p, r_bc, p_bc, y0, rho);
+        assert!(base.camera_m.z > 0.5);
+        let n = num_jac(|d| f(r * exp(d), p, r_bc, p_bc, y0, rho).h);
+        assert_close(&base.by_theta, &n, "by theta");
+        let n = num_jac(|d| f(r, p + d, r_bc, p_bc, y0, rho).h);
+        assert_close(&base.by_position, &n, "by position");
+        let n = num_jac(|d| f(r, p, r_bc * exp(d), p_bc, y0, rho).h);
+        assert_close(&base.by_mount_rotation, &n, "by mount rotation");
+        let n = num_jac(|d| f(r, p, r_bc, p_bc + d, y0, rho).h);
+        assert_close(&base.by_mount_translation, &n, "by mount translation");
+        let n = num_jac(|d| f(r, p, r_bc, p_bc, y0 + Vector2::new(d.x, d.y), rho + d.z).h);
+        assert_close(&base.by_point, &n, "by point");
+    }
+
+    #[test]
+    fn point_behind_the_camera_is_not_predicted() {
+        let anchor = Isometry3::identity();
+        let y0 = Vector2::new(0.0, 0.0);
+        let r = UnitQuaternion::identity();
+        // The body moved 10 m forward, past the point at 5 m.
+        let p = Vector3::new(0.0, 0.0, 10.0);
+        let out = predict_point(&r, &p, &r, &Vector3::zeros(), &anchor, &y0, 5.0_f64.ln());
+        assert!(out.is_none());
+    }
+}
