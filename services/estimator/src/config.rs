@@ -73,6 +73,11 @@ pub struct FilterConfig {
     pub ransac_threshold_px: f64,
     /// RANSAC hypotheses per frame.
     pub ransac_hypotheses: usize,
+    /// Re-linearisations of a camera update (1 = plain EKF). Iterating
+    /// is available but off: with new points' log-depth known only to a
+    /// factor of a few, the undamped Gauss-Newton steps overshoot and made
+    /// the simulated runs worse, not better.
+    pub update_iterations: usize,
     /// χ² gate (2 dof) for a single feature's innovation.
     pub chi2_gate: f64,
     /// A point that fails the gate this many frames in a row is dropped.
@@ -123,6 +128,7 @@ impl Default for FilterConfig {
             log_depth_sigma: 1.0,
             ransac_threshold_px: 2.5,
             ransac_hypotheses: 24,
+            update_iterations: 1,
             chi2_gate: 11.8,
             max_consecutive_rejections: 3,
             gravity_norm_m_s2: 9.81,

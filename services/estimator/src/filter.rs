@@ -41,7 +41,8 @@ use isfm_proto::{
     CameraExtrinsics, Covariance, FeatureFrame, ImuSample, Pose, StateEstimate, StatusFlags,
 };
 use nalgebra::{
-    DMatrix, DVector, Isometry3, Matrix3, SMatrix, Translation3, UnitQuaternion, Vector2, Vector3,
+    DMatrix, DVector, Isometry3, Matrix3, SMatrix, SVector, Translation3, UnitQuaternion, Vector2,
+    Vector3,
 };
 use std::collections::HashMap;
 
@@ -145,7 +146,21 @@ pub struct Filter {
     ba: Vector3<f64>,
     mounts: Vec<Mount>,
     points: Vec<Point>,
+    /// The full covariance. Its core block and the blocks that correlate
+    /// the core with the passive states (mountings, points) are stale
+    /// while `phi`, `psi`, `beta` hold pending IMU updates (see
+    /// [`Filter::flush`]).
     cov: DMatrix<f64>,
+    /// The current core covariance.
+    pcc: SMatrix<f64, CORE, CORE>,
+    /// Pending: `P_cp(now) = Φ · P_cp(stale)`.
+    phi: SMatrix<f64, CORE, CORE>,
+    /// Pending: `P_pp(now) = P_pp(stale) − P_pc(stale) · Ψ · P_cp(stale)`.
+    psi: SMatrix<f64, CORE, CORE>,
+    /// Pending: passive correction `δp = P_pc(stale) · β`.
+    beta: SVector<f64, CORE>,
+    /// IMU steps since the last flush.
+    pending: u32,
     tracks: HashMap<(u8, u64), Track>,
     last_vision_ns: Option<i64>,
     references_ever: u64,
@@ -168,7 +183,7 @@ struct Transition {
 
 impl Transition {
     /// `m ← F·m`. Each block reads only rows not yet rewritten.
-    fn apply_rows(&self, m: &mut DMatrix<f64>) {
+    fn apply_rows(&self, m: &mut SMatrix<f64, CORE, CORE>) {
         let dt = self.dt;
         let dt2 = dt * dt;
         let dt3 = dt2 * dt;
@@ -232,6 +247,11 @@ impl Filter {
             mounts,
             points: Vec::new(),
             cov: DMatrix::zeros(0, 0),
+            pcc: SMatrix::zeros(),
+            phi: SMatrix::identity(),
+            psi: SMatrix::zeros(),
+            beta: SVector::zeros(),
+            pending: 0,
             tracks: HashMap::new(),
             last_vision_ns: None,
             references_ever: 0,
@@ -345,6 +365,7 @@ impl Filter {
             set(CORE + 6 * k, prior.rotation_sigma_rad);
             set(CORE + 6 * k + 3, prior.translation_sigma_m);
         }
+        self.pcc = cov.fixed_view::<CORE, CORE>(0, 0).into_owned();
         self.cov = cov;
         self.stamp_ns = s.stamp_ns;
         self.initialized = true;
@@ -373,7 +394,6 @@ impl Filter {
         }
         self.predict_to(s.stamp_ns);
         self.imu_update(s);
-        self.symmetrize();
         self.stats.imu_updates += 1;
         true
     }
@@ -394,11 +414,14 @@ impl Filter {
         let b = jr * dt;
         let c = jr * (0.5 * dt2);
         let t = Transition { a, b, c, dt };
-        // F·P·Fᵀ = F·(F·P)ᵀ for a symmetric P: two passes of row operations.
-        t.apply_rows(&mut self.cov);
-        self.cov.transpose_mut();
-        t.apply_rows(&mut self.cov);
-        let p = &mut self.cov;
+        // Only the core moves: P_cc ← F·P_cc·Fᵀ (= F·(F·P_cc)ᵀ, P_cc being
+        // symmetric) and the pending cross-covariance factor Φ ← F·Φ.
+        t.apply_rows(&mut self.pcc);
+        self.pcc.transpose_mut();
+        t.apply_rows(&mut self.pcc);
+        t.apply_rows(&mut self.phi);
+        self.pending += 1;
+        let p = &mut self.pcc;
         // Process noise: white w-dot and ξ-dot integrated over the step,
         // bias random walks.
         let qw = self.cfg.angular_accel_random_walk.powi(2);
@@ -435,11 +458,15 @@ impl Filter {
             &self.bg,
             &self.ba,
         );
-        let z =
-            SMatrix::<f64, 6, 1>::from_iterator(s.gyro_rad_s.iter().chain(&s.accel_m_s2).copied());
-        let r = z - pred.h;
-        self.last_imu_innovation = r.into();
-        let mut h = SMatrix::<f64, 6, CORE>::zeros();
+        let mut h = SMatrix::<f64, 7, CORE>::zeros();
+        let mut r = SVector::<f64, 7>::zeros();
+        for d in 0..3 {
+            r[d] = s.gyro_rad_s[d] - pred.h[d];
+            r[3 + d] = s.accel_m_s2[d] - pred.h[3 + d];
+        }
+        for d in 0..6 {
+            self.last_imu_innovation[d] = r[d];
+        }
         h.fixed_view_mut::<3, 3>(0, OMEGA)
             .copy_from(&Matrix3::identity());
         h.fixed_view_mut::<3, 3>(0, BG)
@@ -452,45 +479,124 @@ impl Filter {
             .copy_from(&(-pred.r_transpose));
         h.fixed_view_mut::<3, 3>(3, BA)
             .copy_from(&Matrix3::identity());
+        // The norm of gravity rides along as a seventh row: `‖γ‖ = g`, with
+        // a variance small enough to hold the norm but not so small that
+        // the covariance loses positive definiteness.
+        let gn = self.gravity.norm().max(1e-9);
+        h.fixed_view_mut::<1, 3>(6, GRAV)
+            .copy_from(&(self.gravity.transpose() / gn));
+        r[6] = self.cfg.gravity_norm_m_s2 - gn;
         let sg = self.cfg.gyro_noise_density.powi(2) * self.cfg.imu_rate_hz;
         let sa = self.cfg.accel_noise_density.powi(2) * self.cfg.imu_rate_hz;
-        let n = self.dim();
-        let pht = DMatrix::from_column_slice(
-            n,
-            6,
-            (self.cov.columns(0, CORE) * h.transpose()).as_slice(),
-        );
-        let mut s_mat: DMatrix<f64> =
-            DMatrix::from_iterator(6, 6, (h * pht.rows(0, CORE)).iter().copied());
-        for d in 0..3 {
-            s_mat[(d, d)] += sg;
-            s_mat[(3 + d, 3 + d)] += sa;
-        }
-        let rv = DVector::from_iterator(6, r.iter().copied());
-        self.apply_update(pht, s_mat, rv);
-        self.gravity_norm_update();
+        let noise = SVector::<f64, 7>::from([sg, sg, sg, sa, sa, sa, 1e-6]);
+        self.core_update(&h, &r, &noise);
     }
 
-    /// `‖γ‖ = g`, with a variance small enough to hold the norm but not so
-    /// small that it makes the covariance lose positive definiteness.
-    fn gravity_norm_update(&mut self) {
-        let n = self.gravity.norm();
-        if n < 1e-6 {
+    /// A Kalman update by measurements of core states only, in the
+    /// compressed form: exact, and O(30³) whatever the number of points
+    /// (Guivant & Nebot's compressed filter). The passive states — the
+    /// mountings and the points, which neither move nor are measured by the
+    /// IMU — receive their share of the update at the next [`Filter::flush`].
+    fn core_update<const M: usize>(
+        &mut self,
+        h: &SMatrix<f64, M, CORE>,
+        r: &SVector<f64, M>,
+        noise: &SVector<f64, M>,
+    ) -> bool {
+        let pht: SMatrix<f64, CORE, M> = self.pcc * h.transpose();
+        let mut s: SMatrix<f64, M, M> = h * pht;
+        for d in 0..M {
+            s[(d, d)] += noise[d];
+        }
+        let Some(chol) = s.cholesky() else {
+            self.stats.singular_updates += 1;
+            return false;
+        };
+        let g: SMatrix<f64, M, CORE> = h * self.phi;
+        let sinv_r = chol.solve(r);
+        let sinv_g = chol.solve(&g);
+        self.beta += g.transpose() * sinv_r;
+        self.psi += g.transpose() * sinv_g;
+        let k: SMatrix<f64, CORE, M> = chol.solve(&pht.transpose()).transpose();
+        self.phi -= k * g;
+        self.pcc -= k * pht.transpose();
+        self.pcc = (self.pcc + self.pcc.transpose()) * 0.5;
+        let dc = k * r;
+        self.inject_core(dc.as_slice());
+        true
+    }
+
+    /// Applies the pending IMU updates to the passive blocks, so that the
+    /// full covariance is current. Done once per camera frame.
+    fn flush(&mut self) {
+        let n = self.dim();
+        if self.pending == 0 || n == CORE {
+            self.cov
+                .fixed_view_mut::<CORE, CORE>(0, 0)
+                .copy_from(&self.pcc);
+            self.reset_pending();
             return;
         }
-        let hrow = self.gravity.transpose() / n;
-        let pht = DMatrix::from_column_slice(
-            self.dim(),
-            1,
-            (self.cov.columns(GRAV, 3) * hrow.transpose()).as_slice(),
-        );
-        let s = (hrow * pht.rows(GRAV, 3))[(0, 0)] + 1e-6;
-        let r = self.cfg.gravity_norm_m_s2 - n;
-        self.apply_update(
-            pht,
-            DMatrix::from_element(1, 1, s),
-            DVector::from_element(1, r),
-        );
+        let np = n - CORE;
+        let cross_old = self.cov.view((0, CORE), (CORE, np)).into_owned();
+        let consider = self.consider_indices();
+        let saved: Vec<(usize, usize, f64)> = consider
+            .iter()
+            .flat_map(|&i| consider.iter().map(move |&j| (i, j)))
+            .map(|(i, j)| (i, j, self.cov[(i, j)]))
+            .collect();
+        let psi = DMatrix::from_column_slice(CORE, CORE, self.psi.as_slice());
+        let t = psi * &cross_old;
+        {
+            let mut pass = self.cov.view_mut((CORE, CORE), (np, np));
+            pass.gemm(-1.0, &cross_old.transpose(), &t, 1.0);
+        }
+        for (i, j, x) in saved {
+            self.cov[(i, j)] = x;
+        }
+        let phi = DMatrix::from_column_slice(CORE, CORE, self.phi.as_slice());
+        let cross_new = phi * &cross_old;
+        self.cov
+            .view_mut((0, CORE), (CORE, np))
+            .copy_from(&cross_new);
+        self.cov
+            .view_mut((CORE, 0), (np, CORE))
+            .copy_from(&cross_new.transpose());
+        self.cov
+            .fixed_view_mut::<CORE, CORE>(0, 0)
+            .copy_from(&self.pcc);
+        let beta = DVector::from_column_slice(self.beta.as_slice());
+        let mut dp = cross_old.transpose() * beta;
+        for &i in &consider {
+            dp[i - CORE] = 0.0;
+        }
+        self.inject_passive(dp.as_slice());
+        self.reset_pending();
+    }
+
+    fn reset_pending(&mut self) {
+        self.phi = SMatrix::identity();
+        self.psi = SMatrix::zeros();
+        self.beta = SVector::zeros();
+        self.pending = 0;
+    }
+
+    /// The current covariance of two passive states (indices into the full
+    /// state), pending IMU updates included, without flushing.
+    fn passive_cov(&self, a: usize, b: usize) -> f64 {
+        let ca = self.cov.fixed_view::<CORE, 1>(0, a);
+        let cb = self.cov.fixed_view::<CORE, 1>(0, b);
+        self.cov[(a, b)] - (ca.transpose() * self.psi * cb)[(0, 0)]
+    }
+
+    /// The current covariance of core state `c` with passive state `a`.
+    fn core_passive_cov(&self, c: usize, a: usize) -> f64 {
+        (self.phi.row(c) * self.cov.fixed_view::<CORE, 1>(0, a))[(0, 0)]
+    }
+
+    /// The pending correction of passive state `a`.
+    fn passive_pending(&self, a: usize) -> f64 {
+        (self.cov.fixed_view::<CORE, 1>(0, a).transpose() * self.beta)[(0, 0)]
     }
 
     /// Indices of the consider states (reference points' `y0`).
@@ -510,39 +616,40 @@ impl Filter {
     /// with the Schmidt treatment of consider states: they get no
     /// correction and their own block of the covariance is left as is,
     /// which is what keeps the filter consistent while they are frozen.
-    fn apply_update(&mut self, pht: DMatrix<f64>, s: DMatrix<f64>, r: DVector<f64>) -> bool {
+    /// `P ← P − P·Hᵀ·S⁻¹·H·P` with the Schmidt exception for consider
+    /// states. Needs a flushed filter ([`Filter::flush`]).
+    fn apply_covariance_update(&mut self, pht: &DMatrix<f64>, s: DMatrix<f64>) -> bool {
+        debug_assert_eq!(self.pending, 0);
         let Some(chol) = s.cholesky() else {
             self.stats.singular_updates += 1;
             return false;
         };
-        let l = chol.l();
-        let Some(wt) = l.solve_lower_triangular(&pht.transpose()) else {
+        let Some(wt) = chol.l().solve_lower_triangular(&pht.transpose()) else {
             self.stats.singular_updates += 1;
             return false;
         };
-        let Some(v) = l.solve_lower_triangular(&r) else {
-            self.stats.singular_updates += 1;
-            return false;
-        };
-        let mut dx: DVector<f64> = wt.transpose() * v;
         let consider = self.consider_indices();
         let saved: Vec<(usize, usize, f64)> = consider
             .iter()
             .flat_map(|&i| consider.iter().map(move |&j| (i, j)))
             .map(|(i, j)| (i, j, self.cov[(i, j)]))
             .collect();
-        self.cov.gemm_tr(-1.0, &wt, &wt, 1.0);
+        // Through `gemm` on an explicit transpose: it goes to the blocked
+        // kernel, several times faster than `gemm_tr`'s dot products.
+        let w = wt.transpose();
+        self.cov.gemm(-1.0, &w, &wt, 1.0);
         for (i, j, x) in saved {
             self.cov[(i, j)] = x;
         }
-        for &i in &consider {
-            dx[i] = 0.0;
-        }
-        self.inject(&dx);
         true
     }
 
     fn inject(&mut self, dx: &DVector<f64>) {
+        self.inject_core(&dx.as_slice()[..CORE]);
+        self.inject_passive(&dx.as_slice()[CORE..]);
+    }
+
+    fn inject_core(&mut self, dx: &[f64]) {
         let v3 = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
         self.r = renorm(self.r * exp(&v3(TH)));
         self.p += v3(POS);
@@ -554,13 +661,17 @@ impl Filter {
         self.gravity += v3(GRAV);
         self.bg += v3(BG);
         self.ba += v3(BA);
-        for k in 0..self.mounts.len() {
-            let i = self.mount_index(k);
-            let m = &mut self.mounts[k];
+    }
+
+    /// `dx` indexed from the first passive state.
+    fn inject_passive(&mut self, dx: &[f64]) {
+        let v3 = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
+        for (k, m) in self.mounts.iter_mut().enumerate() {
+            let i = 6 * k;
             m.r_bc = renorm(m.r_bc * exp(&v3(i)));
             m.p_bc += v3(i + 3);
         }
-        let base = self.point_base();
+        let base = 6 * self.mounts.len();
         for (i, pt) in self.points.iter_mut().enumerate() {
             let j = base + 3 * i;
             pt.y0 += Vector2::new(dx[j], dx[j + 1]);
@@ -605,6 +716,7 @@ impl Filter {
             return false;
         }
         self.predict_to(frame.stamp_ns);
+        self.flush();
         // Track ages.
         let cam = frame.camera;
         let mut seen: HashMap<u64, [f64; 2]> = HashMap::with_capacity(frame.features.len());
@@ -628,30 +740,114 @@ impl Filter {
         true
     }
 
+    /// The prediction of point `i`'s observation in camera `k` at the
+    /// nominal state moved by `dx` (error-state coordinates; `None` = at
+    /// the nominal state).
+    fn observe(
+        &self,
+        k: usize,
+        i: usize,
+        z: Vector2<f64>,
+        dx: Option<&DVector<f64>>,
+    ) -> Option<Obs> {
+        let pt = &self.points[i];
+        let m = &self.mounts[k];
+        let base = self.point_base();
+        let mi = self.mount_index(k);
+        let pred = match dx {
+            None => predict_point(
+                &self.r,
+                &self.p,
+                &m.r_bc,
+                &m.p_bc,
+                &pt.world_from_anchor,
+                &pt.y0,
+                pt.rho,
+            ),
+            Some(d) => {
+                let v3 = |j: usize| Vector3::new(d[j], d[j + 1], d[j + 2]);
+                let j = base + 3 * i;
+                predict_point(
+                    &(self.r * exp(&v3(TH))),
+                    &(self.p + v3(POS)),
+                    &(m.r_bc * exp(&v3(mi))),
+                    &(m.p_bc + v3(mi + 3)),
+                    &pt.world_from_anchor,
+                    &(pt.y0 + Vector2::new(d[j], d[j + 1])),
+                    pt.rho + d[j + 2],
+                )
+            }
+        }?;
+        let j = base + 3 * i;
+        let cols = [
+            TH,
+            TH + 1,
+            TH + 2,
+            POS,
+            POS + 1,
+            POS + 2,
+            mi,
+            mi + 1,
+            mi + 2,
+            mi + 3,
+            mi + 4,
+            mi + 5,
+            j,
+            j + 1,
+            j + 2,
+        ];
+        let mut h = [[0.0; 15]; 2];
+        for (row, hr) in h.iter_mut().enumerate() {
+            for c in 0..3 {
+                hr[c] = pred.by_theta[(row, c)];
+                hr[3 + c] = pred.by_position[(row, c)];
+                hr[6 + c] = pred.by_mount_rotation[(row, c)];
+                hr[9 + c] = pred.by_mount_translation[(row, c)];
+                hr[12 + c] = pred.by_point[(row, c)];
+            }
+        }
+        Some(Obs {
+            point: i,
+            z,
+            r: z - pred.h,
+            cols,
+            h,
+        })
+    }
+
+    /// `P·Hᵀ` (n×2) of one observation: 15 columns of P per row.
+    fn pht_of(&self, o: &Obs) -> DMatrix<f64> {
+        let mut out = DMatrix::zeros(self.dim(), 2);
+        for row in 0..2 {
+            for (c, &h) in o.cols.iter().zip(o.h[row].iter()) {
+                if h != 0.0 {
+                    out.column_mut(row).axpy(h, &self.cov.column(*c), 1.0);
+                }
+            }
+        }
+        out
+    }
+
+    /// `H·x` of one observation for a state-sized vector or matrix column.
+    fn h_dot(o: &Obs, row: usize, x: impl Fn(usize) -> f64) -> f64 {
+        o.cols
+            .iter()
+            .zip(o.h[row].iter())
+            .map(|(c, h)| h * x(*c))
+            .sum()
+    }
+
     fn camera_update(&mut self, k: usize, seen: &HashMap<u64, [f64; 2]>) -> CameraUpdateReport {
         let cam = self.mounts[k].camera;
         let sigma_n = self.mounts[k].sigma_n;
         let r_var = sigma_n * sigma_n;
-        let base = self.point_base();
-        let mi = self.mount_index(k);
-        // Observations of points in the state.
-        let mut obs: Vec<Obs> = Vec::new();
-        for (i, pt) in self.points.iter().enumerate() {
-            if pt.camera != cam {
-                continue;
-            }
-            let Some(z) = seen.get(&pt.track_id) else {
-                continue;
-            };
-            let Some(pred) = self.predict_obs(pt, k) else {
-                continue;
-            };
-            obs.push(Obs {
-                point: i,
-                r: Vector2::new(z[0], z[1]) - pred.h,
-                pred,
-            });
-        }
+        let obs: Vec<Obs> = (0..self.points.len())
+            .filter(|&i| self.points[i].camera == cam)
+            .filter_map(|i| {
+                let z = seen.get(&self.points[i].track_id)?;
+                self.observe(k, i, Vector2::new(z[0], z[1]), None)
+            })
+            .collect();
         let mut report = CameraUpdateReport {
             observed: obs.len(),
             ..Default::default()
@@ -659,82 +855,26 @@ impl Filter {
         if obs.is_empty() {
             return report;
         }
-        // The 15 columns each observation touches, and its Jacobian there.
-        let cols = |o: &Obs| -> [usize; 15] {
-            let j = base + 3 * o.point;
-            [
-                TH,
-                TH + 1,
-                TH + 2,
-                POS,
-                POS + 1,
-                POS + 2,
-                mi,
-                mi + 1,
-                mi + 2,
-                mi + 3,
-                mi + 4,
-                mi + 5,
-                j,
-                j + 1,
-                j + 2,
-            ]
-        };
-        let hrow = |o: &Obs, row: usize| -> [f64; 15] {
-            let mut out = [0.0; 15];
-            for c in 0..3 {
-                out[c] = o.pred.by_theta[(row, c)];
-                out[3 + c] = o.pred.by_position[(row, c)];
-                out[6 + c] = o.pred.by_mount_rotation[(row, c)];
-                out[9 + c] = o.pred.by_mount_translation[(row, c)];
-                out[12 + c] = o.pred.by_point[(row, c)];
-            }
-            out
-        };
-        let n = self.dim();
-        // P·Hᵀ for one observation (n×2).
-        let pht_of = |cov: &DMatrix<f64>, o: &Obs| -> DMatrix<f64> {
-            let cs = cols(o);
-            let mut out = DMatrix::zeros(n, 2);
-            for row in 0..2 {
-                let hr = hrow(o, row);
-                for (c, &h) in cs.iter().zip(hr.iter()) {
-                    if h != 0.0 {
-                        out.column_mut(row).axpy(h, &cov.column(*c), 1.0);
-                    }
-                }
-            }
-            out
-        };
         let s_of = |o: &Obs, pht: &DMatrix<f64>| -> nalgebra::Matrix2<f64> {
-            let cs = cols(o);
-            let mut s = nalgebra::Matrix2::zeros();
+            let mut s = nalgebra::Matrix2::identity() * r_var;
             for row in 0..2 {
-                let hr = hrow(o, row);
                 for col in 0..2 {
-                    s[(row, col)] = cs
-                        .iter()
-                        .zip(hr.iter())
-                        .map(|(c, h)| h * pht[(*c, col)])
-                        .sum();
+                    s[(row, col)] += Self::h_dot(o, row, |c| pht[(c, col)]);
                 }
             }
-            s + nalgebra::Matrix2::identity() * r_var
+            s
         };
-        // Individual gate, then 1-point RANSAC among the survivors.
-        let phts: Vec<DMatrix<f64>> = obs.iter().map(|o| pht_of(&self.cov, o)).collect();
-        let mut gated: Vec<usize> = Vec::new();
-        for (i, o) in obs.iter().enumerate() {
-            let s = s_of(o, &phts[i]);
-            let d2 = s
-                .try_inverse()
-                .map(|si| (o.r.transpose() * si * o.r)[(0, 0)]);
-            // A loose gate here (×4): RANSAC decides; this removes only the
-            // absurd.
-            if d2.is_some_and(|d| d < 4.0 * self.cfg.chi2_gate) {
-                gated.push(i);
-            }
-        }
+        // A loose individual gate (×4 the χ² gate: RANSAC decides, this
+        // only removes the absurd), then 1-point RANSAC among the survivors.
+        let phts: Vec<DMatrix<f64>> = obs.iter().map(|o| self.pht_of(o)).collect();
+        let gated: Vec<usize> = (0..obs.len())
+            .filter(|&i| {
+                let s = s_of(&obs[i], &phts[i]);
+                s.try_inverse()
+                    .map(|si| (obs[i].r.transpose() * si * obs[i].r)[(0, 0)])
+                    .is_some_and(|d| d < 4.0 * self.cfg.chi2_gate)
+            })
+            .collect();
         let thr2 = (self.cfg.ransac_threshold_px / self.cfg.pixel_sigma_px).powi(2) * r_var;
         let mut best: Vec<usize> = Vec::new();
         let hyps = self.cfg.ransac_hypotheses.min(gated.len());
@@ -745,25 +885,20 @@ impl Filter {
                 gated[(splitmix(&mut self.rng) % gated.len() as u64) as usize]
             };
             let o = &obs[pick];
-            let s = s_of(o, &phts[pick]);
-            let Some(si) = s.try_inverse() else { continue };
-            let k_gain = &phts[pick] * DMatrix::from_iterator(2, 2, si.iter().copied());
-            let dx = k_gain * DVector::from_iterator(2, o.r.iter().copied());
+            let Some(si) = s_of(o, &phts[pick]).try_inverse() else {
+                continue;
+            };
+            // The state after updating with this one observation.
+            let dx = &phts[pick] * DVector::from_column_slice((si * o.r).as_slice());
             let inl: Vec<usize> = gated
                 .iter()
                 .copied()
                 .filter(|&i| {
                     let oi = &obs[i];
-                    let cs = cols(oi);
-                    let mut e = oi.r;
-                    for row in 0..2 {
-                        let hr = hrow(oi, row);
-                        e[row] -= cs
-                            .iter()
-                            .zip(hr.iter())
-                            .map(|(c, h)| h * dx[*c])
-                            .sum::<f64>();
-                    }
+                    let e = Vector2::new(
+                        oi.r.x - Self::h_dot(oi, 0, |c| dx[c]),
+                        oi.r.y - Self::h_dot(oi, 1, |c| dx[c]),
+                    );
                     e.norm_squared() < thr2
                 })
                 .collect();
@@ -771,124 +906,126 @@ impl Filter {
                 best = inl;
             }
         }
-        let mut rejected = vec![true; obs.len()];
-        let mut used = 0usize;
-        let mut sum = [0.0; 2];
-        let mut sum2 = 0.0;
+        let mut accepted = vec![false; obs.len()];
+        let mut innovations: Vec<Vector2<f64>> = Vec::new();
         if !best.is_empty() {
             for &i in &best {
-                rejected[i] = false;
-                sum[0] += obs[i].r.x;
-                sum[1] += obs[i].r.y;
-                sum2 += obs[i].r.norm_squared();
+                accepted[i] = true;
+                innovations.push(obs[i].r);
             }
-            used += best.len();
-            self.batch_update(
-                best.iter()
-                    .map(|&i| (&obs[i], &phts[i]))
-                    .collect::<Vec<_>>()
-                    .as_slice(),
-                &cols,
-                &hrow,
-                r_var,
-            );
+            let set: Vec<(usize, Vector2<f64>)> =
+                best.iter().map(|&i| (obs[i].point, obs[i].z)).collect();
+            self.iterated_update(k, &set, r_var);
             // Second chance for the rest, against the corrected state.
-            let mut rescue: Vec<(Obs, DMatrix<f64>)> = Vec::new();
+            let mut rescue: Vec<(usize, Vector2<f64>)> = Vec::new();
             for (i, o) in obs.iter().enumerate() {
-                if !rejected[i] {
+                if accepted[i] {
                     continue;
                 }
-                let pt = &self.points[o.point];
-                let Some(z) = seen.get(&pt.track_id) else {
+                let Some(o2) = self.observe(k, o.point, o.z, None) else {
                     continue;
                 };
-                let Some(pred) = self.predict_obs(pt, k) else {
-                    continue;
-                };
-                let o2 = Obs {
-                    point: o.point,
-                    r: Vector2::new(z[0], z[1]) - pred.h,
-                    pred,
-                };
-                let pht = pht_of(&self.cov, &o2);
-                let s = s_of(&o2, &pht);
-                let ok = s
+                let pht = self.pht_of(&o2);
+                let ok = s_of(&o2, &pht)
                     .try_inverse()
                     .is_some_and(|si| (o2.r.transpose() * si * o2.r)[(0, 0)] < self.cfg.chi2_gate);
                 if ok {
-                    rejected[i] = false;
-                    rescue.push((o2, pht));
+                    accepted[i] = true;
+                    innovations.push(o.r);
+                    rescue.push((o.point, o.z));
                 }
             }
             if !rescue.is_empty() {
-                used += rescue.len();
-                for (o, _) in &rescue {
-                    sum[0] += o.r.x;
-                    sum[1] += o.r.y;
-                    sum2 += o.r.norm_squared();
-                }
-                let pairs: Vec<(&Obs, &DMatrix<f64>)> =
-                    rescue.iter().map(|(o, p)| (o, p)).collect();
-                self.batch_update(&pairs, &cols, &hrow, r_var);
+                self.iterated_update(k, &rescue, r_var);
             }
         }
         for (i, o) in obs.iter().enumerate() {
             let pt = &mut self.points[o.point];
-            if rejected[i] {
-                pt.rejections += 1;
-                self.stats.features_rejected += 1;
-            } else {
+            if accepted[i] {
                 pt.rejections = 0;
                 pt.updates += 1;
+            } else {
+                pt.rejections += 1;
+                self.stats.features_rejected += 1;
             }
         }
+        let used = innovations.len();
         self.stats.features_used += used as u64;
-        let f = self.priors[k].focal_px;
         if used > 0 {
+            let f = self.priors[k].focal_px;
+            let nf = used as f64;
             report.inliers = used;
-            report.rms_innovation_px = (sum2 / used as f64).sqrt() * f;
-            report.mean_innovation_px = [sum[0] / used as f64 * f, sum[1] / used as f64 * f];
+            report.rms_innovation_px =
+                (innovations.iter().map(|r| r.norm_squared()).sum::<f64>() / nf).sqrt() * f;
+            let mean: Vector2<f64> = innovations.iter().sum::<Vector2<f64>>() / nf;
+            report.mean_innovation_px = [mean.x * f, mean.y * f];
         }
         report
     }
 
-    fn batch_update(
-        &mut self,
-        items: &[(&Obs, &DMatrix<f64>)],
-        cols: &dyn Fn(&Obs) -> [usize; 15],
-        hrow: &dyn Fn(&Obs, usize) -> [f64; 15],
-        r_var: f64,
-    ) {
-        let m = 2 * items.len();
+    /// An iterated EKF update by a set of observations (point index,
+    /// measured normalised coordinates): the mean is re-linearised until it
+    /// settles, the covariance is updated once with the last Jacobian.
+    /// New points start with a depth known only to a factor of a few, and a
+    /// single linearisation there makes the filter over-confident.
+    fn iterated_update(&mut self, k: usize, set: &[(usize, Vector2<f64>)], r_var: f64) {
         let n = self.dim();
-        let mut pht = DMatrix::zeros(n, m);
-        let mut r = DVector::zeros(m);
-        for (j, (o, p)) in items.iter().enumerate() {
-            pht.columns_mut(2 * j, 2).copy_from(p);
-            let res = o.r;
-            r[2 * j] = res.x;
-            r[2 * j + 1] = res.y;
-        }
-        let mut s = DMatrix::zeros(m, m);
-        for (j, (o, _)) in items.iter().enumerate() {
-            let cs = cols(o);
-            for row in 0..2 {
-                let hr = hrow(o, row);
-                for col in 0..m {
-                    s[(2 * j + row, col)] = cs
-                        .iter()
-                        .zip(hr.iter())
-                        .map(|(c, h)| h * pht[(*c, col)])
-                        .sum();
+        let consider = self.consider_indices();
+        let mut dx = DVector::zeros(n);
+        let mut last: Option<(DMatrix<f64>, DMatrix<f64>, DVector<f64>)> = None;
+        for _ in 0..self.cfg.update_iterations.max(1) {
+            let at = if last.is_some() { Some(&dx) } else { None };
+            let obs: Vec<Obs> = set
+                .iter()
+                .filter_map(|(i, z)| self.observe(k, *i, *z, at))
+                .collect();
+            if obs.len() != set.len() {
+                // A point went behind the camera at this iterate: keep the
+                // previous linearisation.
+                break;
+            }
+            let m = 2 * obs.len();
+            let mut pht = DMatrix::zeros(n, m);
+            let mut r = DVector::zeros(m);
+            for (j, o) in obs.iter().enumerate() {
+                pht.columns_mut(2 * j, 2).copy_from(&self.pht_of(o));
+                // Innovation about the prior: z − h(x_i) − H_i·(x̂ − x_i).
+                r[2 * j] = o.r.x + Self::h_dot(o, 0, |c| dx[c]);
+                r[2 * j + 1] = o.r.y + Self::h_dot(o, 1, |c| dx[c]);
+            }
+            let mut s = DMatrix::zeros(m, m);
+            for (j, o) in obs.iter().enumerate() {
+                for row in 0..2 {
+                    for col in 0..m {
+                        s[(2 * j + row, col)] = Self::h_dot(o, row, |c| pht[(c, col)]);
+                    }
                 }
             }
+            for d in 0..m {
+                s[(d, d)] += r_var;
+            }
+            let s = (&s + s.transpose()) * 0.5;
+            let Some(chol) = s.clone().cholesky() else {
+                break;
+            };
+            let mut next = &pht * chol.solve(&r);
+            for &i in &consider {
+                next[i] = 0.0;
+            }
+            let change = (&next - &dx).amax();
+            dx = next;
+            last = Some((pht, s, r));
+            if change < 1e-9 {
+                break;
+            }
         }
-        for d in 0..m {
-            s[(d, d)] += r_var;
-        }
-        // S is symmetric up to rounding; make it exactly so for Cholesky.
-        let s = (&s + s.transpose()) * 0.5;
-        self.apply_update(pht, s, r);
+        let Some((pht, s, _)) = last else {
+            self.stats.singular_updates += 1;
+            return;
+        };
+        self.apply_covariance_update(&pht, s);
+        self.inject(&dx);
+        self.pcc = self.cov.fixed_view::<CORE, CORE>(0, 0).into_owned();
     }
 
     /// Drops points whose tracks ended or that keep failing, hands the
@@ -1127,8 +1264,38 @@ impl Filter {
         }
     }
 
+    /// An entry of the current covariance, pending IMU updates included.
+    fn cov_now(&self, a: usize, b: usize) -> f64 {
+        match (a < CORE, b < CORE) {
+            (true, true) => self.pcc[(a, b)],
+            (true, false) => self.core_passive_cov(a, b),
+            (false, true) => self.core_passive_cov(b, a),
+            (false, false) => self.passive_cov(a, b),
+        }
+    }
+
     fn sigma3(&self, i: usize) -> [f64; 3] {
-        [0, 1, 2].map(|d| self.cov[(i + d, i + d)].max(0.0).sqrt())
+        [0, 1, 2].map(|d| self.cov_now(i + d, i + d).max(0.0).sqrt())
+    }
+
+    /// The current mounting of camera `k`, pending corrections included.
+    fn mount_now(&self, k: usize) -> Isometry3<f64> {
+        let m = &self.mounts[k];
+        let i = self.mount_index(k);
+        if self.pending == 0 {
+            return Isometry3::from_parts(Translation3::from(m.p_bc), m.r_bc);
+        }
+        let d = |j: usize| {
+            Vector3::new(
+                self.passive_pending(j),
+                self.passive_pending(j + 1),
+                self.passive_pending(j + 2),
+            )
+        };
+        Isometry3::from_parts(
+            Translation3::from(m.p_bc + d(i + 3)),
+            renorm(m.r_bc * exp(&d(i))),
+        )
     }
 
     /// The current estimate, with the covariance of its non-point blocks in
@@ -1142,24 +1309,19 @@ impl Filter {
         let idx: Vec<usize> = blocks.iter().flat_map(|&b| b..b + 3).collect();
         let dim = idx.len();
         let mut data = Vec::with_capacity(dim * dim);
-        if self.dim() > 0 {
+        if self.initialized {
             for &i in &idx {
                 for &j in &idx {
-                    data.push(self.cov[(i, j)]);
+                    data.push(self.cov_now(i, j));
                 }
             }
         } else {
             data.resize(dim * dim, 0.0);
         }
-        let cameras = self
-            .mounts
-            .iter()
-            .map(|m| CameraExtrinsics {
-                camera: m.camera,
-                body_from_camera: Pose::from_nalgebra(&Isometry3::from_parts(
-                    Translation3::from(m.p_bc),
-                    m.r_bc,
-                )),
+        let cameras = (0..self.mounts.len())
+            .map(|k| CameraExtrinsics {
+                camera: self.mounts[k].camera,
+                body_from_camera: Pose::from_nalgebra(&self.mount_now(k)),
             })
             .collect();
         StateEstimate {
@@ -1229,12 +1391,12 @@ impl Filter {
     /// 1σ of the gravity direction, rad: the largest σ of γ across its
     /// direction, divided by its norm.
     pub fn gravity_direction_sigma_rad(&self) -> f64 {
-        if self.dim() == 0 {
+        if !self.initialized {
             return f64::INFINITY;
         }
         let g = self.gravity;
         let n = g.norm().max(1e-9);
-        let pg: Matrix3<f64> = self.cov.fixed_view::<3, 3>(GRAV, GRAV).into_owned();
+        let pg: Matrix3<f64> = self.pcc.fixed_view::<3, 3>(GRAV, GRAV).into_owned();
         // Project out the norm direction.
         let u = g / n;
         let proj = Matrix3::identity() - u * u.transpose();
@@ -1256,23 +1418,32 @@ impl Filter {
                     p.camera,
                     p.track_id,
                     point_world(&p.world_from_anchor, &p.y0, p.rho),
-                    self.cov[(j, j)].max(0.0).sqrt(),
+                    self.cov_now(j, j).max(0.0).sqrt(),
                 )
             })
             .collect()
     }
 
-    /// The full error-state covariance (for tests and diagnostics).
-    pub fn covariance(&self) -> &DMatrix<f64> {
-        &self.cov
+    /// The full error-state covariance, current (for tests and
+    /// diagnostics: O(n²·30)).
+    pub fn covariance(&self) -> DMatrix<f64> {
+        let n = self.dim();
+        DMatrix::from_fn(n, n, |i, j| self.cov_now(i, j))
     }
 }
 
-/// An observation of a point in the state, with its innovation.
+/// An observation of a point in the state, linearised.
 struct Obs {
+    /// The point's index.
     point: usize,
+    /// The measurement.
+    z: Vector2<f64>,
+    /// Innovation `z − h(x)`.
     r: Vector2<f64>,
-    pred: PointPrediction,
+    /// The 15 state columns the observation depends on.
+    cols: [usize; 15],
+    /// The two Jacobian rows on those columns.
+    h: [[f64; 15]; 2],
 }
 
 #[cfg(test)]
@@ -1342,14 +1513,14 @@ mod tests {
             c: jr * (0.5 * dt * dt),
             dt,
         };
-        let mut f = DMatrix::identity(CORE, CORE);
+        let mut f = SMatrix::<f64, CORE, CORE>::identity();
         t.apply_rows(&mut f);
         let h = 1e-6;
         for i in 0..CORE {
-            let mut dx = DVector::zeros(base.dim());
+            let mut dx = [0.0; CORE];
             dx[i] = h;
             let mut pert = base.clone_state();
-            pert.inject(&dx);
+            pert.inject_core(&dx);
             pert.predict_to(dt_ns);
             let e = core_error(&ahead, &pert);
             for r in 0..CORE {
@@ -1381,10 +1552,20 @@ mod tests {
 
     #[test]
     fn gravity_norm_is_held() {
-        let mut f = moving_filter();
+        let mut f = Filter::new(FilterConfig::default(), vec![]);
+        let rest = ImuSample {
+            stamp_ns: 0,
+            gyro_rad_s: [0.0; 3],
+            accel_m_s2: [0.0, 0.0, 9.81],
+        };
+        f.process_imu(&rest);
         f.gravity = Vector3::new(0.3, 0.2, -9.5);
-        for _ in 0..5 {
-            f.gravity_norm_update();
+        for i in 1..=20 {
+            f.process_imu(&ImuSample {
+                stamp_ns: i * 5_000_000,
+                gyro_rad_s: [0.0; 3],
+                accel_m_s2: [0.0, 0.0, 9.81],
+            });
         }
         assert!(
             (f.gravity.norm() - 9.81).abs() < 1e-3,

@@ -113,6 +113,24 @@ fn dev_calib() {
         .unwrap_or(1);
     let s = sim(scen, dur, seed);
     let mut cfg = FilterConfig::default();
+    if let Ok(v) = std::env::var("ISFM_CFG") {
+        for kv in v.split(',') {
+            let (k, x) = kv.split_once('=').unwrap();
+            let x: f64 = x.parse().unwrap();
+            match k {
+                "px" => cfg.pixel_sigma_px = x,
+                "minf" => cfg.min_track_frames = x as u32,
+                "rho" => cfg.log_depth_sigma = x,
+                "pts" => cfg.max_points = x as usize,
+                "qj" => cfg.jerk_random_walk = x,
+                "qw" => cfg.angular_accel_random_walk = x,
+                "depth" => cfg.default_depth_m = x,
+                "ransac" => cfg.ransac_threshold_px = x,
+                "iter" => cfg.update_iterations = x as usize,
+                _ => panic!("{k}"),
+            }
+        }
+    }
     if std::env::var("ISFM_KNOWNG").is_ok() {
         known_gravity(&s, &mut cfg);
     }

@@ -88,6 +88,26 @@ pub fn run(sim: &SimOutput, cfg: FilterConfig, priors: Vec<CameraPrior>, vision:
         let d = c.dim as usize;
         let block = |o: usize| nalgebra::Matrix3::from_fn(|i, j| c.data[(o + i) * d + o + j]);
         if std::env::var("ISFM_TRACE").is_ok() && index % 400 == 0 {
+            let cb = est.cameras[0]
+                .body_from_camera
+                .to_nalgebra()
+                .expect("finite");
+            let tb = sim.cameras[0].body_from_camera;
+            eprintln!(
+                "   calib dt={:.4?} σt={:.4?} drot={:.3}° σrot={:.3?}°",
+                (cb.translation.vector - tb.translation.vector).as_slice(),
+                [
+                    block(24)[(0, 0)].sqrt(),
+                    block(24)[(1, 1)].sqrt(),
+                    block(24)[(2, 2)].sqrt()
+                ],
+                cb.rotation.angle_to(&tb.rotation).to_degrees(),
+                [
+                    block(21)[(0, 0)].sqrt().to_degrees(),
+                    block(21)[(1, 1)].sqrt().to_degrees(),
+                    block(21)[(2, 2)].sqrt().to_degrees()
+                ],
+            );
             eprintln!(
                 "t={:.1} dp={:.3?} dth={:.4?} σp={:.3?} σθ={:.4?}",
                 index as f64 / 200.0,
