@@ -33,6 +33,11 @@ enum Command {
     /// backwards or repeating, implausible values) are dropped and counted,
     /// gaps counted, on isfm/{vehicle}/health/imu-ingest.
     ImuIngest(isfm_imu_ingest::ImuIngestArgs),
+    /// Simulate a rig (IMU + cameras) with ground truth and write it as an
+    /// EuRoC dataset: the paper's circle, generic exciting motion, the
+    /// degenerate planar, cruise, rotation, still, or --trajectory FILE.tum;
+    /// IMU and pixel noise, outlier tracks, dropouts. Same seed, same bytes.
+    Sim(isfm_sim::cli::SimArgs),
 }
 
 fn main() -> ExitCode {
@@ -53,6 +58,7 @@ fn run() -> anyhow::Result<()> {
     match cli.command {
         Command::Router(args) => isfm_bus::router::run_cli(args),
         Command::ImuIngest(args) => isfm_imu_ingest::run_cli(args),
+        Command::Sim(args) => isfm_sim::cli::run_cli(args),
     }
 }
 

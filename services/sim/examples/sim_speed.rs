@@ -1,6 +1,7 @@
 //! How long a run takes: `cargo run --release -p isfm-sim --example
-//! sim_speed [SECONDS]` simulates every analytic scenario (and writes
-//! nothing) and prints the time and what the cameras saw.
+//! sim_speed [SECONDS [FILE.tum ...]]` simulates every analytic scenario
+//! and each trajectory file (the whole file), writes nothing, and prints
+//! the time and what the cameras saw.
 
 use isfm_sim::{simulate, Scenario, SimConfig};
 use std::time::Instant;
@@ -10,14 +11,24 @@ fn main() -> anyhow::Result<()> {
         Some(s) => s.parse()?,
         None => 60.0,
     };
-    for scenario in [
+    let files = std::env::args().skip(2).map(|f| {
+        let s = Scenario::Trajectory(f.into());
+        let d = isfm_sim::motion(&SimConfig::new(s.clone(), 0.0, 1))?
+            .max_duration_s()
+            .unwrap_or(duration);
+        anyhow::Ok((s, d))
+    });
+    let analytic = [
         Scenario::Generic,
         Scenario::Circle,
         Scenario::Planar,
         Scenario::Cruise,
         Scenario::Rotation,
         Scenario::Still,
-    ] {
+    ]
+    .map(|s| Ok((s, duration)));
+    for run in analytic.into_iter().chain(files) {
+        let (scenario, duration) = run?;
         let config = SimConfig::new(scenario.clone(), duration, 1);
         let t = Instant::now();
         let sim = simulate(&config)?;

@@ -162,3 +162,102 @@ pub fn run_cli(args: SimArgs) -> Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        sim: SimArgs,
+    }
+
+    fn parse(args: &[&str]) -> std::result::Result<SimArgs, clap::Error> {
+        Cli::try_parse_from(std::iter::once("sim").chain(args.iter().copied())).map(|c| c.sim)
+    }
+
+    #[test]
+    fn arguments_become_the_configuration() {
+        let a = parse(&[
+            "--scenario",
+            "circle",
+            "--duration",
+            "2.5",
+            "--seed",
+            "7",
+            "--out",
+            "x",
+            "--outliers",
+            "0.2",
+            "--dropout",
+            "1,0.5",
+            "--dropout",
+            "2,0.25",
+            "--pixel-sigma",
+            "1.5",
+            "--noiseless",
+            "--stereo",
+            "--imu-rate",
+            "400",
+        ])
+        .unwrap();
+        let c = config_from_args(&a).unwrap();
+        assert_eq!(c.scenario, Scenario::Circle);
+        assert_eq!((c.duration_s, c.seed, c.imu_rate_hz), (2.5, 7, 400.0));
+        assert_eq!(c.dropouts, vec![(1.0, 0.5), (2.0, 0.25)]);
+        assert_eq!((c.outlier_fraction, c.pixel_sigma_px), (0.2, 1.5));
+        assert!(c.noiseless);
+        assert_eq!(c.cameras.len(), 2);
+        assert!(parse(&["--scenario", "loop", "--out", "x"]).is_err());
+        assert!(parse(&["--dropout", "1", "--out", "x"]).is_err());
+        assert!(parse(&["--dropout", "1,-2", "--out", "x"]).is_err());
+    }
+
+    #[test]
+    fn a_trajectory_longer_than_its_file_is_refused_with_the_span() {
+        let dir = tempfile::tempdir().unwrap();
+        let tum = dir.path().join("t.tum");
+        std::fs::write(
+            &tum,
+            "0 0 0 0 0 0 0 1\n0.5 1 0 0 0 0 0 1\n1.0 2 0 0 0 0 0 1\n",
+        )
+        .unwrap();
+        let t = tum.to_str().unwrap();
+        let a = parse(&["--trajectory", t, "--duration", "5", "--out", "x"]).unwrap();
+        let e = config_from_args(&a).unwrap_err().to_string();
+        assert!(e.contains("lasts 1.000 s"), "{e}");
+        let a = parse(&["--trajectory", t, "--out", "x"]).unwrap();
+        assert_eq!(config_from_args(&a).unwrap().duration_s, 1.0);
+    }
+
+    #[test]
+    fn run_writes_the_dataset() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("run");
+        let a = parse(&[
+            "--scenario",
+            "generic",
+            "--duration",
+            "1",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .unwrap();
+        run_cli(a).unwrap();
+        for f in [
+            "mav0/imu0/data.csv",
+            "mav0/imu0/sensor.yaml",
+            "mav0/cam0/sensor.yaml",
+            "mav0/cam0/features.csv",
+            "mav0/cam0/tracks.csv",
+            "mav0/state_groundtruth_estimate0/data.csv",
+            "mav0/points0/data.csv",
+            "groundtruth.tum",
+        ] {
+            assert!(out.join(f).is_file(), "{f}");
+        }
+    }
+}

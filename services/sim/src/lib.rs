@@ -457,6 +457,18 @@ pub struct SimOutput {
     pub stats: VisionStats,
 }
 
+impl SimOutput {
+    /// The ground truth at an exact stamp (every IMU stamp; camera stamps
+    /// too when the IMU rate is a multiple of the camera rate, as by
+    /// default). For other times, evaluate [`motion`] instead.
+    pub fn groundtruth_at(&self, stamp_ns: i64) -> Option<&GroundTruth> {
+        self.groundtruth
+            .binary_search_by_key(&stamp_ns, |g| g.stamp_ns)
+            .ok()
+            .map(|i| &self.groundtruth[i])
+    }
+}
+
 fn stream(seed: u64, purpose: u64) -> ChaCha8Rng {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(purpose);

@@ -94,11 +94,8 @@ fn noiseless_imu_integrates_back_to_the_generic_motion() {
 
 /// The ground-truth row at a camera stamp (cameras tick on IMU samples).
 fn gt_at(sim: &SimOutput, stamp: i64) -> &GroundTruth {
-    let i = sim
-        .groundtruth
-        .binary_search_by_key(&stamp, |g| g.stamp_ns)
-        .expect("camera stamp on an IMU stamp");
-    &sim.groundtruth[i]
+    sim.groundtruth_at(stamp)
+        .expect("camera stamp on an IMU stamp")
 }
 
 #[test]
