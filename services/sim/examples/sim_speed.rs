@@ -33,9 +33,21 @@ fn main() -> anyhow::Result<()> {
         let t = Instant::now();
         let sim = simulate(&config)?;
         let s = &sim.stats;
+        let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let max_w = sim
+            .imu
+            .iter()
+            .map(|m| norm(m.gyro_rad_s))
+            .fold(0.0, f64::max);
+        let max_f = sim
+            .imu
+            .iter()
+            .map(|m| norm(m.accel_m_s2))
+            .fold(0.0, f64::max);
         println!(
             "{scenario:>8}: {duration} s in {:.3} s; visible/frame mean {:.0} min {}; \
-             features/frame mean {:.0} min {}; {} tracks, mean length {:.1} frames",
+             features/frame mean {:.0} min {}; {} tracks, mean length {:.1} frames; \
+             max |gyro| {max_w:.2} rad/s, max |accel| {max_f:.1} m/s²",
             t.elapsed().as_secs_f64(),
             s.visible_mean,
             s.visible_min,

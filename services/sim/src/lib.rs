@@ -54,7 +54,8 @@ pub enum Scenario {
     /// Still for 1 s, then speeds up smoothly over 10 s to 10 km/h
     /// (2.78 m/s, a lap every 22.6 s). The camera is 2 m above the IMU,
     /// looking left (toward the centre) and 15° down. Points fill a
-    /// cylinder of radius 7 m and height 4 m round the centre.
+    /// cylinder of radius 7 m and height 4 m round the centre (depths
+    /// 3–17 m). `isfm sim` runs 60 s by default: 2.3 laps.
     Circle,
     /// "Sufficiently exciting" motion (§3.4, Fig. 4): a rig waved in front
     /// of a scene. Position and roll, pitch, yaw are sums of two
