@@ -27,7 +27,10 @@ pub mod testing;
 pub use args::{Mode, OnOff, ZenohArgs};
 pub use health::{publish_health, spawn_health, HealthCounters, HEALTH_PERIOD};
 pub use pacing::{Pacer, Pacing};
-pub use pubsub::{TypedPublisher, TypedSubscriber, DEFAULT_SUBSCRIBER_CAPACITY};
+pub use pubsub::{
+    declare_publisher, wait_for_subscriber, TypedPublisher, TypedSubscriber,
+    DEFAULT_SUBSCRIBER_CAPACITY,
+};
 pub use shutdown::{Shutdown, ShutdownTrigger};
 pub use zenoh::Session;
 

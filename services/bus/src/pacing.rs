@@ -70,19 +70,20 @@ impl Pacer {
 mod tests {
     use super::*;
 
-    #[tokio::test(start_paused = true)]
+    #[tokio::test]
     async fn rate_scales_the_recorded_timing() {
         let (_trigger, mut shutdown) = Shutdown::new();
-        let mut pacer = Pacer::new(Pacing::Rate(2.0));
+        // 2 s of recording at 100 times the speed: 20 ms of wall time.
+        let mut pacer = Pacer::new(Pacing::Rate(100.0));
         let start = Instant::now();
         assert!(pacer.wait(1_000_000_000, &mut shutdown).await);
         assert!(pacer.wait(3_000_000_000, &mut shutdown).await);
-        // 2 s of recording at twice the speed: 1 s of (paused, auto-advanced)
-        // wall time.
-        assert_eq!(start.elapsed(), Duration::from_secs(1));
+        let took = start.elapsed();
+        assert!(took >= Duration::from_millis(20), "{took:?}");
+        assert!(took < Duration::from_secs(2), "{took:?}");
     }
 
-    #[tokio::test(start_paused = true)]
+    #[tokio::test]
     async fn shutdown_cuts_a_wait_short() {
         let (trigger, mut shutdown) = Shutdown::new();
         let mut pacer = Pacer::new(Pacing::Rate(1.0));

@@ -26,16 +26,10 @@ pub struct TypedPublisher<T> {
 }
 
 impl<T: Message> TypedPublisher<T> {
-    /// Declares a publisher on `key` (build it with `isfm_proto::topics`).
+    /// Declares a publisher on `key` (build it with `isfm_proto::topics`),
+    /// with [`declare_publisher`]'s settings.
     pub async fn new(session: &zenoh::Session, key: String) -> Result<Self, BusError> {
-        let publisher =
-            session
-                .declare_publisher(key.clone())
-                .await
-                .map_err(|e| BusError::Declare {
-                    key: key.clone(),
-                    reason: e.to_string(),
-                })?;
+        let publisher = declare_publisher(session, &key).await?;
         Ok(TypedPublisher {
             publisher,
             key,
@@ -82,33 +76,63 @@ impl<T: Message> TypedPublisher<T> {
     }
 
     /// Waits until at least one subscriber matches this publisher, or
-    /// `timeout` passes (then `false`). What a test or a flat-out source
-    /// awaits instead of sleeping before its first message.
+    /// `timeout` passes (then `false`): see [`wait_for_subscriber`].
     pub async fn wait_for_subscriber(&self, timeout: Duration) -> Result<bool, BusError> {
-        let declare = |e: zenoh::Error| BusError::Declare {
-            key: self.key.clone(),
-            reason: e.to_string(),
-        };
-        let listener = self.publisher.matching_listener().await.map_err(declare)?;
-        if self
-            .publisher
-            .matching_status()
-            .await
-            .map_err(declare)?
-            .matching()
-        {
-            return Ok(true);
-        }
-        let wait = async {
-            while let Ok(status) = listener.recv_async().await {
-                if status.matching() {
-                    return true;
-                }
-            }
-            false
-        };
-        Ok(tokio::time::timeout(timeout, wait).await.unwrap_or(false))
+        wait_for_subscriber(&self.publisher, timeout).await
     }
+}
+
+/// Declares an untyped publisher on `key`, for services that forward wire
+/// bytes (replay).
+///
+/// Congestion control is `Block`: when the link is full the put waits
+/// instead of dropping the message (Zenoh's default). A flat-out replay
+/// then runs as fast as the consumers, and a sensor stream is never thinned
+/// silently; the latency this costs shows on the consumer's health as
+/// lateness.
+pub async fn declare_publisher(
+    session: &zenoh::Session,
+    key: &str,
+) -> Result<Publisher<'static>, BusError> {
+    session
+        .declare_publisher(key.to_owned())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .map_err(|e| BusError::Declare {
+            key: key.to_owned(),
+            reason: e.to_string(),
+        })
+}
+
+/// Waits until at least one subscriber matches `publisher`, or `timeout`
+/// passes (then `false`). What a test or a flat-out source awaits instead
+/// of sleeping before its first message.
+pub async fn wait_for_subscriber(
+    publisher: &Publisher<'_>,
+    timeout: Duration,
+) -> Result<bool, BusError> {
+    let declare = |e: zenoh::Error| BusError::Declare {
+        key: publisher.key_expr().to_string(),
+        reason: e.to_string(),
+    };
+    let listener = publisher.matching_listener().await.map_err(declare)?;
+    if publisher
+        .matching_status()
+        .await
+        .map_err(declare)?
+        .matching()
+    {
+        return Ok(true);
+    }
+    let wait = async {
+        while let Ok(status) = listener.recv_async().await {
+            if status.matching() {
+                return true;
+            }
+        }
+        false
+    };
+    Ok(tokio::time::timeout(timeout, wait).await.unwrap_or(false))
 }
 
 /// A plausibility check run on each decoded message.

@@ -33,6 +33,17 @@ enum Command {
     /// backwards or repeating, implausible values) are dropped and counted,
     /// gaps counted, on isfm/{vehicle}/health/imu-ingest.
     ImuIngest(isfm_imu_ingest::ImuIngestArgs),
+    /// Record every isfm/{vehicle}/** topic to an MCAP file (a channel per
+    /// key, schema = message type and version), flushed every second so a
+    /// kill -9 loses at most the last second; malformed messages are counted
+    /// on isfm/{vehicle}/health/logger, not recorded.
+    Logger(isfm_logger::LoggerArgs),
+    /// Republish a recording onto the bus with its original timing (× --rate)
+    /// or --flat-out; --only imu,features and --as-vehicle ID select what and
+    /// where. A recording cut short is replayed up to the cut.
+    Replay(isfm_logger::ReplayArgs),
+    /// Export the state estimates of a recording: --tum OUT.tum.
+    Export(isfm_logger::ExportArgs),
     /// Simulate a rig (IMU + cameras) with ground truth and write it as an
     /// EuRoC dataset: the paper's circle, generic exciting motion, the
     /// degenerate planar, cruise, rotation, still, or --trajectory FILE.tum;
@@ -58,6 +69,9 @@ fn run() -> anyhow::Result<()> {
     match cli.command {
         Command::Router(args) => isfm_bus::router::run_cli(args),
         Command::ImuIngest(args) => isfm_imu_ingest::run_cli(args),
+        Command::Logger(args) => isfm_logger::run_cli(args),
+        Command::Replay(args) => isfm_logger::replay_cli(args),
+        Command::Export(args) => isfm_logger::export_cli(args),
         Command::Sim(args) => isfm_sim::cli::run_cli(args),
     }
 }

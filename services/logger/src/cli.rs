@@ -1,0 +1,148 @@
+//! `isfm logger`, `isfm replay` and `isfm export`.
+
+use crate::{LoggerConfig, ReplayConfig};
+use anyhow::Context;
+use isfm_bus::{Pacing, Shutdown, ZenohArgs};
+use isfm_proto::{MessageKind, VehicleId};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Arguments of `isfm logger`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct LoggerArgs {
+    /// The MCAP file to write (created or truncated).
+    #[arg(short, long, value_name = "FILE.mcap")]
+    pub output: PathBuf,
+    /// Flush to disk at least this often, s: a kill -9 loses at most this
+    /// much.
+    #[arg(long, default_value_t = 1.0, value_name = "S")]
+    pub flush_every: f64,
+    /// How to reach the bus.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// Arguments of `isfm replay`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// The recording.
+    #[arg(value_name = "FILE.mcap")]
+    pub input: PathBuf,
+    /// Replay at the recorded timing times this factor (1 = as recorded).
+    #[arg(long, default_value_t = 1.0, conflicts_with = "flat_out")]
+    pub rate: f64,
+    /// Replay as fast as the bus takes the messages.
+    #[arg(long)]
+    pub flat_out: bool,
+    /// Only these message kinds, comma-separated: imu, image, features,
+    /// state, calibration, groundtruth, health, metrics (default: all).
+    #[arg(long, value_delimiter = ',', value_parser = parse_kind, value_name = "KIND,…")]
+    pub only: Vec<MessageKind>,
+    /// Publish onto this vehicle's topics instead of the recorded ones.
+    #[arg(long, value_name = "ID")]
+    pub as_vehicle: Option<VehicleId>,
+    /// Wait up to this many seconds for a subscriber before the first
+    /// message (0: start at once).
+    #[arg(long, default_value_t = 0.0, value_name = "S")]
+    pub wait_for_subscriber: f64,
+    /// How to reach the bus.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// Arguments of `isfm export`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct ExportArgs {
+    /// The recording.
+    #[arg(value_name = "FILE.mcap")]
+    pub input: PathBuf,
+    /// Write the recorded state estimates here as a TUM trajectory
+    /// (`t tx ty tz qx qy qz qw`, readable by evo).
+    #[arg(long, value_name = "OUT.tum")]
+    pub tum: PathBuf,
+}
+
+/// Parses a message kind name (`imu`, `features`, …).
+fn parse_kind(s: &str) -> Result<MessageKind, String> {
+    Ok(match s.trim() {
+        "imu" => MessageKind::Imu,
+        "image" => MessageKind::Image,
+        "features" => MessageKind::Features,
+        "state" => MessageKind::State,
+        "calibration" => MessageKind::Calibration,
+        "groundtruth" => MessageKind::GroundTruth,
+        "health" => MessageKind::Health,
+        "metrics" => MessageKind::Metrics,
+        other => return Err(format!("unknown message kind {other:?}")),
+    })
+}
+
+fn seconds(flag: &str, s: f64) -> anyhow::Result<Duration> {
+    Duration::try_from_secs_f64(s).with_context(|| format!("{flag} {s} is not a duration"))
+}
+
+fn optional_seconds(flag: &str, s: f64) -> anyhow::Result<Option<Duration>> {
+    Ok(if s == 0.0 {
+        None
+    } else {
+        Some(seconds(flag, s)?)
+    })
+}
+
+/// `isfm logger`: records until ctrl-c or SIGTERM.
+pub fn run_cli(args: LoggerArgs) -> anyhow::Result<()> {
+    let config = LoggerConfig {
+        vehicle: args.zenoh.vehicle.clone(),
+        output: args.output.clone(),
+        flush_every: seconds("--flush-every", args.flush_every)?,
+    };
+    let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
+    rt.block_on(async {
+        let session = isfm_bus::open(&args.zenoh).await?;
+        let report = crate::run(&session, config, Shutdown::ctrl_c())
+            .await
+            .with_context(|| format!("recording to {}", args.output.display()))?;
+        tracing::info!(written = report.written, invalid = ?report.health.invalid, "logger done");
+        close(session).await
+    })
+}
+
+/// `isfm replay`: republishes a recording until its end or ctrl-c.
+pub fn replay_cli(args: ReplayArgs) -> anyhow::Result<()> {
+    let config = ReplayConfig {
+        input: args.input.clone(),
+        pacing: Pacing::new(args.rate, args.flat_out).map_err(anyhow::Error::msg)?,
+        kinds: (!args.only.is_empty()).then(|| args.only.clone()),
+        vehicle: args.as_vehicle.clone(),
+        wait_for_subscriber: optional_seconds("--wait-for-subscriber", args.wait_for_subscriber)?,
+    };
+    let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
+    rt.block_on(async {
+        let session = isfm_bus::open(&args.zenoh).await?;
+        let report = crate::replay(&session, config, Shutdown::ctrl_c())
+            .await
+            .with_context(|| format!("replaying {}", args.input.display()))?;
+        tracing::info!(
+            published = report.published,
+            skipped = report.skipped,
+            interrupted = report.interrupted,
+            "replay done"
+        );
+        close(session).await
+    })
+}
+
+/// `isfm export`: the recorded state estimates as a TUM file.
+pub fn export_cli(args: ExportArgs) -> anyhow::Result<()> {
+    let n = crate::export_tum(&args.input, &args.tum)
+        .with_context(|| format!("exporting {}", args.input.display()))?;
+    tracing::info!(poses = n, file = %args.tum.display(), "trajectory written");
+    Ok(())
+}
+
+async fn close(session: isfm_bus::Session) -> anyhow::Result<()> {
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("closing the session: {e}"))
+}

@@ -1,0 +1,263 @@
+//! # isfm-logger: recordings of the bus
+//!
+//! - [`run`]: records every `isfm/{vehicle}/**` message to an MCAP file
+//!   (a channel per key, a schema per message type and version, see
+//!   [`mcap_file`]), flushed about every second so that a kill -9 loses at
+//!   most the last second and leaves a readable file. Malformed messages
+//!   are not recorded: they are counted by cause on
+//!   `isfm/{vehicle}/health/logger`.
+//! - [`replay()`]: republishes a recording with its original timing (× a
+//!   rate) or flat out, optionally only some message kinds and onto
+//!   another vehicle.
+//! - [`export_tum`]: the recorded state estimates as a TUM trajectory.
+#![deny(missing_docs)]
+
+pub mod cli;
+pub mod mcap_file;
+mod replay;
+
+pub use cli::{export_cli, replay_cli, run_cli, ExportArgs, LoggerArgs, ReplayArgs};
+pub use mcap_file::{read, RecordedMessage, Recording, RecordingWriter};
+pub use replay::{replay, ReplayConfig, ReplayReport};
+
+use isfm_bus::{HealthCounters, Shutdown};
+use isfm_proto::{DecodeError, Header, Message, MessageKind, VehicleId};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, SystemTime};
+use zenoh::handlers::FifoChannel;
+
+/// The service's name on its health topic.
+pub const SERVICE: &str = "logger";
+
+/// How many received messages wait for the file: several seconds of every
+/// topic, so a slow disk shows as latency, not loss.
+const QUEUE: usize = 16 * 1024;
+
+/// What can go wrong recording, replaying or exporting.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum LoggerError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The MCAP library refused.
+    #[error("{path}: {reason}")]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// The library's message.
+        reason: String,
+    },
+    /// The bus failed.
+    #[error(transparent)]
+    Bus(#[from] isfm_bus::BusError),
+    /// A trajectory could not be written.
+    #[error(transparent)]
+    Dataset(#[from] isfm_dataset::Error),
+    /// Nothing usable in the input.
+    #[error("{0}")]
+    Empty(String),
+}
+
+impl LoggerError {
+    fn io(path: &Path, source: std::io::Error) -> LoggerError {
+        LoggerError::Io {
+            path: path.to_owned(),
+            source,
+        }
+    }
+
+    fn mcap(path: &Path, e: mcap::McapError) -> LoggerError {
+        LoggerError::Mcap {
+            path: path.to_owned(),
+            reason: e.to_string(),
+        }
+    }
+}
+
+/// What the logger records.
+#[derive(Clone, Debug)]
+pub struct LoggerConfig {
+    /// Whose topics: everything under `isfm/{vehicle}/`.
+    pub vehicle: VehicleId,
+    /// The MCAP file (created or truncated).
+    pub output: PathBuf,
+    /// How often the file is flushed; a kill loses at most this much.
+    pub flush_every: Duration,
+}
+
+/// What a recording run did.
+#[derive(Clone, Debug)]
+pub struct LoggerReport {
+    /// Messages written.
+    pub written: u64,
+    /// The final health counters.
+    pub health: isfm_proto::Health,
+}
+
+/// Fully decodes `bytes` as the message type `kind` names, returning its
+/// header: a recording holds only messages its readers can decode.
+pub fn check_payload(kind: MessageKind, bytes: &[u8]) -> Result<Header, DecodeError> {
+    fn full<T: Message>(bytes: &[u8]) -> Result<Header, DecodeError> {
+        isfm_proto::decode::<T>(bytes).map(|e| e.header)
+    }
+    use isfm_proto as p;
+    match kind {
+        MessageKind::Imu => full::<p::ImuSample>(bytes),
+        MessageKind::Image => full::<p::CameraImage>(bytes),
+        MessageKind::Features => full::<p::FeatureFrame>(bytes),
+        MessageKind::State => full::<p::StateEstimate>(bytes),
+        MessageKind::Calibration => full::<p::CalibrationEstimate>(bytes),
+        MessageKind::GroundTruth => full::<p::GroundTruth>(bytes),
+        MessageKind::Health => full::<p::Health>(bytes),
+        MessageKind::Metrics => full::<p::Metrics>(bytes),
+        // A kind added to proto after this match: the header at least.
+        _ => isfm_proto::decode_header(bytes).map(|(h, _)| h),
+    }
+}
+
+fn unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+        .unwrap_or(0)
+}
+
+/// Records until `shutdown`, then closes the file properly (summary and
+/// footer) and publishes a last health message.
+///
+/// The health topic's `published` counts messages written to the file.
+pub async fn run(
+    session: &isfm_bus::Session,
+    config: LoggerConfig,
+    mut shutdown: Shutdown,
+) -> Result<LoggerReport, LoggerError> {
+    let counters = HealthCounters::new(SERVICE);
+    let key = isfm_proto::topics::vehicle_all(&config.vehicle);
+    let subscriber = session
+        .declare_subscriber(key.clone())
+        .with(FifoChannel::new(QUEUE))
+        .await
+        .map_err(|e| isfm_bus::BusError::Declare {
+            key: key.clone(),
+            reason: e.to_string(),
+        })?;
+    let mut writer = RecordingWriter::create(&config.output, config.flush_every)?;
+    tracing::info!(key, file = %config.output.display(), "recording");
+    counters.set_status(format!("recording to {}", config.output.display()));
+
+    // Health starts once the subscriber is declared, so a first health
+    // message tells a watcher that recording has begun.
+    let (done, health_shutdown) = Shutdown::new();
+    let health = isfm_bus::spawn_health(session, &config.vehicle, &counters, &health_shutdown);
+
+    let mut tick = tokio::time::interval(config.flush_every);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let result: Result<(), LoggerError> = async {
+        loop {
+            tokio::select! {
+                sample = subscriber.recv_async() => {
+                    let Ok(sample) = sample else { break };
+                    record(&mut writer, &counters, &sample)?;
+                }
+                // Flush on a timer too, so a quiet bus does not leave the
+                // last messages in memory.
+                _ = tick.tick() => writer.flush()?,
+                _ = shutdown.wait() => break,
+            }
+        }
+        Ok(())
+    }
+    .await;
+    let finished = result.and_then(|()| writer.finish());
+    counters.set_status(match &finished {
+        Ok(n) => format!("stopped, {n} messages in {}", config.output.display()),
+        Err(e) => format!("failed: {e}"),
+    });
+    done.trigger();
+    if health.await.is_err() {
+        tracing::warn!("health task panicked");
+    }
+    let written = finished?;
+    tracing::info!(written, file = %config.output.display(), "recording closed");
+    Ok(LoggerReport {
+        written,
+        health: counters.snapshot(),
+    })
+}
+
+/// Checks and writes one received sample.
+fn record(
+    writer: &mut RecordingWriter,
+    counters: &HealthCounters,
+    sample: &zenoh::sample::Sample,
+) -> Result<(), LoggerError> {
+    counters.received();
+    let key = sample.key_expr().as_str();
+    let Some(topic) = isfm_proto::topics::parse(key) else {
+        if counters.invalid("unknown_topic") {
+            tracing::warn!(key, "not an isfm topic; not recorded (logged once)");
+        }
+        return Ok(());
+    };
+    let bytes = sample.payload().to_bytes();
+    match check_payload(topic.kind, &bytes) {
+        Ok(header) => {
+            writer.write(key, topic.kind, &header, unix_ns(), &bytes)?;
+            counters.published();
+            counters.stamp(header.stamp_ns);
+        }
+        Err(e) => {
+            if counters.invalid(e.cause()) {
+                tracing::warn!(key, cause = e.cause(), error = %e,
+                    "malformed message not recorded (logged once per cause)");
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Writes the state estimates of a recording as a TUM trajectory; returns
+/// how many poses were written. A recording cut short is used up to the
+/// cut (with a warning).
+pub fn export_tum(input: &Path, output: &Path) -> Result<usize, LoggerError> {
+    let recording = read(input)?;
+    if let Some(d) = &recording.damage {
+        tracing::warn!(damage = %d, "recording cut short; exporting what it holds");
+    }
+    let schema = MessageKind::State.schema_name();
+    let mut poses = Vec::new();
+    let mut bad = 0usize;
+    for m in recording.messages.iter().filter(|m| m.schema == schema) {
+        let pose = isfm_proto::decode::<isfm_proto::StateEstimate>(&m.data)
+            .ok()
+            .and_then(|e| {
+                let iso = e.payload.world_from_body.to_nalgebra()?;
+                Some(isfm_dataset::tum::StampedPose {
+                    stamp_ns: e.payload.stamp_ns,
+                    world_from_body: iso,
+                })
+            });
+        match pose {
+            Some(p) => poses.push(p),
+            None => bad += 1,
+        }
+    }
+    if bad > 0 {
+        tracing::warn!(bad, "state messages that did not decode were skipped");
+    }
+    if poses.is_empty() {
+        return Err(LoggerError::Empty(format!(
+            "{}: no state messages ({} messages in all)",
+            input.display(),
+            recording.messages.len()
+        )));
+    }
+    isfm_dataset::tum::write(output, &poses)?;
+    Ok(poses.len())
+}

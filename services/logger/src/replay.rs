@@ -1,0 +1,136 @@
+//! Republishing a recording.
+
+use crate::{read, LoggerError};
+use isfm_bus::{BusError, Pacer, Pacing, Shutdown};
+use isfm_proto::topics::{self, Topic};
+use isfm_proto::{MessageKind, VehicleId};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Duration;
+use zenoh::pubsub::Publisher;
+
+/// What [`replay`] does.
+#[derive(Clone, Debug)]
+pub struct ReplayConfig {
+    /// The recording.
+    pub input: PathBuf,
+    /// At the recorded timing (reception times) × a rate, or flat out.
+    pub pacing: Pacing,
+    /// Only these message kinds (all when `None`): replaying IMU and
+    /// features into a fresh estimator must not replay the old estimator's
+    /// state too.
+    pub kinds: Option<Vec<MessageKind>>,
+    /// Publish onto this vehicle's keys instead of the recorded ones.
+    pub vehicle: Option<VehicleId>,
+    /// Before the first message, wait this long at most for a subscriber to
+    /// its key; `None` starts at once.
+    pub wait_for_subscriber: Option<Duration>,
+}
+
+/// What a replay did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayReport {
+    /// Messages published.
+    pub published: u64,
+    /// Messages left out by the kind filter.
+    pub skipped: u64,
+    /// Where the recording was cut short, if it was.
+    pub damage: Option<String>,
+    /// Whether shutdown stopped the replay before the end.
+    pub interrupted: bool,
+}
+
+/// The key `topic` has on `vehicle`.
+fn retarget(topic: &Topic, vehicle: &VehicleId) -> Option<String> {
+    Some(match topic.kind {
+        MessageKind::Imu => topics::imu(vehicle),
+        MessageKind::Image => topics::image(vehicle, topic.camera?),
+        MessageKind::Features => topics::features(vehicle, topic.camera?),
+        MessageKind::State => topics::state(vehicle),
+        MessageKind::Calibration => topics::calibration(vehicle),
+        MessageKind::GroundTruth => topics::groundtruth(vehicle),
+        MessageKind::Health => topics::health(vehicle, topic.service.as_deref()?),
+        MessageKind::Metrics => topics::metrics(vehicle),
+        _ => return None,
+    })
+}
+
+/// Republishes the recording's messages, byte for byte, on their keys.
+pub async fn replay(
+    session: &isfm_bus::Session,
+    config: ReplayConfig,
+    mut shutdown: Shutdown,
+) -> Result<ReplayReport, LoggerError> {
+    let recording = read(&config.input)?;
+    if let Some(d) = &recording.damage {
+        tracing::warn!(damage = %d, "recording cut short; replaying what it holds");
+    }
+    let mut publishers: HashMap<String, Publisher<'static>> = HashMap::new();
+    let mut pacer = Pacer::new(config.pacing);
+    let mut report = ReplayReport {
+        published: 0,
+        skipped: 0,
+        damage: recording.damage.clone(),
+        interrupted: false,
+    };
+    let mut waited = config.wait_for_subscriber.is_none();
+    for m in &recording.messages {
+        let Some(topic) = topics::parse(&m.key) else {
+            report.skipped += 1;
+            continue;
+        };
+        if config
+            .kinds
+            .as_ref()
+            .is_some_and(|k| !k.contains(&topic.kind))
+        {
+            report.skipped += 1;
+            continue;
+        }
+        let key = match &config.vehicle {
+            Some(v) => match retarget(&topic, v) {
+                Some(k) => k,
+                None => {
+                    report.skipped += 1;
+                    continue;
+                }
+            },
+            None => m.key.clone(),
+        };
+        if !publishers.contains_key(&key) {
+            let p = isfm_bus::declare_publisher(session, &key).await?;
+            publishers.insert(key.clone(), p);
+        }
+        let Some(publisher) = publishers.get(&key) else {
+            continue;
+        };
+        if !waited {
+            waited = true;
+            if let Some(wait) = config.wait_for_subscriber {
+                if !isfm_bus::wait_for_subscriber(publisher, wait).await? {
+                    tracing::warn!(key, ?wait, "no subscriber yet; replaying anyway");
+                }
+            }
+        }
+        // Reception times fit an i64 until 2262.
+        if !pacer
+            .wait(
+                i64::try_from(m.log_time_ns).unwrap_or(i64::MAX),
+                &mut shutdown,
+            )
+            .await
+        {
+            report.interrupted = true;
+            break;
+        }
+        publisher
+            .put(m.data.clone())
+            .await
+            .map_err(|e| BusError::Put {
+                key: key.clone(),
+                reason: e.to_string(),
+            })?;
+        report.published += 1;
+    }
+    Ok(report)
+}

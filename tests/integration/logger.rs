@@ -1,0 +1,161 @@
+//! `isfm logger` as a separate process.
+
+use crate::util::{count, health_of, health_until, test_session, vehicle, within, Service, T};
+use isfm_bus::{Pacer, Pacing, Shutdown, TypedPublisher};
+use isfm_proto::{topics, Health, ImuSample, MessageKind};
+
+fn imu(i: u64) -> ImuSample {
+    ImuSample {
+        stamp_ns: 1_000_000_000 + i as i64 * 5_000_000,
+        gyro_rad_s: [0.01, -0.02, 0.03],
+        accel_m_s2: [0.1, 0.2, 9.81],
+    }
+}
+
+/// Starts a logger writing `file` and waits for its first health message,
+/// which it sends once it is subscribed.
+async fn start_logger(
+    session: &zenoh::Session,
+    endpoint: &str,
+    v: &isfm_proto::VehicleId,
+    file: &std::path::Path,
+) -> (Service, isfm_bus::TypedSubscriber<Health>) {
+    let mut health = health_of(session, v, "logger").await;
+    let file = file.to_str().expect("utf-8 temp path");
+    let logger = Service::start("logger", &["logger", "--output", file], endpoint, v);
+    health_until(&mut health, "the logger's first health", |_| true).await;
+    (logger, health)
+}
+
+/// issue 6: kill -9 the logger; the recording so far is readable and lacks
+/// at most the last second.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn logger_killed_with_sigkill_leaves_a_readable_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("killed.mcap");
+    let (session, ep) = test_session().await;
+    let v = vehicle("kill9");
+    let (mut logger, mut health) = start_logger(&session, &ep, &v, &file).await;
+
+    let mut imu_pub = within("publisher", TypedPublisher::new(&session, topics::imu(&v)))
+        .await
+        .unwrap();
+    assert!(within("logger subscribed", imu_pub.wait_for_subscriber(T))
+        .await
+        .unwrap());
+    // 3 s of 200 Hz IMU in real time, so that the file holds several
+    // flushes' worth and the loss bound means something.
+    const N: u64 = 600;
+    let (_never, mut shutdown) = Shutdown::new();
+    let mut pacer = Pacer::new(Pacing::Rate(1.0));
+    for i in 0..N {
+        let s = imu(i);
+        assert!(pacer.wait(s.stamp_ns, &mut shutdown).await);
+        within("put", imu_pub.put(&s)).await.unwrap();
+    }
+    // Once the logger says it has written them all, kill it without
+    // warning: what was not flushed yet (under a second) may be lost.
+    health_until(&mut health, "the logger to write every sample", |h| {
+        h.published >= N
+    })
+    .await;
+    logger.signal("-KILL");
+    let status = logger.wait().await;
+    assert!(!status.success(), "a SIGKILLed logger exited with {status}");
+
+    let recording = isfm_logger::read(&file).expect("the killed logger's file opens");
+    assert!(
+        recording.damage.is_some(),
+        "a killed logger cannot have written the footer"
+    );
+    let imus: Vec<_> = recording
+        .messages
+        .iter()
+        .filter(|m| m.schema == MessageKind::Imu.schema_name())
+        .map(|m| isfm_proto::decode::<ImuSample>(&m.data).expect("recorded bytes decode"))
+        .collect();
+    // What is there is a prefix of what was sent, byte for byte.
+    for (i, e) in imus.iter().enumerate() {
+        assert_eq!(e.header.seq, i as u64);
+        assert_eq!(e.payload, imu(i as u64));
+    }
+    // At most the last second (200 samples) lost, with 0.25 s of slack for
+    // the flush timer.
+    assert!(
+        imus.len() as u64 >= N - 250,
+        "only {} of {N} samples survived the kill",
+        imus.len()
+    );
+    eprintln!(
+        "kill -9: {} of {N} IMU samples readable ({} messages in all)",
+        imus.len(),
+        recording.messages.len()
+    );
+}
+
+/// issue 6: malformed payloads on the imu topic are dropped, counted on
+/// health by cause, and do not crash the logger; a SIGTERM then closes the
+/// file properly with only the good messages in it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_imu_payloads_are_dropped_and_counted_on_health() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("malformed.mcap");
+    let (session, ep) = test_session().await;
+    let v = vehicle("malformed");
+    let (mut logger, mut health) = start_logger(&session, &ep, &v, &file).await;
+
+    let mut imu_pub = within("publisher", TypedPublisher::new(&session, topics::imu(&v)))
+        .await
+        .unwrap();
+    assert!(within("logger subscribed", imu_pub.wait_for_subscriber(T))
+        .await
+        .unwrap());
+    let good = isfm_proto::encode(0, &imu(0)).unwrap();
+    let mut trailing = good.clone();
+    trailing.push(0);
+    let mut truncated = good.clone();
+    truncated.truncate(good.len() - 3);
+    let mut future_version = good.clone();
+    future_version[0] = 0x7f; // schema version 127 (a one-byte varint)
+    let wrong_kind = isfm_proto::encode(0, &isfm_bus::HealthCounters::new("x").snapshot()).unwrap();
+    let bad = [
+        vec![],
+        vec![0xff; 64],
+        trailing,
+        truncated,
+        future_version,
+        wrong_kind,
+    ];
+    for b in &bad {
+        within("put", imu_pub.put_encoded(b.clone())).await.unwrap();
+    }
+    within("put", imu_pub.put(&imu(1))).await.unwrap();
+
+    let h = health_until(&mut health, "every bad payload counted", |h| {
+        h.invalid.iter().map(|c| c.count).sum::<u64>() >= bad.len() as u64
+    })
+    .await;
+    assert_eq!(count(&h.invalid, "malformed_header"), 2, "{h:?}");
+    assert_eq!(count(&h.invalid, "trailing_bytes"), 1, "{h:?}");
+    assert_eq!(count(&h.invalid, "malformed_payload"), 1, "{h:?}");
+    assert_eq!(count(&h.invalid, "schema_version"), 1, "{h:?}");
+    assert_eq!(count(&h.invalid, "wrong_kind"), 1, "{h:?}");
+
+    logger.signal("-TERM");
+    let status = logger.wait().await;
+    assert!(status.success(), "logger exited with {status} on SIGTERM");
+    let recording = isfm_logger::read(&file).unwrap();
+    assert!(recording.damage.is_none(), "{:?}", recording.damage);
+    let imus: Vec<_> = recording
+        .messages
+        .iter()
+        .filter(|m| m.key == topics::imu(&v))
+        .collect();
+    assert_eq!(imus.len(), 1, "only the good sample is recorded");
+    assert_eq!(
+        isfm_proto::decode::<ImuSample>(&imus[0].data)
+            .unwrap()
+            .payload,
+        imu(1)
+    );
+}

@@ -1,0 +1,156 @@
+//! Starting `isfm` processes and waiting for them.
+
+use isfm_bus::testing::free_endpoint;
+use isfm_bus::{HealthCounters, TypedSubscriber, ZenohArgs};
+use isfm_proto::{topics, Health, VehicleId};
+use std::future::Future;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+/// The longest any single wait may take.
+pub const T: Duration = Duration::from_secs(30);
+
+/// Awaits `f` or fails the test after [`T`], naming what was awaited.
+pub async fn within<F: Future>(what: &str, f: F) -> F::Output {
+    match tokio::time::timeout(T, f).await {
+        Ok(v) => v,
+        Err(_) => panic!("timed out after {T:?} waiting for {what}"),
+    }
+}
+
+/// The `isfm` binary under test.
+pub fn isfm_bin() -> PathBuf {
+    if let Some(p) = std::env::var_os("ISFM_BIN") {
+        return PathBuf::from(p);
+    }
+    // target/<profile>/deps/integration-HASH → target/<profile>/isfm
+    let exe = std::env::current_exe().expect("test binary path");
+    let bin = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .map(|dir| dir.join("isfm"))
+        .expect("target directory");
+    assert!(
+        bin.is_file(),
+        "{} not found: run `cargo build -p isfm` (or the whole `cargo test --workspace`), or set ISFM_BIN",
+        bin.display()
+    );
+    bin
+}
+
+/// A running `isfm` process, killed (SIGKILL) if still running when
+/// dropped so that a failing test leaves nothing behind.
+pub struct Service {
+    // `None` once waited for.
+    child: Option<Child>,
+    pid: u32,
+    name: String,
+}
+
+impl Service {
+    /// Starts `isfm <args…>` connected to `endpoint`, as vehicle `vehicle`.
+    pub fn start(name: &str, args: &[&str], endpoint: &str, vehicle: &VehicleId) -> Service {
+        let child = Command::new(isfm_bin())
+            .args(args)
+            .args(["--no-multicast-scouting", "--connect", endpoint])
+            .args(["--vehicle", vehicle.as_str()])
+            .env("RUST_LOG", "info,zenoh=warn")
+            .stdin(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start isfm {name}: {e}"));
+        Service {
+            pid: child.id(),
+            child: Some(child),
+            name: name.to_owned(),
+        }
+    }
+
+    /// Sends a signal with the `kill` command (no libc in this crate).
+    pub fn signal(&self, sig: &str) {
+        let status = Command::new("kill")
+            .args([sig, &self.pid.to_string()])
+            .status()
+            .expect("kill command");
+        assert!(status.success(), "kill {sig} {} failed", self.name);
+    }
+
+    /// Waits for the process to end, at most [`T`].
+    pub async fn wait(&mut self) -> std::process::ExitStatus {
+        let mut child = self.child.take().expect("waited for twice");
+        let what = format!("{} to exit", self.name);
+        within(&what, tokio::task::spawn_blocking(move || child.wait()))
+            .await
+            .expect("wait task")
+            .expect("wait for child")
+    }
+}
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        if let Some(child) = &mut self.child {
+            if let Ok(None) = child.try_wait() {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
+}
+
+/// The test's own peer session, listening on a fresh loopback endpoint
+/// that the services connect to.
+pub async fn test_session() -> (zenoh::Session, String) {
+    let ep = free_endpoint().expect("free port");
+    let session = within(
+        "test session",
+        isfm_bus::open(&ZenohArgs::loopback_peer(std::slice::from_ref(&ep), &[])),
+    )
+    .await
+    .expect("open test session");
+    (session, ep)
+}
+
+/// A subscriber to `service`'s health on `vehicle`.
+pub async fn health_of(
+    session: &zenoh::Session,
+    vehicle: &VehicleId,
+    service: &str,
+) -> TypedSubscriber<Health> {
+    TypedSubscriber::new(
+        session,
+        topics::health(vehicle, service),
+        &HealthCounters::new("test"),
+    )
+    .await
+    .expect("health subscriber")
+}
+
+/// Waits for a health message for which `done` holds, and returns it.
+pub async fn health_until(
+    sub: &mut TypedSubscriber<Health>,
+    what: &str,
+    done: impl Fn(&Health) -> bool,
+) -> Health {
+    within(what, async {
+        loop {
+            let h = sub.recv().await.expect("session open").payload;
+            if done(&h) {
+                return h;
+            }
+        }
+    })
+    .await
+}
+
+/// The count of `cause` in a health list (0 when absent).
+pub fn count(list: &[isfm_proto::CauseCount], cause: &str) -> u64 {
+    list.iter()
+        .find(|c| c.cause == cause)
+        .map(|c| c.count)
+        .unwrap_or(0)
+}
+
+/// A unique vehicle name per test, so parallel tests never hear each other.
+pub fn vehicle(test: &str) -> VehicleId {
+    VehicleId::new(&format!("{test}-{}", std::process::id())).expect("vehicle name")
+}
