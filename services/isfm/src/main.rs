@@ -33,6 +33,11 @@ enum Command {
     /// backwards or repeating, implausible values) are dropped and counted,
     /// gaps counted, on isfm/{vehicle}/health/imu-ingest.
     ImuIngest(isfm_imu_ingest::ImuIngestArgs),
+    /// Track features in one camera's images of an EuRoC dataset (OpenCV
+    /// KLT: bucketed corners, forward-backward and epipolar checks) and
+    /// write mav0/cam<N>/features.csv or --out FILE; unreadable images are
+    /// skipped and counted. --camchain takes a Kalibr calibration.
+    Track(isfm_tracker::cli::TrackArgs),
     /// Record every isfm/{vehicle}/** topic to an MCAP file (a channel per
     /// key, schema = message type and version), flushed every second so a
     /// kill -9 loses at most the last second; malformed messages are counted
@@ -69,6 +74,7 @@ fn run() -> anyhow::Result<()> {
     match cli.command {
         Command::Router(args) => isfm_bus::router::run_cli(args),
         Command::ImuIngest(args) => isfm_imu_ingest::run_cli(args),
+        Command::Track(args) => isfm_tracker::cli::run_cli(args),
         Command::Logger(args) => isfm_logger::run_cli(args),
         Command::Replay(args) => isfm_logger::replay_cli(args),
         Command::Export(args) => isfm_logger::export_cli(args),

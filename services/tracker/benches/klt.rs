@@ -162,19 +162,23 @@ fn stages(c: &mut Criterion, images: &[(i64, Mat)], config: &KltConfig) {
         p
     };
     let (p0, p1) = (pyramid(&images[0].1, win), pyramid(&images[1].1, win));
-    let mut corners = Vector::<Point2f>::new();
-    imgproc::good_features_to_track(
-        &images[0].1,
-        &mut corners,
-        config.target_features as i32,
-        config.quality_level,
-        config.min_distance_px,
-        &core::no_array(),
-        config.block_size,
-        false,
-        0.04,
-    )
-    .expect("corners");
+    let detect = |m: &Mat| {
+        let mut c = Vector::<Point2f>::new();
+        imgproc::good_features_to_track(
+            m,
+            &mut c,
+            config.target_features as i32,
+            config.quality_level,
+            config.min_distance_px,
+            &core::no_array(),
+            config.block_size,
+            false,
+            0.04,
+        )
+        .expect("corners");
+        c
+    };
+    let corners = detect(&images[0].1);
     let criteria = TermCriteria::new(
         core::TermCriteria_COUNT | core::TermCriteria_EPS,
         config.max_iterations,
@@ -256,22 +260,7 @@ fn stages(c: &mut Criterion, images: &[(i64, Mat)], config: &KltConfig) {
         })
     });
     group.bench_function("good_features_full_image", |b| {
-        on_cpu(b, || {
-            let mut c = Vector::<Point2f>::new();
-            imgproc::good_features_to_track(
-                &images[1].1,
-                &mut c,
-                config.target_features as i32,
-                config.quality_level,
-                config.min_distance_px,
-                &core::no_array(),
-                config.block_size,
-                false,
-                0.04,
-            )
-            .expect("corners");
-            c
-        })
+        on_cpu(b, || detect(&images[1].1))
     });
     group.finish();
 }
