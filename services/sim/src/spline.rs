@@ -1,11 +1,12 @@
 //! A C2 spline on SE(3) that passes exactly through a recorded trajectory.
 //!
-//! Position: on each interval `[t_i, t_{i+1}]` a quintic Hermite polynomial
-//! that matches the samples' positions and, at both ends, a velocity and an
-//! acceleration estimated from the neighbouring samples (three-point
-//! differences, correct for uneven spacing). Adjacent pieces share those
-//! end values, so position, velocity and acceleration are continuous (C2)
-//! and the curve interpolates every sample.
+//! Position: the natural cubic spline through the samples (C2, zero
+//! acceleration at the two ends). Of all C2 curves through the samples it
+//! has the least ∫|a|²: recorded trajectories are estimates with
+//! millimetre noise at 20 Hz, and a local scheme (a quintic per interval
+//! with differenced end derivatives) turns that noise into overshooting
+//! accelerations (on `udel_gore.txt` the peak drops from 12 to 9 m/s² with
+//! the cubic; wider difference stencils made it worse, 22 m/s²).
 //!
 //! Orientation: on each interval `R(t) = R_i · exp(φ(t))` with `φ` a
 //! quintic in the tangent space at `R_i`: `φ(t_i) = 0`,
@@ -104,25 +105,81 @@ fn eval_quintic(c: &Quintic, s: f64) -> [Vector3<f64>; 4] {
     [p, v, a, j]
 }
 
-/// Velocity and acceleration at sample `i` of a sequence from its forward
-/// and backward differences (`d_prev` over `h_prev`, `d_next` over
-/// `h_next`); the ends take the one-sided slope and zero curvature.
-fn knot_derivatives(
-    d_prev: Option<(Vector3<f64>, f64)>,
-    d_next: Option<(Vector3<f64>, f64)>,
-) -> (Vector3<f64>, Vector3<f64>) {
-    match (d_prev, d_next) {
-        (Some((dp, hp)), Some((dn, hn))) => {
-            let (sp, sn) = (dp / hp, dn / hn);
-            // Three-point formulas for uneven spacing: the derivative of
-            // the parabola through the three samples.
-            let v = (sp * hn + sn * hp) / (hp + hn);
-            let a = (sn - sp) * 2.0 / (hp + hn);
-            (v, a)
+/// Samples on each side of a knot used to estimate its angular rate and
+/// acceleration (1: the exact parabola through three samples; wider fits
+/// smooth the knots but make the pieces between them overshoot).
+const KNOT_FIT_HALF_WIDTH: usize = 1;
+
+/// The natural cubic spline through `(t_i, p_i)`, as one polynomial per
+/// interval in `s = t − t_i`. Solves the tridiagonal system for the knot
+/// accelerations `M_i` (Thomas algorithm; diagonally dominant, so stable).
+fn natural_cubic(t: &[f64], p: &[Vector3<f64>]) -> Vec<Quintic> {
+    let n = p.len();
+    let h: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    let mut m = vec![Vector3::zeros(); n];
+    if n > 2 {
+        // Rows 1..n-1: h_{i-1} M_{i-1} + 2(h_{i-1} + h_i) M_i + h_i M_{i+1} = r_i.
+        let k = n - 2;
+        let mut diag = vec![0.0; k];
+        let mut rhs = vec![Vector3::zeros(); k];
+        for r in 0..k {
+            let i = r + 1;
+            diag[r] = 2.0 * (h[i - 1] + h[i]);
+            rhs[r] = ((p[i + 1] - p[i]) / h[i] - (p[i] - p[i - 1]) / h[i - 1]) * 6.0;
         }
-        (Some((d, h)), None) | (None, Some((d, h))) => (d / h, Vector3::zeros()),
-        (None, None) => (Vector3::zeros(), Vector3::zeros()),
+        for r in 1..k {
+            let w = h[r] / diag[r - 1];
+            diag[r] -= w * h[r];
+            let prev = rhs[r - 1];
+            rhs[r] -= prev * w;
+        }
+        m[k] = rhs[k - 1] / diag[k - 1];
+        for r in (0..k - 1).rev() {
+            m[r + 1] = (rhs[r] - m[r + 2] * h[r + 1]) / diag[r];
+        }
     }
+    (0..n - 1)
+        .map(|i| {
+            let hi = h[i];
+            let z = Vector3::zeros();
+            [
+                p[i],
+                (p[i + 1] - p[i]) / hi - (m[i] * 2.0 + m[i + 1]) * (hi / 6.0),
+                m[i] * 0.5,
+                (m[i + 1] - m[i]) / (6.0 * hi),
+                z,
+                z,
+            ]
+        })
+        .collect()
+}
+
+/// Slope and curvature `(v, a)` at a knot from its neighbours' offsets
+/// `d_j` at times `τ_j` relative to it: least squares of
+/// `d_j ≈ v τ_j + a τ_j² / 2` (the parabola through the knot). With a
+/// single neighbour (the ends of a two-sample file), the slope and zero
+/// curvature.
+fn knot_derivatives(offsets: &[(f64, Vector3<f64>)]) -> (Vector3<f64>, Vector3<f64>) {
+    let (mut s2, mut s3, mut s4) = (0.0, 0.0, 0.0);
+    let (mut b1, mut b2) = (Vector3::zeros(), Vector3::zeros());
+    for &(t, d) in offsets {
+        s2 += t * t;
+        s3 += t * t * t;
+        s4 += t * t * t * t;
+        b1 += d * t;
+        b2 += d * (t * t);
+    }
+    // Normal equations in (v, c = a/2): [s2 s3; s3 s4] [v; c] = [b1; b2].
+    let det = s2 * s4 - s3 * s3;
+    if offsets.len() < 2 || det.abs() <= 1e-12 * s2 * s4 {
+        return match offsets.first() {
+            Some(&(t, d)) => (d / t, Vector3::zeros()),
+            None => (Vector3::zeros(), Vector3::zeros()),
+        };
+    }
+    let v = (b1 * s4 - b2 * s3) / det;
+    let c = (b2 * s2 - b1 * s3) / det;
+    (v, c * 2.0)
 }
 
 impl Se3Spline {
@@ -148,29 +205,30 @@ impl Se3Spline {
         let rot: Vec<UnitQuaternion<f64>> =
             poses.iter().map(|p| p.world_from_body.rotation).collect();
         let h: Vec<f64> = knots.windows(2).map(|w| w[1] - w[0]).collect();
-        // Relative rotation of each interval, as a rotation vector (the
-        // same in the frames of both of its ends).
-        let dphi: Vec<Vector3<f64>> = rot
-            .windows(2)
-            .map(|w| (w[0].inverse() * w[1]).scaled_axis())
-            .collect();
-        let dpos: Vec<Vector3<f64>> = pos.windows(2).map(|w| w[1] - w[0]).collect();
-        let at = |d: &[Vector3<f64>], i: usize| -> (Vector3<f64>, Vector3<f64>) {
-            let prev = (i > 0).then(|| (d[i - 1], h[i - 1]));
-            let next = (i + 1 < n).then(|| (d[i], h[i]));
-            knot_derivatives(prev, next)
+        let window = |i: usize| {
+            (i.saturating_sub(KNOT_FIT_HALF_WIDTH)..(i + KNOT_FIT_HALF_WIDTH + 1).min(n))
+                .filter(move |&j| j != i)
         };
-        let mut position = Vec::with_capacity(n - 1);
+        let position = natural_cubic(&knots, &pos);
+        // Knot body rate ω and its derivative: the same fit in the tangent
+        // space at R_i, where φ_j = log(R_iᵀ R_j) and, at φ = 0, ω = φ̇ and
+        // ω̇ = φ̈.
+        let angular: Vec<(Vector3<f64>, Vector3<f64>)> = (0..n)
+            .map(|i| {
+                let inv = rot[i].inverse();
+                let d: Vec<_> = window(i)
+                    .map(|j| (knots[j] - knots[i], (inv * rot[j]).scaled_axis()))
+                    .collect();
+                knot_derivatives(&d)
+            })
+            .collect();
         let mut rotation = Vec::with_capacity(n - 1);
         let mut rotation_base = Vec::with_capacity(n - 1);
         for i in 0..n - 1 {
-            let (v0, a0) = at(&dpos, i);
-            let (v1, a1) = at(&dpos, i + 1);
-            position.push(quintic_hermite(pos[i], v0, a0, pos[i + 1], v1, a1, h[i]));
-
-            let (w0, wd0) = at(&dphi, i);
-            let (w1, wd1) = at(&dphi, i + 1);
-            let phi1 = dphi[i];
+            let ((w0, wd0), (w1, wd1)) = (angular[i], angular[i + 1]);
+            // The interval's relative rotation (the same vector in the
+            // frames of both of its ends).
+            let phi1 = (rot[i].inverse() * rot[i + 1]).scaled_axis();
             let jinv = right_jacobian_inverse(&phi1);
             let phid1 = jinv * w1;
             // J̇ = D J_r(φ)[φ̇] by central differences: exact enough (1e-10)

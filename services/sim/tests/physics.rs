@@ -470,3 +470,67 @@ fn real_trajectories_are_followed_through_their_poses() {
         assert!(max_w < 15.0, "{name}: ω up to {max_w} rad/s");
     }
 }
+
+#[test]
+fn the_circle_camera_is_two_metres_up_looking_down_at_the_centre() {
+    let c = SimConfig::new(Scenario::Circle, 30.0, 14);
+    let m = isfm_sim::motion(&c).unwrap();
+    let cam = &c.cameras[0];
+    for t in [0.0, 5.0, 12.0, 25.0] {
+        let k = m.eval(t);
+        let wb = Isometry3::from_parts(k.position.into(), k.rotation);
+        let wc = wb * cam.body_from_camera;
+        let centre = wc.translation.vector;
+        assert!(
+            (centre.z - k.position.z - 2.0).abs() < 1e-12,
+            "2 m above the IMU"
+        );
+        let axis = wc.rotation * Vector3::z();
+        // Horizontally toward the circle's centre (the world origin), not
+        // along the heading.
+        let to_centre = -centre.xy().normalize();
+        let horiz = axis.xy().normalize();
+        assert!(
+            (horiz - to_centre).norm() < 1e-9,
+            "t={t}: {horiz} vs {to_centre}"
+        );
+        assert!(axis.xy().normalize().dot(&k.velocity.xy()).abs() < 1e-9);
+        let down = (-axis.z).asin().to_degrees();
+        assert!(
+            (down - isfm_sim::CIRCLE_CAMERA_TILT_DEG).abs() < 1e-9,
+            "{down}°"
+        );
+    }
+}
+
+#[test]
+fn the_real_trajectory_splines_have_consistent_derivatives() {
+    let Some(dir) = shared_trajectories() else {
+        return;
+    };
+    for name in ["tum_corridor1_512_16_okvis.txt", "udel_gore.txt"] {
+        let s = isfm_sim::spline::Se3Spline::from_tum(&dir.join(name)).unwrap();
+        let h = 1e-6;
+        let (mut max_w, mut max_a): (f64, f64) = (0.0, 0.0);
+        for i in 0..20_000 {
+            let t = s.duration_s() * (i as f64 + 0.5) / 20_000.0;
+            let (a, m, b) = (s.eval(t - h), s.eval(t), s.eval(t + h));
+            let v = (b.position - a.position) / (2.0 * h);
+            assert!(
+                (v - m.velocity).norm() < 1e-5 * (1.0 + m.velocity.norm()),
+                "{name} v at {t}"
+            );
+            let w = (a.rotation.inverse() * b.rotation).scaled_axis() / (2.0 * h);
+            let ew = (w - m.angular_velocity_body).norm();
+            assert!(ew < 1e-5 * (1.0 + w.norm()), "{name} ω at {t}: {ew}");
+            max_w = max_w.max(m.angular_velocity_body.norm());
+            max_a = max_a.max(m.acceleration.norm());
+        }
+        eprintln!("{name}: spline |ω| up to {max_w:.2} rad/s, |a| up to {max_a:.1} m/s²");
+        // Hand-held motion: fast, but physical. (The corridor file's
+        // peak, 27 m/s² at t ≈ 250 s, is jitter in the recorded estimate
+        // itself: a 1.3 → 1.95 → 1.3 m/s step over two samples, which any
+        // curve through the poses must follow.)
+        assert!(max_w < 10.0 && max_a < 40.0, "{name}: {max_w} {max_a}");
+    }
+}
