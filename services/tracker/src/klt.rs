@@ -272,6 +272,9 @@ pub struct KltTracker {
     /// The previous frame's pyramid; empty before the first frame and after
     /// a reset.
     prev_pyramid: Vector<Mat>,
+    /// The pyramid before that, whose buffers the next frame's pyramid is
+    /// built into: allocating ~2.5 MB afresh every frame costs page faults.
+    spare_pyramid: Vector<Mat>,
     /// Live tracks and their pixels in the previous frame (parallel).
     tracks: Vec<Track>,
     points: Vector<Point2f>,
@@ -306,6 +309,7 @@ impl KltTracker {
             config,
             mask: None,
             prev_pyramid: Vector::new(),
+            spare_pyramid: Vector::new(),
             tracks: Vec::new(),
             points: Vector::new(),
             next_id: 0,
@@ -782,7 +786,7 @@ impl Tracker for KltTracker {
         let mat =
             Mat::new_rows_cols_with_data(image.height as i32, image.width as i32, image.data)?;
         let gain = self.gain(&mat)?;
-        let mut pyramid = Vector::<Mat>::new();
+        let mut pyramid = std::mem::replace(&mut self.spare_pyramid, Vector::new());
         if gain != 1.0 {
             mat.convert_to(&mut self.scaled, core::CV_8U, gain, 0.0)?;
             self.build_pyramid(&self.scaled, &mut pyramid)?;
@@ -794,7 +798,7 @@ impl Tracker for KltTracker {
         }
         self.merge_close_tracks()?;
         self.detect(&mat)?;
-        self.prev_pyramid = pyramid;
+        self.spare_pyramid = std::mem::replace(&mut self.prev_pyramid, pyramid);
         self.stats.frames += 1;
 
         let mut features = Vec::with_capacity(self.tracks.len());
@@ -817,7 +821,8 @@ impl Tracker for KltTracker {
         // `next_id` is kept: ids are never reused.
         self.tracks.clear();
         self.points.clear();
-        self.prev_pyramid.clear();
+        // Its buffers serve the next pyramid.
+        self.spare_pyramid = std::mem::replace(&mut self.prev_pyramid, Vector::new());
         self.reference_mean = None;
         self.cell_retry_at.iter_mut().for_each(|c| *c = 0);
     }
