@@ -18,6 +18,20 @@
 //! Randomness comes from ChaCha8 seeded with [`SimConfig::seed`], one
 //! stream per purpose (biases, IMU noise, points, tracks), so changing the
 //! outlier fraction, say, leaves the IMU noise of a seed unchanged.
+//!
+//! ```
+//! use isfm_sim::{simulate, Scenario, SimConfig};
+//! // 2 s of the exciting motion, 10 % outlier tracks, seed 42.
+//! let mut config = SimConfig::new(Scenario::Generic, 2.0, 42);
+//! config.outlier_fraction = 0.1;
+//! let sim = simulate(&config)?;
+//! assert_eq!(sim.imu.len(), 401); // 200 Hz, both ends included
+//! assert_eq!(sim.frames.len(), 41); // 20 Hz, one camera
+//! // Every feature's track either follows a true point or is an outlier.
+//! let f = &sim.frames[10].features[0];
+//! let _point: Option<u64> = sim.track_points[&f.track_id];
+//! # anyhow::Ok(())
+//! ```
 #![deny(missing_docs)]
 
 pub mod cli;
