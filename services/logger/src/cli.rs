@@ -134,8 +134,8 @@ pub fn replay_cli(args: ReplayArgs) -> anyhow::Result<()> {
 
 /// `isfm export`: the recorded state estimates as a TUM file.
 pub fn export_cli(args: ExportArgs) -> anyhow::Result<()> {
-    let n = crate::export_tum(&args.input, &args.tum)
-        .with_context(|| format!("exporting {}", args.input.display()))?;
+    // Every error of export_tum already names the file at fault.
+    let n = crate::export_tum(&args.input, &args.tum)?;
     tracing::info!(poses = n, file = %args.tum.display(), "trajectory written");
     Ok(())
 }

@@ -168,7 +168,19 @@ pub async fn run(
                 // Flush on a timer too, so a quiet bus does not leave the
                 // last messages in memory.
                 _ = tick.tick() => writer.flush()?,
-                _ = shutdown.wait() => break,
+                _ = shutdown.wait() => {
+                    // What was received before the signal is recorded: a
+                    // flat-out source can be thousands of messages ahead
+                    // of the file. What arrives after it is not, so that
+                    // a busy bus cannot keep the logger from stopping.
+                    let backlog = subscriber.handler().len();
+                    for _ in 0..backlog {
+                        let Ok(Some(sample)) = subscriber.try_recv() else { break };
+                        record(&mut writer, &counters, &sample)?;
+                    }
+                    tracing::info!(backlog, "recorded the backlog before stopping");
+                    break;
+                }
             }
         }
         Ok(())
