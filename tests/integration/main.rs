@@ -12,3 +12,4 @@ mod util;
 
 mod logger;
 mod pipeline;
+mod router;

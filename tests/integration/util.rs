@@ -51,10 +51,20 @@ pub struct Service {
 impl Service {
     /// Starts `isfm <args…>` connected to `endpoint`, as vehicle `vehicle`.
     pub fn start(name: &str, args: &[&str], endpoint: &str, vehicle: &VehicleId) -> Service {
+        let session = [
+            "--no-multicast-scouting",
+            "--connect",
+            endpoint,
+            "--vehicle",
+            vehicle.as_str(),
+        ];
+        Service::spawn(name, &[args, &session[..]].concat())
+    }
+
+    /// Starts `isfm <args…>` with exactly these arguments.
+    pub fn spawn(name: &str, args: &[&str]) -> Service {
         let child = Command::new(isfm_bin())
             .args(args)
-            .args(["--no-multicast-scouting", "--connect", endpoint])
-            .args(["--vehicle", vehicle.as_str()])
             .env("RUST_LOG", "info,zenoh=warn")
             .stdin(Stdio::null())
             .spawn()
