@@ -18,7 +18,7 @@ pub struct TrackArgs {
     /// Camera index: images from `mav0/cam<N>`.
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub cam: u8,
-    /// Output file [default: DIR/mav0/cam<N>/features.csv, which later runs
+    /// Output file [default: DIR/mav0/camN/features.csv, which later runs
     /// use instead of the images].
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
