@@ -3,6 +3,7 @@
 use crate::util::{count, health_of, health_until, test_session, vehicle, within, Service, T};
 use isfm_bus::{Pacer, Pacing, Shutdown, TypedPublisher};
 use isfm_proto::{topics, Health, ImuSample, MessageKind};
+use std::future::IntoFuture;
 
 fn imu(i: u64) -> ImuSample {
     ImuSample {
@@ -54,9 +55,18 @@ async fn logger_killed_with_sigkill_leaves_a_readable_recording() {
         within("put", imu_pub.put(&s)).await.unwrap();
     }
     // Once the logger says it has written them all, kill it without
-    // warning: what was not flushed yet (under a second) may be lost.
-    health_until(&mut health, "the logger to write every sample", |h| {
-        h.published >= N
+    // warning. The health message before that one is a second older, and
+    // the logger flushes every second: whatever it had written by then is
+    // on disk, whatever the machine's load.
+    let mut before_last = 0;
+    within("the logger to write every sample", async {
+        loop {
+            let h = health.recv().await.expect("session open").payload;
+            if h.published >= N {
+                break;
+            }
+            before_last = h.published;
+        }
     })
     .await;
     logger.signal("-KILL");
@@ -79,12 +89,10 @@ async fn logger_killed_with_sigkill_leaves_a_readable_recording() {
         assert_eq!(e.header.seq, i as u64);
         assert_eq!(e.payload, imu(i as u64));
     }
-    // At most the last second (200 samples) lost, with 0.25 s of slack for
-    // the flush timer.
     assert!(
-        imus.len() as u64 >= N - 250,
-        "only {} of {N} samples survived the kill",
-        imus.len()
+        recording.messages.len() as u64 >= before_last,
+        "{} messages survived the kill, but {before_last} were written a second before it",
+        recording.messages.len()
     );
     eprintln!(
         "kill -9: {} of {N} IMU samples readable ({} messages in all)",
@@ -157,5 +165,63 @@ async fn malformed_imu_payloads_are_dropped_and_counted_on_health() {
             .unwrap()
             .payload,
         imu(1)
+    );
+}
+
+/// issue 6: garbage on every topic of the vehicle is dropped and counted;
+/// the logger stays up and stops cleanly.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn garbage_on_every_topic_is_counted_and_nothing_crashes() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("garbage.mcap");
+    let (session, ep) = test_session().await;
+    let v = vehicle("garbage");
+    let (mut logger, mut health) = start_logger(&session, &ep, &v, &file).await;
+    let keys = [
+        topics::imu(&v),
+        topics::image(&v, 0),
+        topics::features(&v, 1),
+        topics::state(&v),
+        topics::calibration(&v),
+        topics::groundtruth(&v),
+        topics::health(&v, "estimator"),
+        topics::metrics(&v),
+    ];
+    for key in &keys {
+        let p = within("publisher", isfm_bus::declare_publisher(&session, key))
+            .await
+            .unwrap();
+        assert!(within("match", isfm_bus::wait_for_subscriber(&p, T))
+            .await
+            .unwrap());
+        // A valid header of the wrong kind, then bytes that are no header.
+        let wrong = isfm_proto::encode(0, &imu(0)).unwrap();
+        let wrong = if key == &topics::imu(&v) {
+            isfm_proto::encode(0, &isfm_bus::HealthCounters::new("x").snapshot()).unwrap()
+        } else {
+            wrong
+        };
+        within("put", p.put(wrong).into_future()).await.unwrap();
+        within("put", p.put(vec![0xff; 16]).into_future())
+            .await
+            .unwrap();
+    }
+    let n = keys.len() as u64;
+    let h = health_until(&mut health, "garbage on every topic counted", |h| {
+        count(&h.invalid, "malformed_header") >= n && count(&h.invalid, "wrong_kind") >= n
+    })
+    .await;
+    assert_eq!(count(&h.invalid, "malformed_header"), n, "{h:?}");
+    assert_eq!(count(&h.invalid, "wrong_kind"), n, "{h:?}");
+    logger.signal("-TERM");
+    assert!(logger.wait().await.success());
+    let recording = isfm_logger::read(&file).unwrap();
+    assert!(recording.damage.is_none());
+    assert!(
+        recording
+            .messages
+            .iter()
+            .all(|m| m.schema == MessageKind::Health.schema_name()),
+        "only the logger's own health is recorded"
     );
 }

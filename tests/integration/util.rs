@@ -65,7 +65,12 @@ impl Service {
     pub fn spawn(name: &str, args: &[&str]) -> Service {
         let child = Command::new(isfm_bin())
             .args(args)
-            .env("RUST_LOG", "info,zenoh=warn")
+            // Quiet unless asked: the children's stderr is not captured by
+            // the test harness. ISFM_TEST_LOG=info shows what they do.
+            .env(
+                "RUST_LOG",
+                std::env::var("ISFM_TEST_LOG").unwrap_or_else(|_| "warn,zenoh=error".to_owned()),
+            )
             .stdin(Stdio::null())
             .spawn()
             .unwrap_or_else(|e| panic!("cannot start isfm {name}: {e}"));
