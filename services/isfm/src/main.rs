@@ -33,6 +33,15 @@ enum Command {
     /// backwards or repeating, implausible values) are dropped and counted,
     /// gaps counted, on isfm/{vehicle}/health/imu-ingest.
     ImuIngest(isfm_imu_ingest::ImuIngestArgs),
+    /// Compare an estimated TUM trajectory with ground truth: ATE and RPE
+    /// tables as evo_ape / evo_rpe print them (evo's timestamp association,
+    /// --align se3|sim3|scale|posyaw|none), or --json.
+    Eval(isfm_validator::cli::EvalArgs),
+    /// Compare isfm/{vehicle}/state with isfm/{vehicle}/groundtruth live and
+    /// publish running ATE, NEES, calibration and gravity error on
+    /// isfm/{vehicle}/metrics; --reference-calib sensor.yaml for the
+    /// calibration error.
+    Validator(isfm_validator::cli::ValidatorArgs),
     /// Track features in one camera's images of an EuRoC dataset (OpenCV
     /// KLT: bucketed corners, forward-backward and epipolar checks) and
     /// write mav0/cam<N>/features.csv or --out FILE; unreadable images are
@@ -74,6 +83,8 @@ fn run() -> anyhow::Result<()> {
     match cli.command {
         Command::Router(args) => isfm_bus::router::run_cli(args),
         Command::ImuIngest(args) => isfm_imu_ingest::run_cli(args),
+        Command::Eval(args) => isfm_validator::cli::run_cli(args),
+        Command::Validator(args) => isfm_validator::cli::run_validator(args),
         Command::Track(args) => isfm_tracker::cli::run_cli(args),
         Command::Logger(args) => isfm_logger::run_cli(args),
         Command::Replay(args) => isfm_logger::replay_cli(args),

@@ -23,7 +23,7 @@ pub enum AlignError {
 /// so a pose `(R_i, p_i)` becomes `(R·R_i, s·R·p_i + t)`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Similarity {
-    /// Rotation `R`.
+    /// Rotation `R` (serialised as nalgebra does: `[x, y, z, w]`).
     pub rotation: UnitQuaternion<f64>,
     /// Translation `t`, in the target frame.
     pub translation: Vector3<f64>,

@@ -180,11 +180,88 @@ pub fn format_report(r: &EvalReport) -> String {
 
 /// Runs `isfm eval`.
 pub fn run_cli(args: EvalArgs) -> anyhow::Result<()> {
+    use std::io::Write;
     let report = evaluate(&args)?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+    let text = if args.json {
+        serde_json::to_string_pretty(&report)? + "\n"
     } else {
-        print!("{}", format_report(&report));
+        format_report(&report)
+    };
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        // `isfm eval … | head` closing the pipe early is not an error.
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        r => r.context("writing the report"),
     }
-    Ok(())
+}
+
+/// Arguments of `isfm validator`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ValidatorArgs {
+    /// Reference camera mounting: an EuRoC `sensor.yaml` (its `T_BS`) per
+    /// camera, camera 0 first; without it no calibration error is given.
+    #[arg(long = "reference-calib", value_name = "SENSOR_YAML")]
+    pub reference_calib: Vec<PathBuf>,
+    /// Shortest interval between two metrics messages, seconds.
+    #[arg(long, default_value_t = 0.2, value_name = "S")]
+    pub period: f64,
+    /// Largest ground-truth gap interpolated across, ms.
+    #[arg(long, default_value_t = 100.0, value_name = "MS")]
+    pub max_gt_gap_ms: f64,
+    /// How to reach the bus.
+    #[command(flatten)]
+    pub zenoh: isfm_bus::ZenohArgs,
+}
+
+impl ValidatorArgs {
+    /// The service configuration these arguments describe (reads the
+    /// reference calibration files).
+    pub fn config(&self) -> anyhow::Result<crate::service::ValidatorConfig> {
+        let period = std::time::Duration::try_from_secs_f64(self.period)
+            .with_context(|| format!("--period {} is not a duration", self.period))?;
+        if period.is_zero() {
+            bail!("--period must be positive");
+        }
+        if !(self.max_gt_gap_ms.is_finite() && self.max_gt_gap_ms > 0.0) {
+            bail!("--max-gt-gap-ms must be a positive number");
+        }
+        let reference_body_from_camera = self
+            .reference_calib
+            .iter()
+            .map(|p| {
+                isfm_dataset::yaml::read_camera_sensor(p)
+                    .map(|s| s.body_from_camera)
+                    .with_context(|| format!("reading the reference calibration {}", p.display()))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        Ok(crate::service::ValidatorConfig {
+            vehicle: self.zenoh.vehicle.clone(),
+            running: crate::running::RunningConfig {
+                reference_body_from_camera,
+                max_gt_gap_ns: (self.max_gt_gap_ms * 1e6).round() as i64,
+                ..Default::default()
+            },
+            period,
+        })
+    }
+}
+
+/// `isfm validator`: compares state and ground truth on the bus until
+/// ctrl-c.
+pub fn run_validator(args: ValidatorArgs) -> anyhow::Result<()> {
+    let config = args.config()?;
+    let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
+    rt.block_on(async {
+        let session = isfm_bus::open(&args.zenoh).await?;
+        let report = crate::service::run(&session, config, isfm_bus::Shutdown::ctrl_c())
+            .await
+            .context("validator")?;
+        let m = &report.metrics;
+        tracing::info!(pairs = m.pairs, ate_rmse_m = ?m.ate_rmse_m, nees_pos = ?m.nees_pos,
+            nees_rot = ?m.nees_rot, "validator done");
+        session
+            .close()
+            .await
+            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+        Ok(())
+    })
 }

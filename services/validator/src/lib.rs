@@ -10,9 +10,11 @@
 //!   gravity-direction errors;
 //! - [`RunningMetrics`]: the same on live state and ground-truth streams,
 //!   producing [`isfm_proto::Metrics`];
-//! - [`cli`]: the `isfm eval` command.
+//! - [`service`]: the validator service on the bus (`isfm validator`);
+//! - [`cli`]: the `isfm eval` and `isfm validator` commands.
 //!
-//! The math does no I/O: only [`cli`] reads files.
+//! The math does no I/O: only [`cli`] reads files and only [`service`]
+//! talks to the bus.
 //!
 //! The reference trajectory is always the ground truth and always comes
 //! first, as in `evo_ape tum REF EST`; alignment moves the estimate onto
@@ -24,6 +26,7 @@ pub mod associate;
 pub mod cli;
 pub mod consistency;
 pub mod running;
+pub mod service;
 pub mod stats;
 pub mod trajectory;
 
@@ -33,5 +36,6 @@ pub use consistency::{
     calib_errors, gravity_dir_err_deg, nees, pose_error, rotation_error_deg, PoseError,
 };
 pub use running::{RunningConfig, RunningCounters, RunningMetrics};
+pub use service::{run, ValidatorConfig, ValidatorError, ValidatorReport};
 pub use stats::ErrorStats;
 pub use trajectory::{ate, rpe, Associated, AteResult, EvalError, RpeDelta, RpeResult};

@@ -1,0 +1,129 @@
+//! The validator on the bus: subscribes to a vehicle's `state` and
+//! `groundtruth`, feeds them to [`RunningMetrics`] and publishes
+//! [`Metrics`] on its `metrics` topic, plus health.
+//!
+//! Metrics go out at most once per [`ValidatorConfig::period`] and only
+//! when a new pair was made since the last message (a stalled estimator
+//! must show up as stale metrics, not as fresh copies of old ones), and a
+//! last time on shutdown.
+
+use crate::running::{RunningConfig, RunningMetrics};
+use isfm_bus::{HealthCounters, Shutdown, TypedPublisher, TypedSubscriber};
+use isfm_proto::{GroundTruth, Metrics, StateEstimate, VehicleId};
+use std::time::Duration;
+
+/// The service's name on its health topic.
+pub const SERVICE: &str = "validator";
+
+/// What [`run`] does.
+#[derive(Clone, Debug)]
+pub struct ValidatorConfig {
+    /// The vehicle whose topics are compared.
+    pub vehicle: VehicleId,
+    /// Pairing, reference calibration and memory bounds.
+    pub running: RunningConfig,
+    /// The shortest interval between two metrics messages.
+    pub period: Duration,
+}
+
+/// What a run ended with.
+#[derive(Clone, Debug)]
+pub struct ValidatorReport {
+    /// The last metrics (also published).
+    pub metrics: Metrics,
+    /// What could not be used.
+    pub counters: crate::running::RunningCounters,
+    /// The final health counters.
+    pub health: isfm_proto::Health,
+}
+
+/// Why the validator failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ValidatorError {
+    /// The bus failed.
+    #[error(transparent)]
+    Bus(#[from] isfm_bus::BusError),
+}
+
+/// Compares state against ground truth until `shutdown` (or the session
+/// closing), publishing metrics as it goes.
+pub async fn run(
+    session: &isfm_bus::Session,
+    config: ValidatorConfig,
+    shutdown: Shutdown,
+) -> Result<ValidatorReport, ValidatorError> {
+    let counters = HealthCounters::new(SERVICE);
+    let (done, health_shutdown) = Shutdown::new();
+    let health = isfm_bus::spawn_health(session, &config.vehicle, &counters, &health_shutdown);
+    let result = compare(session, &config, &counters, shutdown).await;
+    counters.set_status(match &result {
+        Ok(_) => "stopped".to_owned(),
+        Err(e) => format!("failed: {e}"),
+    });
+    done.trigger();
+    if health.await.is_err() {
+        tracing::warn!("health task panicked");
+    }
+    let metrics = result?;
+    Ok(ValidatorReport {
+        counters: metrics.counters(),
+        metrics: metrics.metrics(),
+        health: counters.snapshot(),
+    })
+}
+
+async fn compare(
+    session: &isfm_bus::Session,
+    config: &ValidatorConfig,
+    counters: &HealthCounters,
+    mut shutdown: Shutdown,
+) -> Result<RunningMetrics, ValidatorError> {
+    let v = &config.vehicle;
+    let mut states =
+        TypedSubscriber::<StateEstimate>::new(session, isfm_proto::topics::state(v), counters)
+            .await?;
+    let mut truth =
+        TypedSubscriber::<GroundTruth>::new(session, isfm_proto::topics::groundtruth(v), counters)
+            .await?
+            .validated();
+    let mut publisher = TypedPublisher::<Metrics>::new(session, isfm_proto::topics::metrics(v))
+        .await?
+        .with_counters(counters);
+    let mut running = RunningMetrics::new(config.running.clone());
+    let mut tick = tokio::time::interval(config.period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut published_pairs = 0;
+    counters.set_status("comparing");
+    loop {
+        tokio::select! {
+            s = states.recv() => match s {
+                Some(env) => running.push_state(&env.payload),
+                None => break,
+            },
+            g = truth.recv() => match g {
+                Some(env) => running.push_ground_truth(&env.payload),
+                None => break,
+            },
+            _ = tick.tick() => {
+                let pairs = running.counters().pairs;
+                if pairs > published_pairs {
+                    published_pairs = pairs;
+                    publisher.put(&running.metrics()).await?;
+                }
+            }
+            _ = shutdown.wait() => break,
+        }
+    }
+    if running.counters().pairs > 0 {
+        publisher.put(&running.metrics()).await?;
+    }
+    let c = running.counters();
+    tracing::info!(
+        pairs = c.pairs,
+        unpaired = c.unpaired_states,
+        invalid = c.invalid,
+        "validator stopped"
+    );
+    Ok(running)
+}
