@@ -609,14 +609,14 @@ impl KltTracker {
         let r = self.config.min_distance_px;
         let ri = r.ceil() as i64;
         let (cx, cy) = (p.x.round() as i64, p.y.round() as i64);
-        let r2 = (r * r) as i64;
         for y in (cy - ri).max(0)..=(cy + ri).min(h - 1) {
-            let dy = y - cy;
-            for x in (cx - ri).max(0)..=(cx + ri).min(w - 1) {
-                let dx = x - cx;
-                if dx * dx + dy * dy <= r2 {
-                    self.detect_mask[(y * w + x) as usize] = 0;
-                }
+            let dy = (y - cy) as f64;
+            // One run of the row per disc row, not a test per pixel.
+            let half = (r * r - dy * dy).max(0.0).sqrt().floor() as i64;
+            let (x0, x1) = ((cx - half).max(0), (cx + half).min(w - 1));
+            if x0 <= x1 {
+                let row = (y * w) as usize;
+                self.detect_mask[row + x0 as usize..=row + x1 as usize].fill(0);
             }
         }
     }
@@ -646,9 +646,20 @@ impl KltTracker {
         wanted.sort_by_key(|&(c, n)| (std::cmp::Reverse(n), c));
 
         self.detect_mask.clone_from(&self.static_mask);
+        // Only tracks that can reach into a cell searched now matter.
+        let reach = self.config.min_distance_px as f32 + 1.0;
+        let rects: Vec<Rect> = wanted.iter().map(|&(c, _)| self.cell_rect(c)).collect();
         for i in 0..self.points.len() {
             let p = self.points.get(i)?;
-            self.block_disc(p);
+            let near = rects.iter().any(|r| {
+                p.x >= r.x as f32 - reach
+                    && p.y >= r.y as f32 - reach
+                    && p.x <= (r.x + r.width) as f32 + reach
+                    && p.y <= (r.y + r.height) as f32 + reach
+            });
+            if near {
+                self.block_disc(p);
+            }
         }
         let (w, h) = (self.intrinsics.width as i32, self.intrinsics.height as i32);
         let mut corners = Vector::<Point2f>::new();
