@@ -126,7 +126,14 @@ fn assert_pinned(what: &str, s: &ErrorStats, evo: &Pinned) {
 fn data_dir() -> Option<PathBuf> {
     let dir = std::env::var_os("ISFM_DATA")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"))
+        .unwrap_or_else(|| {
+            // At run time first: cargo sets it for `cargo test`, and a test
+            // binary built from another checkout must not look there.
+            let manifest = std::env::var_os("CARGO_MANIFEST_DIR")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")));
+            manifest.join("../../../shared/data")
+        })
         .join("euroc-v101-micro");
     if dir.join("groundtruth.tum").is_file() && dir.join("groundtruth_original.tum").is_file() {
         Some(dir)

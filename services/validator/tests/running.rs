@@ -1,10 +1,12 @@
 //! `RunningMetrics` against the batch metrics on a simulated run whose
 //! errors are drawn from the covariance the states report.
 
+mod common;
+
 use approx::assert_relative_eq;
 use isfm_dataset::tum::StampedPose;
 use isfm_proto::state::cov_index;
-use isfm_proto::{CameraExtrinsics, Covariance, GroundTruth, Pose, StateEstimate, StatusFlags};
+use isfm_proto::{CameraExtrinsics, Covariance, GroundTruth, Pose, StateEstimate};
 use isfm_validator::{ate, Alignment, RunningConfig, RunningMetrics};
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -28,15 +30,11 @@ fn world_from_body(t: f64) -> Isometry3<f64> {
 }
 
 fn ground_truth(stamp_ns: i64) -> GroundTruth {
-    GroundTruth {
+    common::ground_truth(
         stamp_ns,
-        world_from_body: Pose::from_nalgebra(&world_from_body(stamp_ns as f64 * 1e-9)),
-        velocity_world_m_s: [0.0; 3],
-        angular_velocity_body_rad_s: [0.0; 3],
-        gyro_bias_rad_s: [0.0; 3],
-        accel_bias_m_s2: [0.0; 3],
-        gravity_world_m_s2: GRAVITY_W,
-    }
+        &world_from_body(stamp_ns as f64 * 1e-9),
+        GRAVITY_W,
+    )
 }
 
 fn true_body_from_camera() -> Isometry3<f64> {
@@ -93,26 +91,19 @@ fn state(stamp_ns: i64, rng: &mut ChaCha8Rng) -> StateEstimate {
             Translation3::new(0.003, 0.0, -0.004),
             UnitQuaternion::from_euler_angles(0.0, 0.2_f64.to_radians(), 0.0),
         );
-    StateEstimate {
+    common::state(
         stamp_ns,
-        world_from_body: Pose::from_nalgebra(&est),
-        velocity_world_m_s: [0.0; 3],
-        angular_velocity_body_rad_s: [0.0; 3],
-        acceleration_world_m_s2: [0.0; 3],
-        gravity_world_m_s2: g_est.into(),
-        gyro_bias_rad_s: [0.0; 3],
-        accel_bias_m_s2: [0.0; 3],
-        cameras: vec![CameraExtrinsics {
+        &est,
+        &g_est,
+        vec![CameraExtrinsics {
             camera: 0,
             body_from_camera: Pose::from_nalgebra(&cam),
         }],
-        covariance: Covariance {
+        Covariance {
             dim: DIM as u32,
             data: cov,
         },
-        num_points: 0,
-        flags: StatusFlags::empty(),
-    }
+    )
 }
 
 fn config() -> RunningConfig {

@@ -1,9 +1,11 @@
 //! The validator service on loopback: ground truth and states published
 //! from another session come back as metrics.
 
+mod common;
+
 use isfm_bus::testing::free_endpoint;
 use isfm_bus::{Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs};
-use isfm_proto::{Covariance, GroundTruth, Metrics, Pose, StateEstimate, StatusFlags, VehicleId};
+use isfm_proto::{Covariance, GroundTruth, Metrics, StateEstimate, VehicleId};
 use isfm_validator::{RunningConfig, ValidatorConfig};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use std::time::Duration;
@@ -16,15 +18,11 @@ fn world_from_body(t: f64) -> Isometry3<f64> {
 }
 
 fn ground_truth(stamp_ns: i64) -> GroundTruth {
-    GroundTruth {
+    common::ground_truth(
         stamp_ns,
-        world_from_body: Pose::from_nalgebra(&world_from_body(stamp_ns as f64 * 1e-9)),
-        velocity_world_m_s: [0.0; 3],
-        angular_velocity_body_rad_s: [0.0; 3],
-        gyro_bias_rad_s: [0.0; 3],
-        accel_bias_m_s2: [0.0; 3],
-        gravity_world_m_s2: [0.0, 0.0, -9.81],
-    }
+        &world_from_body(stamp_ns as f64 * 1e-9),
+        [0.0, 0.0, -9.81],
+    )
 }
 
 /// A state whose position is 1 cm off along the world z axis (after t = 0).
@@ -34,20 +32,8 @@ fn state(stamp_ns: i64) -> StateEstimate {
     if stamp_ns > 0 {
         est.translation.vector.z += 0.01;
     }
-    StateEstimate {
-        stamp_ns,
-        world_from_body: Pose::from_nalgebra(&est),
-        velocity_world_m_s: [0.0; 3],
-        angular_velocity_body_rad_s: [0.0; 3],
-        acceleration_world_m_s2: [0.0; 3],
-        gravity_world_m_s2: (e_from_w.rotation * nalgebra::Vector3::new(0.0, 0.0, -9.81)).into(),
-        gyro_bias_rad_s: [0.0; 3],
-        accel_bias_m_s2: [0.0; 3],
-        cameras: Vec::new(),
-        covariance: Covariance::default(),
-        num_points: 0,
-        flags: StatusFlags::empty(),
-    }
+    let gravity = e_from_w.rotation * nalgebra::Vector3::new(0.0, 0.0, -9.81);
+    common::state(stamp_ns, &est, &gravity, Vec::new(), Covariance::default())
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
