@@ -16,7 +16,9 @@
 pub mod config;
 pub mod filter;
 pub mod model;
+pub mod prior;
 pub mod runner;
+pub mod service;
 pub mod so3;
 
 pub use config::{CameraPrior, FilterConfig, GravityPrior};

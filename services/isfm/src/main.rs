@@ -63,6 +63,13 @@ enum Command {
     /// degenerate planar, cruise, rotation, still, or --trajectory FILE.tum;
     /// IMU and pixel noise, outlier tracks, dropouts. Same seed, same bytes.
     Sim(isfm_sim::cli::SimArgs),
+    /// The estimator service: IMU and features from the bus, reordered by
+    /// time within --reorder-window-ms, through the filter; publishes the
+    /// state at IMU rate (--state-decimation N), the calibration at 1 Hz
+    /// and health. --dataset DIR or --calib FILE give the reference
+    /// calibration, --calib-prior truth|perturbed:DEG,M|file:PATH where the
+    /// filter starts from it.
+    Estimator(isfm_estimator::service::EstimatorArgs),
 }
 
 fn main() -> ExitCode {
@@ -90,6 +97,7 @@ fn run() -> anyhow::Result<()> {
         Command::Replay(args) => isfm_logger::replay_cli(args),
         Command::Export(args) => isfm_logger::export_cli(args),
         Command::Sim(args) => isfm_sim::cli::run_cli(args),
+        Command::Estimator(args) => isfm_estimator::service::run_cli(args),
     }
 }
 

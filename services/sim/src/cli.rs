@@ -25,9 +25,9 @@ pub struct SimArgs {
     /// Seed of every random choice.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Output folder.
-    #[arg(long, value_name = "DIR")]
-    pub out: PathBuf,
+    /// Output folder (required unless --publish).
+    #[arg(long, value_name = "DIR", required_unless_present = "publish")]
+    pub out: Option<PathBuf>,
     /// Fraction of tracks that are gross outliers, 0 to 1.
     #[arg(long, value_name = "F", default_value_t = 0.0)]
     pub outliers: f64,
@@ -62,6 +62,9 @@ pub struct SimArgs {
     /// Do not draw a progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Publishing on the bus (--publish and its options).
+    #[command(flatten)]
+    pub bus: crate::service::PublishArgs,
 }
 
 fn parse_dropout(s: &str) -> std::result::Result<(f64, f64), String> {
@@ -136,10 +139,22 @@ pub fn run_cli(args: SimArgs) -> Result<()> {
     };
     let started = Instant::now();
     let sim = simulate_with_progress(&config, &mut |f| bar.set_position((f * 1000.0) as u64))?;
-    bar.set_message("writing");
-    write_dataset(&args.out, &sim)
-        .with_context(|| format!("writing the dataset to {}", args.out.display()))?;
+    if let Some(out) = &args.out {
+        bar.set_message("writing");
+        write_dataset(out, &sim)
+            .with_context(|| format!("writing the dataset to {}", out.display()))?;
+    }
     bar.finish_and_clear();
+    if args.bus.publish {
+        let r = crate::service::run_cli(&sim, &args.bus).context("publishing the run")?;
+        eprintln!(
+            "published {} IMU samples, {} frames, {} ground truth{}",
+            r.imu,
+            r.frames,
+            r.groundtruth,
+            if r.interrupted { " (interrupted)" } else { "" }
+        );
+    }
     let s = &sim.stats;
     eprintln!(
         "{}: {:.1} s, {} IMU samples, {} camera frames, {} tracks ({} outliers), \
@@ -158,7 +173,9 @@ pub fn run_cli(args: SimArgs) -> Result<()> {
         sim.points.len(),
         s.spawned_points,
         started.elapsed().as_secs_f64(),
-        args.out.display()
+        args.out
+            .as_ref()
+            .map_or("nothing".to_owned(), |p| p.display().to_string())
     );
     Ok(())
 }

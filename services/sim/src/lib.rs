@@ -38,6 +38,7 @@ pub mod cli;
 pub mod imu;
 pub mod jet;
 pub mod motion;
+pub mod service;
 pub mod spline;
 pub mod vision;
 

@@ -1,0 +1,890 @@
+//! The estimator on the bus: `isfm estimator`.
+//!
+//! Subscribes to `isfm/{vehicle}/imu` and `isfm/{vehicle}/cam/*/features`,
+//! puts both streams back in time order ([`Reorderer`]), feeds the
+//! [`Filter`] and publishes
+//!
+//! - [`StateEstimate`] on `state` after every `state_decimation`-th IMU
+//!   sample the filter used,
+//! - [`CalibrationEstimate`] on `calibration` once per second of sensor
+//!   time (not wall time, so a flat-out run records as many as a real-time
+//!   one),
+//! - [`isfm_proto::Health`] on `health/estimator` about once a second.
+//!
+//! When no features arrive the filter goes on with the IMU alone; the
+//! `VISION_LOST` / `INERTIAL_ONLY` flags of the state come from the filter
+//! itself. A new process starts from scratch on its first IMU sample; a
+//! source that starts over (its time jumps back by more than
+//! [`RESET_AFTER_BACKWARDS`]) starts the filter over too, instead of
+//! refusing every sample from then on as late.
+//!
+//! Health causes: `invalid` — the decoder's causes and [`isfm_proto::Validate`]'s
+//! (`non_finite`, `implausible`, …); `dropped` — `late` (older than what the
+//! filter has already used, or later than the reorder window allowed),
+//! `unknown_camera` (a camera without a prior), `restart` (the filter was
+//! started over).
+
+use crate::prior::CalibPrior;
+use crate::{CameraPrior, Filter, FilterConfig, FilterStats, GravityPrior};
+use anyhow::Context;
+use isfm_bus::{HealthCounters, Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs};
+use isfm_proto::state::cov_index;
+use isfm_proto::{
+    topics, CalibrationEstimate, CameraCalibration, CameraIntrinsics, FeatureFrame, ImuSample,
+    StateEstimate, VehicleId,
+};
+use std::cmp::Reverse;
+use std::collections::{BTreeMap, BinaryHeap};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// The service's name on its health topic.
+pub const SERVICE: &str = "estimator";
+
+/// A source whose time goes back by more than this has started over: the
+/// filter starts over with it.
+pub const RESET_AFTER_BACKWARDS: Duration = Duration::from_secs(1);
+
+/// What the filter reports besides the state, for plots (in-process only:
+/// innovations are not part of the bus contract).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Diagnostic {
+    /// An IMU update: innovation (gyro rad/s, accel m/s²).
+    Imu {
+        /// Sensor time, ns.
+        stamp_ns: i64,
+        /// Innovation, gyro then accelerometer.
+        innovation: [f64; 6],
+    },
+    /// A camera update.
+    Camera {
+        /// Sensor time, ns.
+        stamp_ns: i64,
+        /// Camera index.
+        camera: u8,
+        /// RMS innovation of the inliers before the update, px.
+        rms_innovation_px: f64,
+        /// Observations of points in the state.
+        observed: usize,
+        /// Observations used.
+        inliers: usize,
+    },
+}
+
+/// What [`run`] does.
+#[derive(Clone, Debug)]
+pub struct EstimatorConfig {
+    /// The vehicle whose topics are read and written.
+    pub vehicle: VehicleId,
+    /// The filter's tuning.
+    pub filter: FilterConfig,
+    /// One prior per camera; frames of other cameras are dropped.
+    pub cameras: Vec<CameraPrior>,
+    /// Intrinsics to copy into the calibration messages, by camera.
+    pub intrinsics: Vec<(u8, CameraIntrinsics)>,
+    /// How long (sensor time) a message may wait for older ones of another
+    /// stream before it is used anyway; anything older than what was used
+    /// is then late and dropped.
+    pub reorder_window: Duration,
+    /// Publish the state after every N-th IMU sample (1 = IMU rate).
+    pub state_decimation: u32,
+    /// Sensor time between two calibration messages.
+    pub calibration_period: Duration,
+    /// Where to send [`Diagnostic`]s, if anywhere (`isfm demo`'s plots).
+    pub diagnostics: Option<std::sync::mpsc::Sender<Diagnostic>>,
+}
+
+impl EstimatorConfig {
+    /// A configuration with the service defaults: 100 ms reorder window,
+    /// state at IMU rate, calibration at 1 Hz, no diagnostics.
+    pub fn new(vehicle: VehicleId, filter: FilterConfig, cameras: Vec<CameraPrior>) -> Self {
+        EstimatorConfig {
+            vehicle,
+            filter,
+            cameras,
+            intrinsics: Vec::new(),
+            reorder_window: Duration::from_millis(100),
+            state_decimation: 1,
+            calibration_period: Duration::from_secs(1),
+            diagnostics: None,
+        }
+    }
+}
+
+/// What a run ended with.
+#[derive(Clone, Debug)]
+pub struct EstimatorReport {
+    /// State messages published.
+    pub states_published: u64,
+    /// The last estimate, if the filter ever started.
+    pub last: Option<StateEstimate>,
+    /// The filter's counters (of the last filter, after a restart).
+    pub stats: FilterStats,
+    /// The final health counters.
+    pub health: isfm_proto::Health,
+}
+
+/// Why the estimator failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum EstimatorError {
+    /// The bus failed.
+    #[error(transparent)]
+    Bus(#[from] isfm_bus::BusError),
+    /// The configuration is unusable.
+    #[error("{0}")]
+    Config(String),
+}
+
+/// One input of the filter.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Input {
+    /// An IMU sample.
+    Imu(ImuSample),
+    /// A feature frame.
+    Frame(FeatureFrame),
+}
+
+impl Input {
+    /// Sensor time, ns.
+    pub fn stamp_ns(&self) -> i64 {
+        match self {
+            Input::Imu(s) => s.stamp_ns,
+            Input::Frame(f) => f.stamp_ns,
+        }
+    }
+
+    /// At equal stamps the IMU sample goes first, as in
+    /// [`crate::runner::replay`]: the filter refuses an IMU sample that is
+    /// not after its time, and a frame sets that time.
+    fn rank(&self) -> u8 {
+        match self {
+            Input::Imu(_) => 0,
+            Input::Frame(_) => 1,
+        }
+    }
+}
+
+/// Heap entry: ordered by (stamp, rank, arrival).
+struct Held {
+    key: (i64, u8, u64),
+    input: Input,
+}
+
+impl PartialEq for Held {
+    fn eq(&self, other: &Self) -> bool {
+        self.key == other.key
+    }
+}
+impl Eq for Held {}
+impl PartialOrd for Held {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Held {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.key.cmp(&other.key)
+    }
+}
+
+/// When a camera's frames come.
+#[derive(Clone, Copy, Debug)]
+struct CameraClock {
+    last_ns: i64,
+    interval_ns: Option<i64>,
+}
+
+/// Why [`Reorderer::push`] refused an input.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Refused {
+    /// Older than what was already released: the filter cannot use it.
+    Late {
+        /// How far behind the released time, ns.
+        behind_ns: i64,
+    },
+}
+
+/// Puts the IMU and feature streams back in time order within a bounded
+/// window, releasing each input as soon as nothing older can still come.
+///
+/// The filter needs its inputs in time order, but two topics over a bus
+/// arrive interleaved arbitrarily, and a tracker's frames come later than
+/// the IMU samples of the same instant. Waiting a fixed window for every
+/// input would delay every state by the window, so instead:
+///
+/// - a frame is released once an IMU sample at or after its stamp has
+///   arrived (the IMU is the clock);
+/// - an IMU sample is released unless a camera that is delivering is due a
+///   frame at or before it (its last frame plus ¾ of its frame interval) —
+///   then it waits for that frame;
+/// - whatever waited `window` of sensor time behind the newest input is
+///   released regardless, and a camera that has been silent for longer
+///   than its interval plus the window no longer holds anything up (vision
+///   lost: the IMU goes on alone).
+///
+/// Anything older than what was released is refused as late.
+pub struct Reorderer {
+    window_ns: i64,
+    heap: BinaryHeap<Reverse<Held>>,
+    arrivals: u64,
+    newest_ns: i64,
+    imu_watermark_ns: i64,
+    cameras: BTreeMap<u8, CameraClock>,
+    /// (stamp, rank) of the last input released.
+    released: Option<(i64, u8)>,
+}
+
+impl Reorderer {
+    /// A reorderer that holds inputs at most `window` of sensor time.
+    pub fn new(window: Duration) -> Reorderer {
+        Reorderer {
+            window_ns: i64::try_from(window.as_nanos()).unwrap_or(i64::MAX),
+            heap: BinaryHeap::new(),
+            arrivals: 0,
+            newest_ns: i64::MIN,
+            imu_watermark_ns: i64::MIN,
+            cameras: BTreeMap::new(),
+            released: None,
+        }
+    }
+
+    /// Inputs waiting.
+    pub fn len(&self) -> usize {
+        self.heap.len()
+    }
+
+    /// Whether nothing waits.
+    pub fn is_empty(&self) -> bool {
+        self.heap.is_empty()
+    }
+
+    /// The stamp of the last input released, if any.
+    pub fn released_ns(&self) -> Option<i64> {
+        self.released.map(|(t, _)| t)
+    }
+
+    /// Takes an input in; refuses it (and hands it back) if it is older
+    /// than what was released.
+    pub fn push(&mut self, input: Input) -> Result<(), (Refused, Input)> {
+        let (t, rank) = (input.stamp_ns(), input.rank());
+        if let Some((rt, rr)) = self.released {
+            // Equal stamps: an IMU sample after a frame (or a second IMU
+            // sample) at the same instant is as late as an older one.
+            if (t, rank) < (rt, rr) || (t == rt && rank == 0) {
+                let behind_ns = rt.saturating_sub(t);
+                return Err((Refused::Late { behind_ns }, input));
+            }
+        }
+        self.newest_ns = self.newest_ns.max(t);
+        match &input {
+            Input::Imu(_) => self.imu_watermark_ns = self.imu_watermark_ns.max(t),
+            Input::Frame(f) => {
+                let clock = self.cameras.entry(f.camera).or_insert(CameraClock {
+                    last_ns: t,
+                    interval_ns: None,
+                });
+                if t > clock.last_ns {
+                    clock.interval_ns = Some(t - clock.last_ns);
+                    clock.last_ns = t;
+                }
+            }
+        }
+        self.arrivals += 1;
+        self.heap.push(Reverse(Held {
+            key: (t, rank, self.arrivals),
+            input,
+        }));
+        Ok(())
+    }
+
+    /// Whether a camera that is delivering may still send a frame stamped
+    /// before `t`.
+    fn frame_due_before(&self, t: i64) -> bool {
+        self.cameras.values().any(|c| {
+            let Some(interval) = c.interval_ns else {
+                return false;
+            };
+            let silent_too_long = self.newest_ns - c.last_ns > interval + self.window_ns;
+            !silent_too_long && c.last_ns + interval * 3 / 4 < t
+        })
+    }
+
+    /// The next input that may go to the filter, if any.
+    pub fn pop_ready(&mut self) -> Option<Input> {
+        let head = &self.heap.peek()?.0;
+        let t = head.key.0;
+        let waited_enough = self.newest_ns.saturating_sub(t) >= self.window_ns;
+        let ready = waited_enough
+            || match &head.input {
+                Input::Frame(_) => self.imu_watermark_ns >= t,
+                Input::Imu(_) => !self.frame_due_before(t),
+            };
+        if ready {
+            self.pop()
+        } else {
+            None
+        }
+    }
+
+    /// The oldest input, ready or not (end of stream, shutdown).
+    pub fn pop(&mut self) -> Option<Input> {
+        let Reverse(held) = self.heap.pop()?;
+        self.released = Some((held.key.0, held.key.1));
+        Some(held.input)
+    }
+}
+
+/// The estimator's state of work: the filter, the reorderer and the
+/// publishers, so that the receive loop stays readable.
+struct Worker {
+    config: EstimatorConfig,
+    counters: HealthCounters,
+    filter: Filter,
+    reorder: Reorderer,
+    states: TypedPublisher<StateEstimate>,
+    calibration: TypedPublisher<CalibrationEstimate>,
+    imu_used: u64,
+    last_calibration_ns: Option<i64>,
+    last: Option<StateEstimate>,
+}
+
+impl Worker {
+    fn new_filter(config: &EstimatorConfig) -> Filter {
+        Filter::new(config.filter.clone(), config.cameras.clone())
+    }
+
+    /// Takes an input from the bus; starts over if the source did.
+    fn take(&mut self, input: Input) {
+        let stamp = input.stamp_ns();
+        let is_imu = matches!(input, Input::Imu(_));
+        match self.reorder.push(input) {
+            Ok(()) => {}
+            Err((Refused::Late { behind_ns }, input)) => {
+                let reset = i64::try_from(RESET_AFTER_BACKWARDS.as_nanos()).unwrap_or(i64::MAX);
+                if is_imu && behind_ns > reset {
+                    tracing::warn!(
+                        stamp_ns = stamp,
+                        behind_s = behind_ns as f64 * 1e-9,
+                        "IMU time went back: the source started over, so does the filter"
+                    );
+                    self.counters.dropped("restart");
+                    self.filter = Self::new_filter(&self.config);
+                    self.reorder = Reorderer::new(self.config.reorder_window);
+                    self.imu_used = 0;
+                    self.last_calibration_ns = None;
+                    // A fresh reorderer accepts anything.
+                    let _ = self.reorder.push(input);
+                } else if self.counters.dropped("late") {
+                    tracing::warn!(
+                        stamp_ns = stamp,
+                        behind_ms = behind_ns as f64 * 1e-6,
+                        "dropping input older than the filter's time (logged once)"
+                    );
+                }
+            }
+        }
+    }
+
+    /// Feeds every input that is ready.
+    async fn drain(&mut self, everything: bool) -> Result<(), EstimatorError> {
+        loop {
+            let next = if everything {
+                self.reorder.pop()
+            } else {
+                self.reorder.pop_ready()
+            };
+            let Some(input) = next else { return Ok(()) };
+            self.feed(input).await?;
+            // Flat out, input is always ready and the filter would hold
+            // its runtime thread for the whole run: let the other tasks
+            // (in `isfm demo`, the logger and validator) in between.
+            tokio::task::yield_now().await;
+        }
+    }
+
+    /// Counts what the filter refused, by the counter it moved.
+    fn count_refusal(&self, before: &FilterStats) {
+        let after = self.filter.stats();
+        let cause = if after.unknown_camera > before.unknown_camera {
+            "unknown_camera"
+        } else if after.invalid_inputs > before.invalid_inputs {
+            "non_finite"
+        } else {
+            "late"
+        };
+        if cause == "non_finite" {
+            self.counters.invalid(cause);
+        } else if self.counters.dropped(cause) {
+            tracing::warn!(cause, "the filter refused an input (logged once per cause)");
+        }
+    }
+
+    async fn feed(&mut self, input: Input) -> Result<(), EstimatorError> {
+        let before = self.filter.stats().clone();
+        match input {
+            Input::Imu(s) => {
+                if !self.filter.process_imu(&s) {
+                    self.count_refusal(&before);
+                    return Ok(());
+                }
+                if let Some(tx) = &self.config.diagnostics {
+                    let _ = tx.send(Diagnostic::Imu {
+                        stamp_ns: s.stamp_ns,
+                        innovation: self.filter.last_imu_innovation(),
+                    });
+                }
+                self.imu_used += 1;
+                let due_state = self.imu_used % u64::from(self.config.state_decimation.max(1)) == 0;
+                let period =
+                    i64::try_from(self.config.calibration_period.as_nanos()).unwrap_or(i64::MAX);
+                let due_calibration = self
+                    .last_calibration_ns
+                    .is_none_or(|t| s.stamp_ns.saturating_sub(t) >= period);
+                if due_state || due_calibration {
+                    let est = self.filter.estimate();
+                    if due_state {
+                        self.states.put(&est).await?;
+                    }
+                    if due_calibration {
+                        self.last_calibration_ns = Some(s.stamp_ns);
+                        let cal = calibration_from_state(&est, &self.config.intrinsics);
+                        self.calibration.put(&cal).await?;
+                        self.counters.set_status(status_line(&est));
+                    }
+                    self.last = Some(est);
+                }
+                self.counters.stamp(s.stamp_ns);
+            }
+            Input::Frame(f) => {
+                if !self.filter.process_frame(&f) {
+                    self.count_refusal(&before);
+                    return Ok(());
+                }
+                if let Some(tx) = &self.config.diagnostics {
+                    let r = self.filter.last_camera_update();
+                    let _ = tx.send(Diagnostic::Camera {
+                        stamp_ns: f.stamp_ns,
+                        camera: f.camera,
+                        rms_innovation_px: r.rms_innovation_px,
+                        observed: r.observed,
+                        inliers: r.inliers,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One line for the health topic's `status`.
+fn status_line(est: &StateEstimate) -> String {
+    let names = est.flags.names();
+    format!(
+        "{} points; {}",
+        est.num_points,
+        if names.is_empty() {
+            "converged".to_owned()
+        } else {
+            names.join(", ")
+        }
+    )
+}
+
+/// The calibration part of a state, with its 1σ from the covariance.
+pub fn calibration_from_state(
+    est: &StateEstimate,
+    intrinsics: &[(u8, CameraIntrinsics)],
+) -> CalibrationEstimate {
+    let sigma3 = |i: usize| {
+        let s = |k: usize| {
+            est.covariance
+                .get(i + k, i + k)
+                .map_or(f64::NAN, |v| v.max(0.0).sqrt())
+        };
+        [s(0), s(1), s(2)]
+    };
+    let cameras = est
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(k, c)| {
+            let base = cov_index::CAMERAS + 6 * k;
+            CameraCalibration {
+                camera: c.camera,
+                intrinsics: intrinsics
+                    .iter()
+                    .find(|(n, _)| *n == c.camera)
+                    .map(|(_, i)| *i),
+                body_from_camera: c.body_from_camera,
+                rotation_sigma_rad: sigma3(base),
+                translation_sigma_m: sigma3(base + 3),
+            }
+        })
+        .collect();
+    CalibrationEstimate {
+        stamp_ns: est.stamp_ns,
+        cameras,
+        gravity_world_m_s2: est.gravity_world_m_s2,
+        gravity_sigma_m_s2: sigma3(cov_index::GRAVITY),
+        flags: est.flags,
+    }
+}
+
+/// Estimates until `shutdown` (or the session closing), then uses what is
+/// still waiting in the reorder buffer and publishes a last health message.
+pub async fn run(
+    session: &isfm_bus::Session,
+    config: EstimatorConfig,
+    shutdown: Shutdown,
+) -> Result<EstimatorReport, EstimatorError> {
+    if config.cameras.is_empty() {
+        tracing::warn!("no camera prior: every feature frame will be dropped (inertial only)");
+    }
+    let counters = HealthCounters::new(SERVICE);
+    let v = config.vehicle.clone();
+    // Subscribers first, then health: a first health message means the
+    // estimator is listening.
+    let mut imu = TypedSubscriber::<ImuSample>::new(session, topics::imu(&v), &counters)
+        .await?
+        .validated();
+    let mut features =
+        TypedSubscriber::<FeatureFrame>::new(session, topics::features_all(&v), &counters)
+            .await?
+            .validated();
+    let mut worker = Worker {
+        filter: Worker::new_filter(&config),
+        reorder: Reorderer::new(config.reorder_window),
+        states: TypedPublisher::new(session, topics::state(&v))
+            .await?
+            .with_counters(&counters),
+        calibration: TypedPublisher::new(session, topics::calibration(&v))
+            .await?
+            .with_counters(&counters),
+        counters: counters.clone(),
+        config,
+        imu_used: 0,
+        last_calibration_ns: None,
+        last: None,
+    };
+    counters.set_status("waiting for IMU");
+    let (done, health_shutdown) = Shutdown::new();
+    let health = isfm_bus::spawn_health(session, &v, &counters, &health_shutdown);
+
+    let result = receive(&mut worker, &mut imu, &mut features, shutdown).await;
+    counters.set_status(match &result {
+        Ok(()) => "stopped".to_owned(),
+        Err(e) => format!("failed: {e}"),
+    });
+    done.trigger();
+    if health.await.is_err() {
+        tracing::warn!("health task panicked");
+    }
+    result?;
+    let last = worker.last.take().or_else(|| {
+        worker
+            .filter
+            .is_initialized()
+            .then(|| worker.filter.estimate())
+    });
+    Ok(EstimatorReport {
+        states_published: worker.states.next_seq(),
+        last,
+        stats: worker.filter.stats().clone(),
+        health: counters.snapshot(),
+    })
+}
+
+/// What the receive loop woke up for.
+enum Event {
+    Stop,
+    Imu(Option<isfm_proto::Envelope<ImuSample>>),
+    Frame(Option<isfm_proto::Envelope<FeatureFrame>>),
+    Tick,
+}
+
+/// The receive loop.
+async fn receive(
+    worker: &mut Worker,
+    imu: &mut TypedSubscriber<ImuSample>,
+    features: &mut TypedSubscriber<FeatureFrame>,
+    mut shutdown: Shutdown,
+) -> Result<(), EstimatorError> {
+    // When the inputs stop (a paced source at its end, or killed), what
+    // waits for a frame that will not come must still be used: after a
+    // window of wall time without input, everything is released.
+    let idle = worker.config.reorder_window.max(Duration::from_millis(20));
+    let mut tick = tokio::time::interval(idle);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut last_input = Instant::now();
+    // The stamps last received on each stream. The stream that is behind
+    // is read first, so that the two queues are drained merged by time:
+    // reading them in turn (or one always first) lets one run ahead of the
+    // other by up to a whole queue when the filter is the bottleneck (flat
+    // out), and the reorderer would then count the other one's inputs late.
+    let (mut imu_ns, mut frame_ns) = (i64::MIN, i64::MIN);
+    loop {
+        let event = if imu_ns <= frame_ns {
+            tokio::select! {
+                biased;
+                _ = shutdown.wait() => Event::Stop,
+                m = imu.recv() => Event::Imu(m),
+                m = features.recv() => Event::Frame(m),
+                _ = tick.tick() => Event::Tick,
+            }
+        } else {
+            tokio::select! {
+                biased;
+                _ = shutdown.wait() => Event::Stop,
+                m = features.recv() => Event::Frame(m),
+                m = imu.recv() => Event::Imu(m),
+                _ = tick.tick() => Event::Tick,
+            }
+        };
+        match event {
+            Event::Stop | Event::Imu(None) | Event::Frame(None) => break,
+            Event::Imu(Some(env)) => {
+                imu_ns = env.payload.stamp_ns;
+                worker.take(Input::Imu(env.payload));
+                last_input = Instant::now();
+            }
+            Event::Frame(Some(env)) => {
+                frame_ns = env.payload.stamp_ns;
+                worker.take(Input::Frame(env.payload));
+                last_input = Instant::now();
+            }
+            Event::Tick => {
+                if last_input.elapsed() >= idle && !worker.reorder.is_empty() {
+                    worker.drain(true).await?;
+                }
+                continue;
+            }
+        }
+        worker.drain(false).await?;
+    }
+    worker.drain(true).await
+}
+
+/// Arguments of `isfm estimator`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct EstimatorArgs {
+    /// An EuRoC dataset (real or simulated) whose `mav0/cam*/sensor.yaml`
+    /// give the reference calibration of every camera, and whose
+    /// `imu0/sensor.yaml` (when present) the IMU noise.
+    #[arg(long, value_name = "DIR", conflicts_with = "calib")]
+    pub dataset: Option<PathBuf>,
+    /// An EuRoC camera `sensor.yaml` (intrinsics, T_BS) instead of
+    /// --dataset; repeat for cameras 1, 2, … in order.
+    #[arg(long, value_name = "FILE")]
+    pub calib: Vec<PathBuf>,
+    /// Where the camera-IMU calibration starts, relative to the reference:
+    /// truth (held nearly fixed), perturbed:DEG,M (rotated DEG degrees and
+    /// moved M metres, seeded), or file:PATH (another sensor.yaml's T_BS).
+    #[arg(long, default_value = "truth", value_name = "PRIOR")]
+    pub calib_prior: CalibPrior,
+    /// Seed of the perturbation and of the filter's RANSAC.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// How long, in sensor time, an input may wait for older ones of the
+    /// other stream before it is used; older inputs are then dropped as
+    /// late.
+    #[arg(long, default_value_t = 100.0, value_name = "MS")]
+    pub reorder_window_ms: f64,
+    /// Publish the state after every N-th IMU sample (1: at IMU rate).
+    #[arg(long, default_value_t = 1, value_name = "N",
+          value_parser = clap::value_parser!(u32).range(1..))]
+    pub state_decimation: u32,
+    /// The IMU's rate, Hz (sets the filter's discrete measurement noise).
+    #[arg(long, default_value_t = 200.0, value_name = "HZ")]
+    pub imu_rate: f64,
+    /// How to reach the bus.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+impl EstimatorArgs {
+    /// The service configuration these arguments describe.
+    pub fn config(&self) -> anyhow::Result<EstimatorConfig> {
+        let (sensors, noise) = match &self.dataset {
+            Some(dir) => {
+                let d = isfm_dataset::euroc::Dataset::open(dir)
+                    .with_context(|| format!("opening the dataset {}", dir.display()))?;
+                (d.cameras, d.imu_noise)
+            }
+            None => {
+                let mut cams = Vec::new();
+                for (n, path) in self.calib.iter().enumerate() {
+                    let n = u8::try_from(n).context("too many --calib files")?;
+                    let s = isfm_dataset::yaml::read_camera_sensor(path)
+                        .with_context(|| format!("reading the calibration {}", path.display()))?;
+                    cams.push((n, s));
+                }
+                (cams, None)
+            }
+        };
+        if sensors.is_empty() {
+            tracing::warn!("no camera calibration (--dataset or --calib): inertial only");
+        }
+        let cameras = sensors
+            .iter()
+            .map(|(n, s)| self.calib_prior.prior(*n, s, self.seed))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let mut filter = FilterConfig {
+            seed: self.seed,
+            gravity: GravityPrior::FromAccelerometer { sigma_m_s2: 0.5 },
+            ..FilterConfig::default()
+        };
+        anyhow::ensure!(
+            self.imu_rate.is_finite() && self.imu_rate > 0.0,
+            "--imu-rate {} must be a positive number",
+            self.imu_rate
+        );
+        filter.imu_rate_hz = self.imu_rate;
+        if let Some(n) = noise {
+            filter.gyro_noise_density = n.gyro_noise_density;
+            filter.accel_noise_density = n.accel_noise_density;
+            filter.gyro_random_walk = n.gyro_random_walk;
+            filter.accel_random_walk = n.accel_random_walk;
+        }
+        let window = Duration::try_from_secs_f64(self.reorder_window_ms * 1e-3)
+            .with_context(|| format!("--reorder-window-ms {}", self.reorder_window_ms))?;
+        let mut config = EstimatorConfig::new(self.zenoh.vehicle.clone(), filter, cameras);
+        config.intrinsics = sensors.iter().map(|(n, s)| (*n, s.intrinsics)).collect();
+        config.reorder_window = window;
+        config.state_decimation = self.state_decimation;
+        Ok(config)
+    }
+}
+
+/// `isfm estimator`: estimates until ctrl-c.
+pub fn run_cli(args: EstimatorArgs) -> anyhow::Result<()> {
+    let config = args.config()?;
+    let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
+    rt.block_on(async {
+        let session = isfm_bus::open(&args.zenoh).await?;
+        let report = run(&session, config, Shutdown::ctrl_c())
+            .await
+            .context("estimator")?;
+        tracing::info!(states = report.states_published, dropped = ?report.health.dropped,
+            invalid = ?report.health.invalid, "estimator done");
+        session
+            .close()
+            .await
+            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn imu(ms: i64) -> Input {
+        Input::Imu(ImuSample {
+            stamp_ns: ms * 1_000_000,
+            gyro_rad_s: [0.0; 3],
+            accel_m_s2: [0.0, 0.0, 9.81],
+        })
+    }
+
+    fn frame(ms: i64) -> Input {
+        Input::Frame(FeatureFrame {
+            stamp_ns: ms * 1_000_000,
+            camera: 0,
+            features: vec![],
+        })
+    }
+
+    fn drain(r: &mut Reorderer) -> Vec<(i64, bool)> {
+        std::iter::from_fn(|| r.pop_ready())
+            .map(|i| (i.stamp_ns() / 1_000_000, matches!(i, Input::Imu(_))))
+            .collect()
+    }
+
+    #[test]
+    fn imu_goes_straight_through_without_cameras() {
+        let mut r = Reorderer::new(Duration::from_millis(100));
+        for t in [0, 5, 10] {
+            r.push(imu(t)).unwrap();
+            assert_eq!(drain(&mut r), vec![(t, true)]);
+        }
+    }
+
+    #[test]
+    fn a_frame_waits_for_the_imu_and_the_imu_for_a_due_frame() {
+        let mut r = Reorderer::new(Duration::from_millis(100));
+        // Frames at 0 and 50 ms set the camera's interval.
+        r.push(imu(0)).unwrap();
+        r.push(frame(0)).unwrap();
+        assert_eq!(drain(&mut r), vec![(0, true), (0, false)]);
+        // The frame arrives before the IMU sample of its instant: it waits.
+        r.push(frame(50)).unwrap();
+        assert!(drain(&mut r).is_empty());
+        r.push(imu(50)).unwrap();
+        assert_eq!(drain(&mut r), vec![(50, true), (50, false)]);
+        // IMU until the next frame is due passes at once…
+        r.push(imu(80)).unwrap();
+        assert_eq!(drain(&mut r), vec![(80, true)]);
+        // …after that it waits for the frame.
+        r.push(imu(95)).unwrap();
+        r.push(imu(100)).unwrap();
+        assert!(drain(&mut r).is_empty());
+        r.push(frame(100)).unwrap();
+        assert_eq!(drain(&mut r), vec![(95, true), (100, true), (100, false)]);
+        // Older than what was used: late.
+        assert!(matches!(r.push(frame(99)), Err((Refused::Late { .. }, _))));
+        assert!(matches!(r.push(imu(100)), Err((Refused::Late { .. }, _))));
+    }
+
+    #[test]
+    fn a_silent_camera_holds_the_imu_only_for_the_window() {
+        let mut r = Reorderer::new(Duration::from_millis(100));
+        for t in [0, 50] {
+            r.push(imu(t)).unwrap();
+            r.push(frame(t)).unwrap();
+        }
+        drain(&mut r);
+        // The camera goes quiet: samples wait, then go once the window
+        // has passed behind the newest one.
+        let mut out = Vec::new();
+        for t in (55..=400).step_by(5) {
+            r.push(imu(t)).unwrap();
+            out.extend(drain(&mut r));
+        }
+        assert!(out.iter().all(|(_, is_imu)| *is_imu));
+        let first = out.first().copied().unwrap();
+        assert_eq!(first.0, 55);
+        // Once the camera counts as lost, nothing waits any more.
+        assert_eq!(out.last().copied().unwrap().0, 400);
+        // A frame that finally comes, too old, is refused.
+        assert!(r.push(frame(100)).is_err());
+        // A new frame is used and the camera holds the IMU again.
+        r.push(frame(405)).unwrap();
+        r.push(imu(405)).unwrap();
+        assert_eq!(drain(&mut r), vec![(405, true), (405, false)]);
+    }
+
+    #[test]
+    fn calibration_sigmas_come_from_the_covariance() {
+        let mut f = Filter::new(
+            FilterConfig::default(),
+            vec![CameraPrior {
+                camera: 3,
+                body_from_camera: nalgebra::Isometry3::identity(),
+                rotation_sigma_rad: 0.1,
+                translation_sigma_m: 0.2,
+                focal_px: 400.0,
+            }],
+        );
+        assert!(f.process_imu(&ImuSample {
+            stamp_ns: 1,
+            gyro_rad_s: [0.0; 3],
+            accel_m_s2: [0.0, 0.0, 9.81],
+        }));
+        let cal = calibration_from_state(&f.estimate(), &[]);
+        assert_eq!(cal.cameras.len(), 1);
+        assert_eq!(cal.cameras[0].camera, 3);
+        assert!((cal.cameras[0].rotation_sigma_rad[0] - 0.1).abs() < 1e-9);
+        assert!((cal.cameras[0].translation_sigma_m[2] - 0.2).abs() < 1e-9);
+    }
+}
