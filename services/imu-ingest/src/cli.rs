@@ -27,6 +27,13 @@ pub struct ImuIngestArgs {
     /// sample (0: start at once).
     #[arg(long, default_value_t = 0.0, value_name = "S")]
     pub wait_for_subscriber: f64,
+    /// Publish only the samples stamped at or after this time, ns (the
+    /// sensor clock, as in the csv).
+    #[arg(long, value_name = "NS", allow_negative_numbers = true)]
+    pub start_ns: Option<i64>,
+    /// Publish only the samples stamped at or before this time, ns.
+    #[arg(long, value_name = "NS", allow_negative_numbers = true)]
+    pub end_ns: Option<i64>,
     /// How to reach the bus.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -38,6 +45,9 @@ impl ImuIngestArgs {
         let secs = |what: &str, s: f64| {
             Duration::try_from_secs_f64(s).with_context(|| format!("{what} {s} is not a duration"))
         };
+        if let (Some(s), Some(e)) = (self.start_ns, self.end_ns) {
+            anyhow::ensure!(s <= e, "--start-ns {s} is after --end-ns {e}");
+        }
         Ok(IngestConfig {
             vehicle: self.zenoh.vehicle.clone(),
             source: self.source.clone(),
@@ -47,6 +57,8 @@ impl ImuIngestArgs {
                 0.0 => None,
                 s => Some(secs("--wait-for-subscriber", s)?),
             },
+            start_ns: self.start_ns,
+            end_ns: self.end_ns,
         })
     }
 }

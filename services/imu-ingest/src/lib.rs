@@ -15,6 +15,9 @@
 //! | `time_backwards` | invalid | a time stamp before the previous one |
 //! | `duplicate_time` | invalid | a time stamp equal to the previous one |
 //! | `gap` | dropped | more than `max_gap` since the previous sample: the sample is published, the gap (samples lost upstream) is counted |
+//!
+//! An optional time window ([`IngestConfig::start_ns`], `end_ns`) keeps
+//! only the samples inside it; the others are simply not part of the run.
 #![deny(missing_docs)]
 
 mod check;
@@ -48,6 +51,19 @@ pub struct IngestConfig {
     /// the IMU topic (so a flat-out run is not lost to nobody); `None`
     /// starts at once.
     pub wait_for_subscriber: Option<Duration>,
+    /// Publish only the samples stamped at or after this, ns (sensor
+    /// clock); `None`: from the start of the source.
+    pub start_ns: Option<i64>,
+    /// Publish only the samples stamped at or before this, ns; `None`: to
+    /// the end of the source.
+    pub end_ns: Option<i64>,
+}
+
+impl IngestConfig {
+    /// Whether a sample stamped `stamp_ns` is inside the time window.
+    pub fn in_window(&self, stamp_ns: i64) -> bool {
+        self.start_ns.is_none_or(|s| stamp_ns >= s) && self.end_ns.is_none_or(|e| stamp_ns <= e)
+    }
 }
 
 /// What a run did.
@@ -116,13 +132,30 @@ pub async fn run(
     }
     tracing::info!(file = %path.display(), samples = loaded.rows.len(),
         rejected = loaded.rejected.len(), "IMU source read");
+    // A time window cuts the source to the span of another stream (the
+    // images of a short EuRoC excerpt whose IMU file is the whole flight).
+    // Samples outside it are not part of the run: not received, not
+    // counted as bad.
+    let samples: Vec<ImuSample> = loaded
+        .rows
+        .into_iter()
+        .filter(|s| config.in_window(s.stamp_ns))
+        .collect();
+    if config.start_ns.is_some() || config.end_ns.is_some() {
+        tracing::info!(
+            start_ns = ?config.start_ns,
+            end_ns = ?config.end_ns,
+            kept = samples.len(),
+            "IMU time window"
+        );
+    }
 
     // The health task stops when the run does or on shutdown, whichever
     // comes first, and sends the final counts before it ends.
     let (done, health_shutdown) = Shutdown::new();
     let health = isfm_bus::spawn_health(session, &config.vehicle, &counters, &health_shutdown);
 
-    let result = publish(session, &config, &loaded.rows, &counters, shutdown).await;
+    let result = publish(session, &config, &samples, &counters, shutdown).await;
     counters.set_status(match &result {
         Ok(false) => "finished".to_owned(),
         Ok(true) => "stopped".to_owned(),

@@ -59,6 +59,8 @@ async fn bad_samples_are_dropped_and_counted() {
         pacing: Pacing::FlatOut,
         max_gap: Duration::from_millis(50),
         wait_for_subscriber: Some(T),
+        start_ns: None,
+        end_ns: None,
     };
     let report = tokio::time::timeout(
         T,
@@ -107,4 +109,68 @@ async fn bad_samples_are_dropped_and_counted() {
     assert_eq!(count(&last.dropped, "gap"), Some(1), "{last:?}");
     assert_eq!(last.received, 10);
     assert_eq!(last.published, 5);
+}
+
+/// `start_ns` / `end_ns` keep only the samples inside the window (both ends
+/// included); what lies outside is neither published nor counted, while
+/// bad samples inside are still dropped and counted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_time_window_keeps_only_the_samples_inside() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("data.csv");
+    std::fs::write(&csv, CSV).unwrap();
+
+    let ep = free_endpoint().unwrap();
+    let open = |listen: Vec<String>, connect: Vec<String>| async move {
+        tokio::time::timeout(
+            T,
+            isfm_bus::open(&ZenohArgs::loopback_peer(&listen, &connect)),
+        )
+        .await
+        .expect("open in time")
+        .expect("open")
+    };
+    let ingest_session = open(vec![ep.clone()], vec![]).await;
+    let test_session = open(vec![], vec![ep]).await;
+
+    let v = VehicleId::new("ingest-window-test").unwrap();
+    let counters = HealthCounters::new("test");
+    let mut imu = TypedSubscriber::<ImuSample>::new(&test_session, topics::imu(&v), &counters)
+        .await
+        .unwrap();
+    let config = IngestConfig {
+        vehicle: v.clone(),
+        source: csv,
+        pacing: Pacing::FlatOut,
+        max_gap: Duration::from_millis(50),
+        wait_for_subscriber: Some(T),
+        start_ns: Some(1_005_000_000),
+        end_ns: Some(1_030_000_000),
+    };
+    let report = tokio::time::timeout(
+        T,
+        isfm_imu_ingest::run(&ingest_session, config, Shutdown::never()),
+    )
+    .await
+    .expect("ingest in time")
+    .expect("ingest");
+    assert_eq!(report.published, 3, "{report:?}");
+    let mut stamps = Vec::new();
+    for _ in 0..3 {
+        let m = tokio::time::timeout(T, imu.recv()).await.unwrap().unwrap();
+        stamps.push(m.payload.stamp_ns);
+    }
+    assert_eq!(stamps, [1_005_000_000, 1_015_000_000, 1_030_000_000]);
+    let h = &report.health;
+    let count = |list: &[isfm_proto::CauseCount], cause: &str| {
+        list.iter().find(|c| c.cause == cause).map(|c| c.count)
+    };
+    // Inside the window: the NaN, the repeat, the step back and the
+    // implausible reading; the malformed row is counted when the file is
+    // read, before any window applies.
+    assert_eq!(count(&h.invalid, "non_finite"), Some(1), "{h:?}");
+    assert_eq!(count(&h.invalid, "duplicate_time"), Some(1), "{h:?}");
+    assert_eq!(count(&h.invalid, "implausible"), Some(1), "{h:?}");
+    // 1.5 s is outside: no gap is counted.
+    assert_eq!(count(&h.dropped, "gap"), None, "{h:?}");
 }
