@@ -57,6 +57,15 @@ pub struct FilterConfig {
     pub angular_accel_random_walk: f64,
     /// Density of the random walk of the translational jerk `ξ`, m/s⁴/√Hz.
     pub jerk_random_walk: f64,
+    /// Random walk of each camera's mounting rotation, rad/√s (the paper's
+    /// `Ω_cb(t+1) = Ω_cb(t) + n`): it keeps a linearisation error made
+    /// early, while the mounting was poorly known, from being locked in by
+    /// an over-confident covariance.
+    pub mount_rotation_random_walk: f64,
+    /// Random walk of each camera's mounting translation, m/√s.
+    pub mount_translation_random_walk: f64,
+    /// Random walk of gravity, m/s²/√s.
+    pub gravity_random_walk: f64,
     /// Pixel noise of the tracker, 1σ, px.
     pub pixel_sigma_px: f64,
     /// Points carried in the state.
@@ -121,6 +130,9 @@ impl Default for FilterConfig {
             imu_rate_hz: 200.0,
             angular_accel_random_walk: 20.0,
             jerk_random_walk: 40.0,
+            mount_rotation_random_walk: 1e-4,
+            mount_translation_random_walk: 5e-4,
+            gravity_random_walk: 0.0,
             pixel_sigma_px: 0.7,
             max_points: 45,
             min_track_frames: 3,

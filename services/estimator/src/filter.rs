@@ -85,6 +85,10 @@ struct Point {
 struct Track {
     frames: u32,
     last_pixel: [f64; 2],
+    /// Where the camera was (estimated) when the track began, and the ray
+    /// it saw, in the world: with the current ray, a triangulation of the
+    /// depth of a new point.
+    first_ray: Option<(Vector3<f64>, Vector3<f64>)>,
 }
 
 /// Counters of what the filter did and refused.
@@ -130,6 +134,7 @@ pub struct CameraUpdateReport {
 
 /// The paper's filter. Feed it IMU samples and feature frames in time
 /// order; read [`Filter::estimate`] at any time.
+#[derive(Clone)]
 pub struct Filter {
     cfg: FilterConfig,
     initialized: bool,
@@ -161,6 +166,8 @@ pub struct Filter {
     beta: SVector<f64, CORE>,
     /// IMU steps since the last flush.
     pending: u32,
+    /// When the mountings' random walk was last applied.
+    last_mount_walk_ns: Option<i64>,
     tracks: HashMap<(u8, u64), Track>,
     last_vision_ns: Option<i64>,
     references_ever: u64,
@@ -200,6 +207,46 @@ impl Transition {
         m.rows_mut(ACC, 3).zip_apply(&add_a, |x, y| *x += y);
         m.rows_mut(OMEGA, 3).zip_apply(&add_w, |x, y| *x += y);
     }
+}
+
+/// The depth along the current ray `z` (camera `world_from_camera`) of the
+/// point also seen along `first` (origin, direction in the world), by the
+/// midpoint of the two rays, with a 1σ of its logarithm from the parallax
+/// and the ray noise `sigma_n`. `None` when the parallax is too small to
+/// say more than the prior, or the rays meet behind a camera.
+fn triangulate(
+    first: (Vector3<f64>, Vector3<f64>),
+    world_from_camera: &Isometry3<f64>,
+    z: Vector2<f64>,
+    sigma_n: f64,
+) -> Option<(f64, f64)> {
+    let (o1, d1) = first;
+    let o2 = world_from_camera.translation.vector;
+    let ray = Vector3::new(z.x, z.y, 1.0);
+    let d2 = world_from_camera.rotation * ray.normalize();
+    let parallax = d1.cross(&d2).norm().atan2(d1.dot(&d2));
+    // Below a few pixels of parallax the depth is no better than the prior.
+    if parallax < 8.0 * sigma_n {
+        return None;
+    }
+    // Closest points of the two rays: o1 + s·d1 ≈ o2 + t·d2.
+    let w = o1 - o2;
+    let b = d1.dot(&d2);
+    let den = 1.0 - b * b;
+    if den < 1e-12 {
+        return None;
+    }
+    let t = (d2.dot(&w) - b * d1.dot(&w)) / den;
+    let s = (b * d2.dot(&w) - d1.dot(&w)) / den;
+    if t <= 0.0 || s <= 0.0 {
+        return None;
+    }
+    // Range along the normalised ray → depth along the optical axis.
+    let depth = t / ray.norm();
+    // A relative depth error of about (ray noise / parallax), doubled for
+    // the pose errors the triangulation ignores.
+    let sigma = (2.0 * std::f64::consts::SQRT_2 * sigma_n / parallax).clamp(0.05, 1.0);
+    Some((depth, sigma))
 }
 
 /// Re-normalises a quaternion after a product, against rounding drift.
@@ -252,6 +299,7 @@ impl Filter {
             psi: SMatrix::zeros(),
             beta: SVector::zeros(),
             pending: 0,
+            last_mount_walk_ns: None,
             tracks: HashMap::new(),
             last_vision_ns: None,
             references_ever: 0,
@@ -260,21 +308,6 @@ impl Filter {
             last_imu_innovation: [0.0; 6],
             last_camera: CameraUpdateReport::default(),
             priors: cameras,
-        }
-    }
-
-    #[cfg(test)]
-    fn clone_state(&self) -> Filter {
-        Filter {
-            cfg: self.cfg.clone(),
-            mounts: self.mounts.clone(),
-            points: self.points.clone(),
-            cov: self.cov.clone(),
-            tracks: self.tracks.clone(),
-            priors: self.priors.clone(),
-            stats: self.stats.clone(),
-            last_camera: self.last_camera.clone(),
-            ..*self
         }
     }
 
@@ -428,7 +461,9 @@ impl Filter {
         let qj = self.cfg.jerk_random_walk.powi(2);
         let qbg = self.cfg.gyro_random_walk.powi(2) * dt;
         let qba = self.cfg.accel_random_walk.powi(2) * dt;
+        let qg = self.cfg.gravity_random_walk.powi(2) * dt;
         for d in 0..3 {
+            p[(GRAV + d, GRAV + d)] += qg;
             p[(OMEGA + d, OMEGA + d)] += qw * dt3 / 3.0;
             p[(OMEGA + d, ANG_ACC + d)] += qw * dt2 / 2.0;
             p[(ANG_ACC + d, OMEGA + d)] += qw * dt2 / 2.0;
@@ -574,6 +609,26 @@ impl Filter {
         self.reset_pending();
     }
 
+    /// The mountings' random walk since the last frame; applied at frame
+    /// rate since nothing observes them in between.
+    fn mount_random_walk(&mut self, stamp_ns: i64) {
+        let last = self.last_mount_walk_ns.replace(stamp_ns);
+        let Some(last) = last else { return };
+        let dt = (stamp_ns - last) as f64 * 1e-9;
+        if dt <= 0.0 {
+            return;
+        }
+        let qr = self.cfg.mount_rotation_random_walk.powi(2) * dt;
+        let qt = self.cfg.mount_translation_random_walk.powi(2) * dt;
+        for k in 0..self.mounts.len() {
+            let i = self.mount_index(k);
+            for d in 0..3 {
+                self.cov[(i + d, i + d)] += qr;
+                self.cov[(i + 3 + d, i + 3 + d)] += qt;
+            }
+        }
+    }
+
     fn reset_pending(&mut self) {
         self.phi = SMatrix::identity();
         self.psi = SMatrix::zeros();
@@ -717,14 +772,21 @@ impl Filter {
         }
         self.predict_to(frame.stamp_ns);
         self.flush();
+        self.mount_random_walk(frame.stamp_ns);
         // Track ages.
         let cam = frame.camera;
         let mut seen: HashMap<u64, [f64; 2]> = HashMap::with_capacity(frame.features.len());
+        let world_from_camera = self.world_from_camera(k, &[0.0; 12]);
         for f in &frame.features {
             seen.insert(f.track_id, f.normalized);
             let t = self.tracks.entry((cam, f.track_id)).or_default();
             t.frames += 1;
             t.last_pixel = f.pixel;
+            if t.first_ray.is_none() {
+                let ray = world_from_camera.rotation
+                    * Vector3::new(f.normalized[0], f.normalized[1], 1.0).normalize();
+                t.first_ray = Some((world_from_camera.translation.vector, ray));
+            }
         }
         self.tracks
             .retain(|(c, id), _| *c != cam || seen.contains_key(id));
@@ -1128,6 +1190,7 @@ impl Filter {
         // Deterministic order whatever the hash map did.
         cands.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
         let depth = self.typical_depth(k).unwrap_or(self.cfg.default_depth_m);
+        let world_from_camera = self.world_from_camera(k, &[0.0; 12]);
         let mut added = 0;
         while added < room && !cands.is_empty() {
             let (best, _) = cands
@@ -1143,8 +1206,14 @@ impl Filter {
                 );
             let (id, _, px) = cands.swap_remove(best);
             *occupancy.entry(bucket(px)).or_default() += 1;
-            let z = seen[&id];
-            self.add_point(k, id, Vector2::new(z[0], z[1]), depth);
+            let z = Vector2::new(seen[&id][0], seen[&id][1]);
+            let tri = self
+                .tracks
+                .get(&(cam, id))
+                .and_then(|t| t.first_ray)
+                .and_then(|first| triangulate(first, &world_from_camera, z, self.mounts[k].sigma_n));
+            let (d, sigma) = tri.unwrap_or((depth, self.cfg.log_depth_sigma));
+            self.add_point(k, id, z, d, sigma.min(self.cfg.log_depth_sigma));
             added += 1;
         }
     }
@@ -1178,7 +1247,7 @@ impl Filter {
     /// that fixed anchor comes from how the true parameters would move with
     /// the pose and mounting errors (numerical Jacobian), the pixel noise
     /// and the depth prior.
-    fn add_point(&mut self, k: usize, track_id: u64, z: Vector2<f64>, depth: f64) {
+    fn add_point(&mut self, k: usize, track_id: u64, z: Vector2<f64>, depth: f64, log_depth_sigma: f64) {
         let anchor = self.world_from_camera(k, &[0.0; 12]);
         let anchor_inv = anchor.inverse();
         let rho = depth.ln();
@@ -1233,7 +1302,7 @@ impl Filter {
         let sn = self.mounts[k].sigma_n;
         pss[(0, 0)] += sn * sn;
         pss[(1, 1)] += sn * sn;
-        pss[(2, 2)] += self.cfg.log_depth_sigma.powi(2);
+        pss[(2, 2)] += log_depth_sigma.powi(2);
         let mut cov = DMatrix::zeros(n + 3, n + 3);
         cov.view_mut((0, 0), (n, n)).copy_from(&self.cov);
         cov.view_mut((n, 0), (3, n)).copy_from(&cross);
@@ -1344,6 +1413,11 @@ impl Filter {
             num_points: self.points.len() as u32,
             flags: self.flags(),
         }
+    }
+
+    /// The IMU pose in the world, without building the whole estimate.
+    pub fn estimate_pose(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::from(self.p), self.r)
     }
 
     /// Status flags from the σ of each quantity: a quantity is reported as
@@ -1502,7 +1576,7 @@ mod tests {
         let base = moving_filter();
         let dt_ns = 5_000_000;
         let dt = dt_ns as f64 * 1e-9;
-        let mut ahead = base.clone_state();
+        let mut ahead = base.clone();
         ahead.predict_to(dt_ns);
         // Analytic F, by applying the row operations to the identity.
         let phi = base.omega * dt + 0.5 * base.ang_acc * dt * dt;
@@ -1519,7 +1593,7 @@ mod tests {
         for i in 0..CORE {
             let mut dx = [0.0; CORE];
             dx[i] = h;
-            let mut pert = base.clone_state();
+            let mut pert = base.clone();
             pert.inject_core(&dx);
             pert.predict_to(dt_ns);
             let e = core_error(&ahead, &pert);
@@ -1540,7 +1614,7 @@ mod tests {
         // observation, and its covariance is positive definite.
         let mut f = moving_filter();
         let z = Vector2::new(0.1, -0.05);
-        f.add_point(0, 7, z, 4.0);
+        f.add_point(0, 7, z, 4.0, 1.0);
         let pt = f.points[0].clone();
         let pred = f.predict_obs(&pt, 0).expect("in front");
         assert!((pred.h - z).norm() < 1e-12);

@@ -1,13 +1,16 @@
-//! The filter against simulated truth.
+//! The filter against simulated truth: behaviours that must hold on every
+//! build. The figures (Monte Carlo over seeds) come from `isfm montecarlo`;
+//! these tolerances are loose enough for one seed and tight enough to catch
+//! a regression.
 
 mod common;
 
 use common::*;
 use isfm_estimator::FilterConfig;
-use isfm_sim::Scenario;
+use isfm_sim::{simulate, Scenario, SimConfig};
 
 #[test]
-fn circle_vision_inertial_beats_inertial_only() {
+fn circle_vision_inertial_beats_inertial_only_tenfold() {
     let s = sim(Scenario::Circle, 30.0, 1);
     let mut cfg = FilterConfig::default();
     known_gravity(&s, &mut cfg);
@@ -15,143 +18,65 @@ fn circle_vision_inertial_beats_inertial_only() {
     print("vision-inertial", &vi);
     let io = run(&s, cfg, priors_from_truth(&s), false);
     print("inertial-only", &io);
+    assert!(vi.final_position_error_m < 0.5, "{}", vi.final_position_error_m);
     assert!(vi.final_position_error_m * 10.0 < io.final_position_error_m);
 }
 
 #[test]
-#[ignore]
-fn dev_trace() {
-    let scen: Scenario = std::env::var("ISFM_SCEN")
-        .unwrap_or("circle".into())
-        .parse()
-        .unwrap();
-    let vision = std::env::var("ISFM_NOVISION").is_err();
-    let mut sc = isfm_sim::SimConfig::new(scen, 20.0, 1);
-    if std::env::var("ISFM_NOISELESS").is_ok() {
-        sc.noiseless = true;
-    }
-    if std::env::var("ISFM_NOBIAS").is_ok() {
-        sc = sc.without_bias();
-    }
-    let mut s = isfm_sim::simulate(&sc).unwrap();
-    if let Ok(which) = std::env::var("ISFM_ADDNOISE") {
-        let mut st = 12345u64;
-        let mut u = move || {
-            st = st.wrapping_add(0x9E3779B97F4A7C15);
-            let mut z = st;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let mut gauss = move || {
-            let (a, b) = (u().max(1e-300), u());
-            (-2.0 * a.ln()).sqrt() * (2.0 * std::f64::consts::PI * b).cos()
-        };
-        for m in &mut s.imu {
-            for d in 0..3 {
-                if which.contains('g') {
-                    m.gyro_rad_s[d] += 0.0024 * gauss();
-                }
-                if which.contains('a') {
-                    m.accel_m_s2[d] += 0.028 * gauss();
-                }
-            }
-        }
-    }
+fn generic_with_known_calibration_stays_within_centimetres() {
+    let s = sim(Scenario::Generic, 20.0, 2);
     let mut cfg = FilterConfig::default();
-    if let Ok(v) = std::env::var("ISFM_QJ") {
-        cfg.jerk_random_walk = v.parse().unwrap();
-    }
-    if let Ok(v) = std::env::var("ISFM_QW") {
-        cfg.angular_accel_random_walk = v.parse().unwrap();
-    }
     known_gravity(&s, &mut cfg);
-    let o = run(&s, cfg, priors_from_truth(&s), vision);
-    print("trace", &o);
-    let c = o.filter.covariance();
-    let d: Vec<String> = (0..30)
-        .map(|i| format!("{:.2e}", c[(i, i)].sqrt()))
-        .collect();
-    eprintln!("core σ: {}", d.join(" "));
-    let e = o.filter.estimate();
-    eprintln!(
-        "bg {:?} ba {:?} acc {:?} v {:?}",
-        e.gyro_bias_rad_s, e.accel_bias_m_s2, e.acceleration_world_m_s2, e.velocity_world_m_s
-    );
+    let o = run(&s, cfg, priors_from_truth(&s), true);
+    print("generic", &o);
+    assert!(o.rms_position_error_m < 0.1, "{}", o.rms_position_error_m);
+    assert!(o.filter.stats().reference_handovers > 0);
+    assert_eq!(o.filter.stats().singular_updates, 0);
 }
 
 #[test]
-#[ignore]
-fn dev_imu_stats() {
-    let s = sim(Scenario::Still, 20.0, 1);
-    let n = s.imu.len() as f64;
-    for axis in 0..3 {
-        let g: Vec<f64> = s.imu.iter().map(|m| m.gyro_rad_s[axis]).collect();
-        let a: Vec<f64> = s.imu.iter().map(|m| m.accel_m_s2[axis]).collect();
-        let mg = g.iter().sum::<f64>() / n;
-        let ma = a.iter().sum::<f64>() / n;
-        let sg = (g.iter().map(|x| (x - mg).powi(2)).sum::<f64>() / n).sqrt();
-        let sa = (a.iter().map(|x| (x - ma).powi(2)).sum::<f64>() / n).sqrt();
-        eprintln!("axis {axis}: gyro mean {mg:.5} sd {sg:.5}; accel mean {ma:.4} sd {sa:.4}; bias {:?} {:?}", s.groundtruth[0].gyro_bias_rad_s, s.groundtruth[0].accel_bias_m_s2);
-    }
-    eprintln!("gt0 {:?}", s.groundtruth[0]);
-    eprintln!("gtN {:?}", s.groundtruth.last().unwrap());
-}
-
-#[test]
-#[ignore]
-fn dev_calib() {
-    let scen: Scenario = std::env::var("ISFM_SCEN")
-        .unwrap_or("generic".into())
-        .parse()
-        .unwrap();
-    let dur: f64 = std::env::var("ISFM_DUR")
-        .map(|v| v.parse().unwrap())
-        .unwrap_or(60.0);
-    let seed: u64 = std::env::var("ISFM_SEED")
-        .map(|v| v.parse().unwrap())
-        .unwrap_or(1);
-    let s = sim(scen, dur, seed);
-    let mut cfg = FilterConfig::default();
-    if let Ok(v) = std::env::var("ISFM_CFG") {
-        for kv in v.split(',') {
-            let (k, x) = kv.split_once('=').unwrap();
-            let x: f64 = x.parse().unwrap();
-            match k {
-                "px" => cfg.pixel_sigma_px = x,
-                "minf" => cfg.min_track_frames = x as u32,
-                "rho" => cfg.log_depth_sigma = x,
-                "pts" => cfg.max_points = x as usize,
-                "qj" => cfg.jerk_random_walk = x,
-                "qw" => cfg.angular_accel_random_walk = x,
-                "depth" => cfg.default_depth_m = x,
-                "ransac" => cfg.ransac_threshold_px = x,
-                "iter" => cfg.update_iterations = x as usize,
-                _ => panic!("{k}"),
-            }
-        }
-    }
-    if std::env::var("ISFM_KNOWNG").is_ok() {
-        known_gravity(&s, &mut cfg);
-    }
-    let mut priors = priors_from_truth(&s);
-    if let Ok(v) = std::env::var("ISFM_PERTURB") {
-        let (deg, m): (f64, f64) = {
-            let mut it = v.split(',').map(|x| x.parse::<f64>().unwrap());
-            (it.next().unwrap(), it.next().unwrap())
-        };
-        let axis = nalgebra::Vector3::new(0.3, -0.8, 0.5).normalize();
-        let dir = nalgebra::Vector3::new(-0.6, 0.2, 0.77).normalize();
-        for p in &mut priors {
-            p.body_from_camera = nalgebra::Isometry3::from_parts(
-                nalgebra::Translation3::from(p.body_from_camera.translation.vector + dir * m),
-                nalgebra::UnitQuaternion::from_scaled_axis(axis * deg.to_radians())
-                    * p.body_from_camera.rotation,
-            );
-            p.rotation_sigma_rad = (deg.to_radians() / 3f64.sqrt()).max(1e-3);
-            p.translation_sigma_m = (m / 3f64.sqrt()).max(1e-3);
-        }
-    }
+fn autocalibration_reduces_a_perturbed_mounting() {
+    let s = sim(Scenario::Generic, 30.0, 3);
+    let cfg = FilterConfig::default();
+    let priors = perturbed_priors(&s, 5.0, 0.1);
     let o = run(&s, cfg, priors, true);
-    print("calib", &o);
+    print("autocalibration", &o);
+    assert!(o.calib_rot_err_deg < 1.0, "{}", o.calib_rot_err_deg);
+    assert!(o.calib_trans_err_m < 0.05, "{}", o.calib_trans_err_m);
+    assert!(o.gravity_dir_err_deg < 0.5, "{}", o.gravity_dir_err_deg);
+}
+
+#[test]
+fn outlier_tracks_do_not_pull_the_estimate() {
+    let mut sc = SimConfig::new(Scenario::Generic, 20.0, 4);
+    let clean = simulate(&sc).expect("simulation");
+    sc.outlier_fraction = 0.2;
+    let dirty = simulate(&sc).expect("simulation");
+    let mut cfg = FilterConfig::default();
+    known_gravity(&clean, &mut cfg);
+    let a = run(&clean, cfg.clone(), priors_from_truth(&clean), true);
+    let b = run(&dirty, cfg, priors_from_truth(&dirty), true);
+    print("clean", &a);
+    print("20 % outliers", &b);
+    assert!(b.filter.stats().features_rejected > a.filter.stats().features_rejected);
+    assert!(b.rms_position_error_m < 2.0 * a.rms_position_error_m + 0.02);
+}
+
+#[test]
+fn a_vision_dropout_is_survived_and_flagged() {
+    let mut sc = SimConfig::new(Scenario::Generic, 20.0, 5);
+    sc.dropouts = vec![(8.0, 2.0)];
+    let s = simulate(&sc).expect("simulation");
+    let mut cfg = FilterConfig::default();
+    known_gravity(&s, &mut cfg);
+    let mut lost_seen = false;
+    let o = run_observing(&s, cfg, priors_from_truth(&s), |t, flags| {
+        if (9.0..10.0).contains(&t) && flags.contains(isfm_proto::StatusFlags::VISION_LOST) {
+            lost_seen = true;
+        }
+    });
+    print("dropout", &o);
+    assert!(lost_seen, "VISION_LOST not raised during the dropout");
+    assert!(!o.filter.flags().contains(isfm_proto::StatusFlags::VISION_LOST));
+    assert!(o.final_position_error_m < 0.3, "{}", o.final_position_error_m);
 }

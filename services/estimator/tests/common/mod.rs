@@ -58,6 +58,46 @@ pub fn known_gravity(sim: &SimOutput, cfg: &mut FilterConfig) {
 }
 
 pub fn run(sim: &SimOutput, cfg: FilterConfig, priors: Vec<CameraPrior>, vision: bool) -> Outcome {
+    run_with(sim, cfg, priors, vision, |_, _| {})
+}
+
+/// As [`run`], calling `observe(t, flags)` at 10 Hz.
+pub fn run_observing(
+    sim: &SimOutput,
+    cfg: FilterConfig,
+    priors: Vec<CameraPrior>,
+    observe: impl FnMut(f64, isfm_proto::StatusFlags),
+) -> Outcome {
+    run_with(sim, cfg, priors, true, observe)
+}
+
+/// The mounting of every camera rotated by `deg` about a fixed axis and
+/// moved by `m` metres, with a prior σ covering it.
+pub fn perturbed_priors(sim: &SimOutput, deg: f64, m: f64) -> Vec<CameraPrior> {
+    let axis = Vector3::new(0.3, -0.8, 0.5).normalize();
+    let dir = Vector3::new(-0.6, 0.2, 0.77).normalize();
+    priors_from_truth(sim)
+        .into_iter()
+        .map(|mut p| {
+            p.body_from_camera = Isometry3::from_parts(
+                nalgebra::Translation3::from(p.body_from_camera.translation.vector + dir * m),
+                nalgebra::UnitQuaternion::from_scaled_axis(axis * deg.to_radians())
+                    * p.body_from_camera.rotation,
+            );
+            p.rotation_sigma_rad = deg.to_radians();
+            p.translation_sigma_m = m;
+            p
+        })
+        .collect()
+}
+
+fn run_with(
+    sim: &SimOutput,
+    cfg: FilterConfig,
+    priors: Vec<CameraPrior>,
+    vision: bool,
+    mut observe: impl FnMut(f64, isfm_proto::StatusFlags),
+) -> Outcome {
     let mut filter = Filter::new(cfg, priors);
     let w0_inv = gt_pose(sim, 0).inverse();
     assert_eq!(sim.imu.len(), sim.groundtruth.len());
@@ -76,6 +116,9 @@ pub fn run(sim: &SimOutput, cfg: FilterConfig, priors: Vec<CameraPrior>, vision:
             return;
         }
         let est = f.estimate();
+        if index % 20 == 0 {
+            observe(index as f64 / 200.0, est.flags);
+        }
         let gt = w0_inv * gt_pose(sim, index);
         let e = est.world_from_body.to_nalgebra().expect("finite estimate");
         let dp = e.translation.vector - gt.translation.vector;
@@ -87,44 +130,6 @@ pub fn run(sim: &SimOutput, cfg: FilterConfig, priors: Vec<CameraPrior>, vision:
         let c = &est.covariance;
         let d = c.dim as usize;
         let block = |o: usize| nalgebra::Matrix3::from_fn(|i, j| c.data[(o + i) * d + o + j]);
-        if std::env::var("ISFM_TRACE").is_ok() && index % 400 == 0 {
-            let cb = est.cameras[0]
-                .body_from_camera
-                .to_nalgebra()
-                .expect("finite");
-            let tb = sim.cameras[0].body_from_camera;
-            eprintln!(
-                "   calib dt={:.4?} σt={:.4?} drot={:.3}° σrot={:.3?}°",
-                (cb.translation.vector - tb.translation.vector).as_slice(),
-                [
-                    block(24)[(0, 0)].sqrt(),
-                    block(24)[(1, 1)].sqrt(),
-                    block(24)[(2, 2)].sqrt()
-                ],
-                cb.rotation.angle_to(&tb.rotation).to_degrees(),
-                [
-                    block(21)[(0, 0)].sqrt().to_degrees(),
-                    block(21)[(1, 1)].sqrt().to_degrees(),
-                    block(21)[(2, 2)].sqrt().to_degrees()
-                ],
-            );
-            eprintln!(
-                "t={:.1} dp={:.3?} dth={:.4?} σp={:.3?} σθ={:.4?}",
-                index as f64 / 200.0,
-                dp.as_slice(),
-                dth.as_slice(),
-                [
-                    block(3)[(0, 0)].sqrt(),
-                    block(3)[(1, 1)].sqrt(),
-                    block(3)[(2, 2)].sqrt()
-                ],
-                [
-                    block(0)[(0, 0)].sqrt(),
-                    block(0)[(1, 1)].sqrt(),
-                    block(0)[(2, 2)].sqrt()
-                ]
-            );
-        }
         if index > 0 {
             if let Some(pi) = block(3).try_inverse() {
                 nees_p += (dp.transpose() * pi * dp)[(0, 0)];
