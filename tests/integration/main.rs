@@ -12,4 +12,5 @@ mod util;
 
 mod logger;
 mod pipeline;
+mod realdata;
 mod router;

@@ -47,6 +47,11 @@ enum Command {
     /// write mav0/cam<N>/features.csv or --out FILE; unreadable images are
     /// skipped and counted. --camchain takes a Kalibr calibration.
     Track(isfm_tracker::cli::TrackArgs),
+    /// The tracker service: images of camera --cam from --dataset DIR (paced
+    /// at dataset time × --rate, or --flat-out) or --from-bus, through
+    /// --tracker klt|replay, as features on isfm/{vehicle}/cam/N/features;
+    /// bad images are counted by cause on isfm/{vehicle}/health/tracker.
+    Tracker(isfm_tracker::service::TrackerServiceArgs),
     /// Record every isfm/{vehicle}/** topic to an MCAP file (a channel per
     /// key, schema = message type and version), flushed every second so a
     /// kill -9 loses at most the last second; malformed messages are counted
@@ -93,6 +98,7 @@ fn run() -> anyhow::Result<()> {
         Command::Eval(args) => isfm_validator::cli::run_cli(args),
         Command::Validator(args) => isfm_validator::cli::run_validator(args),
         Command::Track(args) => isfm_tracker::cli::run_cli(args),
+        Command::Tracker(args) => isfm_tracker::service::run_cli(args),
         Command::Logger(args) => isfm_logger::run_cli(args),
         Command::Replay(args) => isfm_logger::replay_cli(args),
         Command::Export(args) => isfm_logger::export_cli(args),

@@ -6,7 +6,8 @@ use crate::offline::{make_tracker, track_images};
 use crate::{KltConfig, Progress};
 use anyhow::{bail, Context as _};
 use isfm_dataset::{euroc, yaml, Dataset};
-use std::path::PathBuf;
+use isfm_proto::CameraIntrinsics;
+use std::path::{Path, PathBuf};
 
 /// Track the features of one camera of an EuRoC dataset and write them as
 /// `features.csv` (`#timestamp [ns],feature_id,u [px],v [px]`).
@@ -42,26 +43,7 @@ pub fn run_cli(args: TrackArgs) -> anyhow::Result<()> {
     let dataset = Dataset::open(&args.dataset)
         .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
     let cam = args.cam;
-    let from_yaml = dataset.camera(cam);
-    let intrinsics = match &args.camchain {
-        Some(path) => {
-            // A camchain has no rate; it does not matter for tracking.
-            let rate = from_yaml.map_or(20.0, |s| s.rate_hz);
-            let cams = yaml::read_kalibr_camchain(path, rate)
-                .with_context(|| format!("reading camchain {}", path.display()))?;
-            match cams.get(cam as usize) {
-                Some(c) => c.intrinsics,
-                None => bail!("{}: no cam{cam} in the camchain", path.display()),
-            }
-        }
-        None => match from_yaml {
-            Some(s) => s.intrinsics,
-            None => bail!(
-                "{}: missing (camera calibration); pass --camchain",
-                dataset.camera_dir(cam).join("sensor.yaml").display()
-            ),
-        },
-    };
+    let intrinsics = camera_intrinsics(Some(&dataset), args.camchain.as_deref(), cam)?;
     let config = KltConfig {
         target_features: args.features,
         ..KltConfig::default()
@@ -102,4 +84,35 @@ pub fn run_cli(args: TrackArgs) -> anyhow::Result<()> {
         out.display()
     );
     Ok(())
+}
+
+/// The lens model of camera `cam`: from the Kalibr `camchain` when given,
+/// else from the dataset's `mav0/cam<N>/sensor.yaml`. Shared by `isfm
+/// track` and `isfm tracker`.
+pub fn camera_intrinsics(
+    dataset: Option<&Dataset>,
+    camchain: Option<&Path>,
+    cam: u8,
+) -> anyhow::Result<CameraIntrinsics> {
+    let from_yaml = dataset.and_then(|d| d.camera(cam));
+    match camchain {
+        Some(path) => {
+            // A camchain has no rate; it does not matter for tracking.
+            let rate = from_yaml.map_or(20.0, |s| s.rate_hz);
+            let cams = yaml::read_kalibr_camchain(path, rate)
+                .with_context(|| format!("reading camchain {}", path.display()))?;
+            match cams.get(cam as usize) {
+                Some(c) => Ok(c.intrinsics),
+                None => bail!("{}: no cam{cam} in the camchain", path.display()),
+            }
+        }
+        None => match (from_yaml, dataset) {
+            (Some(s), _) => Ok(s.intrinsics),
+            (None, Some(d)) => bail!(
+                "{}: missing (camera calibration); pass --camchain",
+                d.camera_dir(cam).join("sensor.yaml").display()
+            ),
+            (None, None) => bail!("no camera calibration: pass --dataset or --camchain"),
+        },
+    }
 }

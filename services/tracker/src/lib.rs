@@ -13,13 +13,15 @@
 //!
 //! [`track_dataset`] runs a tracker over an EuRoC dataset (what
 //! `isfm track` and the offline runner call); [`cli`] holds the
-//! `isfm track` arguments.
+//! `isfm track` arguments; [`service`] is the tracker on the bus
+//! (`isfm tracker`: images from a dataset or the image topic, features out).
 #![deny(missing_docs)]
 
 pub mod cli;
 pub mod klt;
 pub mod offline;
 pub mod replay;
+pub mod service;
 
 pub use klt::{KltConfig, KltStats, KltTracker, Mask};
 pub use offline::{track_dataset, track_images, Progress, TrackSummary, Tracked};
