@@ -9,7 +9,11 @@ use isfm_estimator::runner::replay;
 use isfm_estimator::{CameraPrior, Filter, FilterConfig};
 use isfm_sim::{simulate, Scenario, SimConfig};
 
-fn warmed_up() -> (Filter, Vec<isfm_proto::ImuSample>, Vec<isfm_proto::FeatureFrame>) {
+fn warmed_up() -> (
+    Filter,
+    Vec<isfm_proto::ImuSample>,
+    Vec<isfm_proto::FeatureFrame>,
+) {
     let sim = simulate(&SimConfig::new(Scenario::Generic, 10.0, 1)).expect("simulation");
     let priors = sim
         .cameras
@@ -29,11 +33,25 @@ fn warmed_up() -> (Filter, Vec<isfm_proto::ImuSample>, Vec<isfm_proto::FeatureFr
     };
     let mut filter = Filter::new(cfg, priors);
     let split = 8_000_000_000;
-    let imu_a: Vec<_> = sim.imu.iter().filter(|m| m.stamp_ns <= split).cloned().collect();
-    let frames_a: Vec<_> = sim.frames.iter().filter(|f| f.stamp_ns <= split).cloned().collect();
+    let imu_a: Vec<_> = sim
+        .imu
+        .iter()
+        .filter(|m| m.stamp_ns <= split)
+        .cloned()
+        .collect();
+    let frames_a: Vec<_> = sim
+        .frames
+        .iter()
+        .filter(|f| f.stamp_ns <= split)
+        .cloned()
+        .collect();
     replay(&mut filter, &imu_a, &frames_a, |_, _| {});
     let imu_b = sim.imu.into_iter().filter(|m| m.stamp_ns > split).collect();
-    let frames_b = sim.frames.into_iter().filter(|f| f.stamp_ns > split).collect();
+    let frames_b = sim
+        .frames
+        .into_iter()
+        .filter(|f| f.stamp_ns > split)
+        .collect();
     (filter, imu_b, frames_b)
 }
 

@@ -1211,7 +1211,9 @@ impl Filter {
                 .tracks
                 .get(&(cam, id))
                 .and_then(|t| t.first_ray)
-                .and_then(|first| triangulate(first, &world_from_camera, z, self.mounts[k].sigma_n));
+                .and_then(|first| {
+                    triangulate(first, &world_from_camera, z, self.mounts[k].sigma_n)
+                });
             let (d, sigma) = tri.unwrap_or((depth, self.cfg.log_depth_sigma));
             self.add_point(k, id, z, d, sigma.min(self.cfg.log_depth_sigma));
             added += 1;
@@ -1247,7 +1249,14 @@ impl Filter {
     /// that fixed anchor comes from how the true parameters would move with
     /// the pose and mounting errors (numerical Jacobian), the pixel noise
     /// and the depth prior.
-    fn add_point(&mut self, k: usize, track_id: u64, z: Vector2<f64>, depth: f64, log_depth_sigma: f64) {
+    fn add_point(
+        &mut self,
+        k: usize,
+        track_id: u64,
+        z: Vector2<f64>,
+        depth: f64,
+        log_depth_sigma: f64,
+    ) {
         let anchor = self.world_from_camera(k, &[0.0; 12]);
         let anchor_inv = anchor.inverse();
         let rho = depth.ln();

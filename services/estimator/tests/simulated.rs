@@ -18,7 +18,11 @@ fn circle_vision_inertial_beats_inertial_only_tenfold() {
     print("vision-inertial", &vi);
     let io = run(&s, cfg, priors_from_truth(&s), false);
     print("inertial-only", &io);
-    assert!(vi.final_position_error_m < 0.5, "{}", vi.final_position_error_m);
+    assert!(
+        vi.final_position_error_m < 0.5,
+        "{}",
+        vi.final_position_error_m
+    );
     assert!(vi.final_position_error_m * 10.0 < io.final_position_error_m);
 }
 
@@ -77,6 +81,13 @@ fn a_vision_dropout_is_survived_and_flagged() {
     });
     print("dropout", &o);
     assert!(lost_seen, "VISION_LOST not raised during the dropout");
-    assert!(!o.filter.flags().contains(isfm_proto::StatusFlags::VISION_LOST));
-    assert!(o.final_position_error_m < 0.3, "{}", o.final_position_error_m);
+    assert!(!o
+        .filter
+        .flags()
+        .contains(isfm_proto::StatusFlags::VISION_LOST));
+    assert!(
+        o.final_position_error_m < 0.3,
+        "{}",
+        o.final_position_error_m
+    );
 }

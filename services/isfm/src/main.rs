@@ -75,6 +75,15 @@ enum Command {
     /// calibration, --calib-prior truth|perturbed:DEG,M|file:PATH where the
     /// filter starts from it.
     Estimator(isfm_estimator::service::EstimatorArgs),
+    /// Run the filter over an EuRoC dataset (features.csv where a camera has
+    /// one, else its images through the KLT tracker): writes
+    /// trajectory.tum, calibration.yaml, states.csv and summary.json to
+    /// --out. --calib-prior truth|perturbed:DEG,M|file:PATH says where the
+    /// camera-IMU calibration starts; --no-vision runs inertial only.
+    Run(isfm::offline::run::RunArgs),
+    /// Seeded simulations of a scenario, each through the filter: a table of
+    /// mean / median / max of the run summaries (--json for all of it).
+    Montecarlo(isfm::offline::montecarlo::MonteCarloArgs),
 }
 
 fn main() -> ExitCode {
@@ -104,6 +113,8 @@ fn run() -> anyhow::Result<()> {
         Command::Export(args) => isfm_logger::export_cli(args),
         Command::Sim(args) => isfm_sim::cli::run_cli(args),
         Command::Estimator(args) => isfm_estimator::service::run_cli(args),
+        Command::Run(args) => isfm::offline::run::run_cli(args),
+        Command::Montecarlo(args) => isfm::offline::montecarlo::run_cli(args),
     }
 }
 

@@ -1,0 +1,5 @@
+//! The library behind the `isfm` command line: the offline tools. The
+//! binary only parses and dispatches.
+#![deny(missing_docs)]
+
+pub mod offline;

@@ -1,0 +1,147 @@
+//! The files of a run: `trajectory.tum`, `calibration.yaml`, `states.csv`,
+//! `summary.json`.
+
+use super::run::RunResult;
+use anyhow::Context;
+use isfm_dataset::yaml::{camera_sensor_yaml, CameraSensor};
+use isfm_proto::state::cov_index;
+use isfm_proto::{StateEstimate, StatusFlags};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Writes every output of a run into `dir`.
+pub fn write_all(dir: &Path, result: &RunResult) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    isfm_dataset::tum::write(&dir.join("trajectory.tum"), &result.trajectory)?;
+    if !result.groundtruth.is_empty() {
+        isfm_dataset::tum::write(&dir.join("groundtruth.tum"), &result.groundtruth)?;
+    }
+    write_calibration(&dir.join("calibration.yaml"), &result.last, &result.cameras)?;
+    write_states(&dir.join("states.csv"), &result.states)?;
+    let json = serde_json::to_string_pretty(&result.summary)?;
+    std::fs::write(dir.join("summary.json"), json + "\n")
+        .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
+    Ok(())
+}
+
+/// The estimated calibration: per camera an EuRoC `sensor.yaml` block
+/// (`T_BS`, camera to body) with its 1σ, and gravity in the filter's world.
+pub fn calibration_yaml(est: &StateEstimate, cameras: &[(u8, CameraSensor)]) -> String {
+    let mut s = String::from("%YAML:1.0\n# isfm estimated calibration. T_BS maps camera (sensor) to body (IMU) coordinates, as in EuRoC.\n");
+    let n = est.covariance.dim as usize;
+    let sigma = |i: usize| {
+        est.covariance
+            .data
+            .get(i * n + i)
+            .map_or(f64::NAN, |v| v.max(0.0).sqrt())
+    };
+    for (k, e) in est.cameras.iter().enumerate() {
+        let Some(iso) = e.body_from_camera.to_nalgebra() else {
+            continue;
+        };
+        let Some((_, reference)) = cameras.iter().find(|(c, _)| *c == e.camera) else {
+            continue;
+        };
+        let sensor = CameraSensor {
+            body_from_camera: iso,
+            ..reference.clone()
+        };
+        let body = camera_sensor_yaml(&sensor, &format!("cam{} estimated by isfm", e.camera));
+        let _ = writeln!(s, "cam{}:", e.camera);
+        for line in body.lines().filter(|l| !l.starts_with('%')) {
+            let _ = writeln!(s, "  {line}");
+        }
+        let base = cov_index::CAMERAS + 6 * k;
+        let _ = writeln!(
+            s,
+            "  rotation_sigma_deg: [{:.6}, {:.6}, {:.6}]\n  translation_sigma_m: [{:.6}, {:.6}, {:.6}]",
+            sigma(base).to_degrees(),
+            sigma(base + 1).to_degrees(),
+            sigma(base + 2).to_degrees(),
+            sigma(base + 3),
+            sigma(base + 4),
+            sigma(base + 5)
+        );
+    }
+    let g = est.gravity_world_m_s2;
+    let _ = writeln!(
+        s,
+        "gravity_world_m_s2: [{:.9}, {:.9}, {:.9}]  # world = the IMU frame at the first sample\ngravity_sigma_m_s2: [{:.6}, {:.6}, {:.6}]",
+        g[0],
+        g[1],
+        g[2],
+        sigma(cov_index::GRAVITY),
+        sigma(cov_index::GRAVITY + 1),
+        sigma(cov_index::GRAVITY + 2)
+    );
+    s
+}
+
+fn write_calibration(
+    path: &Path,
+    est: &StateEstimate,
+    cameras: &[(u8, CameraSensor)],
+) -> anyhow::Result<()> {
+    std::fs::write(path, calibration_yaml(est, cameras))
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Every non-point state and its σ over time.
+fn write_states(path: &Path, states: &[StateEstimate]) -> anyhow::Result<()> {
+    let mut s = String::new();
+    let ncam = states.first().map_or(0, |e| e.cameras.len());
+    s.push_str("#t [s],px,py,pz,qw,qx,qy,qz,vx,vy,vz,wx,wy,wz,gx,gy,gz,bgx,bgy,bgz,bax,bay,baz");
+    for k in 0..ncam {
+        let _ = write!(
+            s,
+            ",c{k}_px,c{k}_py,c{k}_pz,c{k}_qw,c{k}_qx,c{k}_qy,c{k}_qz"
+        );
+    }
+    s.push_str(",s_rx,s_ry,s_rz,s_px,s_py,s_pz,s_vx,s_vy,s_vz,s_wx,s_wy,s_wz,s_gx,s_gy,s_gz,s_bgx,s_bgy,s_bgz,s_bax,s_bay,s_baz");
+    for k in 0..ncam {
+        let _ = write!(
+            s,
+            ",c{k}_s_rx,c{k}_s_ry,c{k}_s_rz,c{k}_s_px,c{k}_s_py,c{k}_s_pz"
+        );
+    }
+    s.push_str(",points,flags\n");
+    for e in states {
+        let _ = write!(s, "{}", isfm_dataset::tum::format_seconds(e.stamp_ns));
+        let p = &e.world_from_body;
+        let mut vals: Vec<f64> = p.translation.to_vec();
+        vals.extend([p.rotation.w, p.rotation.x, p.rotation.y, p.rotation.z]);
+        for v in [
+            e.velocity_world_m_s,
+            e.angular_velocity_body_rad_s,
+            e.gravity_world_m_s2,
+            e.gyro_bias_rad_s,
+            e.accel_bias_m_s2,
+        ] {
+            vals.extend(v);
+        }
+        for c in &e.cameras {
+            let b = &c.body_from_camera;
+            vals.extend(b.translation);
+            vals.extend([b.rotation.w, b.rotation.x, b.rotation.y, b.rotation.z]);
+        }
+        let n = e.covariance.dim as usize;
+        for i in 0..n {
+            vals.push(
+                e.covariance
+                    .data
+                    .get(i * n + i)
+                    .map_or(f64::NAN, |v| v.max(0.0).sqrt()),
+            );
+        }
+        for v in vals {
+            let _ = write!(s, ",{v:e}");
+        }
+        let names: Vec<&str> = StatusFlags::NAMES
+            .iter()
+            .filter(|(f, _)| e.flags.contains(*f))
+            .map(|(_, n)| *n)
+            .collect();
+        let _ = writeln!(s, ",{},{}", e.num_points, names.join("|"));
+    }
+    std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+}

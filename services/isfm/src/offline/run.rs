@@ -1,0 +1,538 @@
+//! `isfm run`: the filter over a dataset (or a simulation, in memory),
+//! with its outputs and the summary of how it did.
+
+use super::outputs;
+use anyhow::{bail, Context};
+use indicatif::{ProgressBar, ProgressStyle};
+use isfm_dataset::euroc::WorldPoint;
+use isfm_dataset::tum::StampedPose;
+use isfm_dataset::{CameraSensor, Dataset, ImuNoise};
+use isfm_estimator::prior::CalibPrior;
+use isfm_estimator::runner::{replay, Step};
+use isfm_estimator::{Filter, FilterConfig, GravityPrior};
+use isfm_proto::state::cov_index;
+use isfm_proto::{FeatureFrame, GroundTruth, ImuSample, StateEstimate, StatusFlags};
+use isfm_validator::{ate, calib_errors, gravity_dir_err_deg, nees, Alignment};
+use nalgebra::{Isometry3, Vector3};
+use serde::Serialize;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// How gravity starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum GravityStart {
+    /// From the first accelerometer reading; its direction is estimated.
+    Accel,
+    /// From the ground truth, held nearly fixed ("known gravity").
+    Truth,
+}
+
+/// `isfm run` arguments.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// A dataset in the EuRoC layout (the folder holding `mav0`, or `mav0`).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Cameras to use, by index.
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub cams: Vec<u8>,
+    /// Where the camera-IMU calibration starts, relative to the dataset's
+    /// `sensor.yaml`: truth | perturbed:DEG,M | file:PATH.
+    #[arg(long, default_value = "truth")]
+    pub calib_prior: CalibPrior,
+    /// Seed of the calibration perturbation and the RANSAC.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Ignore the cameras: inertial only.
+    #[arg(long)]
+    pub no_vision: bool,
+    /// How gravity starts.
+    #[arg(long, value_enum, default_value = "accel")]
+    pub gravity: GravityStart,
+    /// Points carried in the state.
+    #[arg(long, default_value_t = 45)]
+    pub max_points: usize,
+    /// Output folder (trajectory.tum, calibration.yaml, states.csv,
+    /// summary.json).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// The true points of a simulation and which point each track follows
+/// (`None`: a gross outlier track).
+pub type TruePoints = (Vec<WorldPoint>, HashMap<u64, Option<u64>>);
+
+/// What a run needs, in memory.
+#[derive(Clone, Debug, Default)]
+pub struct RunInput {
+    /// IMU samples, time order.
+    pub imu: Vec<ImuSample>,
+    /// Feature frames of every camera, time order.
+    pub frames: Vec<FeatureFrame>,
+    /// Ground truth, if any.
+    pub groundtruth: Vec<GroundTruth>,
+    /// The reference calibration of each camera.
+    pub cameras: Vec<(u8, CameraSensor)>,
+    /// IMU noise, if known.
+    pub noise: Option<ImuNoise>,
+    /// True points and the track → point map (simulation only).
+    pub points: Option<TruePoints>,
+}
+
+/// How to run.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Cameras to use.
+    pub cams: Vec<u8>,
+    /// Calibration prior.
+    pub calib_prior: CalibPrior,
+    /// Seed.
+    pub seed: u64,
+    /// Inertial only.
+    pub no_vision: bool,
+    /// How gravity starts.
+    pub gravity: GravityStart,
+    /// Points in the state.
+    pub max_points: usize,
+    /// Draw a progress bar.
+    pub progress: bool,
+}
+
+/// The figures of a run (`summary.json`). Error fields are present only
+/// where ground truth or a reference exists.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Summary {
+    /// Time span of the IMU data, s.
+    pub duration_s: f64,
+    /// Path length (ground truth where there is one), m.
+    pub distance_m: f64,
+    /// ATE RMSE of the position after SE(3) alignment (`evo_ape -a`), m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ate_rmse_m: Option<f64>,
+    /// ATE RMSE of the orientation after SE(3) alignment, degrees.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ate_rot_deg: Option<f64>,
+    /// Position error at the end, without alignment (the filter's world is
+    /// the IMU frame at start), m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub final_position_error_m: Option<f64>,
+    /// Camera-IMU rotation error at the start (the prior), degrees.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calib_rot_err_start_deg: Option<f64>,
+    /// Camera-IMU translation error at the start, m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calib_trans_err_start_m: Option<f64>,
+    /// Camera-IMU rotation error at the end, degrees (worst camera).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calib_rot_err_deg: Option<f64>,
+    /// Camera-IMU translation error at the end, m (worst camera).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calib_trans_err_m: Option<f64>,
+    /// Gravity direction error at the end, degrees.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gravity_dir_err_deg: Option<f64>,
+    /// Mean NEES of the position (3 dof: 3 when consistent).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub nees_pos: Option<f64>,
+    /// Mean NEES of the orientation (3 dof).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub nees_rot: Option<f64>,
+    /// RMS error of the points in the state at the end (simulation), m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub points_rms_m: Option<f64>,
+    /// Camera frames that updated the state.
+    pub camera_updates: u64,
+    /// Mean camera step (prediction, update, point management), ms.
+    pub mean_update_ms: f64,
+    /// Mean IMU step (prediction and update), µs.
+    pub mean_imu_update_us: f64,
+    /// Data time over filter time.
+    pub realtime_factor: f64,
+    /// Reference points handed over.
+    pub reference_handovers: u64,
+    /// Feature observations used and refused.
+    pub features_used: u64,
+    /// Feature observations refused (RANSAC, χ² gate).
+    pub features_rejected: u64,
+    /// Inputs the filter refused (late, non-finite, unknown camera).
+    pub inputs_refused: u64,
+    /// Quantities not converged at the end, from their σ (state flags).
+    pub unconverged: Vec<String>,
+}
+
+/// A run's products.
+pub struct RunResult {
+    /// The figures.
+    pub summary: Summary,
+    /// IMU pose in the filter's world at every IMU sample.
+    pub trajectory: Vec<StampedPose>,
+    /// The state at 20 Hz.
+    pub states: Vec<StateEstimate>,
+    /// Ground truth in the filter's world at the same times as
+    /// `trajectory` (where there is ground truth).
+    pub groundtruth: Vec<StampedPose>,
+    /// The last estimate.
+    pub last: StateEstimate,
+    /// The cameras used, with their reference calibration.
+    pub cameras: Vec<(u8, CameraSensor)>,
+}
+
+/// Reads a dataset into memory, tracking images where a camera has no
+/// `features.csv`.
+pub fn load_dataset(dir: &std::path::Path, cams: &[u8], vision: bool) -> anyhow::Result<RunInput> {
+    let ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
+    let imu = ds.read_imu().context("reading the IMU")?;
+    for (cause, n) in imu.rejected_by_cause() {
+        tracing::warn!(cause, n, "IMU rows skipped");
+    }
+    if imu.rows.len() < 2 {
+        bail!(
+            "{}: fewer than two usable IMU samples",
+            ds.imu_csv().display()
+        );
+    }
+    let mut cameras = Vec::new();
+    let mut frames = Vec::new();
+    for &c in cams {
+        let sensor = ds.camera(c).with_context(|| {
+            format!(
+                "camera {c}: no {}",
+                ds.camera_dir(c).join("sensor.yaml").display()
+            )
+        })?;
+        cameras.push((c, sensor.clone()));
+        if !vision {
+            continue;
+        }
+        if ds.has_features(c) {
+            let f = ds
+                .read_features(c)
+                .with_context(|| format!("camera {c}: features"))?;
+            for (cause, n) in f.rejected_by_cause() {
+                tracing::warn!(camera = c, cause, n, "feature rows skipped");
+            }
+            frames.extend(f.rows);
+        } else {
+            tracing::info!(camera = c, "no features.csv: tracking the images");
+            let tracked = isfm_tracker::track_dataset(
+                &ds,
+                c,
+                &isfm_tracker::KltConfig::default(),
+                &mut |_| {},
+            )
+            .with_context(|| format!("camera {c}: tracking"))?;
+            tracing::info!(camera = c, summary = ?tracked.summary, "tracked");
+            frames.extend(tracked.frames);
+        }
+    }
+    frames.sort_by_key(|f| (f.stamp_ns, f.camera));
+    let groundtruth = match ds.read_groundtruth().context("reading ground truth")? {
+        Some(l) => l.rows,
+        None => Vec::new(),
+    };
+    let points = if ds.points_csv().is_file() {
+        let pts = isfm_dataset::euroc::read_points(&ds.points_csv())?.rows;
+        let mut map = HashMap::new();
+        for &c in cams {
+            let p = ds.camera_dir(c).join("tracks.csv");
+            if p.is_file() {
+                map.extend(
+                    isfm_dataset::euroc::read_tracks(&p)?
+                        .rows
+                        .into_iter()
+                        .map(|t| (t.track_id, t.point_id)),
+                );
+            }
+        }
+        Some((pts, map))
+    } else {
+        None
+    };
+    Ok(RunInput {
+        imu: imu.rows,
+        frames,
+        groundtruth,
+        cameras,
+        noise: ds.imu_noise,
+        points,
+    })
+}
+
+/// Ground truth as a function of time (linear in position, slerp in
+/// rotation between samples); `None` outside its span.
+struct Truth<'a> {
+    rows: &'a [GroundTruth],
+}
+
+impl Truth<'_> {
+    fn pose(&self, stamp_ns: i64) -> Option<Isometry3<f64>> {
+        let i = self.rows.partition_point(|g| g.stamp_ns < stamp_ns);
+        let at = |j: usize| self.rows[j].world_from_body.to_nalgebra();
+        if i < self.rows.len() && self.rows[i].stamp_ns == stamp_ns {
+            return at(i);
+        }
+        if i == 0 || i >= self.rows.len() {
+            return None;
+        }
+        let (a, b) = (at(i - 1)?, at(i)?);
+        let (ta, tb) = (self.rows[i - 1].stamp_ns, self.rows[i].stamp_ns);
+        if tb - ta > 100_000_000 {
+            // A gap in the ground truth: no interpolation across it.
+            return None;
+        }
+        let s = (stamp_ns - ta) as f64 / (tb - ta) as f64;
+        Some(a.lerp_slerp(&b, s))
+    }
+}
+
+fn cov_block(est: &StateEstimate, start: usize) -> Vec<f64> {
+    let n = est.covariance.dim as usize;
+    let mut out = Vec::with_capacity(9);
+    for i in 0..3 {
+        for j in 0..3 {
+            out.push(est.covariance.data[(start + i) * n + start + j]);
+        }
+    }
+    out
+}
+
+/// Runs the filter over `input`.
+pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
+    let Some(first) = input.imu.first() else {
+        bail!("no IMU samples");
+    };
+    let t0 = first.stamp_ns;
+    let truth = Truth {
+        rows: &input.groundtruth,
+    };
+    // The filter's world is the IMU frame at the first sample: find the
+    // ground-truth pose there to express the truth in that world.
+    let world_from_gt: Option<Isometry3<f64>> = truth.pose(t0).map(|p| p.inverse());
+    let gravity_truth: Option<Vector3<f64>> = world_from_gt.and_then(|w| {
+        input
+            .groundtruth
+            .first()
+            .map(|g| w.rotation * Vector3::from(g.gravity_world_m_s2))
+    });
+    let mut cfg = FilterConfig {
+        max_points: opts.max_points,
+        seed: opts.seed,
+        ..FilterConfig::default()
+    };
+    if let Some(n) = input.noise {
+        cfg.gyro_noise_density = n.gyro_noise_density;
+        cfg.accel_noise_density = n.accel_noise_density;
+        cfg.gyro_random_walk = n.gyro_random_walk;
+        cfg.accel_random_walk = n.accel_random_walk;
+        cfg.imu_rate_hz = n.rate_hz;
+    }
+    if opts.gravity == GravityStart::Truth {
+        let Some(g) = gravity_truth else {
+            bail!("--gravity truth needs ground truth at the first IMU sample");
+        };
+        cfg.gravity = GravityPrior::Known {
+            gravity_world_m_s2: g,
+            sigma_m_s2: 1e-3,
+        };
+    }
+    let mut cameras = Vec::new();
+    let mut priors = Vec::new();
+    for &c in &opts.cams {
+        let Some((_, sensor)) = input.cameras.iter().find(|(i, _)| *i == c) else {
+            bail!("camera {c} is not in the dataset");
+        };
+        priors.push(opts.calib_prior.prior(c, sensor, opts.seed)?);
+        cameras.push((c, sensor.clone()));
+    }
+    let calib_err = |est: &StateEstimate| -> Option<(f64, f64)> {
+        let mut worst: Option<(f64, f64)> = None;
+        for (c, sensor) in &cameras {
+            let e = est.cameras.iter().find(|e| e.camera == *c)?;
+            let (r, t) = calib_errors(&e.body_from_camera.to_nalgebra()?, &sensor.body_from_camera);
+            worst = Some(match worst {
+                None => (r, t),
+                Some((wr, wt)) => (wr.max(r), wt.max(t)),
+            });
+        }
+        worst
+    };
+    let mut filter = Filter::new(cfg, priors);
+    let frames: &[FeatureFrame] = if opts.no_vision { &[] } else { &input.frames };
+    let bar = if opts.progress {
+        let b = ProgressBar::new(input.imu.len() as u64);
+        b.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {percent}% {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let mut trajectory = Vec::with_capacity(input.imu.len());
+    let mut gt_traj = Vec::new();
+    let mut states = Vec::new();
+    let (mut nees_p, mut nees_r, mut n_nees) = (0.0, 0.0, 0usize);
+    let mut start_calib = None;
+    let wall = Instant::now();
+    let timing = replay(&mut filter, &input.imu, frames, |f, step| {
+        let Step::Imu { index, accepted } = step else {
+            return;
+        };
+        if !accepted {
+            return;
+        }
+        let stamp = input.imu[index].stamp_ns;
+        let r = f.estimate_pose();
+        trajectory.push(StampedPose {
+            stamp_ns: stamp,
+            world_from_body: r,
+        });
+        if let (Some(w), Some(g)) = (world_from_gt, truth.pose(stamp)) {
+            gt_traj.push(StampedPose {
+                stamp_ns: stamp,
+                world_from_body: w * g,
+            });
+        }
+        if index % 10 != 0 {
+            return;
+        }
+        let est = f.estimate();
+        if start_calib.is_none() {
+            start_calib = Some(calib_err(&est));
+        }
+        if index > 0 {
+            if let (Some(w), Some(g)) = (world_from_gt, truth.pose(stamp)) {
+                let e = isfm_validator::pose_error(&r, &(w * g));
+                let np = nees(
+                    e.position_world_m.as_slice(),
+                    &cov_block(&est, cov_index::POSITION),
+                );
+                let nr = nees(
+                    e.rotation_body_rad.as_slice(),
+                    &cov_block(&est, cov_index::ROTATION),
+                );
+                if let (Some(np), Some(nr)) = (np, nr) {
+                    nees_p += np;
+                    nees_r += nr;
+                    n_nees += 1;
+                }
+            }
+        }
+        states.push(est);
+        if index % 200 == 0 {
+            bar.set_position(index as u64);
+        }
+    });
+    let filter_time = wall.elapsed();
+    bar.finish_and_clear();
+    let last = filter.estimate();
+    let duration_s = (input.imu[input.imu.len() - 1].stamp_ns - t0) as f64 * 1e-9;
+    let path_len = |t: &[StampedPose]| {
+        t.windows(2)
+            .map(|w| {
+                (w[1].world_from_body.translation.vector - w[0].world_from_body.translation.vector)
+                    .norm()
+            })
+            .sum::<f64>()
+    };
+    let mut summary = Summary {
+        duration_s,
+        distance_m: if gt_traj.is_empty() {
+            path_len(&trajectory)
+        } else {
+            path_len(&gt_traj)
+        },
+        camera_updates: filter.stats().camera_updates,
+        mean_update_ms: timing.mean_camera_ms(),
+        mean_imu_update_us: timing.mean_imu_us(),
+        realtime_factor: duration_s / filter_time.as_secs_f64().max(1e-9),
+        reference_handovers: filter.stats().reference_handovers,
+        features_used: filter.stats().features_used,
+        features_rejected: filter.stats().features_rejected,
+        inputs_refused: filter.stats().late_inputs
+            + filter.stats().invalid_inputs
+            + filter.stats().unknown_camera,
+        unconverged: StatusFlags::NAMES
+            .iter()
+            .filter(|(f, _)| last.flags.contains(*f))
+            .map(|(_, n)| n.to_string())
+            .collect(),
+        ..Summary::default()
+    };
+    if !gt_traj.is_empty() && gt_traj.len() == trajectory.len() {
+        // A straight-line trajectory leaves the SE(3) alignment
+        // undetermined: the run still has its other figures.
+        match ate(&gt_traj, &trajectory, Alignment::Se3) {
+            Ok(a) => {
+                summary.ate_rmse_m = Some(a.translation_m.rmse);
+                summary.ate_rot_deg = Some(a.rotation_deg.rmse);
+            }
+            Err(e) => tracing::warn!(error = %e, "no ATE"),
+        }
+        if let (Some(e), Some(g)) = (trajectory.last(), gt_traj.last()) {
+            summary.final_position_error_m = Some(
+                (e.world_from_body.translation.vector - g.world_from_body.translation.vector)
+                    .norm(),
+            );
+        }
+    }
+    if n_nees > 0 {
+        summary.nees_pos = Some(nees_p / n_nees as f64);
+        summary.nees_rot = Some(nees_r / n_nees as f64);
+    }
+    if let Some(Some((r, t))) = start_calib {
+        summary.calib_rot_err_start_deg = Some(r);
+        summary.calib_trans_err_start_m = Some(t);
+    }
+    if let Some((r, t)) = calib_err(&last) {
+        summary.calib_rot_err_deg = Some(r);
+        summary.calib_trans_err_m = Some(t);
+    }
+    if let Some(g) = gravity_truth {
+        summary.gravity_dir_err_deg =
+            gravity_dir_err_deg(&Vector3::from(last.gravity_world_m_s2), &g);
+    }
+    if let (Some((pts, map)), Some(w)) = (&input.points, world_from_gt) {
+        let truth_of: HashMap<u64, [f64; 3]> = pts.iter().map(|p| (p.id, p.world_m)).collect();
+        let errs: Vec<f64> = filter
+            .points()
+            .iter()
+            .filter_map(|(_, track, est, _)| {
+                let pid = (*map.get(track)?)?;
+                let t = truth_of.get(&pid)?;
+                let t = w * nalgebra::Point3::from(Vector3::from(*t));
+                Some((t.coords - est).norm_squared())
+            })
+            .collect();
+        if !errs.is_empty() {
+            summary.points_rms_m = Some((errs.iter().sum::<f64>() / errs.len() as f64).sqrt());
+        }
+    }
+    Ok(RunResult {
+        summary,
+        trajectory,
+        states,
+        groundtruth: gt_traj,
+        last,
+        cameras,
+    })
+}
+
+/// `isfm run`.
+pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
+    let input = load_dataset(&args.dataset, &args.cams, !args.no_vision)?;
+    let opts = RunOptions {
+        cams: args.cams.clone(),
+        calib_prior: args.calib_prior.clone(),
+        seed: args.seed,
+        no_vision: args.no_vision,
+        gravity: args.gravity,
+        max_points: args.max_points,
+        progress: true,
+    };
+    let result = run(&input, &opts)?;
+    outputs::write_all(&args.out, &result)?;
+    println!("{}", serde_json::to_string_pretty(&result.summary)?);
+    Ok(())
+}
