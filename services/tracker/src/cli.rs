@@ -23,6 +23,14 @@ pub struct TrackArgs {
     /// use instead of the images].
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// The tracker's options.
+    #[command(flatten)]
+    pub klt: KltArgs,
+}
+
+/// The KLT tracker's options, shared by `isfm track` and `isfm tracker`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct KltArgs {
     /// Take the camera model from this Kalibr camchain instead of
     /// `mav0/cam<N>/sensor.yaml`.
     #[arg(long, value_name = "FILE")]
@@ -36,6 +44,16 @@ pub struct TrackArgs {
     pub features: usize,
 }
 
+impl KltArgs {
+    /// The tracker's tuning: the defaults with these options applied.
+    pub fn config(&self) -> KltConfig {
+        KltConfig {
+            target_features: self.features,
+            ..KltConfig::default()
+        }
+    }
+}
+
 /// Runs `isfm track`: tracks, writes the file and prints a one-line
 /// summary. Fails when nothing could be tracked; individual bad images are
 /// counted in the summary.
@@ -43,13 +61,14 @@ pub fn run_cli(args: TrackArgs) -> anyhow::Result<()> {
     let dataset = Dataset::open(&args.dataset)
         .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
     let cam = args.cam;
-    let intrinsics = camera_intrinsics(Some(&dataset), args.camchain.as_deref(), cam)?;
-    let config = KltConfig {
-        target_features: args.features,
-        ..KltConfig::default()
-    };
-    let tracker = make_tracker(cam, intrinsics, &config, args.mask.as_deref())
-        .context("setting up the tracker")?;
+    let intrinsics = camera_intrinsics(Some(&dataset), args.klt.camchain.as_deref(), cam)?;
+    let tracker = make_tracker(
+        cam,
+        intrinsics,
+        &args.klt.config(),
+        args.klt.mask.as_deref(),
+    )
+    .context("setting up the tracker")?;
     let listing = dataset
         .read_images(cam)
         .with_context(|| format!("listing the images of cam{cam}"))?;

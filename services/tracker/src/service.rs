@@ -30,7 +30,7 @@
 //! | `overload` | dropped | a bus image that came while the tracker's queue was full |
 //! | `track_failed` | dropped | any other tracker error (the next image is tracked against the last good one) |
 
-use crate::cli::camera_intrinsics;
+use crate::cli::{camera_intrinsics, KltArgs};
 use crate::offline::{gray_view, make_tracker, read_gray};
 use crate::{CsvReplay, GrayImage, ImageInput, KltConfig, TrackError, Tracker};
 use anyhow::Context as _;
@@ -567,17 +567,9 @@ pub struct TrackerServiceArgs {
     /// dataset's features.csv, matched by stamp).
     #[arg(long, value_enum, default_value_t = TrackerKind::Klt)]
     pub tracker: TrackerKind,
-    /// Take the camera model from this Kalibr camchain instead of the
-    /// dataset's `mav0/cam<N>/sensor.yaml` (KLT only).
-    #[arg(long, value_name = "FILE")]
-    pub camchain: Option<PathBuf>,
-    /// Mask image of the camera's size: features are never tracked where
-    /// it is black (KLT only).
-    #[arg(long, value_name = "FILE")]
-    pub mask: Option<PathBuf>,
-    /// Features to keep alive per frame (KLT only).
-    #[arg(long, value_name = "N", default_value_t = KltConfig::default().target_features)]
-    pub features: usize,
+    /// The KLT tracker's options (a replay ignores them).
+    #[command(flatten)]
+    pub klt: KltArgs,
     /// Play the dataset at its timing times this factor (1 = real time).
     #[arg(long, default_value_t = 1.0, conflicts_with = "flat_out")]
     pub rate: f64,
@@ -608,14 +600,11 @@ impl TrackerServiceArgs {
                 TrackerSetup::Klt {
                     intrinsics: camera_intrinsics(
                         dataset.as_ref(),
-                        self.camchain.as_deref(),
+                        self.klt.camchain.as_deref(),
                         self.cam,
                     )?,
-                    config: KltConfig {
-                        target_features: self.features,
-                        ..KltConfig::default()
-                    },
-                    mask: self.mask.clone(),
+                    config: self.klt.config(),
+                    mask: self.klt.mask.clone(),
                 }
             }
             TrackerKind::Replay => {

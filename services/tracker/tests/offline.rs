@@ -5,7 +5,7 @@ mod common;
 
 use isfm_dataset::{euroc, Dataset};
 use isfm_proto::{CameraIntrinsics, Distortion};
-use isfm_tracker::cli::{run_cli, TrackArgs};
+use isfm_tracker::cli::{run_cli, KltArgs, TrackArgs};
 use isfm_tracker::{
     track_dataset, CsvReplay, ImageInput, KltConfig, KltTracker, Mask, TrackError, Tracker,
 };
@@ -25,9 +25,11 @@ fn args(ds: &Dataset, out: &Path) -> TrackArgs {
         dataset: ds.mav0.clone(),
         cam: 0,
         out: Some(out.to_owned()),
-        camchain: None,
-        mask: None,
-        features: KltConfig::default().target_features,
+        klt: KltArgs {
+            camchain: None,
+            mask: None,
+            features: KltConfig::default().target_features,
+        },
     }
 }
 
@@ -67,20 +69,16 @@ fn a_kalibr_camchain_with_the_equidistant_model_is_used() {
     )
     .expect("write camchain");
     let out = dir.path().join("features.csv");
-    run_cli(TrackArgs {
-        camchain: Some(camchain.clone()),
-        ..args(&ds, &out)
-    })
-    .expect("isfm track --camchain runs");
+    let mut with_camchain = args(&ds, &out);
+    with_camchain.klt.camchain = Some(camchain.clone());
+    run_cli(with_camchain).expect("isfm track --camchain runs");
     // The camchain, not sensor.yaml, is what the tracker uses: one that
     // gives another image size makes every image the wrong size.
     let text = std::fs::read_to_string(&camchain).expect("read camchain");
     std::fs::write(&camchain, text.replace("[752, 480]", "[640, 480]")).expect("rewrite");
-    let err = run_cli(TrackArgs {
-        camchain: Some(camchain),
-        ..args(&ds, &out)
-    })
-    .expect_err("no image fits a 640×480 calibration");
+    let mut with_camchain = args(&ds, &out);
+    with_camchain.klt.camchain = Some(camchain);
+    let err = run_cli(with_camchain).expect_err("no image fits a 640×480 calibration");
     assert!(
         format!("{err:#}").contains("95 of the wrong size"),
         "{err:#}"
