@@ -53,6 +53,13 @@ pub struct RunArgs {
     /// Points carried in the state.
     #[arg(long, default_value_t = 45)]
     pub max_points: usize,
+    /// Use the whole IMU file even where no camera frame is: by default the
+    /// IMU is cut to the span of the frames (±0.1 s), since a dataset's IMU
+    /// often runs far longer than its images (EuRoC's micro set: 145 s of
+    /// IMU, 4.7 s of images) and inertial-only navigation beyond is
+    /// meaningless.
+    #[arg(long)]
+    pub all_imu: bool,
     /// Output folder (trajectory.tum, calibration.yaml, states.csv,
     /// summary.json).
     #[arg(long)]
@@ -371,6 +378,8 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
     };
     let mut trajectory = Vec::with_capacity(input.imu.len());
     let mut gt_traj = Vec::new();
+    // The estimate at the stamps where there is ground truth, paired with it.
+    let mut est_paired = Vec::new();
     let mut states = Vec::new();
     let (mut nees_p, mut nees_r, mut n_nees) = (0.0, 0.0, 0usize);
     let mut start_calib = None;
@@ -392,6 +401,10 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
             gt_traj.push(StampedPose {
                 stamp_ns: stamp,
                 world_from_body: w * g,
+            });
+            est_paired.push(StampedPose {
+                stamp_ns: stamp,
+                world_from_body: r,
             });
         }
         if index % 10 != 0 {
@@ -460,17 +473,17 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
             .collect(),
         ..Summary::default()
     };
-    if !gt_traj.is_empty() && gt_traj.len() == trajectory.len() {
+    if gt_traj.len() >= 3 {
         // A straight-line trajectory leaves the SE(3) alignment
         // undetermined: the run still has its other figures.
-        match ate(&gt_traj, &trajectory, Alignment::Se3) {
+        match ate(&gt_traj, &est_paired, Alignment::Se3) {
             Ok(a) => {
                 summary.ate_rmse_m = Some(a.translation_m.rmse);
                 summary.ate_rot_deg = Some(a.rotation_deg.rmse);
             }
             Err(e) => tracing::warn!(error = %e, "no ATE"),
         }
-        if let (Some(e), Some(g)) = (trajectory.last(), gt_traj.last()) {
+        if let (Some(e), Some(g)) = (est_paired.last(), gt_traj.last()) {
             summary.final_position_error_m = Some(
                 (e.world_from_body.translation.vector - g.world_from_body.translation.vector)
                     .norm(),
@@ -521,7 +534,24 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
 
 /// `isfm run`.
 pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
-    let input = load_dataset(&args.dataset, &args.cams, !args.no_vision)?;
+    let mut input = load_dataset(&args.dataset, &args.cams, !args.no_vision)?;
+    if !args.all_imu {
+        if let (Some(a), Some(b)) = (input.frames.first(), input.frames.last()) {
+            let (lo, hi) = (a.stamp_ns - 100_000_000, b.stamp_ns + 100_000_000);
+            let before = input.imu.len();
+            input.imu.retain(|m| (lo..=hi).contains(&m.stamp_ns));
+            if input.imu.len() < before {
+                tracing::info!(
+                    kept = input.imu.len(),
+                    of = before,
+                    "IMU cut to the span of the camera frames (--all-imu keeps it all)"
+                );
+            }
+            if input.imu.len() < 2 {
+                bail!("no IMU samples within the span of the camera frames");
+            }
+        }
+    }
     let opts = RunOptions {
         cams: args.cams.clone(),
         calib_prior: args.calib_prior.clone(),
