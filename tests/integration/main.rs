@@ -10,6 +10,7 @@
 
 mod util;
 
+mod estimator;
 mod logger;
 mod pipeline;
 mod realdata;

@@ -1,0 +1,213 @@
+//! `isfm sim --publish` → `isfm estimator`, separate processes: the state
+//! follows the ground truth, nothing is lost flat out, and the estimator
+//! rides out the death of its feature source.
+
+use crate::util::{health_of, health_until, isfm_bin, test_session, vehicle, within, Service};
+use isfm_bus::{HealthCounters, TypedSubscriber};
+use isfm_proto::{topics, GroundTruth, StateEstimate, StatusFlags, VehicleId};
+use nalgebra::Isometry3;
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::Command;
+
+/// Writes a simulated dataset (for the estimator's calibration) with the
+/// seed and duration the publishing run will use.
+async fn write_dataset(dir: &Path, duration: &str, seed: &str) {
+    let mut cmd = Command::new(isfm_bin());
+    cmd.args(["sim", "--quiet", "--duration", duration, "--seed", seed])
+        .arg("--out")
+        .arg(dir);
+    let status = within(
+        "isfm sim --out",
+        tokio::task::spawn_blocking(move || cmd.status()),
+    )
+    .await
+    .expect("join")
+    .expect("run isfm sim");
+    assert!(status.success(), "isfm sim --out failed");
+}
+
+/// Starts the estimator on `dataset` and waits until it listens.
+async fn start_estimator(
+    session: &zenoh::Session,
+    ep: &str,
+    v: &VehicleId,
+    dataset: &Path,
+) -> Service {
+    let mut health = health_of(session, v, "estimator").await;
+    let ds = dataset.to_str().expect("utf-8 temp path");
+    let est = Service::start("estimator", &["estimator", "--dataset", ds], ep, v);
+    health_until(&mut health, "the estimator's first health", |_| true).await;
+    est
+}
+
+/// The next state for which `want` holds.
+async fn next(
+    states: &mut TypedSubscriber<StateEstimate>,
+    what: &str,
+    want: impl Fn(&StateEstimate) -> bool,
+) -> StateEstimate {
+    within(what, async {
+        loop {
+            let s = states.recv().await.expect("session open").payload;
+            if want(&s) {
+                return s;
+            }
+        }
+    })
+    .await
+}
+
+fn pose(p: &isfm_proto::Pose) -> Isometry3<f64> {
+    p.to_nalgebra().expect("finite pose")
+}
+
+/// issue 6: a short simulated run end to end, checked against ground truth.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn simulated_run_through_the_estimator_follows_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("sim");
+    write_dataset(&data, "8", "3").await;
+    let (session, ep) = test_session().await;
+    let v = vehicle("sim-est");
+    let counters = HealthCounters::new("test");
+    let mut states = TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v), &counters)
+        .await
+        .unwrap();
+    let mut truth =
+        TypedSubscriber::<GroundTruth>::new(&session, topics::groundtruth(&v), &counters)
+            .await
+            .unwrap();
+    let _est = start_estimator(&session, &ep, &v, &data).await;
+    let mut sim = Service::start(
+        "sim",
+        &[
+            "sim",
+            "--quiet",
+            "--duration",
+            "8",
+            "--seed",
+            "3",
+            "--publish",
+            "--flat-out",
+            "--wait-for-subscriber",
+            "20",
+        ],
+        &ep,
+        &v,
+    );
+    // Ground truth comes at every IMU sample, and the estimator publishes a
+    // state after each: flat out, both streams must be complete.
+    let mut gt: HashMap<i64, Isometry3<f64>> = HashMap::new();
+    let mut est: Vec<StateEstimate> = Vec::new();
+    // 8 s at 200 Hz, both ends included.
+    const SAMPLES: usize = 8 * 200 + 1;
+    within("every state and ground truth", async {
+        while gt.len() < SAMPLES || est.len() < SAMPLES {
+            tokio::select! {
+                s = states.recv() => est.push(s.expect("session open").payload),
+                g = truth.recv() => {
+                    let g = g.expect("session open").payload;
+                    gt.insert(g.stamp_ns, pose(&g.world_from_body));
+                }
+            }
+        }
+    })
+    .await;
+    assert!(sim.wait().await.success());
+    assert_eq!(est.len(), SAMPLES, "states lost or duplicated");
+    assert!(
+        est.windows(2).all(|w| w[0].stamp_ns < w[1].stamp_ns),
+        "states out of order"
+    );
+    // The estimator's world is the IMU frame at its first sample.
+    let first = est.first().unwrap();
+    let est_from_gt = gt[&first.stamp_ns].inverse();
+    let mut sq = 0.0;
+    let mut worst: f64 = 0.0;
+    for s in &est {
+        let t = est_from_gt * gt[&s.stamp_ns];
+        let e = (pose(&s.world_from_body).translation.vector - t.translation.vector).norm();
+        sq += e * e;
+        worst = worst.max(e);
+    }
+    let rms = (sq / est.len() as f64).sqrt();
+    eprintln!("sim → estimator: position error RMS {rms:.3} m, worst {worst:.3} m");
+    assert!(rms < 0.25, "position RMS {rms} m");
+    let last = est.last().unwrap();
+    assert!(
+        !last.flags.contains(StatusFlags::VISION_LOST),
+        "vision lost at the end: {:?}",
+        last.flags.names()
+    );
+    assert!(last.num_points > 0);
+}
+
+/// issue 6: kill -9 the feature source mid-run; the estimator keeps
+/// publishing, flagged inertial only, and recovers when features return.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn estimator_survives_the_feature_source_being_killed() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("sim");
+    write_dataset(&data, "40", "4").await;
+    let (session, ep) = test_session().await;
+    let v = vehicle("kill-features");
+    let counters = HealthCounters::new("test");
+    let mut states = TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v), &counters)
+        .await
+        .unwrap();
+    let _est = start_estimator(&session, &ep, &v, &data).await;
+    let args = |only: &str, extra: &[&str]| -> Vec<String> {
+        let mut a = vec![
+            "sim",
+            "--quiet",
+            "--duration",
+            "40",
+            "--seed",
+            "4",
+            "--publish",
+        ];
+        a.extend(["--only", only]);
+        a.extend(extra);
+        a.into_iter().map(str::to_owned).collect()
+    };
+    let feature_args = args("features", &["--follow-imu"]);
+    let feature_args: Vec<&str> = feature_args.iter().map(String::as_str).collect();
+    // Features first: they follow the IMU on the bus, so they wait for it.
+    let mut features = Service::start("features", &feature_args, &ep, &v);
+    let imu_args = args("imu", &["--rate", "2", "--wait-for-subscriber", "20"]);
+    let imu_args: Vec<&str> = imu_args.iter().map(String::as_str).collect();
+    let _imu = Service::start("imu", &imu_args, &ep, &v);
+
+    let lost = |s: &StateEstimate| s.flags.contains(StatusFlags::VISION_LOST);
+    let seeing = next(&mut states, "a state with vision", |s| {
+        !s.flags.contains(StatusFlags::VISION_LOST) && s.num_points > 0
+    })
+    .await;
+
+    features.signal("-KILL");
+    features.wait().await;
+    let blind = next(&mut states, "a state flagged vision lost", lost).await;
+    assert!(blind.stamp_ns > seeing.stamp_ns);
+    assert!(blind.flags.contains(StatusFlags::INERTIAL_ONLY));
+    // It keeps publishing, at IMU rate, while blind.
+    let mut stamps = vec![blind.stamp_ns];
+    while stamps.len() < 100 {
+        let s = next(&mut states, "states while blind", |_| true).await;
+        stamps.push(s.stamp_ns);
+    }
+    let span_s = (stamps[99] - stamps[0]) as f64 * 1e-9;
+    assert!(
+        (0.4..0.6).contains(&span_s),
+        "100 states over {span_s} s of sensor time: not at IMU rate"
+    );
+
+    let mut features = Service::start("features", &feature_args, &ep, &v);
+    let back = next(&mut states, "a state with vision again", |s| {
+        !s.flags.contains(StatusFlags::VISION_LOST)
+    })
+    .await;
+    assert!(back.stamp_ns > stamps[99]);
+    features.signal("-KILL");
+    features.wait().await;
+}
