@@ -2,4 +2,6 @@
 //! binary only parses and dispatches.
 #![deny(missing_docs)]
 
+pub mod demo;
 pub mod offline;
+pub mod plots;

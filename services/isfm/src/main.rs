@@ -75,6 +75,12 @@ enum Command {
     /// calibration, --calib-prior truth|perturbed:DEG,M|file:PATH where the
     /// filter starts from it.
     Estimator(isfm_estimator::service::EstimatorArgs),
+    /// The main job: sim → estimator → logger → validator in one process
+    /// over Zenoh peer sessions on loopback, flat out, on the generic
+    /// scenario with a perturbed calibration prior; prints ATE, calibration
+    /// and gravity errors and the real-time factor, and writes trajectories,
+    /// calibration.yaml, recording.mcap and PNG plots to --out.
+    Demo(isfm::demo::DemoArgs),
     /// Run the filter over an EuRoC dataset (features.csv where a camera has
     /// one, else its images through the KLT tracker): writes
     /// trajectory.tum, calibration.yaml, states.csv and summary.json to
@@ -113,6 +119,7 @@ fn run() -> anyhow::Result<()> {
         Command::Export(args) => isfm_logger::export_cli(args),
         Command::Sim(args) => isfm_sim::cli::run_cli(args),
         Command::Estimator(args) => isfm_estimator::service::run_cli(args),
+        Command::Demo(args) => isfm::demo::run_cli(args),
         Command::Run(args) => isfm::offline::run::run_cli(args),
         Command::Montecarlo(args) => isfm::offline::montecarlo::run_cli(args),
     }
