@@ -19,7 +19,9 @@ mod util;
 
 use isfm_bus::{HealthCounters, Pacer, Pacing, Shutdown, TypedPublisher, TypedSubscriber};
 use isfm_proto::{topics, FeatureFrame, ImuSample, StateEstimate, VehicleId};
+use isfm_sim::service::Stream;
 use isfm_sim::{Scenario, SimConfig, SimOutput};
+use std::collections::btree_map::Entry;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -66,11 +68,11 @@ async fn latency(
         .expect("imu publisher");
     let mut frame_pubs: BTreeMap<u8, TypedPublisher<FeatureFrame>> = BTreeMap::new();
     for f in frames {
-        if !frame_pubs.contains_key(&f.camera) {
+        if let Entry::Vacant(slot) = frame_pubs.entry(f.camera) {
             let p = TypedPublisher::new(session, topics::features(v, f.camera))
                 .await
                 .expect("features publisher");
-            frame_pubs.insert(f.camera, p);
+            slot.insert(p);
         }
     }
     assert!(
@@ -177,7 +179,10 @@ fn main() {
         let publisher = {
             let (session, s, v) = (session.clone(), s.clone(), v.clone());
             tokio::spawn(async move {
-                let cfg = isfm_sim::service::PublishConfig::flat_out(v);
+                let mut cfg = isfm_sim::service::PublishConfig::flat_out(v);
+                // Nobody here listens to ground truth: waiting for a
+                // subscriber to it would only add its timeout to the run.
+                cfg.streams = vec![Stream::Imu, Stream::Features];
                 isfm_sim::service::publish(&session, &s, cfg, Shutdown::never()).await
             })
         };
@@ -196,7 +201,7 @@ fn main() {
         assert!(done.is_ok(), "flat-out run did not finish in {wait:?}");
         let published = publisher.await.expect("join").expect("publish");
         println!(
-            "throughput: 60 s generic (IMU 200 Hz + features 20 Hz + ground truth) flat out: \
+            "throughput: 60 s generic (IMU 200 Hz + features 20 Hz) flat out: \
              {n} states of {} IMU samples in {:.2} s wall = {:.1}× real time",
             published.imu,
             wall.as_secs_f64(),

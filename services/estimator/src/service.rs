@@ -435,7 +435,9 @@ impl Worker {
                     });
                 }
                 self.imu_used += 1;
-                let due_state = self.imu_used % u64::from(self.config.state_decimation.max(1)) == 0;
+                let due_state = self
+                    .imu_used
+                    .is_multiple_of(u64::from(self.config.state_decimation.max(1)));
                 let period =
                     i64::try_from(self.config.calibration_period.as_nanos()).unwrap_or(i64::MAX);
                 let due_calibration = self
