@@ -1,5 +1,5 @@
-//! The library behind the `isfm` command line: the offline tools. The
-//! binary only parses and dispatches.
+//! The library behind the `isfm` command line: the offline tools and
+//! `isfm demo` (with its plots). The binary only parses and dispatches.
 #![deny(missing_docs)]
 
 pub mod demo;
