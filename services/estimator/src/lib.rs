@@ -15,6 +15,7 @@
 
 pub mod config;
 pub mod filter;
+pub mod handeye;
 pub mod model;
 pub mod prior;
 pub mod runner;

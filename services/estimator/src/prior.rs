@@ -30,6 +30,11 @@ pub enum CalibPrior {
     },
     /// An EuRoC camera `sensor.yaml` (its `T_BS`), σ 2° and 5 cm.
     File(PathBuf),
+    /// Nothing known: the camera axes along the IMU's and at its origin
+    /// (σ 30°, 0.1 m). Too far for the filter's linearisation by itself:
+    /// `isfm run` first finds the rotation by hand-eye calibration
+    /// ([`crate::handeye`]) whenever the prior's rotation σ exceeds 5°.
+    Identity,
 }
 
 impl FromStr for CalibPrior {
@@ -37,6 +42,9 @@ impl FromStr for CalibPrior {
     fn from_str(s: &str) -> Result<Self, String> {
         if s == "truth" {
             return Ok(CalibPrior::Truth);
+        }
+        if s == "identity" {
+            return Ok(CalibPrior::Identity);
         }
         if let Some(rest) = s.strip_prefix("perturbed:") {
             let (a, b) = rest
@@ -59,7 +67,7 @@ impl FromStr for CalibPrior {
             return Ok(CalibPrior::File(PathBuf::from(path)));
         }
         Err(format!(
-            "{s:?}: expected truth, perturbed:DEG,M or file:PATH"
+            "{s:?}: expected truth, identity, perturbed:DEG,M or file:PATH"
         ))
     }
 }
@@ -95,6 +103,7 @@ impl CalibPrior {
         let focal_px = reference.intrinsics.fx;
         let (body_from_camera, rot_sigma, trans_sigma) = match self {
             CalibPrior::Truth => (reference.body_from_camera, 1e-5, 1e-5),
+            CalibPrior::Identity => (Isometry3::identity(), 30f64.to_radians(), 0.1),
             CalibPrior::Perturbed { deg, m } => {
                 let s = seed.wrapping_mul(1000).wrapping_add(u64::from(camera));
                 let axis = random_direction(s ^ 0xA5A5);

@@ -637,6 +637,7 @@ fn summary_text(
 fn prior_name(p: &CalibPrior) -> String {
     match p {
         CalibPrior::Truth => "truth".to_owned(),
+        CalibPrior::Identity => "identity".to_owned(),
         CalibPrior::Perturbed { deg, m } => format!("perturbed {deg}°, {m} m"),
         CalibPrior::File(path) => format!("from {}", path.display()),
     }

@@ -19,6 +19,9 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
+/// How long the hand-eye calibration watches before the filter starts.
+const HANDEYE_WINDOW_NS: i64 = 8_000_000_000;
+
 /// How gravity starts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum GravityStart {
@@ -130,6 +133,10 @@ pub struct Summary {
     /// Camera-IMU translation error at the start, m.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calib_trans_err_start_m: Option<f64>,
+    /// Camera-IMU rotation error after the hand-eye calibration, when the
+    /// prior was too wide for the filter, degrees (worst camera).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub handeye_rot_err_deg: Option<f64>,
     /// Camera-IMU rotation error at the end, degrees (worst camera).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calib_rot_err_deg: Option<f64>,
@@ -352,6 +359,77 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         priors.push(opts.calib_prior.prior(c, sensor, opts.seed)?);
         cameras.push((c, sensor.clone()));
     }
+    // A rotation prior wider than a few degrees is beyond the filter's
+    // linearisation: find the rotation first from gyro against visual
+    // rotations (hand-eye) over the first seconds of data, then run the
+    // filter from the start. This look-ahead is an offline convenience:
+    // starting the filter after the window instead (causal) would start it
+    // in motion, where the accelerometer no longer gives gravity.
+    let start_ns = t0;
+    let mut handeye_err: Option<f64> = None;
+    if !opts.no_vision
+        && priors
+            .iter()
+            .any(|p| p.rotation_sigma_rad > 5f64.to_radians())
+    {
+        let first_frame = input.frames.first().map_or(t0, |f| f.stamp_ns);
+        let end = first_frame + HANDEYE_WINDOW_NS;
+        for (p, (_, sensor)) in priors.iter_mut().zip(&cameras) {
+            let sigma_n = cfg.pixel_sigma_px / p.focal_px.max(1.0);
+            let he = isfm_estimator::handeye::estimate(
+                &input.imu,
+                &input.frames,
+                p.camera,
+                first_frame,
+                end,
+                10,
+                2,
+                3f64.to_radians(),
+                sigma_n,
+            )
+            .with_context(|| {
+                format!(
+                    "camera {}: hand-eye calibration found too little rotation in the first {} s",
+                    p.camera,
+                    HANDEYE_WINDOW_NS / 1_000_000_000
+                )
+            })?;
+            let err = he
+                .body_from_camera
+                .angle_to(&sensor.body_from_camera.rotation)
+                .to_degrees();
+            tracing::info!(
+                camera = p.camera,
+                pairs = he.pairs,
+                residual_deg = he.residual_rad.to_degrees(),
+                error_deg = err,
+                "hand-eye rotation"
+            );
+            handeye_err = Some(handeye_err.map_or(err, |e: f64| e.max(err)));
+            p.body_from_camera.rotation = he.body_from_camera;
+            p.rotation_sigma_rad = 2f64.to_radians().max(3.0 * he.residual_rad);
+        }
+    }
+    let imu: &[ImuSample] = &input.imu[input.imu.partition_point(|m| m.stamp_ns < start_ns)..];
+    let Some(first) = imu.first() else {
+        bail!("no IMU samples after the hand-eye window");
+    };
+    let t0 = first.stamp_ns;
+    let world_from_gt: Option<Isometry3<f64>> = truth.pose(t0).map(|p| p.inverse());
+    let gravity_truth: Option<Vector3<f64>> = world_from_gt.and_then(|w| {
+        input
+            .groundtruth
+            .first()
+            .map(|g| w.rotation * Vector3::from(g.gravity_world_m_s2))
+    });
+    if let GravityPrior::Known { .. } = cfg.gravity {
+        if let Some(g) = gravity_truth {
+            cfg.gravity = GravityPrior::Known {
+                gravity_world_m_s2: g,
+                sigma_m_s2: 1e-3,
+            };
+        }
+    }
     let calib_err = |est: &StateEstimate| -> Option<(f64, f64)> {
         let mut worst: Option<(f64, f64)> = None;
         for (c, sensor) in &cameras {
@@ -367,7 +445,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
     let mut filter = Filter::new(cfg, priors);
     let frames: &[FeatureFrame] = if opts.no_vision { &[] } else { &input.frames };
     let bar = if opts.progress {
-        let b = ProgressBar::new(input.imu.len() as u64);
+        let b = ProgressBar::new(imu.len() as u64);
         b.set_style(
             ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {percent}% {msg}")
                 .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -384,14 +462,15 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
     let (mut nees_p, mut nees_r, mut n_nees) = (0.0, 0.0, 0usize);
     let mut start_calib = None;
     let wall = Instant::now();
-    let timing = replay(&mut filter, &input.imu, frames, |f, step| {
+    let frames = &frames[frames.partition_point(|f| f.stamp_ns < t0)..];
+    let timing = replay(&mut filter, imu, frames, |f, step| {
         let Step::Imu { index, accepted } = step else {
             return;
         };
         if !accepted {
             return;
         }
-        let stamp = input.imu[index].stamp_ns;
+        let stamp = imu[index].stamp_ns;
         let r = f.estimate_pose();
         trajectory.push(StampedPose {
             stamp_ns: stamp,
@@ -440,7 +519,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
     let filter_time = wall.elapsed();
     bar.finish_and_clear();
     let last = filter.estimate();
-    let duration_s = (input.imu[input.imu.len() - 1].stamp_ns - t0) as f64 * 1e-9;
+    let duration_s = (imu[imu.len() - 1].stamp_ns - t0) as f64 * 1e-9;
     let path_len = |t: &[StampedPose]| {
         t.windows(2)
             .map(|w| {
@@ -498,6 +577,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         summary.calib_rot_err_start_deg = Some(r);
         summary.calib_trans_err_start_m = Some(t);
     }
+    summary.handeye_rot_err_deg = handeye_err;
     if let Some((r, t)) = calib_err(&last) {
         summary.calib_rot_err_deg = Some(r);
         summary.calib_trans_err_m = Some(t);

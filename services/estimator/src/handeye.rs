@@ -1,0 +1,286 @@
+//! The camera-IMU rotation from motion alone, before the filter starts:
+//! hand-eye calibration of the rotation.
+//!
+//! Between two frames `i` and `j` the camera turns by `R_c = C_j_from_C_i`
+//! (from the essential matrix of the tracks they share) and the body by
+//! `R_b = B_j_from_B_i` (from the gyro). With `R_bc` the mounting
+//! (`body_from_camera`), `R_c = R_bcᵀ · R_b · R_bc`, so the rotation axes
+//! satisfy `axis_b = R_bc · axis_c`, and `R_bc` is the rotation that best
+//! maps one set of axes onto the other (Wahba's problem). The filter's
+//! linearisation needs a prior within a few degrees; this gives one from
+//! any start, including the identity.
+
+use crate::so3::exp;
+use isfm_proto::{FeatureFrame, ImuSample};
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector2, Vector3};
+use std::collections::HashMap;
+
+/// What the hand-eye estimate found.
+#[derive(Clone, Debug)]
+pub struct HandEye {
+    /// The mounting rotation, `body_from_camera`.
+    pub body_from_camera: UnitQuaternion<f64>,
+    /// Frame pairs used.
+    pub pairs: usize,
+    /// RMS angle between the body axes and the mapped camera axes, rad.
+    pub residual_rad: f64,
+}
+
+fn splitmix(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The essential matrix of `x_jᵀ E x_i = 0` from ≥ 8 correspondences
+/// (the linear eight-point algorithm, projected onto the essential
+/// manifold).
+fn eight_point(pairs: &[(Vector2<f64>, Vector2<f64>)]) -> Option<Matrix3<f64>> {
+    let mut ata = SMatrix::<f64, 9, 9>::zeros();
+    for (a, b) in pairs {
+        let row = SMatrix::<f64, 1, 9>::from_row_slice(&[
+            b.x * a.x,
+            b.x * a.y,
+            b.x,
+            b.y * a.x,
+            b.y * a.y,
+            b.y,
+            a.x,
+            a.y,
+            1.0,
+        ]);
+        ata += row.transpose() * row;
+    }
+    let eig = ata.symmetric_eigen();
+    let (k, _) = eig
+        .eigenvalues
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(b.1))?;
+    let e = eig.eigenvectors.column(k);
+    let m = Matrix3::from_row_slice(e.as_slice());
+    let svd = m.svd(true, true);
+    let (u, vt) = (svd.u?, svd.v_t?);
+    Some(u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 0.0)) * vt)
+}
+
+/// Sampson distance of a correspondence to `E`, squared.
+fn sampson(e: &Matrix3<f64>, a: &Vector2<f64>, b: &Vector2<f64>) -> f64 {
+    let xa = Vector3::new(a.x, a.y, 1.0);
+    let xb = Vector3::new(b.x, b.y, 1.0);
+    let ea = e * xa;
+    let etb = e.transpose() * xb;
+    let num = xb.dot(&ea).powi(2);
+    let den = ea.x * ea.x + ea.y * ea.y + etb.x * etb.x + etb.y * etb.y;
+    if den <= 0.0 {
+        f64::INFINITY
+    } else {
+        num / den
+    }
+}
+
+/// The two rotations an essential matrix allows.
+fn rotations(e: &Matrix3<f64>) -> Option<[Matrix3<f64>; 2]> {
+    let svd = e.svd(true, true);
+    let (mut u, mut vt) = (svd.u?, svd.v_t?);
+    if u.determinant() < 0.0 {
+        u = -u;
+    }
+    if vt.determinant() < 0.0 {
+        vt = -vt;
+    }
+    let w = Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+    Some([u * w * vt, u * w.transpose() * vt])
+}
+
+/// The camera rotation `C_j_from_C_i` between two frames' normalised
+/// coordinates of the same tracks, by RANSAC on the essential matrix.
+/// Of the two rotations the matrix allows, the one whose angle is closer
+/// to `expected_angle` (the gyro's: conjugation keeps the angle) is taken.
+pub fn relative_rotation(
+    pairs: &[(Vector2<f64>, Vector2<f64>)],
+    expected_angle: f64,
+    threshold: f64,
+    seed: u64,
+) -> Option<(Matrix3<f64>, usize)> {
+    if pairs.len() < 12 {
+        return None;
+    }
+    let mut rng = seed ^ 0x1234_5678;
+    let thr2 = threshold * threshold;
+    let mut best: Option<(Matrix3<f64>, usize)> = None;
+    for _ in 0..200 {
+        let mut sample = Vec::with_capacity(8);
+        while sample.len() < 8 {
+            let i = (splitmix(&mut rng) % pairs.len() as u64) as usize;
+            if !sample.contains(&i) {
+                sample.push(i);
+            }
+        }
+        let pts: Vec<_> = sample.iter().map(|&i| pairs[i]).collect();
+        let Some(e) = eight_point(&pts) else { continue };
+        let n = pairs
+            .iter()
+            .filter(|(a, b)| sampson(&e, a, b) < thr2)
+            .count();
+        if best.as_ref().is_none_or(|(_, m)| n > *m) {
+            best = Some((e, n));
+        }
+    }
+    let (e, _) = best?;
+    // Refit on all inliers.
+    let inliers: Vec<_> = pairs
+        .iter()
+        .copied()
+        .filter(|(a, b)| sampson(&e, a, b) < thr2)
+        .collect();
+    let e = eight_point(&inliers)?;
+    let [r1, r2] = rotations(&e)?;
+    let angle = |r: &Matrix3<f64>| ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos();
+    let r = if (angle(&r1) - expected_angle).abs() <= (angle(&r2) - expected_angle).abs() {
+        r1
+    } else {
+        r2
+    };
+    Some((r, inliers.len()))
+}
+
+/// `B_j_from_B_i` from the gyro between `t_i` and `t_j` (bias ignored: over
+/// half a second it is a small fraction of the rotation).
+fn body_rotation(imu: &[ImuSample], t_i: i64, t_j: i64) -> UnitQuaternion<f64> {
+    let mut q = UnitQuaternion::identity();
+    for w in imu.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        if b.stamp_ns <= t_i || a.stamp_ns >= t_j {
+            continue;
+        }
+        let lo = a.stamp_ns.max(t_i);
+        let hi = b.stamp_ns.min(t_j);
+        let dt = (hi - lo) as f64 * 1e-9;
+        let omega = Vector3::from(a.gyro_rad_s);
+        q *= exp(&(omega * dt));
+    }
+    // q = B_i_from_B_j (integrating the body rate forward).
+    q.inverse()
+}
+
+/// Estimates the mounting rotation of camera `camera` from the IMU and its
+/// frames between `start_ns` and `end_ns`: frame pairs `gap` frames apart,
+/// every `stride` frames, turning by at least `min_angle_rad`.
+#[allow(clippy::too_many_arguments)]
+pub fn estimate(
+    imu: &[ImuSample],
+    frames: &[FeatureFrame],
+    camera: u8,
+    start_ns: i64,
+    end_ns: i64,
+    gap: usize,
+    stride: usize,
+    min_angle_rad: f64,
+    sigma_n: f64,
+) -> Option<HandEye> {
+    let cam: Vec<&FeatureFrame> = frames
+        .iter()
+        .filter(|f| f.camera == camera && f.stamp_ns >= start_ns && f.stamp_ns <= end_ns)
+        .collect();
+    let mut axes: Vec<(Vector3<f64>, Vector3<f64>)> = Vec::new();
+    let mut i = 0;
+    while i + gap < cam.len() {
+        let (fa, fb) = (cam[i], cam[i + gap]);
+        i += stride.max(1);
+        let rb = body_rotation(imu, fa.stamp_ns, fb.stamp_ns);
+        let angle = rb.angle();
+        if angle < min_angle_rad {
+            continue;
+        }
+        let by_id: HashMap<u64, [f64; 2]> = fa
+            .features
+            .iter()
+            .map(|f| (f.track_id, f.normalized))
+            .collect();
+        let pairs: Vec<(Vector2<f64>, Vector2<f64>)> = fb
+            .features
+            .iter()
+            .filter_map(|f| {
+                by_id.get(&f.track_id).map(|a| {
+                    (
+                        Vector2::new(a[0], a[1]),
+                        Vector2::new(f.normalized[0], f.normalized[1]),
+                    )
+                })
+            })
+            .collect();
+        let Some((rc, inliers)) =
+            relative_rotation(&pairs, angle, 3.0 * sigma_n, fa.stamp_ns as u64)
+        else {
+            continue;
+        };
+        if inliers < 12 {
+            continue;
+        }
+        let rc = UnitQuaternion::from_matrix(&rc);
+        // Axes scaled by the angle: larger turns weigh more.
+        axes.push((rb.scaled_axis(), rc.scaled_axis()));
+    }
+    if axes.len() < 3 {
+        return None;
+    }
+    // Wahba: R maximising Σ a_bᵀ R a_c.
+    let mut b = Matrix3::zeros();
+    for (ab, ac) in &axes {
+        b += ab * ac.transpose();
+    }
+    let svd = b.svd(true, true);
+    let (u, vt) = (svd.u?, svd.v_t?);
+    let d = (u * vt).determinant().signum();
+    let r = u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt;
+    let q = UnitQuaternion::from_matrix(&r);
+    let residual = (axes
+        .iter()
+        .map(|(ab, ac)| {
+            let m = q * ac;
+            ab.cross(&m).norm().atan2(ab.dot(&m)).powi(2)
+        })
+        .sum::<f64>()
+        / axes.len() as f64)
+        .sqrt();
+    Some(HandEye {
+        body_from_camera: q,
+        pairs: axes.len(),
+        residual_rad: residual,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Translation3;
+
+    #[test]
+    fn essential_matrix_gives_the_camera_rotation() {
+        // Points in front of camera i; camera j = rotated and moved.
+        let r = exp(&Vector3::new(0.1, -0.2, 0.05));
+        let t = Translation3::new(0.3, 0.05, -0.1);
+        let mut pairs = Vec::new();
+        let mut s = 7u64;
+        for _ in 0..60 {
+            let u = |s: &mut u64| (splitmix(s) >> 11) as f64 / (1u64 << 53) as f64;
+            let p = Vector3::new(
+                4.0 * u(&mut s) - 2.0,
+                3.0 * u(&mut s) - 1.5,
+                3.0 + 5.0 * u(&mut s),
+            );
+            let q = r * p + t.vector;
+            pairs.push((
+                Vector2::new(p.x / p.z, p.y / p.z),
+                Vector2::new(q.x / q.z, q.y / q.z),
+            ));
+        }
+        let (rc, n) = relative_rotation(&pairs, r.angle(), 1e-3, 1).expect("rotation");
+        assert_eq!(n, 60);
+        let err = UnitQuaternion::from_matrix(&rc).angle_to(&r);
+        assert!(err < 1e-6, "{err}");
+    }
+}
