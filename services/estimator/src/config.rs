@@ -142,7 +142,7 @@ impl Default for FilterConfig {
             ransac_hypotheses: 24,
             update_iterations: 1,
             chi2_gate: 11.8,
-            max_consecutive_rejections: 1,
+            max_consecutive_rejections: 3,
             gravity_norm_m_s2: 9.81,
             gravity: GravityPrior::FromAccelerometer { sigma_m_s2: 0.5 },
             velocity_sigma_m_s: 1.0,
