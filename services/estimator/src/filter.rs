@@ -350,6 +350,27 @@ impl Filter {
         CORE + 6 * k
     }
 
+    /// The error-state indices of the body pose (δθ, p) and camera `k`'s
+    /// mounting (δφ, p_bc): what a point's observation depends on besides
+    /// the point.
+    fn pose_mount_columns(&self, k: usize) -> [usize; 12] {
+        let mi = self.mount_index(k);
+        [
+            TH,
+            TH + 1,
+            TH + 2,
+            POS,
+            POS + 1,
+            POS + 2,
+            mi,
+            mi + 1,
+            mi + 2,
+            mi + 3,
+            mi + 4,
+            mi + 5,
+        ]
+    }
+
     fn point_base(&self) -> usize {
         CORE + 6 * self.mounts.len()
     }
@@ -841,23 +862,9 @@ impl Filter {
             }
         }?;
         let j = base + 3 * i;
-        let cols = [
-            TH,
-            TH + 1,
-            TH + 2,
-            POS,
-            POS + 1,
-            POS + 2,
-            mi,
-            mi + 1,
-            mi + 2,
-            mi + 3,
-            mi + 4,
-            mi + 5,
-            j,
-            j + 1,
-            j + 2,
-        ];
+        let mut cols = [0; 15];
+        cols[..12].copy_from_slice(&self.pose_mount_columns(k));
+        cols[12..].copy_from_slice(&[j, j + 1, j + 2]);
         let mut h = [[0.0; 15]; 2];
         for (row, hr) in h.iter_mut().enumerate() {
             for c in 0..3 {
@@ -1274,21 +1281,7 @@ impl Filter {
             b[i] = -h;
             jx.set_column(i, &((params(&a) - params(&b)) / (2.0 * h)));
         }
-        let mi = self.mount_index(k);
-        let idx: [usize; 12] = [
-            TH,
-            TH + 1,
-            TH + 2,
-            POS,
-            POS + 1,
-            POS + 2,
-            mi,
-            mi + 1,
-            mi + 2,
-            mi + 3,
-            mi + 4,
-            mi + 5,
-        ];
+        let idx = self.pose_mount_columns(k);
         let n = self.dim();
         let mut cross = DMatrix::zeros(3, n);
         for (c, &i) in idx.iter().enumerate() {
