@@ -84,8 +84,9 @@ enum Command {
     /// Run the filter over an EuRoC dataset (features.csv where a camera has
     /// one, else its images through the KLT tracker): writes
     /// trajectory.tum, calibration.yaml, states.csv and summary.json to
-    /// --out. --calib-prior truth|perturbed:DEG,M|file:PATH says where the
-    /// camera-IMU calibration starts; --no-vision runs inertial only.
+    /// --out. --calib-prior truth|identity|perturbed:DEG,M|file:PATH says
+    /// where the camera-IMU calibration starts (wider than 5°: hand-eye
+    /// first); --no-vision runs inertial only.
     Run(isfm::offline::run::RunArgs),
     /// Seeded simulations of a scenario, each through the filter: a table of
     /// mean / median / max of the run summaries (--json for all of it).

@@ -41,7 +41,9 @@ pub struct RunArgs {
     #[arg(long, value_delimiter = ',', default_value = "0")]
     pub cams: Vec<u8>,
     /// Where the camera-IMU calibration starts, relative to the dataset's
-    /// `sensor.yaml`: truth | perturbed:DEG,M | file:PATH.
+    /// `sensor.yaml`: truth | identity | perturbed:DEG,M | file:PATH. A
+    /// rotation prior wider than 5° is first refined by hand-eye
+    /// calibration over the first 8 s.
     #[arg(long, default_value = "truth")]
     pub calib_prior: CalibPrior,
     /// Seed of the calibration perturbation and the RANSAC.
