@@ -194,6 +194,27 @@ fn reject(rejected: &mut Vec<Rejected>, line: usize, cause: &'static str, detail
     });
 }
 
+/// A row of a time stamp and `n` finite numbers, or `None` with the row
+/// recorded as `malformed` or `non_finite`.
+fn stamped_row(
+    f: &[&str],
+    n: usize,
+    line: usize,
+    rejected: &mut Vec<Rejected>,
+) -> Option<(i64, Vec<f64>)> {
+    match stamp(f[0]).and_then(|t| floats(&f[1..], n).map(|v| (t, v))) {
+        Err(e) => {
+            reject(rejected, line, "malformed", e);
+            None
+        }
+        Ok((_, v)) if v.iter().any(|x| !x.is_finite()) => {
+            reject(rejected, line, "non_finite", "non-finite value".into());
+            None
+        }
+        Ok(row) => Some(row),
+    }
+}
+
 /// Reads an EuRoC IMU csv. Rows that do not parse, hold a non-finite value
 /// or whose time does not increase are skipped and reported.
 pub fn read_imu(path: &Path) -> Result<Loaded<ImuSample>> {
@@ -201,23 +222,9 @@ pub fn read_imu(path: &Path) -> Result<Loaded<ImuSample>> {
     let mut rows: Vec<ImuSample> = Vec::new();
     let mut rejected = Vec::new();
     for (line, f) in data_lines(&text, false) {
-        let parsed = stamp(f[0]).and_then(|t| floats(&f[1..], 6).map(|v| (t, v)));
-        let (t, v) = match parsed {
-            Ok(x) => x,
-            Err(e) => {
-                reject(&mut rejected, line, "malformed", e);
-                continue;
-            }
-        };
-        if v.iter().any(|x| !x.is_finite()) {
-            reject(
-                &mut rejected,
-                line,
-                "non_finite",
-                "non-finite reading".into(),
-            );
+        let Some((t, v)) = stamped_row(&f, 6, line, &mut rejected) else {
             continue;
-        }
+        };
         if let Some(last) = rows.last() {
             if t == last.stamp_ns {
                 reject(
@@ -384,18 +391,9 @@ pub fn read_groundtruth(path: &Path) -> Result<Loaded<GroundTruth>> {
     let mut rows: Vec<GroundTruth> = Vec::new();
     let mut rejected = Vec::new();
     for (line, f) in data_lines(&text, false) {
-        let parsed = stamp(f[0]).and_then(|t| floats(&f[1..], 16).map(|v| (t, v)));
-        let (t, v) = match parsed {
-            Ok(x) => x,
-            Err(e) => {
-                reject(&mut rejected, line, "malformed", e);
-                continue;
-            }
-        };
-        if v.iter().any(|x| !x.is_finite()) {
-            reject(&mut rejected, line, "non_finite", "non-finite value".into());
+        let Some((t, v)) = stamped_row(&f, 16, line, &mut rejected) else {
             continue;
-        }
+        };
         if let Some(last) = rows.last() {
             if t <= last.stamp_ns {
                 reject(&mut rejected, line, "time_backwards", format!("time {t}"));

@@ -838,15 +838,7 @@ impl Filter {
         let base = self.point_base();
         let mi = self.mount_index(k);
         let pred = match dx {
-            None => predict_point(
-                &self.r,
-                &self.p,
-                &m.r_bc,
-                &m.p_bc,
-                &pt.world_from_anchor,
-                &pt.y0,
-                pt.rho,
-            ),
+            None => self.predict_obs(pt, k),
             Some(d) => {
                 let v3 = |j: usize| Vector3::new(d[j], d[j + 1], d[j + 2]);
                 let j = base + 3 * i;
