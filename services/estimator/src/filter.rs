@@ -73,7 +73,10 @@ struct Mount {
 struct Point {
     track_id: u64,
     camera: u8,
-    world_from_anchor: Isometry3<f64>,
+    /// The body pose estimated when the point was first seen (numbers, not
+    /// a state); the anchor camera is this composed with the current
+    /// mounting (see [`crate::model::point_world`]).
+    world_from_anchor_body: Isometry3<f64>,
     y0: Vector2<f64>,
     rho: f64,
     reference: bool,
@@ -762,7 +765,7 @@ impl Filter {
             &self.p,
             &m.r_bc,
             &m.p_bc,
-            &pt.world_from_anchor,
+            &pt.world_from_anchor_body,
             &pt.y0,
             pt.rho,
         )
@@ -847,7 +850,7 @@ impl Filter {
                     &(self.p + v3(POS)),
                     &(m.r_bc * exp(&v3(mi))),
                     &(m.p_bc + v3(mi + 3)),
-                    &pt.world_from_anchor,
+                    &pt.world_from_anchor_body,
                     &(pt.y0 + Vector2::new(d[j], d[j + 1])),
                     pt.rho + d[j + 2],
                 )
@@ -1236,18 +1239,28 @@ impl Filter {
     }
 
     fn world_from_camera(&self, k: usize, dx: &[f64; 12]) -> Isometry3<f64> {
-        let v = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
-        let m = &self.mounts[k];
-        let wb = Isometry3::from_parts(Translation3::from(self.p + v(3)), self.r * exp(&v(0)));
-        let bc = Isometry3::from_parts(Translation3::from(m.p_bc + v(9)), m.r_bc * exp(&v(6)));
-        wb * bc
+        self.world_from_body(dx) * self.body_from_camera(k, dx)
     }
 
-    /// Undelayed initialisation: the point is anchored at the current
-    /// camera estimate; the covariance of its parameters with respect to
-    /// that fixed anchor comes from how the true parameters would move with
-    /// the pose and mounting errors (numerical Jacobian), the pixel noise
-    /// and the depth prior.
+    /// The body pose moved by `dx[0..6]` (δθ, δp).
+    fn world_from_body(&self, dx: &[f64; 12]) -> Isometry3<f64> {
+        let v = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
+        Isometry3::from_parts(Translation3::from(self.p + v(3)), self.r * exp(&v(0)))
+    }
+
+    /// Camera `k`'s mounting moved by `dx[6..12]` (δφ, δp_bc).
+    fn body_from_camera(&self, k: usize, dx: &[f64; 12]) -> Isometry3<f64> {
+        let v = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
+        let m = &self.mounts[k];
+        Isometry3::from_parts(Translation3::from(m.p_bc + v(9)), m.r_bc * exp(&v(6)))
+    }
+
+    /// Undelayed initialisation: the point is anchored at the current body
+    /// estimate (fixed) and the mounting (a state); the covariance of its
+    /// parameters comes from how the true parameters would move with the
+    /// pose and mounting errors (numerical Jacobian: the mounting's part
+    /// cancels, the anchor moving with it), the pixel noise and the depth
+    /// prior.
     fn add_point(
         &mut self,
         k: usize,
@@ -1256,12 +1269,14 @@ impl Filter {
         depth: f64,
         log_depth_sigma: f64,
     ) {
-        let anchor = self.world_from_camera(k, &[0.0; 12]);
+        let anchor = self.world_from_body(&[0.0; 12]);
         let anchor_inv = anchor.inverse();
         let rho = depth.ln();
         let xc = depth * Vector3::new(z.x, z.y, 1.0);
         let params = |dx: &[f64; 12]| -> Vector3<f64> {
-            let xa = anchor_inv * (self.world_from_camera(k, dx) * nalgebra::Point3::from(xc));
+            let anchor_camera_inv = self.body_from_camera(k, dx).inverse() * anchor_inv;
+            let xa =
+                anchor_camera_inv * (self.world_from_camera(k, dx) * nalgebra::Point3::from(xc));
             Vector3::new(xa.x / xa.z, xa.y / xa.z, xa.z.ln())
         };
         let mut jx = SMatrix::<f64, 3, 12>::zeros();
@@ -1306,7 +1321,7 @@ impl Filter {
         self.points.push(Point {
             track_id,
             camera: self.mounts[k].camera,
-            world_from_anchor: anchor,
+            world_from_anchor_body: anchor,
             y0: z,
             rho,
             reference: false,
@@ -1480,14 +1495,15 @@ impl Filter {
         self.points
             .iter()
             .enumerate()
-            .map(|(i, p)| {
+            .filter_map(|(i, p)| {
                 let j = base + 3 * i + 2;
-                (
+                let m = self.mounts.iter().find(|m| m.camera == p.camera)?;
+                Some((
                     p.camera,
                     p.track_id,
-                    point_world(&p.world_from_anchor, &p.y0, p.rho),
+                    point_world(&p.world_from_anchor_body, &m.r_bc, &m.p_bc, &p.y0, p.rho),
                     self.cov_now(j, j).max(0.0).sqrt(),
-                )
+                ))
             })
             .collect()
     }

@@ -6,7 +6,9 @@
 //! other state additive.
 
 use crate::so3::skew;
-use nalgebra::{Isometry3, Matrix2x3, Matrix3, SMatrix, UnitQuaternion, Vector2, Vector3, Vector6};
+use nalgebra::{
+    Isometry3, Matrix2x3, Matrix3, Point3, SMatrix, UnitQuaternion, Vector2, Vector3, Vector6,
+};
 
 /// The predicted IMU reading and its Jacobian.
 #[derive(Clone, Debug)]
@@ -63,34 +65,46 @@ pub struct PointPrediction {
 }
 
 /// The world position of a point held as its first projection `y0` and
-/// log-depth `ρ` in the camera frame `world_from_anchor` where it was
-/// first seen.
+/// log-depth `ρ` in the camera where it was first seen. That camera is the
+/// fixed body pose `world_from_anchor_body` of the moment composed with the
+/// *current* mounting `(r_bc, p_bc)`, so that the point moves with the
+/// mounting estimate instead of pinning it: from a camera that has not
+/// moved, the mounting is then exactly unobservable at any linearisation
+/// point, as it is physically. (With the mounting frozen into the anchor,
+/// an EKF gains false information about it from every point whose depth
+/// it corrects.)
 pub fn point_world(
-    world_from_anchor: &Isometry3<f64>,
+    world_from_anchor_body: &Isometry3<f64>,
+    r_bc: &UnitQuaternion<f64>,
+    p_bc: &Vector3<f64>,
     y0: &Vector2<f64>,
     rho: f64,
 ) -> Vector3<f64> {
     let xa = rho.exp() * Vector3::new(y0.x, y0.y, 1.0);
-    world_from_anchor.rotation * xa + world_from_anchor.translation.vector
+    // A point, not a vector: the anchor's translation applies.
+    (world_from_anchor_body * Point3::from(r_bc * xa + p_bc)).coords
 }
 
 /// The paper's vision measurement: the projection of a point into the
-/// current camera, `π(R_bcᵀ(Rᵀ(X_w − T) − T_bc))`. `None` when the point is
-/// not in front of the camera (depth below 1 cm).
+/// current camera, `π(R_bcᵀ(Rᵀ(X_w − T) − T_bc))`, with `X_w` from
+/// [`point_world`]. `None` when the point is not in front of the camera
+/// (depth below 1 cm).
 #[allow(clippy::too_many_arguments)]
 pub fn predict_point(
     r: &UnitQuaternion<f64>,
     p: &Vector3<f64>,
     r_bc: &UnitQuaternion<f64>,
     p_bc: &Vector3<f64>,
-    world_from_anchor: &Isometry3<f64>,
+    world_from_anchor_body: &Isometry3<f64>,
     y0: &Vector2<f64>,
     rho: f64,
 ) -> Option<PointPrediction> {
     let e = rho.exp();
-    let xw = point_world(world_from_anchor, y0, rho);
+    let xa = e * Vector3::new(y0.x, y0.y, 1.0);
+    let xw = point_world(world_from_anchor_body, r_bc, p_bc, y0, rho);
     let rt = r.to_rotation_matrix().matrix().transpose();
-    let rbct = r_bc.to_rotation_matrix().matrix().transpose();
+    let rbc = r_bc.to_rotation_matrix().into_inner();
+    let rbct = rbc.transpose();
     let xb = rt * (xw - p);
     let xc = rbct * (xb - p_bc);
     if xc.z < 0.01 {
@@ -99,20 +113,26 @@ pub fn predict_point(
     let iz = 1.0 / xc.z;
     let h = Vector2::new(xc.x * iz, xc.y * iz);
     let jpi = Matrix2x3::new(iz, 0.0, -xc.x * iz * iz, 0.0, iz, -xc.y * iz * iz);
-    let ra = world_from_anchor.rotation.to_rotation_matrix().into_inner();
+    let ra = world_from_anchor_body
+        .rotation
+        .to_rotation_matrix()
+        .into_inner();
     let mut dxa: SMatrix<f64, 3, 3> = SMatrix::zeros();
     dxa[(0, 0)] = e;
     dxa[(1, 1)] = e;
     dxa.set_column(2, &(e * Vector3::new(y0.x, y0.y, 1.0)));
     let c_from_w = rbct * rt;
+    // The current camera from the anchor body: how a change of the point in
+    // the anchor body frame shows in the current camera.
+    let c_from_ab = c_from_w * ra;
     Some(PointPrediction {
         h,
         camera_m: xc,
         by_theta: jpi * rbct * skew(&xb),
         by_position: -(jpi * c_from_w),
-        by_mount_rotation: jpi * skew(&xc),
-        by_mount_translation: -(jpi * rbct),
-        by_point: jpi * c_from_w * ra * dxa,
+        by_mount_rotation: jpi * (skew(&xc) - c_from_ab * rbc * skew(&xa)),
+        by_mount_translation: jpi * (c_from_ab - rbct),
+        by_point: jpi * c_from_ab * rbc * dxa,
     })
 }
 
@@ -176,7 +196,7 @@ mod tests {
         let p_bc = Vector3::new(0.05, -0.1, 0.3);
         let anchor = Isometry3::from_parts(
             Translation3::new(0.5, -1.5, 0.2),
-            exp(&Vector3::new(0.2, 2.4, -0.5)) * r_bc,
+            exp(&Vector3::new(0.2, 2.4, -0.5)),
         );
         let y0 = Vector2::new(0.1, -0.2);
         let rho = 1.3_f64;
@@ -200,6 +220,23 @@ mod tests {
         assert_close(&base.by_mount_translation, &n, "by mount translation");
         let n = num_jac(|d| f(r, p, r_bc, p_bc, y0 + Vector2::new(d.x, d.y), rho + d.z).h);
         assert_close(&base.by_point, &n, "by point");
+    }
+
+    #[test]
+    fn mounting_is_unobservable_from_the_anchor_pose() {
+        // Seen again from the body pose where it was anchored, a point's
+        // projection does not depend on the mounting at all, whatever the
+        // estimate: the Jacobians are zero, not just small.
+        let r = exp(&Vector3::new(0.3, 2.5, -0.4));
+        let p = Vector3::new(1.0, -2.0, 0.5);
+        let anchor = Isometry3::from_parts(Translation3::from(p), r);
+        let r_bc = exp(&Vector3::new(-1.2, 0.3, 0.9));
+        let p_bc = Vector3::new(0.05, -0.1, 0.3);
+        let y0 = Vector2::new(0.1, -0.2);
+        let pred = predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, 1.3).expect("in front");
+        assert!((pred.h - y0).norm() < 1e-12);
+        assert!(pred.by_mount_rotation.abs().max() < 1e-12);
+        assert!(pred.by_mount_translation.abs().max() < 1e-12);
     }
 
     #[test]
