@@ -107,6 +107,9 @@ pub struct FilterStats {
     pub features_rejected: u64,
     /// Points added to the state.
     pub points_added: u64,
+    /// Tracks not taken as points because their rays do not meet (no
+    /// static point explains them).
+    pub candidates_refused: u64,
     /// Points removed from the state.
     pub points_dropped: u64,
     /// Reference points designated after the first three.
@@ -212,17 +215,28 @@ impl Transition {
     }
 }
 
+/// What the first and the current ray of a track say about its point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Triangulation {
+    /// Depth along the current ray and the 1σ of its logarithm.
+    Depth(f64, f64),
+    /// Too little parallax to say more than the prior.
+    NoParallax,
+    /// The rays miss each other, or meet behind a camera: no static point
+    /// explains the track (a tracker that slid, a spot on the lens).
+    Inconsistent,
+}
+
 /// The depth along the current ray `z` (camera `world_from_camera`) of the
 /// point also seen along `first` (origin, direction in the world), by the
 /// midpoint of the two rays, with a 1σ of its logarithm from the parallax
-/// and the ray noise `sigma_n`. `None` when the parallax is too small to
-/// say more than the prior, or the rays meet behind a camera.
+/// and the ray noise `sigma_n`.
 fn triangulate(
     first: (Vector3<f64>, Vector3<f64>),
     world_from_camera: &Isometry3<f64>,
     z: Vector2<f64>,
     sigma_n: f64,
-) -> Option<(f64, f64)> {
+) -> Triangulation {
     let (o1, d1) = first;
     let o2 = world_from_camera.translation.vector;
     let ray = Vector3::new(z.x, z.y, 1.0);
@@ -230,26 +244,33 @@ fn triangulate(
     let parallax = d1.cross(&d2).norm().atan2(d1.dot(&d2));
     // Below a few pixels of parallax the depth is no better than the prior.
     if parallax < 8.0 * sigma_n {
-        return None;
+        return Triangulation::NoParallax;
     }
     // Closest points of the two rays: o1 + s·d1 ≈ o2 + t·d2.
     let w = o1 - o2;
     let b = d1.dot(&d2);
     let den = 1.0 - b * b;
     if den < 1e-12 {
-        return None;
+        return Triangulation::NoParallax;
     }
     let t = (d2.dot(&w) - b * d1.dot(&w)) / den;
     let s = (b * d2.dot(&w) - d1.dot(&w)) / den;
     if t <= 0.0 || s <= 0.0 {
-        return None;
+        return Triangulation::Inconsistent;
+    }
+    // The rays' miss distance as an angle seen from the nearer camera: a
+    // static point leaves only the ray noise and the drift of the pose
+    // estimate over the track's life, well under this.
+    let miss = ((o1 + s * d1) - (o2 + t * d2)).norm() / s.min(t);
+    if miss > 12.0 * sigma_n {
+        return Triangulation::Inconsistent;
     }
     // Range along the normalised ray → depth along the optical axis.
     let depth = t / ray.norm();
     // A relative depth error of about (ray noise / parallax), doubled for
     // the pose errors the triangulation ignores.
     let sigma = (2.0 * std::f64::consts::SQRT_2 * sigma_n / parallax).clamp(0.05, 1.0);
-    Some((depth, sigma))
+    Triangulation::Depth(depth, sigma)
 }
 
 /// Re-normalises a quaternion after a product, against rounding drift.
@@ -1207,16 +1228,22 @@ impl Filter {
                     |acc, x| if x.1 > acc.1 { x } else { acc },
                 );
             let (id, _, px) = cands.swap_remove(best);
-            *occupancy.entry(bucket(px)).or_default() += 1;
             let z = Vector2::new(seen[&id][0], seen[&id][1]);
             let tri = self
                 .tracks
                 .get(&(cam, id))
                 .and_then(|t| t.first_ray)
-                .and_then(|first| {
-                    triangulate(first, &world_from_camera, z, self.mounts[k].sigma_n)
-                });
-            let (d, sigma) = tri.unwrap_or((depth, self.cfg.log_depth_sigma));
+                .map(|first| triangulate(first, &world_from_camera, z, self.mounts[k].sigma_n))
+                .unwrap_or(Triangulation::NoParallax);
+            let (d, sigma) = match tri {
+                Triangulation::Depth(d, sigma) => (d, sigma),
+                Triangulation::NoParallax => (depth, self.cfg.log_depth_sigma),
+                Triangulation::Inconsistent => {
+                    self.stats.candidates_refused += 1;
+                    continue;
+                }
+            };
+            *occupancy.entry(bucket(px)).or_default() += 1;
             self.add_point(k, id, z, d, sigma.min(self.cfg.log_depth_sigma));
             added += 1;
         }
