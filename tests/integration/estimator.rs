@@ -2,44 +2,11 @@
 //! follows the ground truth, nothing is lost flat out, and the estimator
 //! rides out the death of its feature source.
 
-use crate::util::{health_of, health_until, isfm_bin, test_session, vehicle, within, Service};
+use crate::util::{start_estimator, test_session, vehicle, within, write_dataset, Service};
 use isfm_bus::{HealthCounters, TypedSubscriber};
-use isfm_proto::{topics, GroundTruth, StateEstimate, StatusFlags, VehicleId};
+use isfm_proto::{topics, GroundTruth, StateEstimate, StatusFlags};
 use nalgebra::Isometry3;
 use std::collections::HashMap;
-use std::path::Path;
-use std::process::Command;
-
-/// Writes a simulated dataset (for the estimator's calibration) with the
-/// seed and duration the publishing run will use.
-async fn write_dataset(dir: &Path, duration: &str, seed: &str) {
-    let mut cmd = Command::new(isfm_bin());
-    cmd.args(["sim", "--quiet", "--duration", duration, "--seed", seed])
-        .arg("--out")
-        .arg(dir);
-    let status = within(
-        "isfm sim --out",
-        tokio::task::spawn_blocking(move || cmd.status()),
-    )
-    .await
-    .expect("join")
-    .expect("run isfm sim");
-    assert!(status.success(), "isfm sim --out failed");
-}
-
-/// Starts the estimator on `dataset` and waits until it listens.
-async fn start_estimator(
-    session: &zenoh::Session,
-    ep: &str,
-    v: &VehicleId,
-    dataset: &Path,
-) -> Service {
-    let mut health = health_of(session, v, "estimator").await;
-    let ds = dataset.to_str().expect("utf-8 temp path");
-    let est = Service::start("estimator", &["estimator", "--dataset", ds], ep, v);
-    health_until(&mut health, "the estimator's first health", |_| true).await;
-    est
-}
 
 /// The next state for which `want` holds.
 async fn next(

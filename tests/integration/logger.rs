@@ -1,8 +1,8 @@
 //! `isfm logger` as a separate process.
 
-use crate::util::{count, health_of, health_until, test_session, vehicle, within, Service, T};
+use crate::util::{count, health_until, start_logger, test_session, vehicle, within, T};
 use isfm_bus::{Pacer, Pacing, Shutdown, TypedPublisher};
-use isfm_proto::{topics, Health, ImuSample, MessageKind};
+use isfm_proto::{topics, ImuSample, MessageKind};
 use std::future::IntoFuture;
 
 fn imu(i: u64) -> ImuSample {
@@ -11,21 +11,6 @@ fn imu(i: u64) -> ImuSample {
         gyro_rad_s: [0.01, -0.02, 0.03],
         accel_m_s2: [0.1, 0.2, 9.81],
     }
-}
-
-/// Starts a logger writing `file` and waits for its first health message,
-/// which it sends once it is subscribed.
-async fn start_logger(
-    session: &zenoh::Session,
-    endpoint: &str,
-    v: &isfm_proto::VehicleId,
-    file: &std::path::Path,
-) -> (Service, isfm_bus::TypedSubscriber<Health>) {
-    let mut health = health_of(session, v, "logger").await;
-    let file = file.to_str().expect("utf-8 temp path");
-    let logger = Service::start("logger", &["logger", "--output", file], endpoint, v);
-    health_until(&mut health, "the logger's first health", |_| true).await;
-    (logger, health)
 }
 
 /// issue 6: kill -9 the logger; the recording so far is readable and lacks

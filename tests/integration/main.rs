@@ -14,4 +14,5 @@ mod estimator;
 mod logger;
 mod pipeline;
 mod realdata;
+mod replay;
 mod router;

@@ -4,7 +4,7 @@ use isfm_bus::testing::free_endpoint;
 use isfm_bus::{HealthCounters, TypedSubscriber, ZenohArgs};
 use isfm_proto::{topics, Health, VehicleId};
 use std::future::Future;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
@@ -168,4 +168,50 @@ pub fn count(list: &[isfm_proto::CauseCount], cause: &str) -> u64 {
 /// A unique vehicle name per test, so parallel tests never hear each other.
 pub fn vehicle(test: &str) -> VehicleId {
     VehicleId::new(&format!("{test}-{}", std::process::id())).expect("vehicle name")
+}
+
+/// Writes a simulated dataset (for the estimator's calibration) with the
+/// seed and duration the publishing run will use.
+pub async fn write_dataset(dir: &Path, duration: &str, seed: &str) {
+    let mut cmd = Command::new(isfm_bin());
+    cmd.args(["sim", "--quiet", "--duration", duration, "--seed", seed])
+        .arg("--out")
+        .arg(dir);
+    let status = within(
+        "isfm sim --out",
+        tokio::task::spawn_blocking(move || cmd.status()),
+    )
+    .await
+    .expect("join")
+    .expect("run isfm sim");
+    assert!(status.success(), "isfm sim --out failed");
+}
+
+/// Starts the estimator on `dataset` and waits until it listens.
+pub async fn start_estimator(
+    session: &zenoh::Session,
+    ep: &str,
+    v: &VehicleId,
+    dataset: &Path,
+) -> Service {
+    let mut health = health_of(session, v, "estimator").await;
+    let ds = dataset.to_str().expect("utf-8 temp path");
+    let est = Service::start("estimator", &["estimator", "--dataset", ds], ep, v);
+    health_until(&mut health, "the estimator's first health", |_| true).await;
+    est
+}
+
+/// Starts a logger writing `file` and waits for its first health message,
+/// which it sends once it is subscribed.
+pub async fn start_logger(
+    session: &zenoh::Session,
+    endpoint: &str,
+    v: &isfm_proto::VehicleId,
+    file: &std::path::Path,
+) -> (Service, isfm_bus::TypedSubscriber<Health>) {
+    let mut health = health_of(session, v, "logger").await;
+    let file = file.to_str().expect("utf-8 temp path");
+    let logger = Service::start("logger", &["logger", "--output", file], endpoint, v);
+    health_until(&mut health, "the logger's first health", |_| true).await;
+    (logger, health)
 }

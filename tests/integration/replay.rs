@@ -1,0 +1,142 @@
+//! A recording replayed into a fresh estimator reproduces the recorded
+//! state stream: `isfm sim --publish` → `isfm estimator` with `isfm logger`
+//! recording, then `isfm replay --only imu,features` into a second
+//! estimator on another vehicle's topics.
+
+use crate::util::{
+    health_of, health_until, start_estimator, start_logger, test_session, vehicle, within,
+    write_dataset, Service,
+};
+use isfm_bus::{HealthCounters, TypedSubscriber};
+use isfm_proto::{topics, MessageKind, StateEstimate, VehicleId};
+
+/// 6 s at 200 Hz, both ends included.
+const SAMPLES: usize = 6 * 200 + 1;
+/// 6 s of one 20 Hz camera, both ends included.
+const FRAMES: u64 = 6 * 20 + 1;
+
+/// Collects `SAMPLES` states of `v`.
+async fn all_states(states: &mut TypedSubscriber<StateEstimate>, what: &str) -> Vec<StateEstimate> {
+    let mut out = Vec::with_capacity(SAMPLES);
+    within(what, async {
+        while out.len() < SAMPLES {
+            out.push(states.recv().await.expect("session open").payload);
+        }
+    })
+    .await;
+    out
+}
+
+/// Waits until the estimator of `v` says it has used everything, and checks
+/// that it dropped nothing: a late input would make the filter's input
+/// depend on arrival timing.
+async fn assert_nothing_dropped(session: &zenoh::Session, v: &VehicleId) {
+    let mut health = health_of(session, v, "estimator").await;
+    let h = health_until(&mut health, "the estimator's health", |_| true).await;
+    assert!(
+        h.dropped.iter().all(|c| c.count == 0) && h.invalid.iter().all(|c| c.count == 0),
+        "the estimator refused inputs: dropped {:?}, invalid {:?}",
+        h.dropped,
+        h.invalid
+    );
+}
+
+/// issue 6: replaying a recording into a fresh estimator gives the same
+/// state stream as the recorded one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replaying_a_recording_into_a_fresh_estimator_reproduces_its_states() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("sim");
+    write_dataset(&data, "6", "5").await;
+    let file = dir.path().join("run.mcap");
+    let (session, ep) = test_session().await;
+    let counters = HealthCounters::new("test");
+
+    // The original run, recorded.
+    let v1 = vehicle("replay-original");
+    let (mut logger, mut logger_health) = start_logger(&session, &ep, &v1, &file).await;
+    let mut states1 =
+        TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v1), &counters)
+            .await
+            .unwrap();
+    let _est1 = start_estimator(&session, &ep, &v1, &data).await;
+    let mut sim = Service::start(
+        "sim",
+        &[
+            "sim",
+            "--quiet",
+            "--duration",
+            "6",
+            "--seed",
+            "5",
+            "--publish",
+            "--flat-out",
+            "--wait-for-subscriber",
+            "20",
+        ],
+        &ep,
+        &v1,
+    );
+    let live = all_states(&mut states1, "the original run's states").await;
+    assert!(sim.wait().await.success());
+    assert_nothing_dropped(&session, &v1).await;
+    // IMU, ground truth and state at every sample, and the frames: once
+    // the logger has written that many, the states are all on disk.
+    let expected = 3 * SAMPLES as u64 + FRAMES;
+    health_until(&mut logger_health, "the logger to write the run", |h| {
+        h.published >= expected
+    })
+    .await;
+    logger.signal("-TERM");
+    assert!(logger.wait().await.success());
+
+    let recording = isfm_logger::read(&file).expect("the recording opens");
+    assert!(recording.damage.is_none(), "{:?}", recording.damage);
+    let recorded: Vec<StateEstimate> = recording
+        .messages
+        .iter()
+        .filter(|m| m.schema == MessageKind::State.schema_name())
+        .map(|m| {
+            isfm_proto::decode::<StateEstimate>(&m.data)
+                .expect("recorded bytes decode")
+                .payload
+        })
+        .collect();
+    assert_eq!(recorded.len(), SAMPLES, "the recording lacks states");
+    assert_eq!(recorded, live, "the recording is not what was published");
+
+    // The replay, into a fresh estimator listening as another vehicle.
+    let v2 = vehicle("replay-again");
+    let mut states2 =
+        TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v2), &counters)
+            .await
+            .unwrap();
+    let _est2 = start_estimator(&session, &ep, &v2, &data).await;
+    let rec = file.to_str().expect("utf-8 temp path");
+    let mut replay = Service::start(
+        "replay",
+        &[
+            "replay",
+            rec,
+            "--only",
+            "imu,features",
+            "--as-vehicle",
+            v2.as_str(),
+            "--flat-out",
+            "--wait-for-subscriber",
+            "20",
+        ],
+        &ep,
+        &v2,
+    );
+    let again = all_states(&mut states2, "the replayed run's states").await;
+    assert!(replay.wait().await.success());
+    assert_nothing_dropped(&session, &v2).await;
+
+    // The same inputs in the same order through a deterministic filter:
+    // the same numbers, not merely close ones.
+    for (i, (a, b)) in recorded.iter().zip(&again).enumerate() {
+        assert_eq!(a.stamp_ns, b.stamp_ns, "state {i}: stamps differ");
+        assert!(a == b, "state {i} differs:\nrecorded {a:?}\nreplayed {b:?}");
+    }
+}
