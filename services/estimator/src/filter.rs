@@ -21,11 +21,15 @@
 //! an integration. W is the IMU frame at the first sample, `R(0) = I,
 //! T(0) = 0`, held with zero initial covariance.
 //!
-//! Points are anchored in the camera frame where each was first seen; the
-//! anchor's pose is kept as the *numbers* estimated at that time (not a
-//! state), and the point's initial covariance carries its correlation with
-//! the pose and mounting through the Jacobian of that initialisation, so
-//! the parametrisation is exact and no anchor needs to be cloned.
+//! Points are anchored in the camera where each was first seen: the body
+//! pose of that moment is kept as *numbers* (not a state) and composed
+//! with the *current* mounting estimate, so that a point moves with the
+//! mounting instead of pinning it (from an unmoved camera the mounting is
+//! then unobservable at every linearisation point, as it is physically).
+//! The point's initial covariance carries its correlation with the pose
+//! through the Jacobian of that initialisation, so no anchor needs to be
+//! cloned. A track whose first and current rays do not meet at a static
+//! point in front of both cameras is not taken as a point.
 //!
 //! Gauge: three reference points have their `y0` frozen as Schmidt
 //! "consider" states — never updated, their covariance and cross-covariances
@@ -215,6 +219,9 @@ impl Transition {
     }
 }
 
+/// Nearer than this, a triangulated point is taken for a track that slid.
+const MIN_TRIANGULATED_DEPTH_M: f64 = 0.2;
+
 /// What the first and the current ray of a track say about its point.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Triangulation {
@@ -267,6 +274,13 @@ fn triangulate(
     }
     // Range along the normalised ray → depth along the optical axis.
     let depth = t / ray.norm();
+    // Parallax without the baseline to make it: the track moved while the
+    // camera did not (a tracker sliding while the vehicle stands still).
+    // Taken as a point, it would sit centimetres from the lens and pull the
+    // velocity after it.
+    if depth < MIN_TRIANGULATED_DEPTH_M {
+        return Triangulation::Inconsistent;
+    }
     // A relative depth error of about (ray noise / parallax), doubled for
     // the pose errors the triangulation ignores.
     let sigma = (2.0 * std::f64::consts::SQRT_2 * sigma_n / parallax).clamp(0.05, 1.0);
@@ -1659,6 +1673,38 @@ mod tests {
         let n = f.dim();
         let block = f.cov.view((n - 3, n - 3), (3, 3)).into_owned();
         assert!(block.cholesky().is_some());
+    }
+
+    #[test]
+    fn triangulation_refuses_tracks_no_static_point_explains() {
+        let sn = 0.7 / 458.0;
+        let x = Vector3::new(0.3, -0.2, 4.0);
+        let first = (Vector3::zeros(), x.normalize());
+        // A static point seen again from 0.5 m to the side.
+        let cam = Isometry3::translation(0.5, 0.0, 0.0);
+        let xc = x - Vector3::new(0.5, 0.0, 0.0);
+        let z = Vector2::new(xc.x / xc.z, xc.y / xc.z);
+        match triangulate(first, &cam, z, sn) {
+            Triangulation::Depth(d, _) => assert!((d - 4.0).abs() < 1e-9, "depth {d}"),
+            other => panic!("{other:?}"),
+        }
+        // The same parallax with the camera standing still: the track slid.
+        let still = Isometry3::translation(1e-4, 0.0, 0.0);
+        assert_eq!(
+            triangulate(first, &still, z, sn),
+            Triangulation::Inconsistent
+        );
+        // Moved across the epipolar line by 20 px: the rays miss.
+        let off = Vector2::new(z.x, z.y + 20.0 / 458.0);
+        assert_eq!(
+            triangulate(first, &cam, off, sn),
+            Triangulation::Inconsistent
+        );
+        // Too little baseline and parallax to say anything.
+        let near = Isometry3::translation(1e-3, 0.0, 0.0);
+        let xn = x - Vector3::new(1e-3, 0.0, 0.0);
+        let zn = Vector2::new(xn.x / xn.z, xn.y / xn.z);
+        assert_eq!(triangulate(first, &near, zn, sn), Triangulation::NoParallax);
     }
 
     #[test]
