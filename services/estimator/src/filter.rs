@@ -70,7 +70,23 @@ struct Mount {
     r_bc: UnitQuaternion<f64>,
     p_bc: Vector3<f64>,
     sigma_n: f64,
+    /// Whether the translation is estimated yet; until then it is a
+    /// Schmidt consider state (see [`MOUNT_TRANSLATION_RELEASE_RAD`]).
+    translation_free: bool,
 }
+
+/// A mounting translation known worse than [`MOUNT_TRANSLATION_HELD_ABOVE_M`]
+/// is held as a consider state (never corrected, its covariance kept in
+/// every innovation) until the body has turned this far from where it
+/// started. Before the rotation that makes the translation observable, the
+/// points' depths are known only to a factor of a few, and the EKF's first
+/// linearisation of depth × lever arm at motion onset overshot the
+/// translation by metres on some seeds.
+pub const MOUNT_TRANSLATION_RELEASE_RAD: f64 = 0.35;
+
+/// Priors on the mounting translation tighter than this are estimated
+/// from the start.
+pub const MOUNT_TRANSLATION_HELD_ABOVE_M: f64 = 0.02;
 
 /// A point in the state.
 #[derive(Clone, Debug)]
@@ -312,6 +328,7 @@ impl Filter {
                 r_bc: c.body_from_camera.rotation,
                 p_bc: c.body_from_camera.translation.vector,
                 sigma_n: cfg.pixel_sigma_px / c.focal_px.max(1.0),
+                translation_free: c.translation_sigma_m <= MOUNT_TRANSLATION_HELD_ABOVE_M,
             })
             .collect();
         let rng = cfg.seed ^ 0x5DEE_CE66;
@@ -713,10 +730,17 @@ impl Filter {
         (self.cov.fixed_view::<CORE, 1>(0, a).transpose() * self.beta)[(0, 0)]
     }
 
-    /// Indices of the consider states (reference points' `y0`).
+    /// Indices of the consider states (reference points' `y0`, mounting
+    /// translations not yet released).
     fn consider_indices(&self) -> Vec<usize> {
         let base = self.point_base();
         let mut out = Vec::new();
+        for (k, m) in self.mounts.iter().enumerate() {
+            if !m.translation_free {
+                let mi = self.mount_index(k);
+                out.extend(mi + 3..mi + 6);
+            }
+        }
         for (i, pt) in self.points.iter().enumerate() {
             if pt.reference {
                 out.push(base + 3 * i);
@@ -832,6 +856,12 @@ impl Filter {
         self.predict_to(frame.stamp_ns);
         self.flush();
         self.mount_random_walk(frame.stamp_ns);
+        // R(0) = I: the body's rotation angle is how far it has turned.
+        if self.r.angle() >= MOUNT_TRANSLATION_RELEASE_RAD {
+            for m in &mut self.mounts {
+                m.translation_free = true;
+            }
+        }
         // Track ages.
         let cam = frame.camera;
         let mut seen: HashMap<u64, [f64; 2]> = HashMap::with_capacity(frame.features.len());
