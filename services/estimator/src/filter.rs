@@ -71,18 +71,22 @@ struct Mount {
     p_bc: Vector3<f64>,
     sigma_n: f64,
     /// Whether the translation is estimated yet; until then it is a
-    /// Schmidt consider state (see [`MOUNT_TRANSLATION_RELEASE_RAD`]).
+    /// Schmidt consider state (see [`MOUNT_LEVER_ARM_RELEASE_M`]).
     translation_free: bool,
+    /// How far the body must turn before the translation is released, rad.
+    release_rad: f64,
 }
 
 /// A mounting translation known worse than [`MOUNT_TRANSLATION_HELD_ABOVE_M`]
 /// is held as a consider state (never corrected, its covariance kept in
-/// every innovation) until the body has turned this far from where it
-/// started. Before the rotation that makes the translation observable, the
-/// points' depths are known only to a factor of a few, and the EKF's first
-/// linearisation of depth × lever arm at motion onset overshot the
-/// translation by metres on some seeds.
-pub const MOUNT_TRANSLATION_RELEASE_RAD: f64 = 0.35;
+/// every innovation) until the body has turned far enough from where it
+/// started for its prior σ to move the camera by this much. Before the
+/// rotation that makes the translation observable, the points' depths are
+/// known only to a factor of a few, and the EKF's first linearisation of
+/// depth × lever arm at motion onset overshot the translation by metres on
+/// some seeds; held too long, a large error is absorbed by the points and
+/// the pose instead.
+pub const MOUNT_LEVER_ARM_RELEASE_M: f64 = 0.035;
 
 /// Priors on the mounting translation tighter than this are estimated
 /// from the start.
@@ -329,6 +333,8 @@ impl Filter {
                 p_bc: c.body_from_camera.translation.vector,
                 sigma_n: cfg.pixel_sigma_px / c.focal_px.max(1.0),
                 translation_free: c.translation_sigma_m <= MOUNT_TRANSLATION_HELD_ABOVE_M,
+                release_rad: (MOUNT_LEVER_ARM_RELEASE_M / c.translation_sigma_m.max(1e-6))
+                    .min(std::f64::consts::FRAC_PI_2),
             })
             .collect();
         let rng = cfg.seed ^ 0x5DEE_CE66;
@@ -857,8 +863,9 @@ impl Filter {
         self.flush();
         self.mount_random_walk(frame.stamp_ns);
         // R(0) = I: the body's rotation angle is how far it has turned.
-        if self.r.angle() >= MOUNT_TRANSLATION_RELEASE_RAD {
-            for m in &mut self.mounts {
+        let turned = self.r.angle();
+        for m in &mut self.mounts {
+            if turned >= m.release_rad {
                 m.translation_free = true;
             }
         }
