@@ -188,11 +188,57 @@ impl Ord for Held {
     }
 }
 
+/// The least margin [`CameraClock::margin_ns`] allows, ns.
+const MIN_MARGIN_NS: f64 = 0.5e6;
+
 /// When a camera's frames come.
 #[derive(Clone, Copy, Debug)]
 struct CameraClock {
     last_ns: i64,
-    interval_ns: Option<i64>,
+    /// The frame interval, smoothed over the frames that came about on
+    /// time (a gap of dropped frames is not a new rate).
+    interval_ns: Option<f64>,
+    /// Mean deviation of those intervals from it.
+    jitter_ns: f64,
+}
+
+impl CameraClock {
+    fn new(t: i64) -> CameraClock {
+        CameraClock {
+            last_ns: t,
+            interval_ns: None,
+            jitter_ns: 0.0,
+        }
+    }
+
+    fn frame(&mut self, t: i64) {
+        if t <= self.last_ns {
+            return;
+        }
+        let d = (t - self.last_ns) as f64;
+        self.last_ns = t;
+        match self.interval_ns {
+            None => self.interval_ns = Some(d),
+            Some(i) if d < 0.5 * i => {
+                // The camera got faster: start over from this interval.
+                self.interval_ns = Some(d);
+                self.jitter_ns = 0.0;
+            }
+            Some(i) if d <= 1.5 * i => {
+                self.jitter_ns = 0.9 * self.jitter_ns + 0.1 * (d - i).abs();
+                self.interval_ns = Some(0.9 * i + 0.1 * d);
+            }
+            Some(_) => {}
+        }
+    }
+
+    /// How early before its expected stamp the next frame may come: four
+    /// times the observed jitter, at least half a millisecond, at most a
+    /// quarter of the interval. A frame earlier than that is refused as
+    /// late and counted.
+    fn margin_ns(&self, interval: f64) -> f64 {
+        (4.0 * self.jitter_ns).clamp(MIN_MARGIN_NS, (0.25 * interval).max(MIN_MARGIN_NS))
+    }
 }
 
 /// Why [`Reorderer::push`] refused an input.
@@ -215,9 +261,11 @@ pub enum Refused {
 ///
 /// - a frame is released once an IMU sample at or after its stamp has
 ///   arrived (the IMU is the clock);
-/// - an IMU sample is released unless a camera that is delivering is due a
-///   frame at or before it (its last frame plus ¾ of its frame interval) —
-///   then it waits for that frame;
+/// - an IMU sample is released unless a camera that is delivering may send
+///   a frame at or before it (its last frame plus its interval, less a
+///   margin for the jitter it has shown) — then it waits for that frame, so
+///   that only the samples at or after a frame's instant wait, not the
+///   ones before it;
 /// - whatever waited `window` of sensor time behind the newest input is
 ///   released regardless, and a camera that has been silent for longer
 ///   than its interval plus the window no longer holds anything up (vision
@@ -280,14 +328,10 @@ impl Reorderer {
         match &input {
             Input::Imu(_) => self.imu_watermark_ns = self.imu_watermark_ns.max(t),
             Input::Frame(f) => {
-                let clock = self.cameras.entry(f.camera).or_insert(CameraClock {
-                    last_ns: t,
-                    interval_ns: None,
-                });
-                if t > clock.last_ns {
-                    clock.interval_ns = Some(t - clock.last_ns);
-                    clock.last_ns = t;
-                }
+                self.cameras
+                    .entry(f.camera)
+                    .or_insert_with(|| CameraClock::new(t))
+                    .frame(t);
             }
         }
         self.arrivals += 1;
@@ -299,14 +343,18 @@ impl Reorderer {
     }
 
     /// Whether a camera that is delivering may still send a frame stamped
-    /// before `t`.
+    /// before `t`: its next frame is expected one interval after the last,
+    /// give or take its jitter. Samples before that go at once, so that
+    /// only the IMU samples at or after a frame's instant wait for it.
     fn frame_due_before(&self, t: i64) -> bool {
         self.cameras.values().any(|c| {
             let Some(interval) = c.interval_ns else {
                 return false;
             };
-            let silent_too_long = self.newest_ns - c.last_ns > interval + self.window_ns;
-            !silent_too_long && c.last_ns + interval * 3 / 4 < t
+            let silent_too_long =
+                (self.newest_ns - c.last_ns) as f64 > interval + self.window_ns as f64;
+            let expected_early = c.last_ns as f64 + interval - c.margin_ns(interval);
+            !silent_too_long && expected_early < t as f64
         })
     }
 
@@ -824,18 +872,45 @@ mod tests {
         assert!(drain(&mut r).is_empty());
         r.push(imu(50)).unwrap();
         assert_eq!(drain(&mut r), vec![(50, true), (50, false)]);
-        // IMU until the next frame is due passes at once…
+        // IMU before the next frame's instant passes at once…
         r.push(imu(80)).unwrap();
         assert_eq!(drain(&mut r), vec![(80, true)]);
-        // …after that it waits for the frame.
         r.push(imu(95)).unwrap();
+        assert_eq!(drain(&mut r), vec![(95, true)]);
+        // …at and after it, it waits for the frame.
         r.push(imu(100)).unwrap();
+        r.push(imu(105)).unwrap();
         assert!(drain(&mut r).is_empty());
         r.push(frame(100)).unwrap();
-        assert_eq!(drain(&mut r), vec![(95, true), (100, true), (100, false)]);
+        assert_eq!(drain(&mut r), vec![(100, true), (100, false), (105, true)]);
         // Older than what was used: late.
         assert!(matches!(r.push(frame(99)), Err((Refused::Late { .. }, _))));
         assert!(matches!(r.push(imu(100)), Err((Refused::Late { .. }, _))));
+    }
+
+    #[test]
+    fn a_jittery_camera_holds_the_imu_earlier_than_a_regular_one() {
+        // Frames every 50 ms, one camera exact, the other ±3 ms.
+        let stamps = |jitter: i64| -> Vec<i64> {
+            (0..20)
+                .map(|k| 50 * k + if k % 2 == 0 { 0 } else { jitter })
+                .collect()
+        };
+        let held_at = |jitter: i64| -> bool {
+            let mut r = Reorderer::new(Duration::from_millis(100));
+            let frames = stamps(jitter);
+            for &t in &frames {
+                r.push(imu(t)).unwrap();
+                r.push(frame(t)).unwrap();
+                drain(&mut r);
+            }
+            // The next frame is expected near 1000 ms: a sample 4 ms
+            // before it goes past a regular camera, not a jittery one.
+            r.push(imu(996)).unwrap();
+            drain(&mut r).is_empty()
+        };
+        assert!(!held_at(0));
+        assert!(held_at(3));
     }
 
     #[test]
