@@ -178,6 +178,39 @@ pub fn spawn_health(
     })
 }
 
+/// Runs a service's `work` with its health task beside it: health goes
+/// out about once a second while `work` runs; when it ends, `status` says
+/// how in the counters' status line, and the task sends a last message with
+/// the final counts before this returns. Every service's `run` has this
+/// shape, so a watcher reads all of them the same way.
+pub async fn with_health<T, E>(
+    session: &zenoh::Session,
+    vehicle: &VehicleId,
+    counters: &HealthCounters,
+    work: impl std::future::Future<Output = Result<T, E>>,
+    status: impl FnOnce(&Result<T, E>) -> String,
+) -> Result<T, E> {
+    let (done, health_shutdown) = Shutdown::new();
+    let health = spawn_health(session, vehicle, counters, &health_shutdown);
+    let result = work.await;
+    counters.set_status(status(&result));
+    done.trigger();
+    if health.await.is_err() {
+        tracing::warn!("health task panicked");
+    }
+    result
+}
+
+/// The status line of a service whose work returns whether shutdown cut it
+/// short: "finished", "stopped" or "failed: …".
+pub fn finished_or_stopped<E: std::fmt::Display>(result: &Result<bool, E>) -> String {
+    match result {
+        Ok(false) => "finished".to_owned(),
+        Ok(true) => "stopped".to_owned(),
+        Err(e) => format!("failed: {e}"),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -25,7 +25,9 @@ mod shutdown;
 pub mod testing;
 
 pub use args::{Mode, OnOff, ZenohArgs};
-pub use health::{publish_health, spawn_health, HealthCounters, HEALTH_PERIOD};
+pub use health::{
+    finished_or_stopped, publish_health, spawn_health, with_health, HealthCounters, HEALTH_PERIOD,
+};
 pub use pacing::{Pacer, Pacing};
 pub use pubsub::{
     declare_publisher, wait_for_subscriber, TypedPublisher, TypedSubscriber,
@@ -94,6 +96,26 @@ pub async fn open_config(config: zenoh::Config) -> Result<Session, BusError> {
         .map_err(|e| BusError::Open(e.to_string()))?;
     tracing::debug!(zid = %session.zid(), "zenoh session open");
     Ok(session)
+}
+
+/// A service's command line around its `run`: a [`runtime`], a session
+/// opened as `args` say, `work` on it, and the session closed afterwards
+/// whatever `work` returned (its error first, if both fail).
+pub fn with_session<T, F, Fut>(args: &ZenohArgs, work: F) -> anyhow::Result<T>
+where
+    F: FnOnce(Session) -> Fut,
+    Fut: std::future::Future<Output = anyhow::Result<T>>,
+{
+    use anyhow::Context;
+    let rt = runtime().context("cannot start the tokio runtime")?;
+    rt.block_on(async {
+        let session = open(args).await?;
+        let out = work(session.clone()).await;
+        let closed = session.close().await;
+        let out = out?;
+        closed.map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+        Ok(out)
+    })
 }
 
 /// The tokio runtime a service's `run_cli` drives its `run` on: multi-

@@ -618,19 +618,17 @@ pub async fn run(
         last: None,
     };
     counters.set_status("waiting for IMU");
-    let (done, health_shutdown) = Shutdown::new();
-    let health = isfm_bus::spawn_health(session, &v, &counters, &health_shutdown);
-
-    let result = receive(&mut worker, &mut imu, &mut features, shutdown).await;
-    counters.set_status(match &result {
-        Ok(()) => "stopped".to_owned(),
-        Err(e) => format!("failed: {e}"),
-    });
-    done.trigger();
-    if health.await.is_err() {
-        tracing::warn!("health task panicked");
-    }
-    result?;
+    isfm_bus::with_health(
+        session,
+        &v,
+        &counters,
+        receive(&mut worker, &mut imu, &mut features, shutdown),
+        |r| match r {
+            Ok(()) => "stopped".to_owned(),
+            Err(e) => format!("failed: {e}"),
+        },
+    )
+    .await?;
     let last = worker.last.take().or_else(|| {
         worker
             .filter
@@ -809,18 +807,12 @@ impl EstimatorArgs {
 /// `isfm estimator`: estimates until ctrl-c.
 pub fn run_cli(args: EstimatorArgs) -> anyhow::Result<()> {
     let config = args.config()?;
-    let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
-    rt.block_on(async {
-        let session = isfm_bus::open(&args.zenoh).await?;
+    isfm_bus::with_session(&args.zenoh, |session| async move {
         let report = run(&session, config, Shutdown::ctrl_c())
             .await
             .context("estimator")?;
         tracing::info!(states = report.states_published, dropped = ?report.health.dropped,
             invalid = ?report.health.invalid, "estimator done");
-        session
-            .close()
-            .await
-            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
         Ok(())
     })
 }

@@ -66,18 +66,12 @@ impl ImuIngestArgs {
 /// `isfm imu-ingest`: publishes the source until its end or ctrl-c.
 pub fn run_cli(args: ImuIngestArgs) -> anyhow::Result<()> {
     let config = args.config()?;
-    let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
-    rt.block_on(async {
-        let session = isfm_bus::open(&args.zenoh).await?;
+    isfm_bus::with_session(&args.zenoh, |session| async move {
         let report = crate::run(&session, config, Shutdown::ctrl_c())
             .await
             .with_context(|| format!("imu-ingest from {}", args.source.display()))?;
         tracing::info!(published = report.published, invalid = ?report.health.invalid,
             dropped = ?report.health.dropped, interrupted = report.interrupted, "imu-ingest done");
-        session
-            .close()
-            .await
-            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
         Ok(())
     })
 }

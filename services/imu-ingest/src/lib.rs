@@ -152,20 +152,14 @@ pub async fn run(
 
     // The health task stops when the run does or on shutdown, whichever
     // comes first, and sends the final counts before it ends.
-    let (done, health_shutdown) = Shutdown::new();
-    let health = isfm_bus::spawn_health(session, &config.vehicle, &counters, &health_shutdown);
-
-    let result = publish(session, &config, &samples, &counters, shutdown).await;
-    counters.set_status(match &result {
-        Ok(false) => "finished".to_owned(),
-        Ok(true) => "stopped".to_owned(),
-        Err(e) => format!("failed: {e}"),
-    });
-    done.trigger();
-    if health.await.is_err() {
-        tracing::warn!("health task panicked");
-    }
-    let interrupted = result?;
+    let interrupted = isfm_bus::with_health(
+        session,
+        &config.vehicle,
+        &counters,
+        publish(session, &config, &samples, &counters, shutdown),
+        isfm_bus::finished_or_stopped,
+    )
+    .await?;
     let health = counters.snapshot();
     Ok(IngestReport {
         published: health.published,

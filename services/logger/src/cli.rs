@@ -96,14 +96,12 @@ pub fn run_cli(args: LoggerArgs) -> anyhow::Result<()> {
         output: args.output.clone(),
         flush_every: seconds("--flush-every", args.flush_every)?,
     };
-    let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
-    rt.block_on(async {
-        let session = isfm_bus::open(&args.zenoh).await?;
+    isfm_bus::with_session(&args.zenoh, |session| async move {
         let report = crate::run(&session, config, Shutdown::ctrl_c())
             .await
             .with_context(|| format!("recording to {}", args.output.display()))?;
         tracing::info!(written = report.written, invalid = ?report.health.invalid, "logger done");
-        close(session).await
+        Ok(())
     })
 }
 
@@ -116,9 +114,7 @@ pub fn replay_cli(args: ReplayArgs) -> anyhow::Result<()> {
         vehicle: args.as_vehicle.clone(),
         wait_for_subscriber: optional_seconds("--wait-for-subscriber", args.wait_for_subscriber)?,
     };
-    let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
-    rt.block_on(async {
-        let session = isfm_bus::open(&args.zenoh).await?;
+    isfm_bus::with_session(&args.zenoh, |session| async move {
         let report = crate::replay(&session, config, Shutdown::ctrl_c())
             .await
             .with_context(|| format!("replaying {}", args.input.display()))?;
@@ -128,7 +124,7 @@ pub fn replay_cli(args: ReplayArgs) -> anyhow::Result<()> {
             interrupted = report.interrupted,
             "replay done"
         );
-        close(session).await
+        Ok(())
     })
 }
 
@@ -138,11 +134,4 @@ pub fn export_cli(args: ExportArgs) -> anyhow::Result<()> {
     let n = crate::export_tum(&args.input, &args.tum)?;
     tracing::info!(poses = n, file = %args.tum.display(), "trajectory written");
     Ok(())
-}
-
-async fn close(session: isfm_bus::Session) -> anyhow::Result<()> {
-    session
-        .close()
-        .await
-        .map_err(|e| anyhow::anyhow!("closing the session: {e}"))
 }

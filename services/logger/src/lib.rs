@@ -151,14 +151,9 @@ pub async fn run(
     tracing::info!(key, file = %config.output.display(), "recording");
     counters.set_status(format!("recording to {}", config.output.display()));
 
-    // Health starts once the subscriber is declared, so a first health
-    // message tells a watcher that recording has begun.
-    let (done, health_shutdown) = Shutdown::new();
-    let health = isfm_bus::spawn_health(session, &config.vehicle, &counters, &health_shutdown);
-
     let mut tick = tokio::time::interval(config.flush_every);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let result: Result<(), LoggerError> = async {
+    let recording = async {
         loop {
             tokio::select! {
                 sample = subscriber.recv_async() => {
@@ -183,19 +178,21 @@ pub async fn run(
                 }
             }
         }
-        Ok(())
-    }
-    .await;
-    let finished = result.and_then(|()| writer.finish());
-    counters.set_status(match &finished {
-        Ok(n) => format!("stopped, {n} messages in {}", config.output.display()),
-        Err(e) => format!("failed: {e}"),
-    });
-    done.trigger();
-    if health.await.is_err() {
-        tracing::warn!("health task panicked");
-    }
-    let written = finished?;
+        writer.finish()
+    };
+    // Health starts once the subscriber is declared, so a first health
+    // message tells a watcher that recording has begun.
+    let written = isfm_bus::with_health(
+        session,
+        &config.vehicle,
+        &counters,
+        recording,
+        |r: &Result<u64, LoggerError>| match r {
+            Ok(n) => format!("stopped, {n} messages in {}", config.output.display()),
+            Err(e) => format!("failed: {e}"),
+        },
+    )
+    .await?;
     tracing::info!(written, file = %config.output.display(), "recording closed");
     Ok(LoggerReport {
         written,

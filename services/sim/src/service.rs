@@ -203,8 +203,6 @@ pub async fn publish(
     shutdown: Shutdown,
 ) -> Result<PublishReport, SimServiceError> {
     let counters = HealthCounters::new(SERVICE);
-    let (done, health_shutdown) = Shutdown::new();
-    let health = isfm_bus::spawn_health(session, &config.vehicle, &counters, &health_shutdown);
     let mut report = PublishReport {
         imu: 0,
         frames: 0,
@@ -212,17 +210,14 @@ pub async fn publish(
         interrupted: false,
         health: counters.snapshot(),
     };
-    let result = send(session, sim, &config, &counters, shutdown, &mut report).await;
-    counters.set_status(match &result {
-        Ok(()) if report.interrupted => "stopped".to_owned(),
-        Ok(()) => "finished".to_owned(),
-        Err(e) => format!("failed: {e}"),
-    });
-    done.trigger();
-    if health.await.is_err() {
-        tracing::warn!("health task panicked");
-    }
-    result?;
+    report.interrupted = isfm_bus::with_health(
+        session,
+        &config.vehicle,
+        &counters,
+        send(session, sim, &config, &counters, shutdown, &mut report),
+        isfm_bus::finished_or_stopped,
+    )
+    .await?;
     report.health = counters.snapshot();
     Ok(report)
 }
@@ -234,7 +229,7 @@ async fn send(
     counters: &HealthCounters,
     mut shutdown: Shutdown,
     report: &mut PublishReport,
-) -> Result<(), SimServiceError> {
+) -> Result<bool, SimServiceError> {
     let mut pubs = Publishers::new(session, sim, config, counters).await?;
     // Declared before waiting for subscribers, so that no IMU sample
     // published meanwhile is missed.
@@ -256,8 +251,7 @@ async fn send(
     let mut first_imu: Option<i64> = None;
     for (stamp, _, msg) in merged(sim, config) {
         if shutdown.is_shutdown() {
-            report.interrupted = true;
-            return Ok(());
+            return Ok(true);
         }
         match &mut clock {
             Some(sub) => {
@@ -268,11 +262,10 @@ async fn send(
                                 imu_now = imu_now.max(env.payload.stamp_ns);
                                 first_imu.get_or_insert(env.payload.stamp_ns);
                             }
-                            None => return Ok(()),
+                            None => return Ok(false),
                         },
                         _ = shutdown.wait() => {
-                            report.interrupted = true;
-                            return Ok(());
+                            return Ok(true);
                         }
                     }
                 }
@@ -282,8 +275,7 @@ async fn send(
             }
             None => {
                 if !pacer.wait(stamp, &mut shutdown).await {
-                    report.interrupted = true;
-                    return Ok(());
+                    return Ok(true);
                 }
             }
         }
@@ -312,7 +304,7 @@ async fn send(
             p.store(stamp, Ordering::Relaxed);
         }
     }
-    Ok(())
+    Ok(false)
 }
 
 /// The bus half of `isfm sim`'s arguments (flattened into
@@ -368,15 +360,7 @@ impl PublishArgs {
 /// Publishes `sim` as `args` say, until its end or ctrl-c.
 pub fn run_cli(sim: &SimOutput, args: &PublishArgs) -> anyhow::Result<PublishReport> {
     let config = args.config()?;
-    let rt =
-        isfm_bus::runtime().map_err(|e| anyhow::anyhow!("cannot start the tokio runtime: {e}"))?;
-    rt.block_on(async {
-        let session = isfm_bus::open(&args.zenoh).await?;
-        let report = publish(&session, sim, config, Shutdown::ctrl_c()).await?;
-        session
-            .close()
-            .await
-            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
-        Ok(report)
+    isfm_bus::with_session(&args.zenoh, |session| async move {
+        Ok(publish(&session, sim, config, Shutdown::ctrl_c()).await?)
     })
 }

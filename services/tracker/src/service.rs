@@ -193,28 +193,22 @@ pub async fn run(
 
     // The health task stops when the run does or on shutdown, whichever
     // comes first, and sends the final counts before it ends.
-    let (done, health_shutdown) = Shutdown::new();
-    let health = isfm_bus::spawn_health(session, &config.vehicle, &counters, &health_shutdown);
-    let result = pipeline(
+    let interrupted = isfm_bus::with_health(
         session,
-        &config,
-        tracker,
-        needs_images,
-        jobs,
+        &config.vehicle,
         &counters,
-        shutdown,
+        pipeline(
+            session,
+            &config,
+            tracker,
+            needs_images,
+            jobs,
+            &counters,
+            shutdown,
+        ),
+        isfm_bus::finished_or_stopped,
     )
-    .await;
-    counters.set_status(match &result {
-        Ok(false) => "finished".to_owned(),
-        Ok(true) => "stopped".to_owned(),
-        Err(e) => format!("failed: {e}"),
-    });
-    done.trigger();
-    if health.await.is_err() {
-        tracing::warn!("health task panicked");
-    }
-    let interrupted = result?;
+    .await?;
     let health = counters.snapshot();
     Ok(TrackerReport {
         published: health.published,
@@ -636,18 +630,12 @@ impl TrackerServiceArgs {
 /// `isfm tracker`: tracks until the dataset's end or ctrl-c.
 pub fn run_cli(args: TrackerServiceArgs) -> anyhow::Result<()> {
     let config = args.config()?;
-    let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
-    rt.block_on(async {
-        let session = isfm_bus::open(&args.zenoh).await?;
+    isfm_bus::with_session(&args.zenoh, |session| async move {
         let report = run(&session, config, Shutdown::ctrl_c())
             .await
             .context("tracker")?;
         tracing::info!(published = report.published, invalid = ?report.health.invalid,
             dropped = ?report.health.dropped, interrupted = report.interrupted, "tracker done");
-        session
-            .close()
-            .await
-            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
         Ok(())
     })
 }

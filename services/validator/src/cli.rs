@@ -249,19 +249,13 @@ impl ValidatorArgs {
 /// ctrl-c.
 pub fn run_validator(args: ValidatorArgs) -> anyhow::Result<()> {
     let config = args.config()?;
-    let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
-    rt.block_on(async {
-        let session = isfm_bus::open(&args.zenoh).await?;
+    isfm_bus::with_session(&args.zenoh, |session| async move {
         let report = crate::service::run(&session, config, isfm_bus::Shutdown::ctrl_c())
             .await
             .context("validator")?;
         let m = &report.metrics;
         tracing::info!(pairs = m.pairs, ate_rmse_m = ?m.ate_rmse_m, nees_pos = ?m.nees_pos,
             nees_rot = ?m.nees_rot, "validator done");
-        session
-            .close()
-            .await
-            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
         Ok(())
     })
 }

@@ -54,18 +54,17 @@ pub async fn run(
     shutdown: Shutdown,
 ) -> Result<ValidatorReport, ValidatorError> {
     let counters = HealthCounters::new(SERVICE);
-    let (done, health_shutdown) = Shutdown::new();
-    let health = isfm_bus::spawn_health(session, &config.vehicle, &counters, &health_shutdown);
-    let result = compare(session, &config, &counters, shutdown).await;
-    counters.set_status(match &result {
-        Ok(_) => "stopped".to_owned(),
-        Err(e) => format!("failed: {e}"),
-    });
-    done.trigger();
-    if health.await.is_err() {
-        tracing::warn!("health task panicked");
-    }
-    let metrics = result?;
+    let metrics = isfm_bus::with_health(
+        session,
+        &config.vehicle,
+        &counters,
+        compare(session, &config, &counters, shutdown),
+        |r| match r {
+            Ok(_) => "stopped".to_owned(),
+            Err(e) => format!("failed: {e}"),
+        },
+    )
+    .await?;
     Ok(ValidatorReport {
         counters: metrics.counters(),
         metrics: metrics.metrics(),
