@@ -127,11 +127,17 @@ fn run() -> anyhow::Result<()> {
 }
 
 /// Logs to stderr, filtered by `RUST_LOG` (`info` when unset). Zenoh's
-/// own info lines are noise for an operator, so they start at `warn`.
+/// own info lines are noise for an operator, so they start at `warn`; two
+/// of its warnings say only that a peer without a router works as
+/// configured (no gossip, scouting off), which is every `isfm demo`.
 fn init_tracing() {
     use tracing_subscriber::EnvFilter;
-    let filter = EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        EnvFilter::new(
+            "info,zenoh=warn,zenoh_transport=warn,zenoh::net::routing::hat=error,\
+             zenoh::net::runtime::orchestrator=error",
+        )
+    });
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
