@@ -178,3 +178,79 @@ async fn estimator_survives_the_feature_source_being_killed() {
     features.signal("-KILL");
     features.wait().await;
 }
+
+/// issue 4 and 6: started with an identity calibration prior, the
+/// estimator service finds the camera rotation by hand-eye from what it
+/// has received, then converges, and still publishes a state for every
+/// IMU sample.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn estimator_service_calibrates_from_an_identity_prior() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("sim");
+    write_dataset(&data, "20", "6").await;
+    let reference = isfm_dataset::euroc::Dataset::open(&data)
+        .expect("the written dataset opens")
+        .cameras[0]
+        .1
+        .body_from_camera;
+    let (session, ep) = test_session().await;
+    let v = vehicle("handeye");
+    let counters = HealthCounters::new("test");
+    let mut states = TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v), &counters)
+        .await
+        .unwrap();
+    let mut health = crate::util::health_of(&session, &v, "estimator").await;
+    let ds = data.to_str().expect("utf-8 temp path");
+    let _est = Service::start(
+        "estimator",
+        &["estimator", "--dataset", ds, "--calib-prior", "identity"],
+        &ep,
+        &v,
+    );
+    crate::util::health_until(&mut health, "the estimator's first health", |_| true).await;
+    let mut sim = Service::start(
+        "sim",
+        &[
+            "sim",
+            "--quiet",
+            "--duration",
+            "20",
+            "--seed",
+            "6",
+            "--publish",
+            "--only",
+            "imu",
+            "--only",
+            "features",
+            "--flat-out",
+            "--wait-for-subscriber",
+            "20",
+        ],
+        &ep,
+        &v,
+    );
+    const SAMPLES: usize = 20 * 200 + 1;
+    let mut est: Vec<StateEstimate> = Vec::with_capacity(SAMPLES);
+    within("every state", async {
+        while est.len() < SAMPLES {
+            est.push(states.recv().await.expect("session open").payload);
+        }
+    })
+    .await;
+    assert!(sim.wait().await.success());
+    assert!(
+        est.windows(2).all(|w| w[0].stamp_ns < w[1].stamp_ns),
+        "states out of order or repeated"
+    );
+    let last = est.last().unwrap();
+    let cam = last.cameras.first().expect("a camera in the state");
+    let got = cam.body_from_camera.to_nalgebra().expect("finite mounting");
+    let rot_err = got.rotation.angle_to(&reference.rotation).to_degrees();
+    let trans_err = (got.translation.vector - reference.translation.vector).norm();
+    eprintln!(
+        "identity prior through the service: rotation {rot_err:.3}°, translation {trans_err:.4} m"
+    );
+    // From 90° off: hand-eye gets within a degree, the filter the rest.
+    assert!(rot_err < 0.3, "mounting rotation {rot_err}° off");
+    assert!(trans_err < 0.02, "mounting translation {trans_err} m off");
+}

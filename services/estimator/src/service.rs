@@ -18,6 +18,10 @@
 //! [`RESET_AFTER_BACKWARDS`]) starts the filter over too, instead of
 //! refusing every sample from then on as late.
 //!
+//! A camera rotation prior wider than [`HANDEYE_ABOVE_RAD`] starts with a
+//! hand-eye warm-up (see `Warmup`): inputs are held until the mounting
+//! rotation is found from them, then the filter runs through them.
+//!
 //! Health causes: `invalid` — the decoder's causes and [`isfm_proto::Validate`]'s
 //! (`non_finite`, `implausible`, …); `dropped` — `late` (older than what the
 //! filter has already used, or later than the reorder window allowed),
@@ -383,6 +387,43 @@ impl Reorderer {
     }
 }
 
+/// A camera whose rotation prior is wider than this starts with a
+/// hand-eye warm-up ([`Warmup`]), as `isfm run` does offline.
+pub const HANDEYE_ABOVE_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
+
+/// Sensor time after the first frame before the first hand-eye try, and
+/// between tries.
+const HANDEYE_FIRST_TRY: Duration = Duration::from_secs(8);
+const HANDEYE_RETRY: Duration = Duration::from_secs(4);
+/// Sensor time after which the warm-up gives up and starts the filter from
+/// the wide prior (flagged unconverged, as it then is).
+const HANDEYE_GIVE_UP: Duration = Duration::from_secs(30);
+
+/// The hand-eye warm-up of a run whose camera rotation prior is too wide
+/// for the filter: the released inputs are held (nothing is published)
+/// until the gyro against the visual rotations of the held frames gives
+/// the mounting rotation; then the filter starts from the first held input
+/// with that prior and catches up through everything held. Only data
+/// already received is used, so the run stays causal: the first states
+/// come out a warm-up late, not from the future.
+struct Warmup {
+    held: Vec<Input>,
+    first_ns: Option<i64>,
+    first_frame_ns: Option<i64>,
+    next_try_ns: i64,
+}
+
+impl Warmup {
+    fn new() -> Warmup {
+        Warmup {
+            held: Vec::new(),
+            first_ns: None,
+            first_frame_ns: None,
+            next_try_ns: i64::MAX,
+        }
+    }
+}
+
 /// The estimator's state of work: the filter, the reorderer and the
 /// publishers, so that the receive loop stays readable.
 struct Worker {
@@ -395,6 +436,12 @@ struct Worker {
     imu_used: u64,
     last_calibration_ns: Option<i64>,
     last: Option<StateEstimate>,
+    warmup: Option<Warmup>,
+}
+
+/// Nanoseconds of a duration that fits (these are all seconds).
+fn ns(d: Duration) -> i64 {
+    i64::try_from(d.as_nanos()).unwrap_or(i64::MAX)
 }
 
 impl Worker {
@@ -418,6 +465,9 @@ impl Worker {
                     );
                     self.counters.dropped("restart");
                     self.filter = Self::new_filter(&self.config);
+                    if self.warmup.is_some() {
+                        self.warmup = Some(Warmup::new());
+                    }
                     self.reorder = Reorderer::new(self.config.reorder_window);
                     self.imu_used = 0;
                     self.last_calibration_ns = None;
@@ -442,13 +492,136 @@ impl Worker {
             } else {
                 self.reorder.pop_ready()
             };
-            let Some(input) = next else { return Ok(()) };
-            self.feed(input).await?;
+            let Some(input) = next else {
+                if everything {
+                    // The end of the input: a warm-up that has not found
+                    // the rotation yet goes on with the prior it has.
+                    self.end_warmup(false).await?;
+                }
+                return Ok(());
+            };
+            self.accept(input).await?;
             // Flat out, input is always ready and the filter would hold
             // its runtime thread for the whole run: let the other tasks
             // (in `isfm demo`, the logger and validator) in between.
             tokio::task::yield_now().await;
         }
+    }
+
+    /// Feeds an input to the filter, or holds it while the hand-eye
+    /// warm-up runs.
+    async fn accept(&mut self, input: Input) -> Result<(), EstimatorError> {
+        let Some(w) = &mut self.warmup else {
+            return self.feed(input).await;
+        };
+        let t = input.stamp_ns();
+        let first = *w.first_ns.get_or_insert(t);
+        if let Input::Frame(f) = &input {
+            if w.first_frame_ns.is_none() {
+                w.first_frame_ns = Some(f.stamp_ns);
+                w.next_try_ns = f.stamp_ns.saturating_add(ns(HANDEYE_FIRST_TRY));
+            }
+        }
+        w.held.push(input);
+        // Without frames (or rotation) for long enough, hand-eye cannot
+        // work: give up rather than hold the IMU for ever.
+        let give_up = t.saturating_sub(first) >= ns(HANDEYE_GIVE_UP);
+        let due = w.first_frame_ns.filter(|_| t >= w.next_try_ns);
+        if let Some(t0) = due {
+            w.next_try_ns = t.saturating_add(ns(HANDEYE_RETRY));
+            if self.try_handeye(t0, t) {
+                return self.end_warmup(true).await;
+            }
+        }
+        if give_up {
+            tracing::warn!(
+                "hand-eye: too little rotation in {} s of frames; starting from the prior",
+                HANDEYE_GIVE_UP.as_secs()
+            );
+            self.counters.dropped("handeye_failed");
+            self.end_warmup(false).await
+        } else {
+            Ok(())
+        }
+    }
+
+    /// One hand-eye estimate for every camera that needs it, from the held
+    /// inputs between `from_ns` and `to_ns`; the priors change only when
+    /// every camera got one.
+    fn try_handeye(&mut self, from_ns: i64, to_ns: i64) -> bool {
+        let Some(w) = &self.warmup else { return false };
+        let imu: Vec<ImuSample> = w
+            .held
+            .iter()
+            .filter_map(|i| match i {
+                Input::Imu(s) => Some(*s),
+                Input::Frame(_) => None,
+            })
+            .collect();
+        let frames: Vec<FeatureFrame> = w
+            .held
+            .iter()
+            .filter_map(|i| match i {
+                Input::Frame(f) => Some(f.clone()),
+                Input::Imu(_) => None,
+            })
+            .collect();
+        let pixel_sigma = self.config.filter.pixel_sigma_px;
+        let mut found = Vec::new();
+        for (k, p) in self.config.cameras.iter().enumerate() {
+            if p.rotation_sigma_rad <= HANDEYE_ABOVE_RAD {
+                continue;
+            }
+            let sigma_n = pixel_sigma / p.focal_px.max(1.0);
+            let Some(he) = crate::handeye::estimate(
+                &imu,
+                &frames,
+                p.camera,
+                from_ns,
+                to_ns,
+                10,
+                2,
+                3f64.to_radians(),
+                sigma_n,
+            ) else {
+                return false;
+            };
+            tracing::info!(
+                camera = p.camera,
+                pairs = he.pairs,
+                residual_deg = he.residual_rad.to_degrees(),
+                "hand-eye rotation found"
+            );
+            found.push((k, he));
+        }
+        for (k, he) in found {
+            let p = &mut self.config.cameras[k];
+            p.body_from_camera.rotation = he.body_from_camera;
+            p.rotation_sigma_rad = 2f64.to_radians().max(3.0 * he.residual_rad);
+        }
+        true
+    }
+
+    /// Ends the warm-up: a fresh filter (with the hand-eye rotation when
+    /// `found`) takes everything held, in order.
+    async fn end_warmup(&mut self, found: bool) -> Result<(), EstimatorError> {
+        let Some(w) = self.warmup.take() else {
+            return Ok(());
+        };
+        if !found && w.held.is_empty() {
+            return Ok(());
+        }
+        self.filter = Self::new_filter(&self.config);
+        self.counters.set_status(if found {
+            "hand-eye rotation found; catching up"
+        } else {
+            "no hand-eye rotation; from the prior"
+        });
+        for input in w.held {
+            self.feed(input).await?;
+            tokio::task::yield_now().await;
+        }
+        Ok(())
     }
 
     /// Counts what the filter refused, by the counter it moved.
@@ -616,8 +789,18 @@ pub async fn run(
         imu_used: 0,
         last_calibration_ns: None,
         last: None,
+        warmup: None,
     };
     counters.set_status("waiting for IMU");
+    if worker
+        .config
+        .cameras
+        .iter()
+        .any(|c| c.rotation_sigma_rad > HANDEYE_ABOVE_RAD)
+    {
+        counters.set_status("hand-eye: waiting for rotation");
+        worker.warmup = Some(Warmup::new());
+    }
     isfm_bus::with_health(
         session,
         &v,
@@ -726,8 +909,13 @@ pub struct EstimatorArgs {
     #[arg(long, value_name = "FILE")]
     pub calib: Vec<PathBuf>,
     /// Where the camera-IMU calibration starts, relative to the reference:
-    /// truth (held nearly fixed), perturbed:DEG,M (rotated DEG degrees and
-    /// moved M metres, seeded), or file:PATH (another sensor.yaml's T_BS).
+    /// truth (held nearly fixed), identity (no idea of the mounting),
+    /// perturbed:DEG,M (rotated DEG degrees and moved M metres, seeded), or
+    /// file:PATH (another sensor.yaml's T_BS). A rotation prior wider than
+    /// 5° starts with a hand-eye warm-up: nothing is published until the
+    /// gyro against the frames' visual rotations gives the mounting
+    /// rotation (about 8 s of turning), then the filter catches up from the
+    /// first sample.
     #[arg(long, default_value = "truth", value_name = "PRIOR")]
     pub calib_prior: CalibPrior,
     /// Seed of the perturbation and of the filter's RANSAC.

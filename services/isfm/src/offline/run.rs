@@ -372,7 +372,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
     if !opts.no_vision
         && priors
             .iter()
-            .any(|p| p.rotation_sigma_rad > 5f64.to_radians())
+            .any(|p| p.rotation_sigma_rad > isfm_estimator::service::HANDEYE_ABOVE_RAD)
     {
         let first_frame = input.frames.first().map_or(t0, |f| f.stamp_ns);
         let end = first_frame + HANDEYE_WINDOW_NS;
