@@ -80,6 +80,25 @@ impl<T: Message> TypedPublisher<T> {
     pub async fn wait_for_subscriber(&self, timeout: Duration) -> Result<bool, BusError> {
         wait_for_subscriber(&self.publisher, timeout).await
     }
+
+    /// A source's start: waits for a subscriber when `wait` says so, and
+    /// goes on (with a warning) when none came in time, so that a source
+    /// started before its consumers does not publish into the void.
+    pub async fn wait_for_subscriber_or_warn(
+        &self,
+        wait: Option<Duration>,
+    ) -> Result<(), BusError> {
+        if let Some(wait) = wait {
+            if !self.wait_for_subscriber(wait).await? {
+                tracing::warn!(
+                    key = self.key(),
+                    ?wait,
+                    "no subscriber yet; publishing anyway"
+                );
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Declares an untyped publisher on `key`, for services that forward wire

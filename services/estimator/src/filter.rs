@@ -657,20 +657,14 @@ impl Filter {
         let np = n - CORE;
         let cross_old = self.cov.view((0, CORE), (CORE, np)).into_owned();
         let consider = self.consider_indices();
-        let saved: Vec<(usize, usize, f64)> = consider
-            .iter()
-            .flat_map(|&i| consider.iter().map(move |&j| (i, j)))
-            .map(|(i, j)| (i, j, self.cov[(i, j)]))
-            .collect();
+        let saved = self.consider_block(&consider);
         let psi = DMatrix::from_column_slice(CORE, CORE, self.psi.as_slice());
         let t = psi * &cross_old;
         {
             let mut pass = self.cov.view_mut((CORE, CORE), (np, np));
             pass.gemm(-1.0, &cross_old.transpose(), &t, 1.0);
         }
-        for (i, j, x) in saved {
-            self.cov[(i, j)] = x;
-        }
+        self.restore(saved);
         let phi = DMatrix::from_column_slice(CORE, CORE, self.phi.as_slice());
         let cross_new = phi * &cross_old;
         self.cov
@@ -756,6 +750,22 @@ impl Filter {
         out
     }
 
+    /// The covariance among the consider states, to be put back after an
+    /// update: the Schmidt filter leaves it as it was.
+    fn consider_block(&self, consider: &[usize]) -> Vec<(usize, usize, f64)> {
+        consider
+            .iter()
+            .flat_map(|&i| consider.iter().map(move |&j| (i, j)))
+            .map(|(i, j)| (i, j, self.cov[(i, j)]))
+            .collect()
+    }
+
+    fn restore(&mut self, saved: Vec<(usize, usize, f64)>) {
+        for (i, j, x) in saved {
+            self.cov[(i, j)] = x;
+        }
+    }
+
     /// The Kalman update from `P·Hᵀ` (n×m), `S` (m×m) and the innovation,
     /// with the Schmidt treatment of consider states: they get no
     /// correction and their own block of the covariance is left as is,
@@ -773,18 +783,12 @@ impl Filter {
             return false;
         };
         let consider = self.consider_indices();
-        let saved: Vec<(usize, usize, f64)> = consider
-            .iter()
-            .flat_map(|&i| consider.iter().map(move |&j| (i, j)))
-            .map(|(i, j)| (i, j, self.cov[(i, j)]))
-            .collect();
+        let saved = self.consider_block(&consider);
         // Through `gemm` on an explicit transpose: it goes to the blocked
         // kernel, several times faster than `gemm_tr`'s dot products.
         let w = wt.transpose();
         self.cov.gemm(-1.0, &w, &wt, 1.0);
-        for (i, j, x) in saved {
-            self.cov[(i, j)] = x;
-        }
+        self.restore(saved);
         true
     }
 

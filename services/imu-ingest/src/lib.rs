@@ -180,15 +180,9 @@ async fn publish(
         TypedPublisher::<ImuSample>::new(session, isfm_proto::topics::imu(&config.vehicle))
             .await?
             .with_counters(counters);
-    if let Some(wait) = config.wait_for_subscriber {
-        if !publisher.wait_for_subscriber(wait).await? {
-            tracing::warn!(
-                key = publisher.key(),
-                ?wait,
-                "no subscriber yet; publishing anyway"
-            );
-        }
-    }
+    publisher
+        .wait_for_subscriber_or_warn(config.wait_for_subscriber)
+        .await?;
     counters.set_status("publishing");
     let mut checker = ImuChecker::new(config.max_gap);
     let mut pacer = Pacer::new(config.pacing);

@@ -316,15 +316,9 @@ async fn pipeline(
             .await?,
         ),
     };
-    if let Some(wait) = config.wait_for_subscriber {
-        if !publisher.wait_for_subscriber(wait).await? {
-            tracing::warn!(
-                key = publisher.key(),
-                ?wait,
-                "no subscriber yet; publishing anyway"
-            );
-        }
-    }
+    publisher
+        .wait_for_subscriber_or_warn(config.wait_for_subscriber)
+        .await?;
     counters.set_status("tracking");
 
     let (job_tx, job_rx) = mpsc::channel::<Job>(QUEUE_LEN);
