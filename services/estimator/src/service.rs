@@ -492,14 +492,7 @@ impl Worker {
             } else {
                 self.reorder.pop_ready()
             };
-            let Some(input) = next else {
-                if everything {
-                    // The end of the input: a warm-up that has not found
-                    // the rotation yet goes on with the prior it has.
-                    self.end_warmup(false).await?;
-                }
-                return Ok(());
-            };
+            let Some(input) = next else { return Ok(()) };
             self.accept(input).await?;
             // Flat out, input is always ready and the filter would hold
             // its runtime thread for the whole run: let the other tasks
@@ -893,7 +886,10 @@ async fn receive(
         }
         worker.drain(false).await?;
     }
-    worker.drain(true).await
+    worker.drain(true).await?;
+    // The end of the input (not a pause, which only drains): a warm-up
+    // that has not found the rotation yet goes on with the prior it has.
+    worker.end_warmup(false).await
 }
 
 /// Arguments of `isfm estimator`.
