@@ -364,10 +364,9 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
     // A rotation prior wider than a few degrees is beyond the filter's
     // linearisation: find the rotation first from gyro against visual
     // rotations (hand-eye) over the first seconds of data, then run the
-    // filter from the start. This look-ahead is an offline convenience:
-    // starting the filter after the window instead (causal) would start it
-    // in motion, where the accelerometer no longer gives gravity.
-    let start_ns = t0;
+    // filter from the start: a delayed start, as the estimator service's
+    // warm-up does live (starting after the window instead would start in
+    // motion, where the accelerometer no longer gives gravity).
     let mut handeye_err: Option<f64> = None;
     if !opts.no_vision
         && priors
@@ -412,26 +411,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
             p.rotation_sigma_rad = 2f64.to_radians().max(3.0 * he.residual_rad);
         }
     }
-    let imu: &[ImuSample] = &input.imu[input.imu.partition_point(|m| m.stamp_ns < start_ns)..];
-    let Some(first) = imu.first() else {
-        bail!("no IMU samples after the hand-eye window");
-    };
-    let t0 = first.stamp_ns;
-    let world_from_gt: Option<Isometry3<f64>> = truth.pose(t0).map(|p| p.inverse());
-    let gravity_truth: Option<Vector3<f64>> = world_from_gt.and_then(|w| {
-        input
-            .groundtruth
-            .first()
-            .map(|g| w.rotation * Vector3::from(g.gravity_world_m_s2))
-    });
-    if let GravityPrior::Known { .. } = cfg.gravity {
-        if let Some(g) = gravity_truth {
-            cfg.gravity = GravityPrior::Known {
-                gravity_world_m_s2: g,
-                sigma_m_s2: 1e-3,
-            };
-        }
-    }
+    let imu: &[ImuSample] = &input.imu;
     let calib_err = |est: &StateEstimate| -> Option<(f64, f64)> {
         let mut worst: Option<(f64, f64)> = None;
         for (c, sensor) in &cameras {
