@@ -34,9 +34,12 @@ impl StatusFlags {
     /// Fewer than three reference features hold the gauge; the estimate may
     /// drift in the unobservable directions until new ones are chosen.
     pub const GAUGE_FREE: StatusFlags = StatusFlags(1 << 8);
+    /// Carried forward by the IMU past the filter's last update: a state
+    /// of the low-latency stream ([`crate::topics::state_fast`]).
+    pub const PREDICTED: StatusFlags = StatusFlags(1 << 9);
 
     /// Every flag with its name, for printing.
-    pub const NAMES: [(StatusFlags, &'static str); 9] = [
+    pub const NAMES: [(StatusFlags, &'static str); 10] = [
         (StatusFlags::INITIALIZING, "initializing"),
         (StatusFlags::VISION_LOST, "vision_lost"),
         (
@@ -55,6 +58,7 @@ impl StatusFlags {
         ),
         (StatusFlags::INERTIAL_ONLY, "inertial_only"),
         (StatusFlags::GAUGE_FREE, "gauge_free"),
+        (StatusFlags::PREDICTED, "predicted"),
     ];
 
     /// No flag set.

@@ -92,6 +92,17 @@ pub fn state(vehicle: &VehicleId) -> String {
     format!("isfm/{vehicle}/state")
 }
 
+/// `isfm/{vehicle}/state/fast`: [`crate::StateEstimate`] too, but
+/// published the moment each IMU sample arrives: the filter's last state
+/// carried forward by the samples it has not used yet (flagged
+/// [`crate::StatusFlags::PREDICTED`]). The filter's in-order stream on
+/// [`state`] waits for each frame's tracking; this one does not, so it is
+/// what a controller steers by. It is not reproducible by a replay, since
+/// it depends on when the inputs arrived.
+pub fn state_fast(vehicle: &VehicleId) -> String {
+    format!("isfm/{vehicle}/state/fast")
+}
+
 /// `isfm/{vehicle}/calibration`: [`crate::CalibrationEstimate`].
 pub fn calibration(vehicle: &VehicleId) -> String {
     format!("isfm/{vehicle}/calibration")
@@ -133,6 +144,9 @@ pub struct Topic {
     pub camera: Option<u8>,
     /// The service name, for health topics.
     pub service: Option<String>,
+    /// For a state topic: the low-latency stream ([`state_fast`]) rather
+    /// than the filter's own.
+    pub fast: bool,
 }
 
 /// Parses a concrete key built by the functions above; `None` for anything
@@ -149,11 +163,15 @@ pub fn parse(key: &str) -> Option<Topic> {
             kind,
             camera,
             service,
+            fast: false,
         })
     };
     match &parts[2..] {
         ["imu"] => topic(MessageKind::Imu, None, None),
         ["state"] => topic(MessageKind::State, None, None),
+        ["state", "fast"] => {
+            topic(MessageKind::State, None, None).map(|t| Topic { fast: true, ..t })
+        }
         ["calibration"] => topic(MessageKind::Calibration, None, None),
         ["groundtruth"] => topic(MessageKind::GroundTruth, None, None),
         ["metrics"] => topic(MessageKind::Metrics, None, None),
@@ -176,6 +194,7 @@ mod tests {
             (image(&v, 1), MessageKind::Image),
             (features(&v, 0), MessageKind::Features),
             (state(&v), MessageKind::State),
+            (state_fast(&v), MessageKind::State),
             (calibration(&v), MessageKind::Calibration),
             (groundtruth(&v), MessageKind::GroundTruth),
             (health(&v, "tracker"), MessageKind::Health),
@@ -187,6 +206,8 @@ mod tests {
             assert_eq!(t.vehicle, v);
         }
         assert_eq!(parse(&image(&v, 1)).unwrap().camera, Some(1));
+        assert!(parse(&state_fast(&v)).unwrap().fast);
+        assert!(!parse(&state(&v)).unwrap().fast);
         assert_eq!(
             parse(&health(&v, "tracker")).unwrap().service.as_deref(),
             Some("tracker")

@@ -1,6 +1,9 @@
 //! Between processes over loopback: how long from publishing an IMU sample
-//! to receiving the state the estimator computed from it (p50, p99), and
-//! how fast the whole sim → estimator pipeline runs flat out (× real time).
+//! to receiving the state the estimator computed from it (p50, p99), on
+//! both state streams — `state/fast`, published as each sample arrives,
+//! and the filter's in-order `state`, whose samples after a frame's
+//! instant wait for that frame and its camera update — and how fast the
+//! whole sim → estimator pipeline runs flat out (× real time).
 //!
 //! The estimator is the real `isfm estimator` process (release build);
 //! this process publishes and listens on its own peer session:
@@ -18,12 +21,13 @@
 mod util;
 
 use isfm_bus::{HealthCounters, Pacer, Pacing, Shutdown, TypedPublisher, TypedSubscriber};
-use isfm_proto::{topics, FeatureFrame, ImuSample, StateEstimate, VehicleId};
+use isfm_proto::{topics, Envelope, FeatureFrame, ImuSample, StateEstimate, VehicleId};
 use isfm_sim::service::Stream;
 use isfm_sim::{Scenario, SimConfig, SimOutput};
 use std::collections::btree_map::Entry;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use util::{health_of, health_until, test_session, vehicle, within, Service};
 
@@ -51,6 +55,16 @@ fn percentile(sorted: &[Duration], p: f64) -> Duration {
     sorted.get(i).copied().unwrap_or_default()
 }
 
+/// The latencies of one run, sorted, per stream.
+struct Latencies {
+    fast: Vec<Duration>,
+    /// Of the fast stream, the samples at a frame's instant.
+    fast_at_frames: Vec<Duration>,
+    filtered: Vec<Duration>,
+    /// Of the filtered stream, the samples at a frame's instant.
+    filtered_at_frames: Vec<Duration>,
+}
+
 /// Publishes `imu` (and `frames`) at real time and returns the latency of
 /// every state.
 async fn latency(
@@ -58,11 +72,8 @@ async fn latency(
     v: &VehicleId,
     imu: &[ImuSample],
     frames: &[FeatureFrame],
-) -> Vec<Duration> {
-    let counters = HealthCounters::new("bench");
-    let mut states = TypedSubscriber::<StateEstimate>::new(session, topics::state(v), &counters)
-        .await
-        .expect("state subscriber");
+    filtered: bool,
+) -> Latencies {
     let mut imu_pub = TypedPublisher::<ImuSample>::new(session, topics::imu(v))
         .await
         .expect("imu publisher");
@@ -81,17 +92,29 @@ async fn latency(
             .expect("matching")
     );
     let last = imu.last().map_or(0, |m| m.stamp_ns);
-    // Ends with the state of the last sample (or the session).
-    let receiver = tokio::spawn(async move {
-        let mut got: HashMap<i64, Instant> = HashMap::new();
-        while let Some(s) = states.recv().await {
-            got.insert(s.payload.stamp_ns, Instant::now());
-            if s.payload.stamp_ns >= last {
-                break;
+    // States are stamped on arrival in Zenoh's receive callback, so that
+    // this process's own wake-ups are not part of the figure. Done with
+    // the filtered state of the last sample (the fast one came before it)
+    // or, without a filtered stream (the echo), with the last fast one.
+    type Arrivals = Arc<Mutex<HashMap<i64, Instant>>>;
+    let done = Arc::new(tokio::sync::Notify::new());
+    let listen = |key: String, ends: bool| {
+        let got: Arrivals = Arc::default();
+        let (g, d) = (got.clone(), done.clone());
+        let sub = isfm_bus::subscribe_callback(session, key, move |e: Envelope<StateEstimate>| {
+            let now = Instant::now();
+            let t = e.payload.stamp_ns;
+            g.lock().expect("arrivals").entry(t).or_insert(now);
+            if ends && t >= last {
+                d.notify_one();
             }
-        }
-        got
-    });
+        });
+        (got, sub)
+    };
+    let (got, sub) = listen(topics::state(v), filtered);
+    let _state_sub = sub.await.expect("state subscriber");
+    let (got_fast, sub) = listen(topics::state_fast(v), !filtered);
+    let _fast_sub = sub.await.expect("fast state subscriber");
     let (_never, mut shutdown) = Shutdown::new();
     let mut pacer = Pacer::new(Pacing::Rate(1.0));
     let mut sent: HashMap<i64, Instant> = HashMap::new();
@@ -114,15 +137,39 @@ async fn latency(
             j += 1;
         }
     }
-    let got = within("the last state", receiver)
-        .await
-        .expect("receiver task");
-    let mut lat: Vec<Duration> = sent
-        .iter()
-        .filter_map(|(t, s)| got.get(t).map(|r| r.duration_since(*s)))
-        .collect();
-    lat.sort();
-    lat
+    within("the last state", done.notified()).await;
+    let got = got.lock().expect("arrivals").clone();
+    let got_fast = got_fast.lock().expect("arrivals").clone();
+    let of = |got: &HashMap<i64, Instant>, only: &dyn Fn(i64) -> bool| {
+        let mut lat: Vec<Duration> = sent
+            .iter()
+            .filter(|(t, _)| only(**t))
+            .filter_map(|(t, s)| got.get(t).map(|r| r.duration_since(*s)))
+            .collect();
+        lat.sort();
+        lat
+    };
+    let frame_stamps: std::collections::HashSet<i64> = frames.iter().map(|f| f.stamp_ns).collect();
+    Latencies {
+        fast: of(&got_fast, &|_| true),
+        fast_at_frames: of(&got_fast, &|t| frame_stamps.contains(&t)),
+        filtered: of(&got, &|_| true),
+        filtered_at_frames: of(&got, &|t| frame_stamps.contains(&t)),
+    }
+}
+
+impl Latencies {
+    fn report(&self, what: &str, samples: usize, frames: usize) {
+        let at_frames = "  of which the samples at a frame's instant";
+        report(&format!("{what}: state/fast"), &self.fast, samples);
+        if frames > 0 {
+            report(at_frames, &self.fast_at_frames, frames);
+        }
+        report(&format!("{what}: state"), &self.filtered, samples);
+        if frames > 0 {
+            report(at_frames, &self.filtered_at_frames, frames);
+        }
+    }
 }
 
 fn report(what: &str, lat: &[Duration], expected: usize) {
@@ -135,6 +182,31 @@ fn report(what: &str, lat: &[Duration], expected: usize) {
     );
 }
 
+/// A state the size of the estimator's with one camera.
+fn echo_state() -> StateEstimate {
+    let dim = isfm_proto::state::cov_index::CAMERAS + 6;
+    StateEstimate {
+        stamp_ns: 0,
+        world_from_body: isfm_proto::Pose::IDENTITY,
+        velocity_world_m_s: [0.0; 3],
+        angular_velocity_body_rad_s: [0.0; 3],
+        acceleration_world_m_s2: [0.0; 3],
+        gravity_world_m_s2: [0.0, 0.0, -9.81],
+        gyro_bias_rad_s: [0.0; 3],
+        accel_bias_m_s2: [0.0; 3],
+        cameras: vec![isfm_proto::CameraExtrinsics {
+            camera: 0,
+            body_from_camera: isfm_proto::Pose::IDENTITY,
+        }],
+        covariance: isfm_proto::Covariance {
+            dim: dim as u32,
+            data: (0..dim * dim).map(|i| 1e-3 + i as f64 * 1e-9).collect(),
+        },
+        num_points: 40,
+        flags: isfm_proto::StatusFlags::empty(),
+    }
+}
+
 fn sim(duration_s: f64) -> SimOutput {
     isfm_sim::simulate(&SimConfig::new(Scenario::Generic, duration_s, 1)).expect("simulate")
 }
@@ -145,13 +217,50 @@ fn main() {
     rt.block_on(async {
         let dir = tempfile::tempdir().expect("temp dir");
 
-        // 1. IMU only: the estimator without cameras.
         let (session, ep) = test_session().await;
+
+        // 0. The floor: a second session echoes each IMU sample at once as
+        // a state of the estimator's size, from its receive callback.
+        let s = sim(10.0);
+        {
+            let v = vehicle("bench-echo");
+            let echo = isfm_bus::open(&isfm_bus::ZenohArgs::loopback_peer(
+                &[],
+                std::slice::from_ref(&ep),
+            ))
+            .await
+            .expect("echo session");
+            let publisher =
+                isfm_bus::LatestPublisher::<StateEstimate>::new(&echo, topics::state_fast(&v))
+                    .await
+                    .expect("echo publisher");
+            let reply = echo_state();
+            let _sub = isfm_bus::subscribe_callback(
+                &echo,
+                topics::imu(&v),
+                move |env: isfm_proto::Envelope<ImuSample>| {
+                    let reply = StateEstimate {
+                        stamp_ns: env.payload.stamp_ns,
+                        ..reply.clone()
+                    };
+                    publisher.put(&reply).expect("echo put");
+                },
+            )
+            .await
+            .expect("echo subscriber");
+            let lat = latency(&session, &v, &s.imu, &[], false).await;
+            report(
+                "Zenoh alone (an echo in a second session of this process)",
+                &lat.fast,
+                s.imu.len(),
+            );
+        }
+
+        // 1. IMU only: the estimator without cameras.
         let v = vehicle("bench-imu");
         let _est = estimator(&session, &ep, &v, None).await;
-        let s = sim(10.0);
-        let lat = latency(&session, &v, &s.imu, &[]).await;
-        report("IMU only, 200 Hz, real time", &lat, s.imu.len());
+        let lat = latency(&session, &v, &s.imu, &[], true).await;
+        lat.report("IMU only, 200 Hz, real time", s.imu.len(), 0);
         drop(_est);
 
         // 2. IMU and features (generic scenario, 20 Hz), real time.
@@ -159,8 +268,12 @@ fn main() {
         isfm_sim::write_dataset(&data, &s).expect("write dataset");
         let v = vehicle("bench-vi");
         let _est = estimator(&session, &ep, &v, Some(&data)).await;
-        let lat = latency(&session, &v, &s.imu, &s.frames).await;
-        report("IMU + features, real time", &lat, s.imu.len());
+        let lat = latency(&session, &v, &s.imu, &s.frames, true).await;
+        lat.report(
+            "IMU + features 20 Hz, real time",
+            s.imu.len(),
+            s.frames.len(),
+        );
         drop(_est);
 
         // 3. Throughput: 60 s of the generic scenario, flat out.

@@ -4,6 +4,7 @@
 
 use crate::util::{start_estimator, test_session, vehicle, within, write_dataset, Service};
 use isfm_bus::{HealthCounters, TypedSubscriber};
+use isfm_proto::state::cov_index;
 use isfm_proto::{topics, GroundTruth, StateEstimate, StatusFlags};
 use nalgebra::Isometry3;
 use std::collections::HashMap;
@@ -108,6 +109,116 @@ async fn simulated_run_through_the_estimator_follows_ground_truth() {
         last.flags.names()
     );
     assert!(last.num_points > 0);
+}
+
+/// issue 6: at real time, `state/fast` carries a state for (nearly) every
+/// IMU sample, in order, flagged predicted unless the filter was there
+/// first, and within millimetres of the filter's own state of the same
+/// stamp, with a σ that covers the difference.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_fast_state_runs_ahead_of_the_filter_and_agrees_with_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("sim");
+    write_dataset(&data, "4", "6").await;
+    let (session, ep) = test_session().await;
+    let v = vehicle("fast-state");
+    let counters = HealthCounters::new("test");
+    let mut states = TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v), &counters)
+        .await
+        .unwrap();
+    let mut fast =
+        TypedSubscriber::<StateEstimate>::new(&session, topics::state_fast(&v), &counters)
+            .await
+            .unwrap();
+    let _est = start_estimator(&session, &ep, &v, &data).await;
+    let mut sim = Service::start(
+        "sim",
+        &[
+            "sim",
+            "--quiet",
+            "--duration",
+            "4",
+            "--seed",
+            "6",
+            "--publish",
+            "--only",
+            "imu",
+            "--only",
+            "features",
+            "--wait-for-subscriber",
+            "20",
+        ],
+        &ep,
+        &v,
+    );
+    const SAMPLES: usize = 4 * 200 + 1;
+    let mut filtered: HashMap<i64, StateEstimate> = HashMap::new();
+    let mut predicted: Vec<StateEstimate> = Vec::new();
+    let last_ns = 4_000_000_000;
+    within("every filtered state", async {
+        while filtered.len() < SAMPLES {
+            tokio::select! {
+                s = states.recv() => {
+                    let s = s.expect("session open").payload;
+                    filtered.insert(s.stamp_ns, s);
+                }
+                s = fast.recv() => predicted.push(s.expect("session open").payload),
+            }
+        }
+        // The fast state of the last sample was sent before the filtered
+        // one; it may still be on its way.
+        while predicted.last().is_none_or(|p| p.stamp_ns < last_ns) {
+            predicted.push(fast.recv().await.expect("session open").payload);
+        }
+    })
+    .await;
+    assert!(sim.wait().await.success());
+    // Paced at real time nothing is dropped; the first sample has no
+    // filtered state to start from.
+    assert!(
+        predicted.len() >= SAMPLES - 1,
+        "{} fast states of {SAMPLES}",
+        predicted.len()
+    );
+    assert!(
+        predicted.windows(2).all(|w| w[0].stamp_ns < w[1].stamp_ns),
+        "fast states out of order or repeated"
+    );
+    let ahead = predicted
+        .iter()
+        .filter(|p| p.flags.contains(StatusFlags::PREDICTED))
+        .count();
+    let (mut worst_m, mut worst_sigmas) = (0.0f64, 0.0f64);
+    for p in &predicted {
+        let f = &filtered[&p.stamp_ns];
+        let d = (pose(&p.world_from_body).translation.vector
+            - pose(&f.world_from_body).translation.vector)
+            .norm();
+        let var: f64 = (0..3)
+            .map(|i| {
+                let k = cov_index::POSITION + i;
+                p.covariance.get(k, k).unwrap_or(f64::NAN)
+            })
+            .sum();
+        // The first second is the filter's start, when a frame moves
+        // the state most: there only the σ must cover it.
+        if p.stamp_ns >= 1_000_000_000 {
+            worst_m = worst_m.max(d);
+        }
+        worst_sigmas = worst_sigmas.max(d / var.sqrt());
+    }
+    eprintln!(
+        "state/fast: {} states, {ahead} ahead of the filter; worst {worst_m:.4} m after 1 s, worst {worst_sigmas:.2} σ",
+        predicted.len()
+    );
+    // Each frame's tracking and camera update put the filter behind the
+    // IMU by a sample or more, at least at every frame.
+    assert!(ahead >= 4 * 20, "only {ahead} predictions");
+    assert!(worst_m < 0.01, "a fast state {worst_m} m from the filter's");
+    assert!(
+        worst_sigmas < 3.0,
+        "a fast state {worst_sigmas} σ from the filter's"
+    );
 }
 
 /// issue 6: kill -9 the feature source mid-run; the estimator keeps

@@ -4,11 +4,15 @@
 //! estimator on another vehicle's topics.
 
 use crate::util::{
-    health_of, health_until, start_estimator, start_logger, test_session, vehicle, within,
+    health_of, health_until, start_estimator_with, start_logger, test_session, vehicle, within,
     write_dataset, Service,
 };
 use isfm_bus::{HealthCounters, TypedSubscriber};
 use isfm_proto::{topics, MessageKind, StateEstimate, VehicleId};
+
+/// `state/fast` depends on when the inputs arrived, so a replay cannot
+/// reproduce it: the recording here holds only the filter's own stream.
+const NO_FAST: &[&str] = &["--no-fast-state"];
 
 /// 6 s at 200 Hz, both ends included.
 const SAMPLES: usize = 6 * 200 + 1;
@@ -59,7 +63,7 @@ async fn replaying_a_recording_into_a_fresh_estimator_reproduces_its_states() {
         TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v1), &counters)
             .await
             .unwrap();
-    let _est1 = start_estimator(&session, &ep, &v1, &data).await;
+    let _est1 = start_estimator_with(&session, &ep, &v1, &data, NO_FAST).await;
     let mut sim = Service::start(
         "sim",
         &[
@@ -111,7 +115,7 @@ async fn replaying_a_recording_into_a_fresh_estimator_reproduces_its_states() {
         TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v2), &counters)
             .await
             .unwrap();
-    let _est2 = start_estimator(&session, &ep, &v2, &data).await;
+    let _est2 = start_estimator_with(&session, &ep, &v2, &data, NO_FAST).await;
     let rec = file.to_str().expect("utf-8 temp path");
     let mut replay = Service::start(
         "replay",

@@ -194,9 +194,21 @@ pub async fn start_estimator(
     v: &VehicleId,
     dataset: &Path,
 ) -> Service {
+    start_estimator_with(session, ep, v, dataset, &[]).await
+}
+
+/// As [`start_estimator`], with more arguments.
+pub async fn start_estimator_with(
+    session: &zenoh::Session,
+    ep: &str,
+    v: &VehicleId,
+    dataset: &Path,
+    more: &[&str],
+) -> Service {
     let mut health = health_of(session, v, "estimator").await;
     let ds = dataset.to_str().expect("utf-8 temp path");
-    let est = Service::start("estimator", &["estimator", "--dataset", ds], ep, v);
+    let args = [&["estimator", "--dataset", ds][..], more].concat();
+    let est = Service::start("estimator", &args, ep, v);
     health_until(&mut health, "the estimator's first health", |_| true).await;
     est
 }

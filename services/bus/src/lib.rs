@@ -30,9 +30,11 @@ pub use health::{
 };
 pub use pacing::{Pacer, Pacing};
 pub use pubsub::{
-    declare_publisher, wait_for_subscriber, TypedPublisher, TypedSubscriber,
-    DEFAULT_SUBSCRIBER_CAPACITY,
+    declare_publisher, subscribe_callback, wait_for_subscriber, LatestPublisher, TypedPublisher,
+    TypedSubscriber, DEFAULT_SUBSCRIBER_CAPACITY,
 };
+/// The handle of a [`subscribe_callback`] subscription.
+pub type CallbackSubscriber = zenoh::pubsub::Subscriber<()>;
 pub use shutdown::{Shutdown, ShutdownTrigger};
 pub use zenoh::Session;
 

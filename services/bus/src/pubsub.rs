@@ -241,3 +241,76 @@ impl<T: Message + Validate> TypedSubscriber<T> {
         self
     }
 }
+
+/// Publishes messages of type `T` from any thread without awaiting: for a
+/// latest-value stream sent from a subscriber's callback. Congestion drops
+/// the message instead of blocking (a callback must not wait, and only the
+/// newest value of such a stream matters).
+pub struct LatestPublisher<T> {
+    publisher: Publisher<'static>,
+    key: String,
+    seq: std::sync::atomic::AtomicU64,
+    _type: PhantomData<fn(&T)>,
+}
+
+impl<T: Message> LatestPublisher<T> {
+    /// Declares a publisher on `key` that drops under congestion.
+    pub async fn new(session: &zenoh::Session, key: String) -> Result<Self, BusError> {
+        let publisher = session
+            .declare_publisher(key.clone())
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .await
+            .map_err(|e| BusError::Declare {
+                key: key.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(LatestPublisher {
+            publisher,
+            key,
+            seq: std::sync::atomic::AtomicU64::new(0),
+            _type: PhantomData,
+        })
+    }
+
+    /// Encodes and publishes one message on the calling thread.
+    pub fn put(&self, msg: &T) -> Result<(), BusError> {
+        use zenoh::Wait;
+        let n = self.seq.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let bytes = isfm_proto::encode(n, msg)?;
+        self.publisher.put(bytes).wait().map_err(|e| BusError::Put {
+            key: self.key.clone(),
+            reason: e.to_string(),
+        })
+    }
+}
+
+/// A subscription whose messages are handled on Zenoh's receive thread
+/// (or, for a publisher in the same process, on the publisher's), with no
+/// channel and no async wake-up in between: for the few handlers whose
+/// latency matters and that never block. Messages that do not decode are
+/// skipped without counting, so use it beside a [`TypedSubscriber`] of
+/// the same key that counts them; validating is the handler's call.
+/// Dropping the returned handle ends the subscription.
+pub async fn subscribe_callback<T, F>(
+    session: &zenoh::Session,
+    key: String,
+    handle: F,
+) -> Result<Subscriber<()>, BusError>
+where
+    T: Message,
+    F: Fn(Envelope<T>) + Send + Sync + 'static,
+{
+    session
+        .declare_subscriber(key.clone())
+        .callback(move |sample: Sample| {
+            let bytes = sample.payload().to_bytes();
+            if let Ok(env) = isfm_proto::decode::<T>(&bytes) {
+                handle(env);
+            }
+        })
+        .await
+        .map_err(|e| BusError::Declare {
+            key,
+            reason: e.to_string(),
+        })
+}

@@ -167,6 +167,9 @@ pub struct CameraUpdateReport {
 #[derive(Clone)]
 pub struct Filter {
     cfg: FilterConfig,
+    /// Called between the steps of a camera update (see
+    /// [`Filter::set_pause`]).
+    pause: Option<fn()>,
     initialized: bool,
     stamp_ns: i64,
     r: UnitQuaternion<f64>,
@@ -322,6 +325,23 @@ fn splitmix(state: &mut u64) -> u64 {
 }
 
 impl Filter {
+    /// Has `pause` called between the steps of each camera update: the
+    /// prediction, the robust update and the point management, a few
+    /// hundred µs each. A service on a machine with few cores passes
+    /// `std::thread::yield_now`, so that the threads it needs for its
+    /// latency (the bus's receive and send) are not queued behind a whole
+    /// millisecond-long update on the core it holds. The filter's results
+    /// do not depend on it.
+    pub fn set_pause(&mut self, pause: fn()) {
+        self.pause = Some(pause);
+    }
+
+    fn pause(&self) {
+        if let Some(p) = self.pause {
+            p();
+        }
+    }
+
     /// A filter for the given cameras; it initialises itself on the first
     /// IMU sample.
     pub fn new(cfg: FilterConfig, cameras: Vec<CameraPrior>) -> Filter {
@@ -340,6 +360,7 @@ impl Filter {
         let rng = cfg.seed ^ 0x5DEE_CE66;
         Filter {
             cfg,
+            pause: None,
             initialized: false,
             stamp_ns: 0,
             r: UnitQuaternion::identity(),
@@ -865,6 +886,7 @@ impl Filter {
         }
         self.predict_to(frame.stamp_ns);
         self.flush();
+        self.pause();
         self.mount_random_walk(frame.stamp_ns);
         // R(0) = I: the body's rotation angle is how far it has turned.
         let turned = self.r.angle();
@@ -892,12 +914,14 @@ impl Filter {
             .retain(|(c, id), _| *c != cam || seen.contains_key(id));
 
         let report = self.camera_update(k, &seen);
+        self.pause();
         if report.inliers > 0 {
             self.stats.camera_updates += 1;
             self.last_vision_ns = Some(frame.stamp_ns);
         }
         self.last_camera = report;
         self.manage_points(k, &seen);
+        self.pause();
         self.symmetrize();
         true
     }

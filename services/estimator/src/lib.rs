@@ -17,6 +17,7 @@ pub mod config;
 pub mod filter;
 pub mod handeye;
 pub mod model;
+pub mod predictor;
 pub mod prior;
 pub mod runner;
 pub mod service;

@@ -6,6 +6,12 @@
 //!
 //! - [`StateEstimate`] on `state` after every `state_decimation`-th IMU
 //!   sample the filter used,
+//! - [`StateEstimate`] on `state/fast` the moment each IMU sample arrives:
+//!   the last filtered state carried forward by the samples the filter has
+//!   not used yet ([`crate::predictor`]). The filter must hold the samples
+//!   after a frame's instant until the tracker has delivered that frame and
+//!   the camera update is done; this stream is published from Zenoh's
+//!   receive callback instead, so neither delays it,
 //! - [`CalibrationEstimate`] on `calibration` once per second of sensor
 //!   time (not wall time, so a flat-out run records as many as a real-time
 //!   one),
@@ -28,10 +34,13 @@
 //! `unknown_camera` (a camera without a prior), `restart` (the filter was
 //! started over).
 
+use crate::predictor::{ImuNoise, Predictor};
 use crate::prior::CalibPrior;
 use crate::{CameraPrior, Filter, FilterConfig, FilterStats, GravityPrior};
 use anyhow::Context;
-use isfm_bus::{HealthCounters, Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs};
+use isfm_bus::{
+    HealthCounters, LatestPublisher, Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs,
+};
 use isfm_proto::state::cov_index;
 use isfm_proto::{
     topics, CalibrationEstimate, CameraCalibration, CameraIntrinsics, FeatureFrame, ImuSample,
@@ -40,6 +49,7 @@ use isfm_proto::{
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap};
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 /// The service's name on its health topic.
@@ -92,6 +102,8 @@ pub struct EstimatorConfig {
     pub reorder_window: Duration,
     /// Publish the state after every N-th IMU sample (1 = IMU rate).
     pub state_decimation: u32,
+    /// Publish `state/fast` as well.
+    pub fast_state: bool,
     /// Sensor time between two calibration messages.
     pub calibration_period: Duration,
     /// Where to send [`Diagnostic`]s, if anywhere (`isfm demo`'s plots).
@@ -100,7 +112,8 @@ pub struct EstimatorConfig {
 
 impl EstimatorConfig {
     /// A configuration with the service defaults: 100 ms reorder window,
-    /// state at IMU rate, calibration at 1 Hz, no diagnostics.
+    /// state at IMU rate and `state/fast` too, calibration at 1 Hz, no
+    /// diagnostics.
     pub fn new(vehicle: VehicleId, filter: FilterConfig, cameras: Vec<CameraPrior>) -> Self {
         EstimatorConfig {
             vehicle,
@@ -109,6 +122,7 @@ impl EstimatorConfig {
             intrinsics: Vec::new(),
             reorder_window: Duration::from_millis(100),
             state_decimation: 1,
+            fast_state: true,
             calibration_period: Duration::from_secs(1),
             diagnostics: None,
         }
@@ -437,6 +451,8 @@ struct Worker {
     last_calibration_ns: Option<i64>,
     last: Option<StateEstimate>,
     warmup: Option<Warmup>,
+    /// Shared with the `state/fast` callback.
+    predictor: Arc<Mutex<Predictor>>,
 }
 
 /// Nanoseconds of a duration that fits (these are all seconds).
@@ -446,7 +462,19 @@ fn ns(d: Duration) -> i64 {
 
 impl Worker {
     fn new_filter(config: &EstimatorConfig) -> Filter {
-        Filter::new(config.filter.clone(), config.cameras.clone())
+        let mut f = Filter::new(config.filter.clone(), config.cameras.clone());
+        // On a two-core machine a camera update would otherwise hold up
+        // the bus threads that deliver `state/fast` by up to a scheduler
+        // slice (measured: p99 2 ms instead of 1).
+        f.set_pause(std::thread::yield_now);
+        f
+    }
+
+    fn predictor(&self) -> std::sync::MutexGuard<'_, Predictor> {
+        // The predictor holds no invariant a panic elsewhere could break.
+        self.predictor
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
     }
 
     /// Takes an input from the bus; starts over if the source did.
@@ -465,6 +493,7 @@ impl Worker {
                     );
                     self.counters.dropped("restart");
                     self.filter = Self::new_filter(&self.config);
+                    self.predictor().reset();
                     if self.warmup.is_some() {
                         self.warmup = Some(Warmup::new());
                     }
@@ -605,6 +634,7 @@ impl Worker {
             return Ok(());
         }
         self.filter = Self::new_filter(&self.config);
+        self.predictor().reset();
         self.counters.set_status(if found {
             "hand-eye rotation found; catching up"
         } else {
@@ -657,23 +687,25 @@ impl Worker {
                 let due_calibration = self
                     .last_calibration_ns
                     .is_none_or(|t| s.stamp_ns.saturating_sub(t) >= period);
-                if due_state || due_calibration {
-                    let est = self.filter.estimate();
-                    if due_state {
-                        self.states.put(&est).await?;
-                    }
-                    if due_calibration {
-                        self.last_calibration_ns = Some(s.stamp_ns);
-                        let cal = calibration_from_state(&est, &self.config.intrinsics);
-                        self.calibration.put(&cal).await?;
-                        self.counters.set_status(status_line(&est));
-                    }
-                    self.last = Some(est);
+                // The base of `state/fast` follows every sample, whatever
+                // the decimation of `state`.
+                let est = self.filter.estimate();
+                self.predictor().set_base(est.clone());
+                if due_state {
+                    self.states.put(&est).await?;
                 }
+                if due_calibration {
+                    self.last_calibration_ns = Some(s.stamp_ns);
+                    let cal = calibration_from_state(&est, &self.config.intrinsics);
+                    self.calibration.put(&cal).await?;
+                    self.counters.set_status(status_line(&est));
+                }
+                self.last = Some(est);
                 self.counters.stamp(s.stamp_ns);
             }
             Input::Frame(f) => {
-                if !self.filter.process_frame(&f) {
+                let ok = self.filter.process_frame(&f);
+                if !ok {
                     self.count_refusal(&before);
                     return Ok(());
                 }
@@ -768,7 +800,20 @@ pub async fn run(
         TypedSubscriber::<FeatureFrame>::new(session, topics::features_all(&v), &counters)
             .await?
             .validated();
+    let f = &config.filter;
+    let predictor = Arc::new(Mutex::new(Predictor::new(ImuNoise {
+        gyro: f.gyro_noise_density,
+        accel: f.accel_noise_density,
+        gyro_bias: f.gyro_random_walk,
+        accel_bias: f.accel_random_walk,
+    })));
+    let _fast = if config.fast_state {
+        Some(fast_state(session, &v, predictor.clone()).await?)
+    } else {
+        None
+    };
     let mut worker = Worker {
+        predictor,
         filter: Worker::new_filter(&config),
         reorder: Reorderer::new(config.reorder_window),
         states: TypedPublisher::new(session, topics::state(&v))
@@ -817,6 +862,40 @@ pub async fn run(
         stats: worker.filter.stats().clone(),
         health: counters.snapshot(),
     })
+}
+
+/// Publishes `state/fast` from Zenoh's receive callback of the IMU topic:
+/// there it runs on Zenoh's own thread, so a camera update in progress on
+/// the filter's thread does not delay it, nor does a wake-up of the async
+/// runtime.
+async fn fast_state(
+    session: &isfm_bus::Session,
+    v: &VehicleId,
+    predictor: Arc<Mutex<Predictor>>,
+) -> Result<isfm_bus::CallbackSubscriber, EstimatorError> {
+    use isfm_proto::{Envelope, Validate};
+    let publisher = LatestPublisher::<StateEstimate>::new(session, topics::state_fast(v)).await?;
+    let logged = std::sync::Once::new();
+    let sub =
+        isfm_bus::subscribe_callback(session, topics::imu(v), move |env: Envelope<ImuSample>| {
+            // Invalid samples are the filter subscription's to count.
+            if env.payload.validate().is_err() {
+                return;
+            }
+            let est = predictor
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .on_imu(&env.payload);
+            if let Some(est) = est {
+                if let Err(e) = publisher.put(&est) {
+                    logged.call_once(
+                        || tracing::warn!(error = %e, "state/fast: put failed (logged once)"),
+                    );
+                }
+            }
+        })
+        .await?;
+    Ok(sub)
 }
 
 /// What the receive loop woke up for.
@@ -929,6 +1008,11 @@ pub struct EstimatorArgs {
     /// The IMU's rate, Hz (sets the filter's discrete measurement noise).
     #[arg(long, default_value_t = 200.0, value_name = "HZ")]
     pub imu_rate: f64,
+    /// Do not publish `state/fast` (the IMU-rate prediction sent as each
+    /// sample arrives): a recording then holds only what a replay
+    /// reproduces.
+    #[arg(long)]
+    pub no_fast_state: bool,
     /// How to reach the bus.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -984,6 +1068,7 @@ impl EstimatorArgs {
         config.intrinsics = sensors.iter().map(|(n, s)| (*n, s.intrinsics)).collect();
         config.reorder_window = window;
         config.state_decimation = self.state_decimation;
+        config.fast_state = !self.no_fast_state;
         Ok(config)
     }
 }

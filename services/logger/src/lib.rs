@@ -242,7 +242,14 @@ pub fn export_tum(input: &Path, output: &Path) -> Result<usize, LoggerError> {
     let schema = MessageKind::State.schema_name();
     let mut poses = Vec::new();
     let mut bad = 0usize;
-    for m in recording.messages.iter().filter(|m| m.schema == schema) {
+    // The filter's own stream: the low-latency one repeats its stamps
+    // with predictions.
+    let filtered = |key: &str| isfm_proto::topics::parse(key).is_none_or(|t| !t.fast);
+    for m in recording
+        .messages
+        .iter()
+        .filter(|m| m.schema == schema && filtered(&m.key))
+    {
         let pose = isfm_proto::decode::<isfm_proto::StateEstimate>(&m.data)
             .ok()
             .and_then(|e| {

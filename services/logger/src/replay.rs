@@ -46,6 +46,7 @@ fn retarget(topic: &Topic, vehicle: &VehicleId) -> Option<String> {
         MessageKind::Imu => topics::imu(vehicle),
         MessageKind::Image => topics::image(vehicle, topic.camera?),
         MessageKind::Features => topics::features(vehicle, topic.camera?),
+        MessageKind::State if topic.fast => topics::state_fast(vehicle),
         MessageKind::State => topics::state(vehicle),
         MessageKind::Calibration => topics::calibration(vehicle),
         MessageKind::GroundTruth => topics::groundtruth(vehicle),
