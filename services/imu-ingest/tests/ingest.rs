@@ -45,13 +45,16 @@ async fn bad_samples_are_dropped_and_counted() {
 
     let v = VehicleId::new("ingest-test").unwrap();
     let counters = HealthCounters::new("test");
-    let mut imu = TypedSubscriber::<ImuSample>::new(&test_session, topics::imu(&v), &counters)
-        .await
-        .unwrap();
+    // Health first: the ingest starts once it sees the IMU subscriber, and
+    // declarations on one link arrive in order, so the health one is then
+    // known too and the final health message cannot go out before it.
     let mut health =
         TypedSubscriber::<Health>::new(&test_session, topics::health(&v, "imu-ingest"), &counters)
             .await
             .unwrap();
+    let mut imu = TypedSubscriber::<ImuSample>::new(&test_session, topics::imu(&v), &counters)
+        .await
+        .unwrap();
 
     let config = IngestConfig {
         vehicle: v.clone(),
