@@ -37,9 +37,15 @@ impl StatusFlags {
     /// Carried forward by the IMU past the filter's last update: a state
     /// of the low-latency stream ([`crate::topics::state_fast`]).
     pub const PREDICTED: StatusFlags = StatusFlags(1 << 9);
+    /// Too little acceleration lately for the accelerometer to fix the
+    /// metric scale of what the camera sees (constant velocity, pure
+    /// rotation, standing still): position, velocity and depths may be off
+    /// by a common factor however small their σ. Not from a σ, because an
+    /// EKF's σ along the scale direction is not to be trusted there.
+    pub const SCALE_UNOBSERVED: StatusFlags = StatusFlags(1 << 10);
 
     /// Every flag with its name, for printing.
-    pub const NAMES: [(StatusFlags, &'static str); 10] = [
+    pub const NAMES: [(StatusFlags, &'static str); 11] = [
         (StatusFlags::INITIALIZING, "initializing"),
         (StatusFlags::VISION_LOST, "vision_lost"),
         (
@@ -59,6 +65,7 @@ impl StatusFlags {
         (StatusFlags::INERTIAL_ONLY, "inertial_only"),
         (StatusFlags::GAUGE_FREE, "gauge_free"),
         (StatusFlags::PREDICTED, "predicted"),
+        (StatusFlags::SCALE_UNOBSERVED, "scale_unobserved"),
     ];
 
     /// No flag set.

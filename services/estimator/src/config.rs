@@ -116,6 +116,16 @@ pub struct FilterConfig {
     pub converged_gyro_bias_sigma: f64,
     /// Accelerometer bias, m/s².
     pub converged_accel_bias_sigma: f64,
+    /// The scale counts as unobserved while the RMS of the estimated
+    /// acceleration (gravity removed, low-passed over `scale_lowpass_s`)
+    /// over about `scale_window_s` is below this, m/s².
+    pub scale_accel_rms_m_s2: f64,
+    /// Time constant of that low-pass, s: slower than vibration, faster
+    /// than a manoeuvre.
+    pub scale_lowpass_s: f64,
+    /// Time constant of that RMS, s: how long a burst of acceleration
+    /// vouches for the scale.
+    pub scale_window_s: f64,
     /// Seed of the RANSAC's sampling.
     pub seed: u64,
 }
@@ -155,6 +165,9 @@ impl Default for FilterConfig {
             converged_gravity_sigma_rad: 0.3_f64.to_radians(),
             converged_gyro_bias_sigma: 2e-3,
             converged_accel_bias_sigma: 0.05,
+            scale_accel_rms_m_s2: 0.1,
+            scale_lowpass_s: 0.5,
+            scale_window_s: 30.0,
             seed: 0,
         }
     }

@@ -209,6 +209,13 @@ pub struct Filter {
     last_imu_innovation: [f64; 6],
     last_camera: CameraUpdateReport,
     priors: Vec<CameraPrior>,
+    /// α̂ low-passed over `scale_lowpass_s`: vibration (a multicopter's
+    /// rotors shake its IMU by ±0.7 m/s² at rest) moves nothing the
+    /// camera could see.
+    accel_lowpass: Vector3<f64>,
+    /// Running mean of its square over `scale_window_s`, m²/s⁴: the
+    /// excitation that makes the scale observable.
+    accel_energy: f64,
 }
 
 /// The error-state transition of one prediction step. It differs from the
@@ -390,6 +397,8 @@ impl Filter {
             last_imu_innovation: [0.0; 6],
             last_camera: CameraUpdateReport::default(),
             priors: cameras,
+            accel_lowpass: Vector3::zeros(),
+            accel_energy: 0.0,
         }
     }
 
@@ -528,8 +537,13 @@ impl Filter {
             self.stats.late_inputs += 1;
             return false;
         }
+        let dt = (s.stamp_ns - self.stamp_ns) as f64 * 1e-9;
         self.predict_to(s.stamp_ns);
         self.imu_update(s);
+        let ewma = |tau: f64| (dt / tau.max(dt)).min(1.0);
+        self.accel_lowpass += ewma(self.cfg.scale_lowpass_s) * (self.acc - self.accel_lowpass);
+        let w = ewma(self.cfg.scale_window_s);
+        self.accel_energy += w * (self.accel_lowpass.norm_squared() - self.accel_energy);
         self.stats.imu_updates += 1;
         true
     }
@@ -1573,6 +1587,9 @@ impl Filter {
         }
         if self.points.iter().filter(|p| p.reference).count() < 3 {
             f.set(StatusFlags::GAUGE_FREE, true);
+        }
+        if self.accel_energy.sqrt() < c.scale_accel_rms_m_s2 {
+            f.set(StatusFlags::SCALE_UNOBSERVED, true);
         }
         f
     }

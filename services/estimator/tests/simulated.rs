@@ -91,3 +91,26 @@ fn a_vision_dropout_is_survived_and_flagged() {
         o.final_position_error_m
     );
 }
+
+/// Constant velocity: the accelerometer sees nothing of the motion, so the
+/// metric scale is not observable; the filter must say so rather than
+/// trust its σ. A run with acceleration must not say so.
+#[test]
+fn constant_velocity_flags_the_scale_unobserved() {
+    use isfm_proto::StatusFlags;
+    for (scenario, flagged) in [(Scenario::Cruise, true), (Scenario::Generic, false)] {
+        let s = sim(scenario.clone(), 20.0, 6);
+        let mut cfg = FilterConfig::default();
+        known_gravity(&s, &mut cfg);
+        let mut seen_after_5s = false;
+        let o = run_observing(&s, cfg, priors_from_truth(&s), |t, f| {
+            if t > 5.0 && f.contains(StatusFlags::SCALE_UNOBSERVED) {
+                seen_after_5s = true;
+            }
+        });
+        print(&format!("{scenario:?}"), &o);
+        let end = o.filter.flags().contains(StatusFlags::SCALE_UNOBSERVED);
+        assert_eq!(end, flagged, "{scenario:?}: {:?}", o.filter.flags().names());
+        assert_eq!(seen_after_5s, flagged, "{scenario:?}");
+    }
+}
