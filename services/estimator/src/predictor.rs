@@ -35,10 +35,12 @@ pub struct ImuNoise {
 }
 
 /// How many samples a predictor keeps past its base before it stops
-/// predicting: a filter that far behind (2 s at 200 Hz) is in a warm-up
-/// or stalled, and a dead-reckoned pose that old is not what a controller
-/// should steer by.
-pub const MAX_AHEAD: usize = 400;
+/// predicting: 200 ms at 200 Hz, far more than a tracker's latency plus a
+/// camera update. A filter further behind is in its warm-up, stalled, or
+/// fed flat out by a replay; a dead-reckoned pose that old is not what a
+/// controller should steer by, and integrating it afresh after every new
+/// base would cost a step per sample behind.
+pub const MAX_AHEAD: usize = 40;
 
 /// The last filtered state and the IMU samples after it.
 #[derive(Clone, Debug)]
