@@ -295,6 +295,22 @@ pub fn run_cli(args: MonteCarloArgs) -> anyhow::Result<()> {
         args.converged.1,
         100.0 * report.converged_fraction
     );
+    // The flags the runs ended with, from the state: what a user would
+    // have been told not to trust.
+    let mut flagged: std::collections::BTreeMap<&str, usize> = Default::default();
+    let finished: Vec<_> = report.runs.iter().flatten().collect();
+    for r in &finished {
+        for name in &r.unconverged {
+            *flagged.entry(name.as_str()).or_default() += 1;
+        }
+    }
+    if !flagged.is_empty() {
+        let list: Vec<String> = flagged
+            .iter()
+            .map(|(name, n)| format!("{name} {n}/{}", finished.len()))
+            .collect();
+        println!("flagged at the end: {}", list.join(", "));
+    }
     for f in &report.failures {
         println!("failed: {f}");
     }
