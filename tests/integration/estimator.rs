@@ -365,3 +365,95 @@ async fn estimator_service_calibrates_from_an_identity_prior() {
     assert!(rot_err < 0.3, "mounting rotation {rot_err}° off");
     assert!(trans_err < 0.02, "mounting translation {trans_err} m off");
 }
+
+/// issue 4 and 6: a pause in the input (here 0.5 s of wall time, at a
+/// frame's instant 4 s into the run) lets the estimator's idle timer
+/// release everything it holds, but must not end the hand-eye warm-up: the rotation is still
+/// found once enough has come, and the run converges from an identity
+/// prior as without the pause.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_pause_in_the_input_does_not_end_the_hand_eye_warm_up() {
+    use isfm_bus::TypedPublisher;
+    use isfm_proto::{FeatureFrame, ImuSample};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("sim");
+    let sim = isfm_sim::simulate(&isfm_sim::SimConfig::new(
+        isfm_sim::Scenario::Generic,
+        20.0,
+        6,
+    ))
+    .expect("simulate");
+    isfm_sim::write_dataset(&data, &sim).expect("write dataset");
+    let reference = sim.cameras[0].body_from_camera;
+    let (session, ep) = test_session().await;
+    let v = vehicle("handeye-pause");
+    let counters = HealthCounters::new("test");
+    let mut states = TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v), &counters)
+        .await
+        .unwrap();
+    let _est = crate::util::start_estimator_with(
+        &session,
+        &ep,
+        &v,
+        &data,
+        &["--calib-prior", "identity", "--no-fast-state"],
+    )
+    .await;
+    let mut imu = TypedPublisher::<ImuSample>::new(&session, topics::imu(&v))
+        .await
+        .unwrap();
+    let mut frames = TypedPublisher::<FeatureFrame>::new(&session, topics::features(&v, 0))
+        .await
+        .unwrap();
+    assert!(within(
+        "the estimator's IMU subscription",
+        imu.wait_for_subscriber(crate::util::T)
+    )
+    .await
+    .unwrap());
+    assert!(within(
+        "the estimator's features subscription",
+        frames.wait_for_subscriber(crate::util::T)
+    )
+    .await
+    .unwrap());
+    const PAUSE_AT_NS: i64 = 4_000_000_000;
+    let mut paused = false;
+    let mut f = sim.frames.iter().peekable();
+    for s in &sim.imu {
+        // As a real source: the IMU sample of a frame's instant before the
+        // frame (a sample after a released frame of its stamp is late).
+        while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
+            frames.put(fr).await.unwrap();
+        }
+        imu.put(s).await.unwrap();
+        if !paused && s.stamp_ns >= PAUSE_AT_NS {
+            // The input itself, not a synchronisation: a source that
+            // stalls right after a frame's instant, while the estimator
+            // holds that sample for the frame.
+            tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+            paused = true;
+        }
+    }
+    for fr in f {
+        frames.put(fr).await.unwrap();
+    }
+    let samples = sim.imu.len();
+    let mut est: Vec<StateEstimate> = Vec::with_capacity(samples);
+    within("every state", async {
+        while est.len() < samples {
+            est.push(states.recv().await.expect("session open").payload);
+        }
+    })
+    .await;
+    let got = est
+        .last()
+        .and_then(|s| s.cameras.first())
+        .expect("a camera in the state")
+        .body_from_camera
+        .to_nalgebra()
+        .expect("finite mounting");
+    let rot_err = got.rotation.angle_to(&reference.rotation).to_degrees();
+    eprintln!("identity prior with a pause: rotation {rot_err:.3}°");
+    assert!(rot_err < 0.3, "mounting rotation {rot_err}° off");
+}
