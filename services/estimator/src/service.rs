@@ -689,23 +689,27 @@ impl Worker {
                     .is_none_or(|t| s.stamp_ns.saturating_sub(t) >= period);
                 // The base of `state/fast` follows every sample, whatever
                 // the decimation of `state`.
-                let est = self.filter.estimate();
-                self.predictor().set_base(est.clone());
-                if due_state {
-                    self.states.put(&est).await?;
+                let fast = self.config.fast_state;
+                if due_state || due_calibration || fast {
+                    let est = self.filter.estimate();
+                    if fast {
+                        self.predictor().set_base(est.clone());
+                    }
+                    if due_state {
+                        self.states.put(&est).await?;
+                    }
+                    if due_calibration {
+                        self.last_calibration_ns = Some(s.stamp_ns);
+                        let cal = calibration_from_state(&est, &self.config.intrinsics);
+                        self.calibration.put(&cal).await?;
+                        self.counters.set_status(status_line(&est));
+                    }
+                    self.last = Some(est);
                 }
-                if due_calibration {
-                    self.last_calibration_ns = Some(s.stamp_ns);
-                    let cal = calibration_from_state(&est, &self.config.intrinsics);
-                    self.calibration.put(&cal).await?;
-                    self.counters.set_status(status_line(&est));
-                }
-                self.last = Some(est);
                 self.counters.stamp(s.stamp_ns);
             }
             Input::Frame(f) => {
-                let ok = self.filter.process_frame(&f);
-                if !ok {
+                if !self.filter.process_frame(&f) {
                     self.count_refusal(&before);
                     return Ok(());
                 }
