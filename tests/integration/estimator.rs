@@ -26,6 +26,28 @@ async fn next(
     .await
 }
 
+/// Starts `isfm sim --publish` of `duration` s with `seed`, plus `extra`
+/// arguments; it waits (up to 20 s) for a subscriber before it publishes.
+fn publish_sim(
+    ep: &str,
+    v: &isfm_proto::VehicleId,
+    duration: &str,
+    seed: &str,
+    extra: &[&str],
+) -> Service {
+    let base = [
+        "sim",
+        "--quiet",
+        "--duration",
+        duration,
+        "--seed",
+        seed,
+        "--publish",
+    ];
+    let args = [&base[..], extra, &["--wait-for-subscriber", "20"]].concat();
+    Service::start("sim", &args, ep, v)
+}
+
 fn pose(p: &isfm_proto::Pose) -> Isometry3<f64> {
     p.to_nalgebra().expect("finite pose")
 }
@@ -47,23 +69,7 @@ async fn simulated_run_through_the_estimator_follows_ground_truth() {
             .await
             .unwrap();
     let _est = start_estimator(&session, &ep, &v, &data).await;
-    let mut sim = Service::start(
-        "sim",
-        &[
-            "sim",
-            "--quiet",
-            "--duration",
-            "8",
-            "--seed",
-            "3",
-            "--publish",
-            "--flat-out",
-            "--wait-for-subscriber",
-            "20",
-        ],
-        &ep,
-        &v,
-    );
+    let mut sim = publish_sim(&ep, &v, "8", "3", &["--flat-out"]);
     // Ground truth comes at every IMU sample, and the estimator publishes a
     // state after each: flat out, both streams must be complete.
     let mut gt: HashMap<i64, Isometry3<f64>> = HashMap::new();
@@ -131,26 +137,7 @@ async fn the_fast_state_runs_ahead_of_the_filter_and_agrees_with_it() {
             .await
             .unwrap();
     let _est = start_estimator(&session, &ep, &v, &data).await;
-    let mut sim = Service::start(
-        "sim",
-        &[
-            "sim",
-            "--quiet",
-            "--duration",
-            "4",
-            "--seed",
-            "6",
-            "--publish",
-            "--only",
-            "imu",
-            "--only",
-            "features",
-            "--wait-for-subscriber",
-            "20",
-        ],
-        &ep,
-        &v,
-    );
+    let mut sim = publish_sim(&ep, &v, "4", "6", &["--only", "imu", "--only", "features"]);
     const SAMPLES: usize = 4 * 200 + 1;
     let mut filtered: HashMap<i64, StateEstimate> = HashMap::new();
     let mut predicted: Vec<StateEstimate> = Vec::new();
@@ -319,26 +306,12 @@ async fn estimator_service_calibrates_from_an_identity_prior() {
         &v,
     );
     crate::util::health_until(&mut health, "the estimator's first health", |_| true).await;
-    let mut sim = Service::start(
-        "sim",
-        &[
-            "sim",
-            "--quiet",
-            "--duration",
-            "20",
-            "--seed",
-            "6",
-            "--publish",
-            "--only",
-            "imu",
-            "--only",
-            "features",
-            "--flat-out",
-            "--wait-for-subscriber",
-            "20",
-        ],
+    let mut sim = publish_sim(
         &ep,
         &v,
+        "20",
+        "6",
+        &["--only", "imu", "--only", "features", "--flat-out"],
     );
     const SAMPLES: usize = 20 * 200 + 1;
     let mut est: Vec<StateEstimate> = Vec::with_capacity(SAMPLES);
