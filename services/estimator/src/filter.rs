@@ -1741,6 +1741,146 @@ mod tests {
         }
     }
 
+    // The four directions that no camera and IMU can observe. The models
+    // must leave them unobserved at every estimate (an anchoring or a
+    // Jacobian that breaks this would hand the filter information about
+    // its yaw and position that it cannot have); an observability-
+    // constrained EKF or first-estimate Jacobians would be built on them.
+
+    /// The directions no measurement can see, at the filter's current
+    /// estimate: a translation of the whole world (columns 0–2) and a
+    /// rotation of it about gravity (column 3), as error-state changes of
+    /// the core (rows 0–29). The mountings, in the body, do not move.
+    fn null_space_core(f: &Filter) -> SMatrix<f64, CORE, 4> {
+        let mut n = SMatrix::<f64, CORE, 4>::zeros();
+        for d in 0..3 {
+            n[(POS + d, d)] = 1.0;
+        }
+        let g = f.gravity / f.gravity.norm().max(1e-9);
+        let mut put = |i: usize, v: Vector3<f64>| n.fixed_view_mut::<3, 1>(i, 3).copy_from(&v);
+        // R ← Exp(εg)·R is R·Exp(ε Rᵀg) on the right.
+        put(TH, f.r.inverse() * g);
+        put(POS, g.cross(&f.p));
+        put(VEL, g.cross(&f.v));
+        put(ACC, g.cross(&f.acc));
+        put(JERK, g.cross(&f.jerk));
+        // γ turns about itself; ω, its rate and the biases are in the body.
+        n
+    }
+
+    /// [`null_space_core`] with the rows of every passive state:
+    /// each point's `(y0, ρ)` moves so that its world position follows the
+    /// world (`J⁻¹·δX` with `J = ∂X/∂(y0, ρ)`).
+    fn null_space(f: &Filter) -> DMatrix<f64> {
+        let n = f.dim();
+        let mut out = DMatrix::zeros(n, 4);
+        out.view_mut((0, 0), (CORE, 4))
+            .copy_from(&null_space_core(f));
+        let g = f.gravity / f.gravity.norm().max(1e-9);
+        let base = f.point_base();
+        for (i, pt) in f.points.iter().enumerate() {
+            let Some(k) = f.mounts.iter().position(|m| m.camera == pt.camera) else {
+                continue;
+            };
+            let m = &f.mounts[k];
+            let xw = point_world(&pt.world_from_anchor_body, &m.r_bc, &m.p_bc, &pt.y0, pt.rho);
+            // J = R_A·R_bc·D with D = ∂x_a/∂(y0, ρ); D⁻¹ in closed form.
+            let to_anchor_camera = (pt.world_from_anchor_body.rotation * m.r_bc).inverse();
+            let e = (-pt.rho).exp();
+            #[rustfmt::skip]
+            let d_inv = Matrix3::new(
+                e, 0.0, -e * pt.y0.x,
+                0.0, e, -e * pt.y0.y,
+                0.0, 0.0, e,
+            );
+            let j_inv = d_inv * to_anchor_camera.to_rotation_matrix().into_inner();
+            let j = base + 3 * i;
+            for d in 0..3 {
+                out.view_mut((j, d), (3, 1)).copy_from(&j_inv.column(d));
+            }
+            out.view_mut((j, 3), (3, 1))
+                .copy_from(&(j_inv * g.cross(&xw)));
+        }
+        out
+    }
+
+    #[test]
+    fn the_null_space_moves_no_prediction() {
+        // Along each of the four directions, every measurement the filter
+        // uses predicts the same value: the IMU, the norm of gravity and
+        // every point's projection.
+        let mut f = moving_filter();
+        f.gravity = Vector3::new(1.5, -2.0, -9.5).normalize() * 9.81;
+        f.bg = Vector3::new(0.01, -0.02, 0.005);
+        f.ba = Vector3::new(0.1, 0.05, -0.2);
+        for (id, z, d) in [
+            (1, [0.1, -0.05], 4.0),
+            (2, [-0.3, 0.2], 2.0),
+            (3, [0.0, 0.4], 9.0),
+        ] {
+            f.add_point(0, id, Vector2::new(z[0], z[1]), d, 1.0);
+        }
+        // Move the body so that the points are not seen from their anchor.
+        f.r *= exp(&Vector3::new(0.05, -0.02, 0.03));
+        f.p += Vector3::new(0.2, -0.1, 0.05);
+        let predictions = |f: &Filter| -> Vec<f64> {
+            let imu = predict_imu(&f.r, &f.omega, &f.acc, &f.gravity, &f.bg, &f.ba);
+            let mut out: Vec<f64> = imu.h.iter().copied().collect();
+            out.push(f.gravity.norm());
+            for pt in &f.points {
+                let o = f.predict_obs(pt, 0).expect("in front");
+                out.extend([o.h.x, o.h.y]);
+            }
+            out
+        };
+        let at = predictions(&f);
+        let n = null_space(&f);
+        let eps = 1e-6;
+        for col in 0..4 {
+            let mut moved = f.clone();
+            moved.inject(&(n.column(col) * eps));
+            let now = predictions(&moved);
+            for (a, b) in at.iter().zip(&now) {
+                // First order only: the change is O(ε²) along the null space.
+                assert!(
+                    (a - b).abs() < 1e-9,
+                    "direction {col} moves a prediction: {a} → {b}"
+                );
+            }
+            // And the direction is not nothing: it moves the state.
+            assert!(n.column(col).norm() > 0.5);
+        }
+    }
+
+    #[test]
+    fn the_transition_carries_the_null_space_along() {
+        // Φ·N(x̂) = N(x̂ predicted): between updates the linearised model
+        // keeps the unobservable directions of the real one by itself.
+        let mut base = moving_filter();
+        base.gravity = Vector3::new(1.5, -2.0, -9.5).normalize() * 9.81;
+        let before = null_space_core(&base);
+        let dt_ns = 5_000_000;
+        let dt = dt_ns as f64 * 1e-9;
+        let phi = base.omega * dt + 0.5 * base.ang_acc * dt * dt;
+        let jr = right_jacobian(&phi);
+        let t = Transition {
+            a: exp(&phi).inverse().to_rotation_matrix().into_inner(),
+            b: jr * dt,
+            c: jr * (0.5 * dt * dt),
+            dt,
+        };
+        let mut f = SMatrix::<f64, CORE, CORE>::identity();
+        t.apply_rows(&mut f);
+        base.predict_to(dt_ns);
+        let carried = f * before;
+        let after = null_space_core(&base);
+        assert!(
+            (carried - after).amax() < 1e-9,
+            "{}",
+            (carried - after).amax()
+        );
+    }
+
     #[test]
     fn point_initialisation_jacobian_is_consistent_with_the_model() {
         // A point added from a noiseless observation predicts that same
