@@ -1704,14 +1704,9 @@ mod tests {
         e
     }
 
-    #[test]
-    fn transition_matches_finite_differences() {
-        let base = moving_filter();
-        let dt_ns = 5_000_000;
-        let dt = dt_ns as f64 * 1e-9;
-        let mut ahead = base.clone();
-        ahead.predict_to(dt_ns);
-        // Analytic F, by applying the row operations to the identity.
+    /// The analytic F of one step from `base`, by applying the row
+    /// operations to the identity.
+    fn analytic_transition(base: &Filter, dt: f64) -> SMatrix<f64, CORE, CORE> {
         let phi = base.omega * dt + 0.5 * base.ang_acc * dt * dt;
         let jr = right_jacobian(&phi);
         let t = Transition {
@@ -1722,6 +1717,17 @@ mod tests {
         };
         let mut f = SMatrix::<f64, CORE, CORE>::identity();
         t.apply_rows(&mut f);
+        f
+    }
+
+    #[test]
+    fn transition_matches_finite_differences() {
+        let base = moving_filter();
+        let dt_ns = 5_000_000;
+        let dt = dt_ns as f64 * 1e-9;
+        let mut ahead = base.clone();
+        ahead.predict_to(dt_ns);
+        let f = analytic_transition(&base, dt);
         let h = 1e-6;
         for i in 0..CORE {
             let mut dx = [0.0; CORE];
@@ -1861,16 +1867,7 @@ mod tests {
         let before = null_space_core(&base);
         let dt_ns = 5_000_000;
         let dt = dt_ns as f64 * 1e-9;
-        let phi = base.omega * dt + 0.5 * base.ang_acc * dt * dt;
-        let jr = right_jacobian(&phi);
-        let t = Transition {
-            a: exp(&phi).inverse().to_rotation_matrix().into_inner(),
-            b: jr * dt,
-            c: jr * (0.5 * dt * dt),
-            dt,
-        };
-        let mut f = SMatrix::<f64, CORE, CORE>::identity();
-        t.apply_rows(&mut f);
+        let f = analytic_transition(&base, dt);
         base.predict_to(dt_ns);
         let carried = f * before;
         let after = null_space_core(&base);
