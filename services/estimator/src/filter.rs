@@ -102,7 +102,9 @@ struct Point {
     /// mounting (see [`crate::model::point_world`]).
     world_from_anchor_body: Isometry3<f64>,
     y0: Vector2<f64>,
-    rho: f64,
+    /// Inverse depth in the anchor camera, 1/m (see
+    /// [`crate::model::predict_point`] for why not log-depth).
+    q: f64,
     reference: bool,
     rejections: u32,
     updates: u32,
@@ -858,7 +860,7 @@ impl Filter {
         for (i, pt) in self.points.iter_mut().enumerate() {
             let j = base + 3 * i;
             pt.y0 += Vector2::new(dx[j], dx[j + 1]);
-            pt.rho += dx[j + 2];
+            pt.q += dx[j + 2];
         }
     }
 
@@ -871,7 +873,7 @@ impl Filter {
             &m.p_bc,
             &pt.world_from_anchor_body,
             &pt.y0,
-            pt.rho,
+            pt.q,
         )
     }
 
@@ -966,7 +968,7 @@ impl Filter {
                     &(m.p_bc + v3(mi + 3)),
                     &pt.world_from_anchor_body,
                     &(pt.y0 + Vector2::new(d[j], d[j + 1])),
-                    pt.rho + d[j + 2],
+                    pt.q + d[j + 2],
                 )
             }
         }?;
@@ -1349,7 +1351,7 @@ impl Filter {
             .points
             .iter()
             .filter(|p| p.camera == cam && p.updates >= 3)
-            .filter_map(|p| self.predict_obs(p, k).map(|o| o.camera_m.z))
+            .filter_map(|p| self.predict_obs(p, k)?.camera_m.map(|c| c.z))
             .collect();
         if d.len() < 3 {
             return None;
@@ -1391,13 +1393,13 @@ impl Filter {
     ) {
         let anchor = self.world_from_body(&[0.0; 12]);
         let anchor_inv = anchor.inverse();
-        let rho = depth.ln();
+        let q = 1.0 / depth;
         let xc = depth * Vector3::new(z.x, z.y, 1.0);
         let params = |dx: &[f64; 12]| -> Vector3<f64> {
             let anchor_camera_inv = self.body_from_camera(k, dx).inverse() * anchor_inv;
             let xa =
                 anchor_camera_inv * (self.world_from_camera(k, dx) * nalgebra::Point3::from(xc));
-            Vector3::new(xa.x / xa.z, xa.y / xa.z, xa.z.ln())
+            Vector3::new(xa.x / xa.z, xa.y / xa.z, 1.0 / xa.z)
         };
         let mut jx = SMatrix::<f64, 3, 12>::zeros();
         let h = 1e-6;
@@ -1431,7 +1433,8 @@ impl Filter {
         let sn = self.mounts[k].sigma_n;
         pss[(0, 0)] += sn * sn;
         pss[(1, 1)] += sn * sn;
-        pss[(2, 2)] += log_depth_sigma.powi(2);
+        // A relative depth error δd/d = −δq/q.
+        pss[(2, 2)] += (q * log_depth_sigma).powi(2);
         let mut cov = DMatrix::zeros(n + 3, n + 3);
         cov.view_mut((0, 0), (n, n)).copy_from(&self.cov);
         cov.view_mut((n, 0), (3, n)).copy_from(&cross);
@@ -1443,7 +1446,7 @@ impl Filter {
             camera: self.mounts[k].camera,
             world_from_anchor_body: anchor,
             y0: z,
-            rho,
+            q,
             reference: false,
             rejections: 0,
             updates: 0,
@@ -1611,8 +1614,8 @@ impl Filter {
         ev.max().max(0.0).sqrt() / n
     }
 
-    /// The points in the state: track id, world position, and 1σ of the
-    /// log-depth.
+    /// The points in the state at a finite depth: track id, world
+    /// position, and 1σ of the relative depth (of the log-depth).
     pub fn points(&self) -> Vec<(u8, u64, Vector3<f64>, f64)> {
         let base = self.point_base();
         self.points
@@ -1621,11 +1624,12 @@ impl Filter {
             .filter_map(|(i, p)| {
                 let j = base + 3 * i + 2;
                 let m = self.mounts.iter().find(|m| m.camera == p.camera)?;
+                let xw = point_world(&p.world_from_anchor_body, &m.r_bc, &m.p_bc, &p.y0, p.q)?;
                 Some((
                     p.camera,
                     p.track_id,
-                    point_world(&p.world_from_anchor_body, &m.r_bc, &m.p_bc, &p.y0, p.rho),
-                    self.cov_now(j, j).max(0.0).sqrt(),
+                    xw,
+                    self.cov_now(j, j).max(0.0).sqrt() / p.q,
                 ))
             })
             .collect()
@@ -1789,15 +1793,16 @@ mod tests {
                 continue;
             };
             let m = &f.mounts[k];
-            let xw = point_world(&pt.world_from_anchor_body, &m.r_bc, &m.p_bc, &pt.y0, pt.rho);
-            // J = R_A·R_bc·D with D = ∂x_a/∂(y0, ρ); D⁻¹ in closed form.
+            let xw = point_world(&pt.world_from_anchor_body, &m.r_bc, &m.p_bc, &pt.y0, pt.q)
+                .expect("finite points");
+            // J = R_A·R_bc·D with D = ∂x_a/∂(y0, q); D⁻¹ in closed form.
             let to_anchor_camera = (pt.world_from_anchor_body.rotation * m.r_bc).inverse();
-            let e = (-pt.rho).exp();
+            let q = pt.q;
             #[rustfmt::skip]
             let d_inv = Matrix3::new(
-                e, 0.0, -e * pt.y0.x,
-                0.0, e, -e * pt.y0.y,
-                0.0, 0.0, e,
+                q, 0.0, -q * pt.y0.x,
+                0.0, q, -q * pt.y0.y,
+                0.0, 0.0, -q * q,
             );
             let j_inv = d_inv * to_anchor_camera.to_rotation_matrix().into_inner();
             let j = base + 3 * i;
@@ -1888,7 +1893,7 @@ mod tests {
         let pt = f.points[0].clone();
         let pred = f.predict_obs(&pt, 0).expect("in front");
         assert!((pred.h - z).norm() < 1e-12);
-        assert!((pred.camera_m.z - 4.0).abs() < 1e-9);
+        assert!((pred.camera_m.expect("finite").z - 4.0).abs() < 1e-9);
         let n = f.dim();
         let block = f.cov.view((n - 3, n - 3), (3, 3)).into_owned();
         assert!(block.cholesky().is_some());
