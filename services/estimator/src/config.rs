@@ -78,6 +78,12 @@ pub struct FilterConfig {
     pub default_depth_m: f64,
     /// 1σ of a new point's log-depth.
     pub log_depth_sigma: f64,
+    /// How often a copy of the body pose joins the state, s: new points
+    /// are triangulated from these clones (see `PoseClone` in the filter).
+    pub clone_interval_s: f64,
+    /// How many clones are kept (0: none; new points then start at the
+    /// depth prior). With the interval, how long a baseline can get.
+    pub clone_window: usize,
     /// Inlier threshold of the 1-point RANSAC, px.
     pub ransac_threshold_px: f64,
     /// RANSAC hypotheses per frame.
@@ -148,6 +154,8 @@ impl Default for FilterConfig {
             min_track_frames: 3,
             default_depth_m: 5.0,
             log_depth_sigma: 1.0,
+            clone_interval_s: 0.25,
+            clone_window: 6,
             ransac_threshold_px: 2.5,
             ransac_hypotheses: 24,
             update_iterations: 1,

@@ -110,14 +110,28 @@ struct Point {
     updates: u32,
 }
 
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 struct Track {
     frames: u32,
     last_pixel: [f64; 2],
-    /// Where the camera was (estimated) when the track began, and the ray
-    /// it saw, in the world: with the current ray, a triangulation of the
-    /// depth of a new point.
-    first_ray: Option<(Vector3<f64>, Vector3<f64>)>,
+    /// What the track saw at each pose clone still in the state (clone id,
+    /// normalised coordinates), oldest first: with the current ray, a
+    /// triangulation of the depth of a new point.
+    at_clones: Vec<(u64, Vector2<f64>)>,
+}
+
+/// A past body pose kept in the state (stochastic cloning): the baseline
+/// a new point is triangulated from is then the filter's own estimate of
+/// it, correlated with everything else, instead of numbers taken as
+/// exact. Taken as exact, every triangulated depth was a fresh, independent
+/// measurement of the scale the filter already had, and the filter grew
+/// sure of a scale it had only once estimated.
+#[derive(Clone, Debug)]
+struct PoseClone {
+    id: u64,
+    stamp_ns: i64,
+    r: UnitQuaternion<f64>,
+    p: Vector3<f64>,
 }
 
 /// Counters of what the filter did and refused.
@@ -185,6 +199,10 @@ pub struct Filter {
     bg: Vector3<f64>,
     ba: Vector3<f64>,
     mounts: Vec<Mount>,
+    /// Past body poses, oldest first (between the mountings and the points
+    /// in the error state, 6 each: δθ, δp).
+    clones: Vec<PoseClone>,
+    next_clone_id: u64,
     points: Vec<Point>,
     /// The full covariance. Its core block and the blocks that correlate
     /// the core with the passive states (mountings, points) are stale
@@ -319,6 +337,20 @@ fn triangulate(
     Triangulation::Depth(depth, sigma)
 }
 
+/// Central differences of a function of `N` error-state coordinates.
+fn numeric_jacobian<const N: usize>(f: &impl Fn(&[f64; N]) -> Vector3<f64>) -> SMatrix<f64, 3, N> {
+    let mut j = SMatrix::<f64, 3, N>::zeros();
+    let h = 1e-6;
+    for i in 0..N {
+        let mut a = [0.0; N];
+        let mut b = [0.0; N];
+        a[i] = h;
+        b[i] = -h;
+        j.set_column(i, &((f(&a) - f(&b)) / (2.0 * h)));
+    }
+    j
+}
+
 /// Re-normalises a quaternion after a product, against rounding drift.
 fn renorm(mut q: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
     q.renormalize();
@@ -383,6 +415,8 @@ impl Filter {
             bg: Vector3::zeros(),
             ba: Vector3::zeros(),
             mounts,
+            clones: Vec::new(),
+            next_clone_id: 0,
             points: Vec::new(),
             cov: DMatrix::zeros(0, 0),
             pcc: SMatrix::zeros(),
@@ -464,8 +498,12 @@ impl Filter {
         ]
     }
 
-    fn point_base(&self) -> usize {
+    fn clone_base(&self) -> usize {
         CORE + 6 * self.mounts.len()
+    }
+
+    fn point_base(&self) -> usize {
+        self.clone_base() + 6 * self.clones.len()
     }
 
     fn initialize(&mut self, s: &ImuSample) {
@@ -856,7 +894,13 @@ impl Filter {
             m.r_bc = renorm(m.r_bc * exp(&v3(i)));
             m.p_bc += v3(i + 3);
         }
-        let base = 6 * self.mounts.len();
+        let cb = 6 * self.mounts.len();
+        for (i, c) in self.clones.iter_mut().enumerate() {
+            let j = cb + 6 * i;
+            c.r = renorm(c.r * exp(&v3(j)));
+            c.p += v3(j + 3);
+        }
+        let base = cb + 6 * self.clones.len();
         for (i, pt) in self.points.iter_mut().enumerate() {
             let j = base + 3 * i;
             pt.y0 += Vector2::new(dx[j], dx[j + 1]);
@@ -911,19 +955,18 @@ impl Filter {
                 m.translation_free = true;
             }
         }
+        let clone_id = self.maybe_clone();
         // Track ages.
         let cam = frame.camera;
         let mut seen: HashMap<u64, [f64; 2]> = HashMap::with_capacity(frame.features.len());
-        let world_from_camera = self.world_from_camera(k, &[0.0; 12]);
         for f in &frame.features {
             seen.insert(f.track_id, f.normalized);
             let t = self.tracks.entry((cam, f.track_id)).or_default();
             t.frames += 1;
             t.last_pixel = f.pixel;
-            if t.first_ray.is_none() {
-                let ray = world_from_camera.rotation
-                    * Vector3::new(f.normalized[0], f.normalized[1], 1.0).normalize();
-                t.first_ray = Some((world_from_camera.translation.vector, ray));
+            if let Some(id) = clone_id {
+                t.at_clones
+                    .push((id, Vector2::new(f.normalized[0], f.normalized[1])));
             }
         }
         self.tracks
@@ -1229,19 +1272,75 @@ impl Filter {
         self.add_points(k, seen);
     }
 
-    fn remove_points(&mut self, idx: &[usize]) {
-        let base = self.point_base();
+    /// Marginalises states out: their rows and columns go.
+    fn remove_states(&mut self, gone: impl Iterator<Item = usize>) {
         let n = self.dim();
         let mut keep_state = vec![true; n];
-        for &i in idx {
-            for d in 0..3 {
-                keep_state[base + 3 * i + d] = false;
-            }
+        for i in gone {
+            keep_state[i] = false;
         }
         let keep: Vec<usize> = (0..n).filter(|&i| keep_state[i]).collect();
         let m = keep.len();
         let old = &self.cov;
         self.cov = DMatrix::from_fn(m, m, |i, j| old[(keep[i], keep[j])]);
+    }
+
+    /// Every `clone_interval_s`, a copy of the body pose joins the state
+    /// (the oldest beyond `clone_window` leaves). Returns the id of the
+    /// clone taken at this instant, if any (a second camera's frame of the
+    /// same instant shares it). Needs a flushed filter.
+    fn maybe_clone(&mut self) -> Option<u64> {
+        debug_assert_eq!(self.pending, 0);
+        if self.cfg.clone_window == 0 {
+            return None;
+        }
+        if let Some(last) = self.clones.last() {
+            if last.stamp_ns == self.stamp_ns {
+                return Some(last.id);
+            }
+            let age = (self.stamp_ns - last.stamp_ns) as f64 * 1e-9;
+            if age < self.cfg.clone_interval_s {
+                return None;
+            }
+        }
+        if self.clones.len() >= self.cfg.clone_window {
+            let gone = self.clones[0].id;
+            let cb = self.clone_base();
+            self.remove_states(cb..cb + 6);
+            self.clones.remove(0);
+            for t in self.tracks.values_mut() {
+                t.at_clones.retain(|(id, _)| *id != gone);
+            }
+        }
+        // The new clone's error is the pose's: its rows and columns are
+        // copies of (δθ, δp), inserted before the points.
+        let n = self.dim();
+        let at = self.point_base();
+        let pose = [TH, TH + 1, TH + 2, POS, POS + 1, POS + 2];
+        let from = |i: usize| match i {
+            i if i < at => i,
+            i if i < at + 6 => pose[i - at],
+            i => i - 6,
+        };
+        let old = &self.cov;
+        self.cov = DMatrix::from_fn(n + 6, n + 6, |i, j| old[(from(i), from(j))]);
+        let id = self.next_clone_id;
+        self.next_clone_id += 1;
+        self.clones.push(PoseClone {
+            id,
+            stamp_ns: self.stamp_ns,
+            r: self.r,
+            p: self.p,
+        });
+        Some(id)
+    }
+
+    fn remove_points(&mut self, idx: &[usize]) {
+        let base = self.point_base();
+        self.remove_states(
+            idx.iter()
+                .flat_map(|&i| (0..3).map(move |d| base + 3 * i + d)),
+        );
         let mut i = 0;
         self.points.retain(|_| {
             let k = !idx.contains(&i);
@@ -1324,22 +1423,35 @@ impl Filter {
                 );
             let (id, _, px) = cands.swap_remove(best);
             let z = Vector2::new(seen[&id][0], seen[&id][1]);
-            let tri = self
+            // The oldest clone the track was seen at: the longest baseline.
+            let at_clone = self
                 .tracks
                 .get(&(cam, id))
-                .and_then(|t| t.first_ray)
-                .map(|first| triangulate(first, &world_from_camera, z, self.mounts[k].sigma_n))
-                .unwrap_or(Triangulation::NoParallax);
-            let (d, sigma) = match tri {
-                Triangulation::Depth(d, sigma) => (d, sigma),
-                Triangulation::NoParallax => (depth, self.cfg.log_depth_sigma),
-                Triangulation::Inconsistent => {
+                .and_then(|t| t.at_clones.first().copied())
+                .and_then(|(cid, zc)| {
+                    let ci = self.clones.iter().position(|c| c.id == cid)?;
+                    Some((ci, zc))
+                });
+            let tri = match at_clone {
+                Some((ci, zc)) => {
+                    let c = self.world_from_clone_camera(k, ci, &[0.0; 18]);
+                    let ray = c.rotation * Vector3::new(zc.x, zc.y, 1.0).normalize();
+                    let first = (c.translation.vector, ray);
+                    triangulate(first, &world_from_camera, z, self.mounts[k].sigma_n)
+                }
+                None => Triangulation::NoParallax,
+            };
+            match (tri, at_clone) {
+                (Triangulation::Depth(d, _), Some((ci, zc))) => {
+                    self.add_triangulated_point(k, id, z, ci, zc, d)
+                }
+                (Triangulation::Inconsistent, _) => {
                     self.stats.candidates_refused += 1;
                     continue;
                 }
-            };
+                _ => self.add_point(k, id, z, depth, self.cfg.log_depth_sigma),
+            }
             *occupancy.entry(bucket(px)).or_default() += 1;
-            self.add_point(k, id, z, d, sigma.min(self.cfg.log_depth_sigma));
             added += 1;
         }
     }
@@ -1377,6 +1489,17 @@ impl Filter {
         Isometry3::from_parts(Translation3::from(m.p_bc + v(9)), m.r_bc * exp(&v(6)))
     }
 
+    /// Clone `ci`'s body pose moved by `dx[12..18]` (δθ, δp), composed with
+    /// camera `k`'s mounting moved by `dx[6..12]`.
+    fn world_from_clone_camera(&self, k: usize, ci: usize, dx: &[f64; 18]) -> Isometry3<f64> {
+        let v = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
+        let c = &self.clones[ci];
+        let body = Isometry3::from_parts(Translation3::from(c.p + v(15)), c.r * exp(&v(12)));
+        let mut m = [0.0; 12];
+        m.copy_from_slice(&dx[..12]);
+        body * self.body_from_camera(k, &m)
+    }
+
     /// Undelayed initialisation: the point is anchored at the current body
     /// estimate (fixed) and the mounting (a state); the covariance of its
     /// parameters comes from how the true parameters would move with the
@@ -1391,9 +1514,7 @@ impl Filter {
         depth: f64,
         log_depth_sigma: f64,
     ) {
-        let anchor = self.world_from_body(&[0.0; 12]);
-        let anchor_inv = anchor.inverse();
-        let q = 1.0 / depth;
+        let anchor_inv = self.world_from_body(&[0.0; 12]).inverse();
         let xc = depth * Vector3::new(z.x, z.y, 1.0);
         let params = |dx: &[f64; 12]| -> Vector3<f64> {
             let anchor_camera_inv = self.body_from_camera(k, dx).inverse() * anchor_inv;
@@ -1401,19 +1522,92 @@ impl Filter {
                 anchor_camera_inv * (self.world_from_camera(k, dx) * nalgebra::Point3::from(xc));
             Vector3::new(xa.x / xa.z, xa.y / xa.z, 1.0 / xa.z)
         };
-        let mut jx = SMatrix::<f64, 3, 12>::zeros();
-        let h = 1e-6;
-        for i in 0..12 {
-            let mut a = [0.0; 12];
-            let mut b = [0.0; 12];
-            a[i] = h;
-            b[i] = -h;
-            jx.set_column(i, &((params(&a) - params(&b)) / (2.0 * h)));
+        let jx = numeric_jacobian(&params);
+        let q = 1.0 / depth;
+        let sn = self.mounts[k].sigma_n;
+        // A relative depth error δd/d = −δq/q.
+        let noise = Matrix3::from_diagonal(&Vector3::new(
+            sn * sn,
+            sn * sn,
+            (q * log_depth_sigma).powi(2),
+        ));
+        let cols = self.pose_mount_columns(k).to_vec();
+        self.insert_point(k, track_id, z, q, &cols, &jx, noise);
+    }
+
+    /// Initialisation from a triangulation between clone `ci`, where the
+    /// track was seen at `zc`, and now: the parameters are a function of
+    /// the two poses, the mounting and the two observations, so the point
+    /// enters correlated with the baseline's own error and the scale it
+    /// implies is not counted as news.
+    fn add_triangulated_point(
+        &mut self,
+        k: usize,
+        track_id: u64,
+        z: Vector2<f64>,
+        ci: usize,
+        zc: Vector2<f64>,
+        depth: f64,
+    ) {
+        let anchor_inv = self.world_from_body(&[0.0; 12]).inverse();
+        // dx: pose and mounting (12), clone (6), then the noise of the
+        // current and of the clone's observation (2 + 2).
+        let params = |dx: &[f64; 22]| -> Vector3<f64> {
+            let mut pm = [0.0; 12];
+            pm.copy_from_slice(&dx[..12]);
+            let mut pc = [0.0; 18];
+            pc.copy_from_slice(&dx[..18]);
+            let now = self.world_from_camera(k, &pm);
+            let then = self.world_from_clone_camera(k, ci, &pc);
+            let d2 = now.rotation * Vector3::new(z.x + dx[18], z.y + dx[19], 1.0);
+            let d1 = then.rotation * Vector3::new(zc.x + dx[20], zc.y + dx[21], 1.0);
+            let w = then.translation.vector - now.translation.vector;
+            // Closest point of the current ray to the clone's ray.
+            let (a, b, c) = (d1.dot(&d1), d1.dot(&d2), d2.dot(&d2));
+            let den = a * c - b * b;
+            let t = if den.abs() > 1e-15 {
+                (a * d2.dot(&w) - b * d1.dot(&w)) / den
+            } else {
+                depth
+            };
+            let xw = now.translation.vector + t * d2;
+            let anchor_camera_inv = self.body_from_camera(k, &pm).inverse() * anchor_inv;
+            let xa = anchor_camera_inv * nalgebra::Point3::from(xw);
+            Vector3::new(xa.x / xa.z, xa.y / xa.z, 1.0 / xa.z)
+        };
+        let j = numeric_jacobian(&params);
+        let base = params(&[0.0; 22]);
+        let jx: SMatrix<f64, 3, 18> = j.fixed_columns::<18>(0).into_owned();
+        let jn: SMatrix<f64, 3, 4> = j.fixed_columns::<4>(18).into_owned();
+        let sn = self.mounts[k].sigma_n;
+        let noise: Matrix3<f64> = jn * jn.transpose() * (sn * sn);
+        let cb = self.clone_base() + 6 * ci;
+        let mut cols = self.pose_mount_columns(k).to_vec();
+        cols.extend(cb..cb + 6);
+        let q = base.z;
+        if !(q.is_finite() && q > 0.0) {
+            self.stats.candidates_refused += 1;
+            return;
         }
-        let idx = self.pose_mount_columns(k);
+        self.insert_point(k, track_id, z, q, &cols, &jx, noise);
+    }
+
+    /// Appends a point with parameters `(y0, q)` whose error is
+    /// `jx · δx[cols] + noise`, `noise` independent of the state.
+    #[allow(clippy::too_many_arguments)]
+    fn insert_point<const C: usize>(
+        &mut self,
+        k: usize,
+        track_id: u64,
+        y0: Vector2<f64>,
+        q: f64,
+        cols: &[usize],
+        jx: &SMatrix<f64, 3, C>,
+        noise: Matrix3<f64>,
+    ) {
         let n = self.dim();
         let mut cross = DMatrix::zeros(3, n);
-        for (c, &i) in idx.iter().enumerate() {
+        for (c, &i) in cols.iter().enumerate() {
             for row in 0..3 {
                 let j = jx[(row, c)];
                 if j != 0.0 {
@@ -1424,17 +1618,14 @@ impl Filter {
                 }
             }
         }
-        let mut pss = nalgebra::Matrix3::zeros();
+        let mut pss = noise;
         for a in 0..3 {
             for b in 0..3 {
-                pss[(a, b)] = (0..12).map(|c| cross[(a, idx[c])] * jx[(b, c)]).sum();
+                pss[(a, b)] += (0..C)
+                    .map(|c| cross[(a, cols[c])] * jx[(b, c)])
+                    .sum::<f64>();
             }
         }
-        let sn = self.mounts[k].sigma_n;
-        pss[(0, 0)] += sn * sn;
-        pss[(1, 1)] += sn * sn;
-        // A relative depth error δd/d = −δq/q.
-        pss[(2, 2)] += (q * log_depth_sigma).powi(2);
         let mut cov = DMatrix::zeros(n + 3, n + 3);
         cov.view_mut((0, 0), (n, n)).copy_from(&self.cov);
         cov.view_mut((n, 0), (3, n)).copy_from(&cross);
@@ -1444,8 +1635,8 @@ impl Filter {
         self.points.push(Point {
             track_id,
             camera: self.mounts[k].camera,
-            world_from_anchor_body: anchor,
-            y0: z,
+            world_from_anchor_body: self.world_from_body(&[0.0; 12]),
+            y0,
             q,
             reference: false,
             rejections: 0,
@@ -1778,15 +1969,24 @@ mod tests {
         n
     }
 
-    /// [`null_space_core`] with the rows of every passive state:
-    /// each point's `(y0, ρ)` moves so that its world position follows the
-    /// world (`J⁻¹·δX` with `J = ∂X/∂(y0, ρ)`).
+    /// [`null_space_core`] with the rows of every passive state: each
+    /// clone moves as the body does, each point's `(y0, q)` so that its
+    /// world position follows the world (`J⁻¹·δX` with
+    /// `J = ∂X/∂(y0, q)`).
     fn null_space(f: &Filter) -> DMatrix<f64> {
         let n = f.dim();
         let mut out = DMatrix::zeros(n, 4);
         out.view_mut((0, 0), (CORE, 4))
             .copy_from(&null_space_core(f));
         let g = f.gravity / f.gravity.norm().max(1e-9);
+        for (i, c) in f.clones.iter().enumerate() {
+            let j = f.clone_base() + 6 * i;
+            for d in 0..3 {
+                out[(j + 3 + d, d)] = 1.0;
+            }
+            out.view_mut((j, 3), (3, 1)).copy_from(&(c.r.inverse() * g));
+            out.view_mut((j + 3, 3), (3, 1)).copy_from(&g.cross(&c.p));
+        }
         let base = f.point_base();
         for (i, pt) in f.points.iter().enumerate() {
             let Some(k) = f.mounts.iter().position(|m| m.camera == pt.camera) else {
@@ -1831,6 +2031,8 @@ mod tests {
         ] {
             f.add_point(0, id, Vector2::new(z[0], z[1]), d, 1.0);
         }
+        f.flush();
+        f.maybe_clone().expect("a first clone");
         // Move the body so that the points are not seen from their anchor.
         f.r *= exp(&Vector3::new(0.05, -0.02, 0.03));
         f.p += Vector3::new(0.2, -0.1, 0.05);
@@ -1881,6 +2083,110 @@ mod tests {
             "{}",
             (carried - after).amax()
         );
+    }
+
+    /// A filter with a clone, moved on from it, and a point seen from both;
+    /// the world is first moved by `world` (a rigid motion).
+    fn filter_with_a_triangulated_point(world: Isometry3<f64>) -> (Filter, Vector3<f64>) {
+        let mut f = moving_filter();
+        f.gravity = Vector3::new(1.5, -2.0, -9.5).normalize() * 9.81;
+        // Some pose uncertainty for the clone to copy.
+        f.predict_to(200_000_000);
+        f.flush();
+        f.r = world.rotation * f.r;
+        f.p = (world * nalgebra::Point3::from(f.p)).coords;
+        f.v = world.rotation * f.v;
+        f.acc = world.rotation * f.acc;
+        f.jerk = world.rotation * f.jerk;
+        f.maybe_clone().expect("a first clone");
+        let xw = f.world_from_camera(0, &[0.0; 12]) * nalgebra::Point3::new(0.4, -0.3, 3.0);
+        let then = f.world_from_camera(0, &[0.0; 12]).inverse() * xw;
+        f.predict_to(400_000_000);
+        f.flush();
+        f.r *= exp(&Vector3::new(0.05, -0.02, 0.03));
+        f.p += world.rotation * Vector3::new(0.6, -0.3, 0.1);
+        let now = f.world_from_camera(0, &[0.0; 12]).inverse() * xw;
+        let z = Vector2::new(now.x / now.z, now.y / now.z);
+        let zc = Vector2::new(then.x / then.z, then.y / then.z);
+        f.add_triangulated_point(0, 9, z, 0, zc, 1.0);
+        (f, xw.coords)
+    }
+
+    #[test]
+    fn a_point_triangulated_from_a_clone_is_where_the_rays_meet() {
+        let (f, xw) = filter_with_a_triangulated_point(Isometry3::identity());
+        assert_eq!(f.points.len(), 1);
+        let pt = &f.points[0];
+        let m = &f.mounts[0];
+        let est = point_world(&pt.world_from_anchor_body, &m.r_bc, &m.p_bc, &pt.y0, pt.q)
+            .expect("finite");
+        assert!((est - xw).norm() < 1e-9, "{est} against {xw}");
+        // It enters correlated with the clone it was triangulated from:
+        // the clone's position error moves the point's inverse depth.
+        let n = f.dim();
+        let cb = f.clone_base();
+        let corr: f64 = (0..3).map(|d| f.cov[(n - 1, cb + 3 + d)].abs()).sum();
+        assert!(corr > 1e-8, "no correlation with the clone: {corr}");
+        assert!(f.cov.clone().cholesky().is_some());
+    }
+
+    #[test]
+    fn a_triangulated_point_follows_the_world_it_was_seen_in() {
+        // A world moved along an unobservable direction (shifted, turned
+        // about gravity) gives the same point in the moved world, with the
+        // same parameters and covariance: the initialisation tells the
+        // filter nothing about where the world is.
+        let (f, _) = filter_with_a_triangulated_point(Isometry3::identity());
+        let g = Vector3::new(1.5, -2.0, -9.5).normalize();
+        let n = f.dim();
+        for world in [
+            Isometry3::from_parts(
+                Translation3::new(3.0, -1.0, 2.0),
+                UnitQuaternion::identity(),
+            ),
+            Isometry3::from_parts(Translation3::identity(), exp(&(g * 2.5))),
+        ] {
+            let (moved, xw) = filter_with_a_triangulated_point(world);
+            let p = &moved.points[0];
+            let m = &moved.mounts[0];
+            let est = point_world(&p.world_from_anchor_body, &m.r_bc, &m.p_bc, &p.y0, p.q)
+                .expect("finite");
+            assert!((est - xw).norm() < 1e-9);
+            assert!((p.y0 - f.points[0].y0).norm() < 1e-9);
+            assert!((p.q - f.points[0].q).abs() < 1e-9);
+            if world.rotation.angle() == 0.0 {
+                let a = f.cov.view((n - 3, 0), (3, n));
+                let b = moved.cov.view((n - 3, 0), (3, n));
+                let d = (a - b).abs().max() / a.abs().max();
+                // Central differences at a shifted position: rounding only.
+                assert!(d < 1e-6, "{d}");
+            }
+        }
+    }
+
+    #[test]
+    fn clones_come_and_go_with_their_window() {
+        let mut f = moving_filter();
+        let dt = (f.cfg.clone_interval_s * 1e9) as i64;
+        for step in 1..=20 {
+            f.stamp_ns = step * dt;
+            f.flush();
+            let id = f.maybe_clone().expect("due");
+            assert_eq!(id, step as u64 - 1);
+            // The same instant (another camera's frame) shares it.
+            assert_eq!(f.maybe_clone(), Some(id));
+            assert_eq!(f.clones.len(), (step as usize).min(f.cfg.clone_window));
+            assert_eq!(f.dim(), CORE + 6 + 6 * f.clones.len());
+        }
+        // A clone copies the pose's error: same variance, full correlation.
+        let j = f.clone_base() + 6 * (f.clones.len() - 1);
+        for d in 0..6 {
+            let src = [TH, TH + 1, TH + 2, POS, POS + 1, POS + 2][d];
+            assert_eq!(f.cov[(j + d, j + d)], f.cov[(src, src)]);
+            assert_eq!(f.cov[(j + d, src)], f.cov[(src, src)]);
+        }
+        f.stamp_ns += dt / 2;
+        assert_eq!(f.maybe_clone(), None, "not due yet");
     }
 
     #[test]

@@ -6,9 +6,7 @@
 //! other state additive.
 
 use crate::so3::skew;
-use nalgebra::{
-    Isometry3, Matrix2x3, Matrix3, Point3, SMatrix, UnitQuaternion, Vector2, Vector3, Vector6,
-};
+use nalgebra::{Isometry3, Matrix2x3, Matrix3, Point3, UnitQuaternion, Vector2, Vector3, Vector6};
 
 /// The predicted IMU reading and its Jacobian.
 #[derive(Clone, Debug)]
@@ -159,7 +157,7 @@ pub fn predict_point(
 mod tests {
     use super::*;
     use crate::so3::exp;
-    use nalgebra::Translation3;
+    use nalgebra::{SMatrix, Translation3};
 
     fn num_jac<const M: usize>(
         f: impl Fn(&Vector3<f64>) -> SMatrix<f64, M, 1>,
