@@ -99,6 +99,9 @@ pub struct FilterConfig {
     pub max_consecutive_rejections: u32,
     /// Norm of gravity, m/s² (the pseudo-measurement `‖γ‖`).
     pub gravity_norm_m_s2: f64,
+    /// 1σ of that pseudo-measurement at each IMU sample, m/s² (see the
+    /// IMU update for why not smaller).
+    pub gravity_norm_sigma_m_s2: f64,
     /// How gravity starts.
     pub gravity: GravityPrior,
     /// 1σ of the initial velocity, m/s, per axis.
@@ -162,6 +165,7 @@ impl Default for FilterConfig {
             chi2_gate: 11.8,
             max_consecutive_rejections: 3,
             gravity_norm_m_s2: 9.81,
+            gravity_norm_sigma_m_s2: 0.01,
             gravity: GravityPrior::FromAccelerometer { sigma_m_s2: 0.5 },
             velocity_sigma_m_s: 1.0,
             accel_sigma_m_s2: 1.0,

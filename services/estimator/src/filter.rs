@@ -671,16 +671,22 @@ impl Filter {
             .copy_from(&(-pred.r_transpose));
         h.fixed_view_mut::<3, 3>(3, BA)
             .copy_from(&Matrix3::identity());
-        // The norm of gravity rides along as a seventh row: `‖γ‖ = g`, with
-        // a variance small enough to hold the norm but not so small that
-        // the covariance loses positive definiteness.
+        // The norm of gravity rides along as a seventh row: `‖γ‖ = g`.
+        // It is linearised afresh at every sample, along the current
+        // direction of γ̂; each application with a near-zero variance
+        // therefore also pins γ across that direction a little, and as γ̂
+        // turns, 200 times a second, the filter grew sure of a gravity
+        // direction it had not measured (0.4° off with σ 0.03° on some
+        // seeds). A per-sample σ of `gravity_norm_sigma_m_s2` still holds
+        // the norm to under a mm/s² within a second.
         let gn = self.gravity.norm().max(1e-9);
         h.fixed_view_mut::<1, 3>(6, GRAV)
             .copy_from(&(self.gravity.transpose() / gn));
         r[6] = self.cfg.gravity_norm_m_s2 - gn;
         let sg = self.cfg.gyro_noise_density.powi(2) * self.cfg.imu_rate_hz;
         let sa = self.cfg.accel_noise_density.powi(2) * self.cfg.imu_rate_hz;
-        let noise = SVector::<f64, 7>::from([sg, sg, sg, sa, sa, sa, 1e-6]);
+        let sn = self.cfg.gravity_norm_sigma_m_s2.powi(2);
+        let noise = SVector::<f64, 7>::from([sg, sg, sg, sa, sa, sa, sn]);
         self.core_update(&h, &r, &noise);
     }
 
