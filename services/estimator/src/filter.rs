@@ -102,9 +102,7 @@ struct Point {
     /// mounting (see [`crate::model::point_world`]).
     world_from_anchor_body: Isometry3<f64>,
     y0: Vector2<f64>,
-    /// Inverse depth in the anchor camera, 1/m (see
-    /// [`crate::model::predict_point`] for why not log-depth).
-    q: f64,
+    rho: f64,
     reference: bool,
     rejections: u32,
     updates: u32,
@@ -910,7 +908,7 @@ impl Filter {
         for (i, pt) in self.points.iter_mut().enumerate() {
             let j = base + 3 * i;
             pt.y0 += Vector2::new(dx[j], dx[j + 1]);
-            pt.q += dx[j + 2];
+            pt.rho += dx[j + 2];
         }
     }
 
@@ -923,7 +921,7 @@ impl Filter {
             &m.p_bc,
             &pt.world_from_anchor_body,
             &pt.y0,
-            pt.q,
+            pt.rho,
         )
     }
 
@@ -1017,7 +1015,7 @@ impl Filter {
                     &(m.p_bc + v3(mi + 3)),
                     &pt.world_from_anchor_body,
                     &(pt.y0 + Vector2::new(d[j], d[j + 1])),
-                    pt.q + d[j + 2],
+                    pt.rho + d[j + 2],
                 )
             }
         }?;
@@ -1469,7 +1467,7 @@ impl Filter {
             .points
             .iter()
             .filter(|p| p.camera == cam && p.updates >= 3)
-            .filter_map(|p| self.predict_obs(p, k)?.camera_m.map(|c| c.z))
+            .filter_map(|p| self.predict_obs(p, k).map(|o| o.camera_m.z))
             .collect();
         if d.len() < 3 {
             return None;
@@ -1526,19 +1524,14 @@ impl Filter {
             let anchor_camera_inv = self.body_from_camera(k, dx).inverse() * anchor_inv;
             let xa =
                 anchor_camera_inv * (self.world_from_camera(k, dx) * nalgebra::Point3::from(xc));
-            Vector3::new(xa.x / xa.z, xa.y / xa.z, 1.0 / xa.z)
+            Vector3::new(xa.x / xa.z, xa.y / xa.z, xa.z.ln())
         };
         let jx = numeric_jacobian(&params);
-        let q = 1.0 / depth;
         let sn = self.mounts[k].sigma_n;
-        // A relative depth error δd/d = −δq/q.
-        let noise = Matrix3::from_diagonal(&Vector3::new(
-            sn * sn,
-            sn * sn,
-            (q * log_depth_sigma).powi(2),
-        ));
+        let noise =
+            Matrix3::from_diagonal(&Vector3::new(sn * sn, sn * sn, log_depth_sigma.powi(2)));
         let cols = self.pose_mount_columns(k).to_vec();
-        self.insert_point(k, track_id, z, q, &cols, &jx, noise);
+        self.insert_point(k, track_id, z, depth.ln(), &cols, &jx, noise);
     }
 
     /// Initialisation from a triangulation between clone `ci`, where the
@@ -1579,7 +1572,7 @@ impl Filter {
             let xw = now.translation.vector + t * d2;
             let anchor_camera_inv = self.body_from_camera(k, &pm).inverse() * anchor_inv;
             let xa = anchor_camera_inv * nalgebra::Point3::from(xw);
-            Vector3::new(xa.x / xa.z, xa.y / xa.z, 1.0 / xa.z)
+            Vector3::new(xa.x / xa.z, xa.y / xa.z, xa.z.ln())
         };
         let j = numeric_jacobian(&params);
         let base = params(&[0.0; 22]);
@@ -1590,15 +1583,15 @@ impl Filter {
         let cb = self.clone_base() + 6 * ci;
         let mut cols = self.pose_mount_columns(k).to_vec();
         cols.extend(cb..cb + 6);
-        let q = base.z;
-        if !(q.is_finite() && q > 0.0) {
+        let rho = base.z;
+        if !rho.is_finite() {
             self.stats.candidates_refused += 1;
             return;
         }
-        self.insert_point(k, track_id, z, q, &cols, &jx, noise);
+        self.insert_point(k, track_id, z, rho, &cols, &jx, noise);
     }
 
-    /// Appends a point with parameters `(y0, q)` whose error is
+    /// Appends a point with parameters `(y0, ρ)` whose error is
     /// `jx · δx[cols] + noise`, `noise` independent of the state.
     #[allow(clippy::too_many_arguments)]
     fn insert_point<const C: usize>(
@@ -1606,7 +1599,7 @@ impl Filter {
         k: usize,
         track_id: u64,
         y0: Vector2<f64>,
-        q: f64,
+        rho: f64,
         cols: &[usize],
         jx: &SMatrix<f64, 3, C>,
         noise: Matrix3<f64>,
@@ -1643,7 +1636,7 @@ impl Filter {
             camera: self.mounts[k].camera,
             world_from_anchor_body: self.world_from_body(&[0.0; 12]),
             y0,
-            q,
+            rho,
             reference: false,
             rejections: 0,
             updates: 0,
@@ -1811,8 +1804,8 @@ impl Filter {
         ev.max().max(0.0).sqrt() / n
     }
 
-    /// The points in the state at a finite depth: track id, world
-    /// position, and 1σ of the relative depth (of the log-depth).
+    /// The points in the state: track id, world position, and 1σ of the
+    /// log-depth.
     pub fn points(&self) -> Vec<(u8, u64, Vector3<f64>, f64)> {
         let base = self.point_base();
         self.points
@@ -1821,12 +1814,11 @@ impl Filter {
             .filter_map(|(i, p)| {
                 let j = base + 3 * i + 2;
                 let m = self.mounts.iter().find(|m| m.camera == p.camera)?;
-                let xw = point_world(&p.world_from_anchor_body, &m.r_bc, &m.p_bc, &p.y0, p.q)?;
                 Some((
                     p.camera,
                     p.track_id,
-                    xw,
-                    self.cov_now(j, j).max(0.0).sqrt() / p.q,
+                    point_world(&p.world_from_anchor_body, &m.r_bc, &m.p_bc, &p.y0, p.rho),
+                    self.cov_now(j, j).max(0.0).sqrt(),
                 ))
             })
             .collect()
@@ -1976,9 +1968,9 @@ mod tests {
     }
 
     /// [`null_space_core`] with the rows of every passive state: each
-    /// clone moves as the body does, each point's `(y0, q)` so that its
+    /// clone moves as the body does, each point's `(y0, ρ)` so that its
     /// world position follows the world (`J⁻¹·δX` with
-    /// `J = ∂X/∂(y0, q)`).
+    /// `J = ∂X/∂(y0, ρ)`).
     fn null_space(f: &Filter) -> DMatrix<f64> {
         let n = f.dim();
         let mut out = DMatrix::zeros(n, 4);
@@ -1999,16 +1991,15 @@ mod tests {
                 continue;
             };
             let m = &f.mounts[k];
-            let xw = point_world(&pt.world_from_anchor_body, &m.r_bc, &m.p_bc, &pt.y0, pt.q)
-                .expect("finite points");
-            // J = R_A·R_bc·D with D = ∂x_a/∂(y0, q); D⁻¹ in closed form.
+            let xw = point_world(&pt.world_from_anchor_body, &m.r_bc, &m.p_bc, &pt.y0, pt.rho);
+            // J = R_A·R_bc·D with D = ∂x_a/∂(y0, ρ); D⁻¹ in closed form.
             let to_anchor_camera = (pt.world_from_anchor_body.rotation * m.r_bc).inverse();
-            let q = pt.q;
+            let e = (-pt.rho).exp();
             #[rustfmt::skip]
             let d_inv = Matrix3::new(
-                q, 0.0, -q * pt.y0.x,
-                0.0, q, -q * pt.y0.y,
-                0.0, 0.0, -q * q,
+                e, 0.0, -e * pt.y0.x,
+                0.0, e, -e * pt.y0.y,
+                0.0, 0.0, e,
             );
             let j_inv = d_inv * to_anchor_camera.to_rotation_matrix().into_inner();
             let j = base + 3 * i;
@@ -2124,8 +2115,7 @@ mod tests {
         assert_eq!(f.points.len(), 1);
         let pt = &f.points[0];
         let m = &f.mounts[0];
-        let est = point_world(&pt.world_from_anchor_body, &m.r_bc, &m.p_bc, &pt.y0, pt.q)
-            .expect("finite");
+        let est = point_world(&pt.world_from_anchor_body, &m.r_bc, &m.p_bc, &pt.y0, pt.rho);
         assert!((est - xw).norm() < 1e-9, "{est} against {xw}");
         // It enters correlated with the clone it was triangulated from:
         // the clone's position error moves the point's inverse depth.
@@ -2155,11 +2145,10 @@ mod tests {
             let (moved, xw) = filter_with_a_triangulated_point(world);
             let p = &moved.points[0];
             let m = &moved.mounts[0];
-            let est = point_world(&p.world_from_anchor_body, &m.r_bc, &m.p_bc, &p.y0, p.q)
-                .expect("finite");
+            let est = point_world(&p.world_from_anchor_body, &m.r_bc, &m.p_bc, &p.y0, p.rho);
             assert!((est - xw).norm() < 1e-9);
             assert!((p.y0 - f.points[0].y0).norm() < 1e-9);
-            assert!((p.q - f.points[0].q).abs() < 1e-9);
+            assert!((p.rho - f.points[0].rho).abs() < 1e-9);
             if world.rotation.angle() == 0.0 {
                 let a = f.cov.view((n - 3, 0), (3, n));
                 let b = moved.cov.view((n - 3, 0), (3, n));
@@ -2205,7 +2194,7 @@ mod tests {
         let pt = f.points[0].clone();
         let pred = f.predict_obs(&pt, 0).expect("in front");
         assert!((pred.h - z).norm() < 1e-12);
-        assert!((pred.camera_m.expect("finite").z - 4.0).abs() < 1e-9);
+        assert!((pred.camera_m.z - 4.0).abs() < 1e-9);
         let n = f.dim();
         let block = f.cov.view((n - 3, n - 3), (3, 3)).into_owned();
         assert!(block.cholesky().is_some());

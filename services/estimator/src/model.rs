@@ -6,7 +6,9 @@
 //! other state additive.
 
 use crate::so3::skew;
-use nalgebra::{Isometry3, Matrix2x3, Matrix3, Point3, UnitQuaternion, Vector2, Vector3, Vector6};
+use nalgebra::{
+    Isometry3, Matrix2x3, Matrix3, Point3, SMatrix, UnitQuaternion, Vector2, Vector3, Vector6,
+};
 
 /// The predicted IMU reading and its Jacobian.
 #[derive(Clone, Debug)]
@@ -48,8 +50,8 @@ pub fn predict_imu(
 pub struct PointPrediction {
     /// Predicted normalised image coordinates.
     pub h: Vector2<f64>,
-    /// The point in the camera frame; `None` for a point at infinity.
-    pub camera_m: Option<Vector3<f64>>,
+    /// The point in the camera frame (its depth must stay positive).
+    pub camera_m: Vector3<f64>,
     /// ∂h/∂δθ (body rotation).
     pub by_theta: Matrix2x3<f64>,
     /// ∂h/∂p (body position).
@@ -58,51 +60,35 @@ pub struct PointPrediction {
     pub by_mount_rotation: Matrix2x3<f64>,
     /// ∂h/∂p_bc (mounting translation).
     pub by_mount_translation: Matrix2x3<f64>,
-    /// ∂h/∂(y0, q) (the point's own states).
+    /// ∂h/∂(y0, ρ) (the point's own states).
     pub by_point: Matrix2x3<f64>,
 }
 
 /// The world position of a point held as its first projection `y0` and
-/// inverse depth `q` in the camera where it was first seen. That camera is
-/// the fixed body pose `world_from_anchor_body` of the moment composed with
-/// the *current* mounting `(r_bc, p_bc)`, so that the point moves with the
+/// log-depth `ρ` in the camera where it was first seen. That camera is the
+/// fixed body pose `world_from_anchor_body` of the moment composed with the
+/// *current* mounting `(r_bc, p_bc)`, so that the point moves with the
 /// mounting estimate instead of pinning it: from a camera that has not
 /// moved, the mounting is then exactly unobservable at any linearisation
 /// point, as it is physically. (With the mounting frozen into the anchor,
 /// an EKF gains false information about it from every point whose depth
-/// it corrects.) `None` for a point at or beyond infinity (`q ≤ 0`), which
-/// has no position but still a direction.
+/// it corrects.)
 pub fn point_world(
     world_from_anchor_body: &Isometry3<f64>,
     r_bc: &UnitQuaternion<f64>,
     p_bc: &Vector3<f64>,
     y0: &Vector2<f64>,
-    q: f64,
-) -> Option<Vector3<f64>> {
-    if q <= 0.0 {
-        return None;
-    }
-    let xa = Vector3::new(y0.x, y0.y, 1.0) / q;
+    rho: f64,
+) -> Vector3<f64> {
+    let xa = rho.exp() * Vector3::new(y0.x, y0.y, 1.0);
     // A point, not a vector: the anchor's translation applies.
-    Some((world_from_anchor_body * Point3::from(r_bc * xa + p_bc)).coords)
+    (world_from_anchor_body * Point3::from(r_bc * xa + p_bc)).coords
 }
 
 /// The paper's vision measurement: the projection of a point into the
 /// current camera, `π(R_bcᵀ(Rᵀ(X_w − T) − T_bc))`, with `X_w` from
-/// [`point_world`].
-///
-/// It is computed in homogeneous coordinates, everything multiplied by the
-/// inverse depth `q`: the camera-frame point is then `A·(y0, 1) + q·b`,
-/// linear in `q` and defined for a point at infinity. That is why the state
-/// holds inverse depth rather than the paper's log-depth: a new point's
-/// depth is known only to a factor of a few, and over that range the
-/// projection is nearly linear in `q` but exponential in log-depth, so an
-/// EKF linearised at each new log-depth estimate gained information about
-/// the scale that vision does not give (Civera, Davison and Montiel 2008,
-/// on the linearity of inverse depth).
-///
-/// `None` when the point is not in front of the camera (depth below 1 cm,
-/// or behind it).
+/// [`point_world`]. `None` when the point is not in front of the camera
+/// (depth below 1 cm).
 #[allow(clippy::too_many_arguments)]
 pub fn predict_point(
     r: &UnitQuaternion<f64>,
@@ -111,45 +97,42 @@ pub fn predict_point(
     p_bc: &Vector3<f64>,
     world_from_anchor_body: &Isometry3<f64>,
     y0: &Vector2<f64>,
-    q: f64,
+    rho: f64,
 ) -> Option<PointPrediction> {
-    let m = Vector3::new(y0.x, y0.y, 1.0);
+    let e = rho.exp();
+    let xa = e * Vector3::new(y0.x, y0.y, 1.0);
+    let xw = point_world(world_from_anchor_body, r_bc, p_bc, y0, rho);
     let rt = r.to_rotation_matrix().matrix().transpose();
     let rbc = r_bc.to_rotation_matrix().into_inner();
     let rbct = rbc.transpose();
+    let xb = rt * (xw - p);
+    let xc = rbct * (xb - p_bc);
+    if xc.z < 0.01 {
+        return None;
+    }
+    let iz = 1.0 / xc.z;
+    let h = Vector2::new(xc.x * iz, xc.y * iz);
+    let jpi = Matrix2x3::new(iz, 0.0, -xc.x * iz * iz, 0.0, iz, -xc.y * iz * iz);
     let ra = world_from_anchor_body
         .rotation
         .to_rotation_matrix()
         .into_inner();
-    let pa = world_from_anchor_body.translation.vector;
+    let mut dxa: SMatrix<f64, 3, 3> = SMatrix::zeros();
+    dxa[(0, 0)] = e;
+    dxa[(1, 1)] = e;
+    dxa.set_column(2, &(e * Vector3::new(y0.x, y0.y, 1.0)));
     let c_from_w = rbct * rt;
     // The current camera from the anchor body: how a change of the point in
     // the anchor body frame shows in the current camera.
     let c_from_ab = c_from_w * ra;
-    // Homogeneous (×q) body-frame and camera-frame points.
-    let xb = rt * (ra * (rbc * m + q * p_bc) + q * (pa - p));
-    let a = c_from_ab * rbc;
-    let b = c_from_ab * p_bc + rbct * (rt * (pa - p) - p_bc);
-    let u = a * m + q * b;
-    // Depth u.z / q ≥ 1 cm, and in front even at infinity.
-    if u.z <= 0.0 || q > 100.0 * u.z {
-        return None;
-    }
-    let iz = 1.0 / u.z;
-    let h = Vector2::new(u.x * iz, u.y * iz);
-    let jpi = Matrix2x3::new(iz, 0.0, -u.x * iz * iz, 0.0, iz, -u.y * iz * iz);
-    let mut by_point = Matrix2x3::zeros();
-    by_point.set_column(0, &(jpi * a.column(0)));
-    by_point.set_column(1, &(jpi * a.column(1)));
-    by_point.set_column(2, &(jpi * b));
     Some(PointPrediction {
         h,
-        camera_m: if q > 0.0 { Some(u / q) } else { None },
+        camera_m: xc,
         by_theta: jpi * rbct * skew(&xb),
-        by_position: -(q * jpi * c_from_w),
-        by_mount_rotation: jpi * (skew(&u) - a * skew(&m)),
-        by_mount_translation: q * jpi * (c_from_ab - rbct),
-        by_point,
+        by_position: -(jpi * c_from_w),
+        by_mount_rotation: jpi * (skew(&xc) - c_from_ab * rbc * skew(&xa)),
+        by_mount_translation: jpi * (c_from_ab - rbct),
+        by_point: jpi * c_from_ab * rbc * dxa,
     })
 }
 
@@ -216,61 +199,27 @@ mod tests {
             exp(&Vector3::new(0.2, 2.4, -0.5)),
         );
         let y0 = Vector2::new(0.1, -0.2);
-        let q = 0.27_f64;
+        let rho = 1.3_f64;
         let f = |r: UnitQuaternion<f64>,
                  p: Vector3<f64>,
                  r_bc: UnitQuaternion<f64>,
                  p_bc: Vector3<f64>,
                  y0: Vector2<f64>,
-                 q: f64| {
-            predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, q).expect("in front")
+                 rho: f64| {
+            predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, rho).expect("in front")
         };
-        let base = f(r, p, r_bc, p_bc, y0, q);
-        assert!(base.camera_m.expect("finite").z > 0.5);
-        let n = num_jac(|d| f(r * exp(d), p, r_bc, p_bc, y0, q).h);
+        let base = f(r, p, r_bc, p_bc, y0, rho);
+        assert!(base.camera_m.z > 0.5);
+        let n = num_jac(|d| f(r * exp(d), p, r_bc, p_bc, y0, rho).h);
         assert_close(&base.by_theta, &n, "by theta");
-        let n = num_jac(|d| f(r, p + d, r_bc, p_bc, y0, q).h);
+        let n = num_jac(|d| f(r, p + d, r_bc, p_bc, y0, rho).h);
         assert_close(&base.by_position, &n, "by position");
-        let n = num_jac(|d| f(r, p, r_bc * exp(d), p_bc, y0, q).h);
+        let n = num_jac(|d| f(r, p, r_bc * exp(d), p_bc, y0, rho).h);
         assert_close(&base.by_mount_rotation, &n, "by mount rotation");
-        let n = num_jac(|d| f(r, p, r_bc, p_bc + d, y0, q).h);
+        let n = num_jac(|d| f(r, p, r_bc, p_bc + d, y0, rho).h);
         assert_close(&base.by_mount_translation, &n, "by mount translation");
-        let n = num_jac(|d| f(r, p, r_bc, p_bc, y0 + Vector2::new(d.x, d.y), q + d.z).h);
+        let n = num_jac(|d| f(r, p, r_bc, p_bc, y0 + Vector2::new(d.x, d.y), rho + d.z).h);
         assert_close(&base.by_point, &n, "by point");
-    }
-
-    #[test]
-    fn a_point_at_infinity_is_predicted_from_its_direction() {
-        // q = 0: the camera's translation no longer matters, the Jacobians
-        // still match, and a finite point agrees with `point_world`.
-        let r = exp(&Vector3::new(0.3, 2.5, -0.4));
-        let r_bc = exp(&Vector3::new(-1.2, 0.3, 0.9));
-        let p_bc = Vector3::new(0.05, -0.1, 0.3);
-        let anchor = Isometry3::from_parts(
-            Translation3::new(0.5, -1.5, 0.2),
-            exp(&Vector3::new(0.2, 2.4, -0.5)),
-        );
-        let y0 = Vector2::new(0.1, -0.2);
-        let f = |p: Vector3<f64>, y0: Vector2<f64>, q: f64| {
-            predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, q).expect("in front")
-        };
-        let here = f(Vector3::new(1.0, -2.0, 0.5), y0, 0.0);
-        let far = f(Vector3::new(-30.0, 12.0, 4.0), y0, 0.0);
-        assert!((here.h - far.h).norm() < 1e-12);
-        assert!(here.camera_m.is_none());
-        assert!(here.by_position.abs().max() < 1e-15);
-        let p = Vector3::new(1.0, -2.0, 0.5);
-        let n = num_jac(|d| f(p, y0 + Vector2::new(d.x, d.y), d.z).h);
-        assert_close(&here.by_point, &n, "by point at infinity");
-        assert!(point_world(&anchor, &r_bc, &p_bc, &y0, 0.0).is_none());
-
-        let finite = f(p, y0, 0.27);
-        let xw = point_world(&anchor, &r_bc, &p_bc, &y0, 0.27).expect("finite");
-        let camera = Isometry3::from_parts(Translation3::from(p), r)
-            * Isometry3::from_parts(Translation3::from(p_bc), r_bc);
-        let xc = camera.inverse() * Point3::from(xw);
-        assert!((finite.h - Vector2::new(xc.x / xc.z, xc.y / xc.z)).norm() < 1e-12);
-        assert!((finite.camera_m.expect("finite") - xc.coords).norm() < 1e-9);
     }
 
     #[test]
@@ -284,7 +233,7 @@ mod tests {
         let r_bc = exp(&Vector3::new(-1.2, 0.3, 0.9));
         let p_bc = Vector3::new(0.05, -0.1, 0.3);
         let y0 = Vector2::new(0.1, -0.2);
-        let pred = predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, 0.27).expect("in front");
+        let pred = predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, 1.3).expect("in front");
         assert!((pred.h - y0).norm() < 1e-12);
         assert!(pred.by_mount_rotation.abs().max() < 1e-12);
         assert!(pred.by_mount_translation.abs().max() < 1e-12);
@@ -297,7 +246,7 @@ mod tests {
         let r = UnitQuaternion::identity();
         // The body moved 10 m forward, past the point at 5 m.
         let p = Vector3::new(0.0, 0.0, 10.0);
-        let out = predict_point(&r, &p, &r, &Vector3::zeros(), &anchor, &y0, 0.2);
+        let out = predict_point(&r, &p, &r, &Vector3::zeros(), &anchor, &y0, 5.0_f64.ln());
         assert!(out.is_none());
     }
 }
