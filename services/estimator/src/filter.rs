@@ -116,6 +116,11 @@ struct Track {
     /// normalised coordinates), oldest first: with the current ray, a
     /// triangulation of the depth of a new point.
     at_clones: Vec<(u64, Vector2<f64>)>,
+    /// Where the camera was (estimated) when the track began, and the ray
+    /// it saw, in the world: not information (the pose is taken as exact)
+    /// but a check that a static point explains the whole track, from its
+    /// first frame, before a clone may have seen it.
+    first_ray: Option<(Vector3<f64>, Vector3<f64>)>,
 }
 
 /// A past body pose kept in the state (stochastic cloning): the baseline
@@ -963,11 +968,17 @@ impl Filter {
         // Track ages.
         let cam = frame.camera;
         let mut seen: HashMap<u64, [f64; 2]> = HashMap::with_capacity(frame.features.len());
+        let world_from_camera = self.world_from_camera(k, &[0.0; 12]);
         for f in &frame.features {
             seen.insert(f.track_id, f.normalized);
             let t = self.tracks.entry((cam, f.track_id)).or_default();
             t.frames += 1;
             t.last_pixel = f.pixel;
+            if t.first_ray.is_none() {
+                let ray = world_from_camera.rotation
+                    * Vector3::new(f.normalized[0], f.normalized[1], 1.0).normalize();
+                t.first_ray = Some((world_from_camera.translation.vector, ray));
+            }
             if let Some(id) = clone_id {
                 t.at_clones
                     .push((id, Vector2::new(f.normalized[0], f.normalized[1])));
@@ -1427,6 +1438,17 @@ impl Filter {
                 );
             let (id, _, px) = cands.swap_remove(best);
             let z = Vector2::new(seen[&id][0], seen[&id][1]);
+            let sn = self.mounts[k].sigma_n;
+            let whole = self
+                .tracks
+                .get(&(cam, id))
+                .and_then(|t| t.first_ray)
+                .map(|first| triangulate(first, &world_from_camera, z, sn))
+                .unwrap_or(Triangulation::NoParallax);
+            if whole == Triangulation::Inconsistent {
+                self.stats.candidates_refused += 1;
+                continue;
+            }
             // The oldest clone the track was seen at: the longest baseline.
             let at_clone = self
                 .tracks
@@ -1441,7 +1463,7 @@ impl Filter {
                     let c = self.world_from_clone_camera(k, ci, &[0.0; 18]);
                     let ray = c.rotation * Vector3::new(zc.x, zc.y, 1.0).normalize();
                     let first = (c.translation.vector, ray);
-                    triangulate(first, &world_from_camera, z, self.mounts[k].sigma_n)
+                    triangulate(first, &world_from_camera, z, sn)
                 }
                 None => Triangulation::NoParallax,
             };
@@ -1453,6 +1475,10 @@ impl Filter {
                     self.stats.candidates_refused += 1;
                     continue;
                 }
+                // The track has parallax, but no clone has seen it long
+                // enough to say so: it waits rather than enter at the
+                // depth prior.
+                _ if matches!(whole, Triangulation::Depth(..)) => continue,
                 _ => self.add_point(k, id, z, depth, self.cfg.log_depth_sigma),
             }
             *occupancy.entry(bucket(px)).or_default() += 1;
