@@ -93,7 +93,9 @@ pub struct FilterConfig {
     /// factor of a few, the undamped Gauss-Newton steps overshoot and made
     /// the simulated runs worse, not better.
     pub update_iterations: usize,
-    /// χ² gate (2 dof) for a single feature's innovation.
+    /// χ² gate (2 dof) for a single feature's innovation: 6.0 is the 95 %
+    /// point. At 99.7 % (11.8) slow-drifting and swapped outlier tracks
+    /// passed often enough to double the NEES of a run with 20 % of them.
     pub chi2_gate: f64,
     /// A point that fails the gate this many frames in a row is dropped.
     pub max_consecutive_rejections: u32,
@@ -162,7 +164,7 @@ impl Default for FilterConfig {
             ransac_threshold_px: 2.5,
             ransac_hypotheses: 24,
             update_iterations: 1,
-            chi2_gate: 11.8,
+            chi2_gate: 6.0,
             max_consecutive_rejections: 3,
             gravity_norm_m_s2: 9.81,
             gravity_norm_sigma_m_s2: 0.01,
