@@ -4,7 +4,8 @@
 //! Soatto): an EKF whose state holds the motion (pose on the manifold,
 //! velocity, angular velocity and acceleration with random-walk
 //! derivatives), gravity, the IMU biases, the camera-to-IMU mounting of each
-//! camera, and the points in view as first projection plus log-depth. The
+//! camera, the points in view as first projection plus log-depth, and a
+//! few past body poses (clones) that new points are triangulated from. The
 //! IMU readings are measurements of that state, and so are the tracked
 //! features.
 //!
