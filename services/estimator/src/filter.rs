@@ -869,9 +869,26 @@ impl Filter {
         let consider = self.consider_indices();
         let saved = self.consider_block(&consider);
         // Through `gemm` on an explicit transpose: it goes to the blocked
-        // kernel, several times faster than `gemm_tr`'s dot products.
+        // kernel, several times faster than `gemm_tr`'s dot products. The
+        // product is symmetric: the block above the diagonal is copied from
+        // the one below instead of computed (3/4 of the work).
         let w = wt.transpose();
-        self.cov.gemm(-1.0, &w, &wt, 1.0);
+        let n = self.dim();
+        let b = n / 2;
+        let (w1, w2) = (w.rows(0, b), w.rows(b, n - b));
+        let (w1t, w2t) = (wt.columns(0, b), wt.columns(b, n - b));
+        self.cov.view_mut((0, 0), (b, b)).gemm(-1.0, &w1, &w1t, 1.0);
+        self.cov
+            .view_mut((b, 0), (n - b, b))
+            .gemm(-1.0, &w2, &w1t, 1.0);
+        self.cov
+            .view_mut((b, b), (n - b, n - b))
+            .gemm(-1.0, &w2, &w2t, 1.0);
+        for j in b..n {
+            for i in 0..b {
+                self.cov[(i, j)] = self.cov[(j, i)];
+            }
+        }
         self.restore(saved);
         true
     }
