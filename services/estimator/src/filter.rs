@@ -153,6 +153,8 @@ pub struct FilterStats {
     /// Tracks not taken as points because their rays do not meet (no
     /// static point explains them).
     pub candidates_refused: u64,
+    /// Times a track with parallax waited for a pose clone to see it.
+    pub candidates_deferred: u64,
     /// Points removed from the state.
     pub points_dropped: u64,
     /// Reference points designated after the first three.
@@ -1494,8 +1496,11 @@ impl Filter {
                 }
                 // The track has parallax, but no clone has seen it long
                 // enough to say so: it waits rather than enter at the
-                // depth prior.
-                _ if matches!(whole, Triangulation::Depth(..)) => continue,
+                // depth prior (unless there are no clones to wait for).
+                _ if self.cfg.clone_window > 0 && matches!(whole, Triangulation::Depth(..)) => {
+                    self.stats.candidates_deferred += 1;
+                    continue;
+                }
                 _ => self.add_point(k, id, z, depth, self.cfg.log_depth_sigma),
             }
             *occupancy.entry(bucket(px)).or_default() += 1;

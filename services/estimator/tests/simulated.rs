@@ -35,7 +35,31 @@ fn generic_with_known_calibration_stays_within_centimetres() {
     print("generic", &o);
     assert!(o.rms_position_error_m < 0.1, "{}", o.rms_position_error_m);
     assert!(o.filter.stats().reference_handovers > 0);
+    // Tracks with parallax wait for a clone instead of entering at the
+    // depth prior.
+    assert!(o.filter.stats().candidates_deferred > 0);
     assert_eq!(o.filter.stats().singular_updates, 0);
+}
+
+#[test]
+fn without_pose_clones_points_still_enter_and_hold_the_estimate() {
+    // `clone_window: 0` turns the clones off: tracks with parallax must
+    // then enter at the depth prior instead of waiting for a clone.
+    let s = sim(Scenario::Generic, 20.0, 2);
+    let mut cfg = FilterConfig {
+        clone_window: 0,
+        ..FilterConfig::default()
+    };
+    known_gravity(&s, &mut cfg);
+    let o = run(&s, cfg, priors_from_truth(&s), true);
+    print("no clones", &o);
+    let stats = o.filter.stats();
+    assert!(stats.points_added > 200, "{stats:?}");
+    assert_eq!(
+        stats.candidates_deferred, 0,
+        "waiting for clones that never come"
+    );
+    assert!(o.rms_position_error_m < 0.1, "{}", o.rms_position_error_m);
 }
 
 #[test]
