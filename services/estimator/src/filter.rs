@@ -280,8 +280,9 @@ const MIN_TRIANGULATED_DEPTH_M: f64 = 0.2;
 /// What the first and the current ray of a track say about its point.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Triangulation {
-    /// Depth along the current ray and the 1σ of its logarithm.
-    Depth(f64, f64),
+    /// Depth along the current ray (its uncertainty comes from the
+    /// initialisation Jacobian, see `Filter::add_triangulated_point`).
+    Depth(f64),
     /// Too little parallax to say more than the prior.
     NoParallax,
     /// The rays miss each other, or meet behind a camera: no static point
@@ -291,8 +292,8 @@ enum Triangulation {
 
 /// The depth along the current ray `z` (camera `world_from_camera`) of the
 /// point also seen along `first` (origin, direction in the world), by the
-/// midpoint of the two rays, with a 1σ of its logarithm from the parallax
-/// and the ray noise `sigma_n`.
+/// midpoint of the two rays; `sigma_n`, the ray noise, sets what counts as
+/// parallax and as a miss.
 fn triangulate(
     first: (Vector3<f64>, Vector3<f64>),
     world_from_camera: &Isometry3<f64>,
@@ -336,10 +337,7 @@ fn triangulate(
     if depth < MIN_TRIANGULATED_DEPTH_M {
         return Triangulation::Inconsistent;
     }
-    // A relative depth error of about (ray noise / parallax), doubled for
-    // the pose errors the triangulation ignores.
-    let sigma = (2.0 * std::f64::consts::SQRT_2 * sigma_n / parallax).clamp(0.05, 1.0);
-    Triangulation::Depth(depth, sigma)
+    Triangulation::Depth(depth)
 }
 
 /// Central differences of a function of `N` error-state coordinates.
@@ -1487,7 +1485,7 @@ impl Filter {
                 None => Triangulation::NoParallax,
             };
             match (tri, at_clone) {
-                (Triangulation::Depth(d, _), Some((ci, zc))) => {
+                (Triangulation::Depth(d), Some((ci, zc))) => {
                     self.add_triangulated_point(k, id, z, ci, zc, d)
                 }
                 (Triangulation::Inconsistent, _) => {
@@ -2258,7 +2256,7 @@ mod tests {
         let xc = x - Vector3::new(0.5, 0.0, 0.0);
         let z = Vector2::new(xc.x / xc.z, xc.y / xc.z);
         match triangulate(first, &cam, z, sn) {
-            Triangulation::Depth(d, _) => assert!((d - 4.0).abs() < 1e-9, "depth {d}"),
+            Triangulation::Depth(d) => assert!((d - 4.0).abs() < 1e-9, "depth {d}"),
             other => panic!("{other:?}"),
         }
         // The same parallax with the camera standing still: the track slid.
