@@ -114,6 +114,29 @@ pub struct FilterConfig {
     pub gyro_bias_sigma_rad_s: f64,
     /// 1σ of the initial accelerometer bias, m/s², per axis.
     pub accel_bias_sigma_m_s2: f64,
+    /// Zero-velocity updates while the images and the IMU agree that the
+    /// body stands still (see [`crate::stillness`]).
+    pub zero_velocity_updates: bool,
+    /// 1σ of a zero-velocity update, m/s, per axis, at each frame of the
+    /// first camera: the velocity of a vehicle at rest, vibration
+    /// included. It is tight because the stillness tests are strict (see
+    /// [`crate::stillness`]): a smooth start from rest ends the standstill
+    /// within a frame or two, and a creep across the view is seen within
+    /// the window from about 3 cm/s at 5 m. On the simulated `generic`
+    /// start, 0.03 here made no difference to the position NEES; 0.005
+    /// took its mean from 6.7 to 5.0.
+    pub zero_velocity_sigma_m_s: f64,
+    /// How long both stillness tests must pass before the first
+    /// zero-velocity update, s.
+    pub stillness_window_s: f64,
+    /// Tracks the image stillness test needs.
+    pub stillness_min_tracks: usize,
+    /// How far above their white noise the IMU readings may spread at a
+    /// standstill, as a factor of σ. Large: at rest on the ground, the
+    /// rotors of EuRoC's MAV spread its readings 5–40× the datasheet's
+    /// noise. Motion is caught by the change of the readings' mean, not
+    /// by their spread.
+    pub stillness_imu_noise_factor: f64,
     /// Vision counts as lost after this long without a camera update, s.
     pub vision_lost_after_s: f64,
     /// Convergence thresholds for the status flags (1σ): calibration
@@ -173,6 +196,11 @@ impl Default for FilterConfig {
             accel_sigma_m_s2: 1.0,
             gyro_bias_sigma_rad_s: 0.02,
             accel_bias_sigma_m_s2: 0.2,
+            zero_velocity_updates: true,
+            zero_velocity_sigma_m_s: 0.005,
+            stillness_window_s: 0.5,
+            stillness_min_tracks: 10,
+            stillness_imu_noise_factor: 60.0,
             vision_lost_after_s: 0.5,
             converged_rotation_sigma_rad: 0.3_f64.to_radians(),
             converged_translation_sigma_m: 0.02,

@@ -41,6 +41,7 @@
 use crate::config::{CameraPrior, FilterConfig, GravityPrior};
 use crate::model::{point_world, predict_imu, predict_point, PointPrediction};
 use crate::so3::{exp, right_jacobian};
+use crate::stillness::{Stillness, StillnessConfig};
 use isfm_proto::{
     CameraExtrinsics, Covariance, FeatureFrame, ImuSample, Pose, StateEstimate, StatusFlags,
 };
@@ -157,6 +158,9 @@ pub struct FilterStats {
     pub candidates_deferred: u64,
     /// Points removed from the state.
     pub points_dropped: u64,
+    /// Zero-velocity updates made (frames of the first camera found
+    /// standing still).
+    pub zero_velocity_updates: u64,
     /// Reference points designated after the first three.
     pub reference_handovers: u64,
     /// Inputs refused: IMU or frames older than the filter's time.
@@ -241,6 +245,8 @@ pub struct Filter {
     /// Running mean of its square over `scale_window_s`, m²/s⁴: the
     /// excitation that makes the scale observable.
     accel_energy: f64,
+    /// Whether the body stands still, from the first camera and the IMU.
+    stillness: Stillness,
 }
 
 /// The error-state transition of one prediction step. It differs from the
@@ -402,6 +408,13 @@ impl Filter {
             })
             .collect();
         let rng = cfg.seed ^ 0x5DEE_CE66;
+        let stillness = Stillness::new(StillnessConfig {
+            min_window_s: cfg.stillness_window_s,
+            min_tracks: cfg.stillness_min_tracks,
+            imu_noise_factor: cfg.stillness_imu_noise_factor,
+            gyro_sigma: cfg.gyro_noise_density * cfg.imu_rate_hz.sqrt(),
+            accel_sigma: cfg.accel_noise_density * cfg.imu_rate_hz.sqrt(),
+        });
         Filter {
             cfg,
             pause: None,
@@ -438,6 +451,7 @@ impl Filter {
             priors: cameras,
             accel_lowpass: Vector3::zeros(),
             accel_energy: 0.0,
+            stillness,
         }
     }
 
@@ -583,6 +597,8 @@ impl Filter {
         let dt = (s.stamp_ns - self.stamp_ns) as f64 * 1e-9;
         self.predict_to(s.stamp_ns);
         self.imu_update(s);
+        self.stillness
+            .imu(&Vector3::from(s.gyro_rad_s), &Vector3::from(s.accel_m_s2));
         let ewma = |tau: f64| (dt / tau.max(dt)).min(1.0);
         self.accel_lowpass += ewma(self.cfg.scale_lowpass_s) * (self.acc - self.accel_lowpass);
         let w = ewma(self.cfg.scale_window_s);
@@ -691,6 +707,25 @@ impl Filter {
         let sn = self.cfg.gravity_norm_sigma_m_s2.powi(2);
         let noise = SVector::<f64, 7>::from([sg, sg, sg, sa, sa, sa, sn]);
         self.core_update(&h, &r, &noise);
+    }
+
+    /// `v = 0`, while the body stands still (see [`crate::stillness`]): a
+    /// core measurement, so it costs what an IMU update does.
+    fn zero_velocity_update(&mut self) {
+        let mut h = SMatrix::<f64, 3, CORE>::zeros();
+        h.fixed_view_mut::<3, 3>(0, VEL)
+            .copy_from(&Matrix3::identity());
+        let r = -self.v;
+        let noise = SVector::<f64, 3>::repeat(self.cfg.zero_velocity_sigma_m_s.powi(2));
+        if self.core_update(&h, &r, &noise) {
+            self.stats.zero_velocity_updates += 1;
+        }
+    }
+
+    /// Whether the first camera and the IMU found the body standing still
+    /// at the last frame.
+    pub fn is_still(&self) -> bool {
+        self.stillness.is_still()
     }
 
     /// A Kalman update by measurements of core states only, in the
@@ -971,6 +1006,19 @@ impl Filter {
             return false;
         }
         self.predict_to(frame.stamp_ns);
+        if k == 0 {
+            let feats: Vec<(u64, Vector2<f64>)> = frame
+                .features
+                .iter()
+                .map(|f| (f.track_id, Vector2::new(f.normalized[0], f.normalized[1])))
+                .collect();
+            let still = self
+                .stillness
+                .frame(frame.stamp_ns, &feats, self.mounts[0].sigma_n);
+            if still && self.cfg.zero_velocity_updates {
+                self.zero_velocity_update();
+            }
+        }
         self.flush();
         self.pause();
         self.mount_random_walk(frame.stamp_ns);

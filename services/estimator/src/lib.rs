@@ -7,7 +7,8 @@
 //! camera, the points in view as first projection plus log-depth, and a
 //! few past body poses (clones) that new points are triangulated from. The
 //! IMU readings are measurements of that state, and so are the tracked
-//! features.
+//! features; while the images and the IMU agree that the body stands
+//! still, so is a zero velocity ([`stillness`]).
 //!
 //! This crate is pure math: no bus, no files, no threads. The same
 //! [`Filter`] runs in the estimator service, in `isfm run` on a dataset, in
@@ -23,6 +24,7 @@ pub mod prior;
 pub mod runner;
 pub mod service;
 pub mod so3;
+pub mod stillness;
 
 pub use config::{CameraPrior, FilterConfig, GravityPrior};
 pub use filter::{CameraUpdateReport, Filter, FilterStats};

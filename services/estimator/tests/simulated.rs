@@ -138,3 +138,27 @@ fn constant_velocity_flags_the_scale_unobserved() {
         assert_eq!(seen_after_5s, flagged, "{scenario:?}");
     }
 }
+
+/// Zero-velocity updates are made while the rig stands still, and only
+/// then: from half a second into `generic`'s 1 s standstill until the
+/// motion starts (smoothly, from rest), all through `still`, and never at
+/// `cruise`'s constant velocity, which the IMU alone cannot tell from rest.
+#[test]
+fn zero_velocity_updates_only_while_standing_still() {
+    for (scenario, lo, hi) in [
+        (Scenario::Generic, 8, 13),
+        (Scenario::Still, 70, 91),
+        (Scenario::Cruise, 0, 0),
+    ] {
+        let s = sim(scenario.clone(), 5.0, 7);
+        let mut cfg = FilterConfig::default();
+        known_gravity(&s, &mut cfg);
+        let o = run(&s, cfg, priors_from_truth(&s), true);
+        print(&format!("{scenario:?}"), &o);
+        let n = o.filter.stats().zero_velocity_updates;
+        assert!(
+            (lo..=hi).contains(&n),
+            "{scenario:?}: {n} zero-velocity updates"
+        );
+    }
+}

@@ -167,6 +167,9 @@ pub struct Summary {
     pub realtime_factor: f64,
     /// Reference points handed over.
     pub reference_handovers: u64,
+    /// Frames at which the body was found standing still and its velocity
+    /// updated to zero.
+    pub zero_velocity_updates: u64,
     /// Feature observations used and refused.
     pub features_used: u64,
     /// Feature observations refused (RANSAC, χ² gate).
@@ -522,6 +525,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         mean_imu_update_us: timing.mean_imu_us(),
         realtime_factor: duration_s / filter_time.as_secs_f64().max(1e-9),
         reference_handovers: filter.stats().reference_handovers,
+        zero_velocity_updates: filter.stats().zero_velocity_updates,
         features_used: filter.stats().features_used,
         features_rejected: filter.stats().features_rejected,
         inputs_refused: filter.stats().late_inputs
