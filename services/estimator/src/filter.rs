@@ -29,7 +29,9 @@
 //! The point's initial covariance carries its correlation with the pose
 //! through the Jacobian of that initialisation, so no anchor needs to be
 //! cloned. A track whose first and current rays do not meet at a static
-//! point in front of both cameras is not taken as a point.
+//! point in front of both cameras is not taken as a point, and one whose
+//! move between frames changes all at once (a tracker that let go of its
+//! point and caught a neighbour) is started over.
 //!
 //! Gauge: three reference points have their `y0` frozen as Schmidt
 //! "consider" states — never updated, their covariance and cross-covariances
@@ -76,6 +78,10 @@ struct Mount {
     translation_free: bool,
     /// How far the body must turn before the translation is released, rad.
     release_rad: f64,
+    /// The body's estimated orientation at the camera's previous frame.
+    last_rotation: Option<UnitQuaternion<f64>>,
+    /// How far the camera turned between its two previous frames, rad.
+    last_turn_rad: f64,
 }
 
 /// A mounting translation known worse than [`MOUNT_TRANSLATION_HELD_ABOVE_M`]
@@ -88,6 +94,12 @@ struct Mount {
 /// some seeds; held too long, a large error is absorbed by the points and
 /// the pose instead.
 pub const MOUNT_LEVER_ARM_RELEASE_M: f64 = 0.035;
+
+/// A track jumped when, the camera's rotation taken out, its move between
+/// two frames differs from its move between the two before by more than
+/// this many pixel σ (the second difference of three noisy positions has
+/// σ √6 per axis).
+const JUMP_SIGMAS: f64 = 12.0;
 
 /// Priors on the mounting translation tighter than this are estimated
 /// from the start.
@@ -113,6 +125,11 @@ struct Point {
 struct Track {
     frames: u32,
     last_pixel: [f64; 2],
+    /// Normalised coordinates at the camera's previous frame.
+    last_z: Option<Vector2<f64>>,
+    /// The move from the frame before that to the previous one, the
+    /// camera's rotation taken out (see `Filter::find_jumps`).
+    last_flow: Option<Vector2<f64>>,
     /// What the track saw at each pose clone still in the state (clone id,
     /// normalised coordinates), oldest first: with the current ray, a
     /// triangulation of the depth of a new point.
@@ -158,6 +175,9 @@ pub struct FilterStats {
     pub candidates_deferred: u64,
     /// Points removed from the state.
     pub points_dropped: u64,
+    /// Tracks that jumped between frames (see `Filter::find_jumps`) and
+    /// were started over.
+    pub tracks_restarted: u64,
     /// Zero-velocity updates made (frames of the first camera found
     /// standing still).
     pub zero_velocity_updates: u64,
@@ -405,6 +425,8 @@ impl Filter {
                 translation_free: c.translation_sigma_m <= MOUNT_TRANSLATION_HELD_ABOVE_M,
                 release_rad: (MOUNT_LEVER_ARM_RELEASE_M / c.translation_sigma_m.max(1e-6))
                     .min(std::f64::consts::FRAC_PI_2),
+                last_rotation: None,
+                last_turn_rad: 0.0,
             })
             .collect();
         let rng = cfg.seed ^ 0x5DEE_CE66;
@@ -1034,11 +1056,29 @@ impl Filter {
         let cam = frame.camera;
         let mut seen: HashMap<u64, [f64; 2]> = HashMap::with_capacity(frame.features.len());
         let world_from_camera = self.world_from_camera(k, &[0.0; 12]);
+        let flows = self.find_jumps(k, frame);
+        if let Some(prev) = self.mounts[k].last_rotation {
+            self.mounts[k].last_turn_rad = (self.r.inverse() * prev).angle();
+        }
+        let jumped: std::collections::HashSet<u64> =
+            flows.iter().filter(|f| f.2).map(|f| f.0).collect();
+        let flow: HashMap<u64, Vector2<f64>> = flows.iter().map(|f| (f.0, f.1)).collect();
         for f in &frame.features {
             seen.insert(f.track_id, f.normalized);
             let t = self.tracks.entry((cam, f.track_id)).or_default();
+            if jumped.contains(&f.track_id) {
+                // From here on it is another point: the track starts over.
+                *t = Track::default();
+                self.stats.tracks_restarted += 1;
+            }
+            t.last_flow = if jumped.contains(&f.track_id) {
+                None
+            } else {
+                flow.get(&f.track_id).copied()
+            };
             t.frames += 1;
             t.last_pixel = f.pixel;
+            t.last_z = Some(Vector2::new(f.normalized[0], f.normalized[1]));
             if t.first_ray.is_none() {
                 let ray = world_from_camera.rotation
                     * Vector3::new(f.normalized[0], f.normalized[1], 1.0).normalize();
@@ -1052,17 +1092,85 @@ impl Filter {
         self.tracks
             .retain(|(c, id), _| *c != cam || seen.contains_key(id));
 
-        let report = self.camera_update(k, &seen);
+        let max_rej = self.cfg.max_consecutive_rejections;
+        for p in self.points.iter_mut() {
+            if p.camera == cam && jumped.contains(&p.track_id) {
+                p.rejections = max_rej;
+            }
+        }
+        let report = if jumped.is_empty() {
+            self.camera_update(k, &seen)
+        } else {
+            let kept: HashMap<u64, [f64; 2]> = seen
+                .iter()
+                .filter(|(id, _)| !jumped.contains(id))
+                .map(|(id, z)| (*id, *z))
+                .collect();
+            self.camera_update(k, &kept)
+        };
         self.pause();
         if report.inliers > 0 {
             self.stats.camera_updates += 1;
             self.last_vision_ns = Some(frame.stamp_ns);
         }
         self.last_camera = report;
+        // After the update: the next frame's turn is then the IMU's alone.
+        self.mounts[k].last_rotation = Some(self.r);
         self.manage_points(k, &seen);
         self.pause();
         self.symmetrize();
         true
+    }
+
+    /// Each track's move since the camera's previous frame with the
+    /// camera's rotation taken out (the filter's estimate, good to a
+    /// fraction of a pixel over one frame), and whether it jumped: a
+    /// tracker that let go of its point and caught a neighbour, the
+    /// commonest gross outlier, and one a point in the state can absorb
+    /// for a while (after the jump it follows a real point, from the wrong
+    /// history). What is left of a static point's move is parallax, which
+    /// changes from one frame to the next only as fast as the motion and
+    /// the depth do (at 3 m/s² and 1 m, 3 px); a jump changes it at once by
+    /// the distance to the neighbour. The comparison is with the track's
+    /// own last move, not with the other tracks', whose parallax differs
+    /// with depth (tenfold across a corridor).
+    fn find_jumps(&self, k: usize, frame: &FeatureFrame) -> Vec<(u64, Vector2<f64>, bool)> {
+        let Some(prev) = self.mounts[k].last_rotation else {
+            return Vec::new();
+        };
+        let cam = self.mounts[k].camera;
+        // The body's turn seen from the camera, both ends through the
+        // mounting as it is estimated now: a mounting estimate that moved
+        // between the frames (as it does while the calibration converges)
+        // is not a turn of the camera.
+        let r_bc = self.mounts[k].r_bc;
+        let turn = r_bc.inverse() * (self.r.inverse() * prev) * r_bc;
+        // Taking the rotation out is only as good as the mounting's: with
+        // the mounting off by δ, a turn by θ leaves up to about δ·θ in the
+        // flow. While the calibration converges that is many pixels, and
+        // the test all but stands aside.
+        let mi = self.mount_index(k);
+        let mount_sigma = (0..3)
+            .map(|d| self.cov[(mi + d, mi + d)])
+            .fold(0.0, f64::max)
+            .sqrt();
+        let derotation = 3.0 * mount_sigma * (turn.angle() + self.mounts[k].last_turn_rad);
+        let bound = JUMP_SIGMAS * self.mounts[k].sigma_n + derotation;
+        frame
+            .features
+            .iter()
+            .filter_map(|f| {
+                let t = self.tracks.get(&(cam, f.track_id))?;
+                let z0 = t.last_z?;
+                let q = turn * Vector3::new(z0.x, z0.y, 1.0);
+                if q.z <= 1e-6 {
+                    return None;
+                }
+                let d = Vector2::new(f.normalized[0] - q.x / q.z, f.normalized[1] - q.y / q.z);
+                let jumped = t.last_flow.is_some_and(|l| (d - l).norm() > bound);
+                Some((f.track_id, d, jumped))
+            })
+            .collect()
     }
 
     /// The prediction of point `i`'s observation in camera `k` at the

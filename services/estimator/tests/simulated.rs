@@ -87,6 +87,16 @@ fn outlier_tracks_do_not_pull_the_estimate() {
     print("clean", &a);
     print("20 % outliers", &b);
     assert!(b.filter.stats().features_rejected > a.filter.stats().features_rejected);
+    // A third of the outliers jump to a neighbouring point; their tracks
+    // are started over. A clean run's tracks rarely seem to.
+    let (ra, rb) = (
+        a.filter.stats().tracks_restarted,
+        b.filter.stats().tracks_restarted,
+    );
+    assert!(
+        rb > 30 && rb > 4 * ra,
+        "tracks restarted: clean {ra}, with outliers {rb}"
+    );
     assert!(b.rms_position_error_m < 2.0 * a.rms_position_error_m + 0.02);
 }
 

@@ -170,6 +170,9 @@ pub struct Summary {
     /// Frames at which the body was found standing still and its velocity
     /// updated to zero.
     pub zero_velocity_updates: u64,
+    /// Tracks that jumped between two frames (a tracker catching a
+    /// neighbouring point) and were started over.
+    pub tracks_restarted: u64,
     /// Feature observations used and refused.
     pub features_used: u64,
     /// Feature observations refused (RANSAC, χ² gate).
@@ -526,6 +529,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         realtime_factor: duration_s / filter_time.as_secs_f64().max(1e-9),
         reference_handovers: filter.stats().reference_handovers,
         zero_velocity_updates: filter.stats().zero_velocity_updates,
+        tracks_restarted: filter.stats().tracks_restarted,
         features_used: filter.stats().features_used,
         features_rejected: filter.stats().features_rejected,
         inputs_refused: filter.stats().late_inputs
