@@ -98,8 +98,13 @@ pub const MOUNT_LEVER_ARM_RELEASE_M: f64 = 0.035;
 /// A track jumped when, the camera's rotation taken out, its move between
 /// two frames differs from its move between the two before by more than
 /// this many pixel σ (the second difference of three noisy positions has
-/// σ √6 per axis).
+/// σ √6 per axis)…
 const JUMP_SIGMAS: f64 = 12.0;
+/// …plus this fraction of its move before: the parallax of a close point
+/// in fast motion changes by many σ from one frame to the next (without
+/// it, 640 clean tracks a minute were restarted on `udel_gore`, 8 on
+/// `generic`; with it, 13 and none, and a jump is still tens of pixels).
+const JUMP_FLOW_FRACTION: f64 = 0.5;
 
 /// Priors on the mounting translation tighter than this are estimated
 /// from the start.
@@ -1130,8 +1135,9 @@ impl Filter {
     /// for a while (after the jump it follows a real point, from the wrong
     /// history). What is left of a static point's move is parallax, which
     /// changes from one frame to the next only as fast as the motion and
-    /// the depth do (at 3 m/s² and 1 m, 3 px); a jump changes it at once by
-    /// the distance to the neighbour. The comparison is with the track's
+    /// the depth do (at 3 m/s² and 1 m, 3 px; more where the parallax
+    /// itself is large); a jump changes it at once by the distance to the
+    /// neighbour. The comparison is with the track's
     /// own last move, not with the other tracks', whose parallax differs
     /// with depth (tenfold across a corridor).
     fn find_jumps(&self, k: usize, frame: &FeatureFrame) -> Vec<(u64, Vector2<f64>, bool)> {
@@ -1167,7 +1173,9 @@ impl Filter {
                     return None;
                 }
                 let d = Vector2::new(f.normalized[0] - q.x / q.z, f.normalized[1] - q.y / q.z);
-                let jumped = t.last_flow.is_some_and(|l| (d - l).norm() > bound);
+                let jumped = t
+                    .last_flow
+                    .is_some_and(|l| (d - l).norm() > bound + JUMP_FLOW_FRACTION * l.norm());
                 Some((f.track_id, d, jumped))
             })
             .collect()

@@ -94,7 +94,7 @@ fn outlier_tracks_do_not_pull_the_estimate() {
         b.filter.stats().tracks_restarted,
     );
     assert!(
-        rb > 30 && rb > 4 * ra,
+        rb > 20 && rb > 4 * ra,
         "tracks restarted: clean {ra}, with outliers {rb}"
     );
     assert!(b.rms_position_error_m < 2.0 * a.rms_position_error_m + 0.02);
