@@ -1072,15 +1072,13 @@ impl Filter {
             seen.insert(f.track_id, f.normalized);
             let t = self.tracks.entry((cam, f.track_id)).or_default();
             if jumped.contains(&f.track_id) {
-                // From here on it is another point: the track starts over.
+                // From here on it is another point: the track starts over,
+                // with no move to compare the next one with.
                 *t = Track::default();
                 self.stats.tracks_restarted += 1;
-            }
-            t.last_flow = if jumped.contains(&f.track_id) {
-                None
             } else {
-                flow.get(&f.track_id).copied()
-            };
+                t.last_flow = flow.get(&f.track_id).copied();
+            }
             t.frames += 1;
             t.last_pixel = f.pixel;
             t.last_z = Some(Vector2::new(f.normalized[0], f.normalized[1]));

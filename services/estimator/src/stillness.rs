@@ -176,8 +176,10 @@ impl Stillness {
             for (id, z) in features {
                 self.reference.entry(*id).or_insert(*z);
             }
-            self.reference
-                .retain(|id, _| features.iter().any(|(f, _)| f == id));
+            // Tracks that ended leave the reference (a set: this runs at
+            // every frame, with a hundred and more tracks).
+            let now: std::collections::HashSet<u64> = features.iter().map(|(id, _)| *id).collect();
+            self.reference.retain(|id, _| now.contains(id));
         }
         self.still = still.unwrap_or(false);
         self.still
