@@ -78,6 +78,19 @@ pub struct FilterConfig {
     pub default_depth_m: f64,
     /// 1σ of a new point's log-depth.
     pub log_depth_sigma: f64,
+    /// 1σ of a point's log-depth below which its observation Jacobians
+    /// are frozen at its estimate of that moment (first-estimate
+    /// Jacobians, see [`crate::model::first_estimate_blocks`]). Frozen at
+    /// entry instead, a point that entered at the depth prior would be
+    /// linearised for its whole life at a depth off by a factor of two
+    /// (`circle`'s points are at 10 m, the prior 5 m): the wrong Jacobians
+    /// cost more than the consistency gains, and `circle` drifted to 1 m.
+    /// While the depth converges the Jacobians follow the estimate, as a
+    /// plain EKF's do. On 20 seeds each of `circle` and of `generic` with
+    /// `perturbed:10,0.2`: 0.05 and 0.1 are alike; 0.02 let one `circle`
+    /// seed drift (position NEES 250); never freezing gave `circle` 0.13 m
+    /// and NEES 24, freezing at entry 1 m.
+    pub first_estimate_log_depth_sigma: f64,
     /// How often a copy of the body pose joins the state, s: new points
     /// are triangulated from these clones (see `PoseClone` in the filter).
     pub clone_interval_s: f64,
@@ -182,6 +195,7 @@ impl Default for FilterConfig {
             min_track_frames: 3,
             default_depth_m: 5.0,
             log_depth_sigma: 1.0,
+            first_estimate_log_depth_sigma: 0.05,
             clone_interval_s: 0.5,
             clone_window: 4,
             ransac_threshold_px: 2.5,

@@ -41,7 +41,9 @@
 //! covariance, so the hand-over cannot make the filter jump.
 
 use crate::config::{CameraPrior, FilterConfig, GravityPrior};
-use crate::model::{point_world, predict_imu, predict_point, PointPrediction};
+use crate::model::{
+    first_estimate_blocks, point_world, predict_imu, predict_point, PointPrediction,
+};
 use crate::so3::{exp, right_jacobian};
 use crate::stillness::{Stillness, StillnessConfig};
 use isfm_proto::{
@@ -121,6 +123,11 @@ struct Point {
     world_from_anchor_body: Isometry3<f64>,
     y0: Vector2<f64>,
     rho: f64,
+    /// `(y0, ρ)` where the observation Jacobians are evaluated
+    /// ([`crate::model::first_estimate_blocks`]), frozen once the depth is
+    /// known to `first_estimate_log_depth_sigma`; `None` before, when the
+    /// Jacobians are taken at the estimate.
+    first: Option<(Vector2<f64>, f64)>,
     reference: bool,
     rejections: u32,
     updates: u32,
@@ -1193,23 +1200,35 @@ impl Filter {
         let m = &self.mounts[k];
         let base = self.point_base();
         let mi = self.mount_index(k);
-        let pred = match dx {
-            None => self.predict_obs(pt, k),
+        let j = base + 3 * i;
+        // Where the observation is linearised: the estimate, or an iterate.
+        let (r, p, r_bc, p_bc, y0, rho) = match dx {
+            None => (self.r, self.p, m.r_bc, m.p_bc, pt.y0, pt.rho),
             Some(d) => {
                 let v3 = |j: usize| Vector3::new(d[j], d[j + 1], d[j + 2]);
-                let j = base + 3 * i;
-                predict_point(
-                    &(self.r * exp(&v3(TH))),
-                    &(self.p + v3(POS)),
-                    &(m.r_bc * exp(&v3(mi))),
-                    &(m.p_bc + v3(mi + 3)),
-                    &pt.world_from_anchor_body,
-                    &(pt.y0 + Vector2::new(d[j], d[j + 1])),
+                (
+                    self.r * exp(&v3(TH)),
+                    self.p + v3(POS),
+                    m.r_bc * exp(&v3(mi)),
+                    m.p_bc + v3(mi + 3),
+                    pt.y0 + Vector2::new(d[j], d[j + 1]),
                     pt.rho + d[j + 2],
                 )
             }
-        }?;
-        let j = base + 3 * i;
+        };
+        let mut pred = predict_point(&r, &p, &r_bc, &p_bc, &pt.world_from_anchor_body, &y0, rho)?;
+        if let Some((y0_first, rho_first)) = pt.first {
+            (pred.by_theta, pred.by_point) = first_estimate_blocks(
+                &r,
+                &p,
+                &pred.by_position,
+                &pt.world_from_anchor_body,
+                &r_bc,
+                &p_bc,
+                &y0_first,
+                rho_first,
+            );
+        }
         let mut cols = [0; 15];
         cols[..12].copy_from_slice(&self.pose_mount_columns(k));
         cols[12..].copy_from_slice(&[j, j + 1, j + 2]);
@@ -1356,11 +1375,17 @@ impl Filter {
                 self.iterated_update(k, &rescue, r_var);
             }
         }
+        let base = self.point_base();
+        let freeze_below = self.cfg.first_estimate_log_depth_sigma.powi(2);
         for (i, o) in obs.iter().enumerate() {
+            let rho_var = self.cov[(base + 3 * o.point + 2, base + 3 * o.point + 2)];
             let pt = &mut self.points[o.point];
             if accepted[i] {
                 pt.rejections = 0;
                 pt.updates += 1;
+                if pt.first.is_none() && rho_var <= freeze_below {
+                    pt.first = Some((pt.y0, pt.rho));
+                }
             } else {
                 pt.rejections += 1;
                 self.stats.features_rejected += 1;
@@ -1839,12 +1864,14 @@ impl Filter {
         cov.view_mut((0, n), (n, 3)).copy_from(&cross.transpose());
         cov.view_mut((n, n), (3, 3)).copy_from(&pss);
         self.cov = cov;
+        let known = pss[(2, 2)] <= self.cfg.first_estimate_log_depth_sigma.powi(2);
         self.points.push(Point {
             track_id,
             camera: self.mounts[k].camera,
             world_from_anchor_body: self.world_from_body(&[0.0; 12]),
             y0,
             rho,
+            first: known.then_some((y0, rho)),
             reference: false,
             rejections: 0,
             updates: 0,
@@ -2229,13 +2256,7 @@ mod tests {
         f.gravity = Vector3::new(1.5, -2.0, -9.5).normalize() * 9.81;
         f.bg = Vector3::new(0.01, -0.02, 0.005);
         f.ba = Vector3::new(0.1, 0.05, -0.2);
-        for (id, z, d) in [
-            (1, [0.1, -0.05], 4.0),
-            (2, [-0.3, 0.2], 2.0),
-            (3, [0.0, 0.4], 9.0),
-        ] {
-            f.add_point(0, id, Vector2::new(z[0], z[1]), d, 1.0);
-        }
+        add_three_points(&mut f);
         f.flush();
         f.maybe_clone().expect("a first clone");
         // Move the body so that the points are not seen from their anchor.
@@ -2292,6 +2313,95 @@ mod tests {
 
     /// A filter with a clone, moved on from it, and a point seen from both;
     /// the world is first moved by `world` (a rigid motion).
+    /// Three points at depths 2–9 m, entered at the depth prior.
+    fn add_three_points(f: &mut Filter) {
+        for (id, z, d) in [
+            (1, [0.1, -0.05], 4.0),
+            (2, [-0.3, 0.2], 2.0),
+            (3, [0.0, 0.4], 9.0),
+        ] {
+            f.add_point(0, id, Vector2::new(z[0], z[1]), d, 1.0);
+        }
+    }
+
+    /// `max |H·N|` over the filter's point observations, for the
+    /// measurements `z = h(x)` (the Jacobian does not depend on `z`).
+    fn max_h_times_null(f: &Filter, n: &DMatrix<f64>) -> f64 {
+        let mut worst: f64 = 0.0;
+        for i in 0..f.points.len() {
+            let h = f.predict_obs(&f.points[i], 0).expect("in front").h;
+            let o = f.observe(0, i, h, None).expect("in front");
+            for row in 0..2 {
+                for col in 0..n.ncols() {
+                    worst = worst.max(Filter::h_dot(&o, row, |c| n[(c, col)]).abs());
+                }
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn frozen_jacobians_keep_the_gauge_the_covariance_learnt() {
+        // Points enter, then their depths move (as they do in the first
+        // updates after entering at the depth prior) and the body moves.
+        // The covariance still holds the gauge directions at the entry
+        // estimate: the Jacobians must annihilate those, not the ones at
+        // the estimate of now.
+        let mut f = moving_filter();
+        f.gravity = Vector3::new(1.5, -2.0, -9.5).normalize() * 9.81;
+        add_three_points(&mut f);
+        f.flush();
+        for pt in &mut f.points {
+            assert!(
+                pt.first.is_none(),
+                "a depth known to 1.0 in log is not frozen"
+            );
+            pt.first = Some((pt.y0, pt.rho));
+        }
+        let entry = f.points.clone();
+        for (i, pt) in f.points.iter_mut().enumerate() {
+            pt.rho += [0.7, -0.4, 0.5][i];
+            pt.y0 += Vector2::new(0.02, -0.01);
+        }
+        f.r *= exp(&Vector3::new(0.05, -0.02, 0.03));
+        f.p += Vector3::new(0.2, -0.1, 0.05);
+        // The gauge as the covariance holds it: the body's rows where the
+        // body is (the transition carries them along), the points' where
+        // they entered.
+        let mut held = f.clone();
+        held.points = entry;
+        let at_entry = null_space(&held);
+        let frozen = max_h_times_null(&f, &at_entry);
+        assert!(frozen < 1e-9, "frozen: H·N = {frozen}");
+        // The same observations linearised at the estimate see the entry
+        // gauge: this is the information a plain EKF invents.
+        let mut plain = f.clone();
+        for pt in &mut plain.points {
+            pt.first = None;
+        }
+        let leak = max_h_times_null(&plain, &at_entry);
+        assert!(leak > 1e-2, "at the estimate: H·N = {leak}");
+        // At the estimate of now, the current gauge is annihilated either
+        // way; with the point frozen where it is, the blocks are the
+        // plain (finite-difference checked) ones.
+        let now = null_space(&plain);
+        assert!(max_h_times_null(&plain, &now) < 1e-9);
+        for pt in &mut f.points {
+            pt.first = Some((pt.y0, pt.rho));
+        }
+        for i in 0..f.points.len() {
+            let a = f.observe(0, i, Vector2::zeros(), None).expect("in front");
+            let b = plain
+                .observe(0, i, Vector2::zeros(), None)
+                .expect("in front");
+            for row in 0..2 {
+                for c in 0..15 {
+                    assert!((a.h[row][c] - b.h[row][c]).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
     fn filter_with_a_triangulated_point(world: Isometry3<f64>) -> (Filter, Vector3<f64>) {
         let mut f = moving_filter();
         f.gravity = Vector3::new(1.5, -2.0, -9.5).normalize() * 9.81;

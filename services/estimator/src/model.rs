@@ -136,6 +136,64 @@ pub fn predict_point(
     })
 }
 
+/// How a point's world position moves with its parameters,
+/// `∂X/∂(y0, ρ)` of [`point_world`].
+pub fn point_world_by_params(
+    world_from_anchor_body: &Isometry3<f64>,
+    r_bc: &UnitQuaternion<f64>,
+    y0: &Vector2<f64>,
+    rho: f64,
+) -> Matrix3<f64> {
+    let e = rho.exp();
+    let mut dxa = Matrix3::zeros();
+    dxa[(0, 0)] = e;
+    dxa[(1, 1)] = e;
+    dxa.set_column(2, &(e * Vector3::new(y0.x, y0.y, 1.0)));
+    world_from_anchor_body
+        .rotation
+        .to_rotation_matrix()
+        .into_inner()
+        * r_bc.to_rotation_matrix().into_inner()
+        * dxa
+}
+
+/// First-estimate Jacobians (Huang, Mourikis and Roumeliotis's FEJ) of a
+/// point's projection: `(∂h/∂δθ, ∂h/∂(y0, ρ))` with the point taken at
+/// the parameters `(y0_first, ρ_first)` it had when they were frozen, the
+/// body and the mounting where they are now. `by_position` is the current
+/// `∂h/∂p` ([`PointPrediction::by_position`]).
+///
+/// Why: the gauge (a rigid motion of the whole world) moves a point's
+/// parameters by an amount that depends on them, because the anchor is a
+/// fixed pose. The covariance learnt that dependence where the point was
+/// when it entered; once its depth has moved, Jacobians at the current
+/// estimate no longer see the gauge direction the covariance holds, and
+/// every update then reads absolute position and orientation out of
+/// points that carry none. With these two blocks `H·N = 0` exactly, `N`
+/// the gauge directions at the frozen point, whatever the estimate: a
+/// translation `t` (`δp = t`, `δ(y0, ρ) = (∂X/∂(y0, ρ))⁻¹·t`) and a
+/// rotation `δφ` (`δθ = Rᵀδφ`, `δp = δφ × p`, the point moved by
+/// `δφ × X_first`).
+#[allow(clippy::too_many_arguments)]
+pub fn first_estimate_blocks(
+    r: &UnitQuaternion<f64>,
+    p: &Vector3<f64>,
+    by_position: &Matrix2x3<f64>,
+    world_from_anchor_body: &Isometry3<f64>,
+    r_bc: &UnitQuaternion<f64>,
+    p_bc: &Vector3<f64>,
+    y0_first: &Vector2<f64>,
+    rho_first: f64,
+) -> (Matrix2x3<f64>, Matrix2x3<f64>) {
+    let x_first = point_world(world_from_anchor_body, r_bc, p_bc, y0_first, rho_first);
+    let by_params = point_world_by_params(world_from_anchor_body, r_bc, y0_first, rho_first);
+    let rm = r.to_rotation_matrix().into_inner();
+    (
+        by_position * skew(&(p - x_first)) * rm,
+        -(by_position * by_params),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -188,8 +246,17 @@ mod tests {
         assert_close(&Matrix3::identity(), &n, "gyro by bias");
     }
 
-    #[test]
-    fn point_jacobians_match_finite_differences() {
+    /// A body, mounting, anchor and point in general position.
+    #[allow(clippy::type_complexity)]
+    fn point_fixture() -> (
+        UnitQuaternion<f64>,
+        Vector3<f64>,
+        UnitQuaternion<f64>,
+        Vector3<f64>,
+        Isometry3<f64>,
+        Vector2<f64>,
+        f64,
+    ) {
         let r = exp(&Vector3::new(0.3, 2.5, -0.4));
         let p = Vector3::new(1.0, -2.0, 0.5);
         let r_bc = exp(&Vector3::new(-1.2, 0.3, 0.9));
@@ -200,6 +267,12 @@ mod tests {
         );
         let y0 = Vector2::new(0.1, -0.2);
         let rho = 1.3_f64;
+        (r, p, r_bc, p_bc, anchor, y0, rho)
+    }
+
+    #[test]
+    fn point_jacobians_match_finite_differences() {
+        let (r, p, r_bc, p_bc, anchor, y0, rho) = point_fixture();
         let f = |r: UnitQuaternion<f64>,
                  p: Vector3<f64>,
                  r_bc: UnitQuaternion<f64>,
@@ -220,6 +293,49 @@ mod tests {
         assert_close(&base.by_mount_translation, &n, "by mount translation");
         let n = num_jac(|d| f(r, p, r_bc, p_bc, y0 + Vector2::new(d.x, d.y), rho + d.z).h);
         assert_close(&base.by_point, &n, "by point");
+    }
+
+    #[test]
+    fn first_estimate_blocks_match_finite_differences_at_the_estimate() {
+        let (r, p, r_bc, p_bc, anchor, y0, rho) = point_fixture();
+        let n = num_jac(|d| {
+            point_world(
+                &anchor,
+                &r_bc,
+                &p_bc,
+                &(y0 + Vector2::new(d.x, d.y)),
+                rho + d.z,
+            )
+        });
+        assert_close(
+            &point_world_by_params(&anchor, &r_bc, &y0, rho),
+            &n,
+            "X by (y0, rho)",
+        );
+        // Frozen where the point is, the blocks are the Jacobians.
+        let pred = predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, rho).expect("in front");
+        let (by_theta, by_point) =
+            first_estimate_blocks(&r, &p, &pred.by_position, &anchor, &r_bc, &p_bc, &y0, rho);
+        let n = num_jac(|d| {
+            predict_point(&(r * exp(d)), &p, &r_bc, &p_bc, &anchor, &y0, rho)
+                .expect("in front")
+                .h
+        });
+        assert_close(&by_theta, &n, "frozen by theta");
+        let n = num_jac(|d| {
+            predict_point(
+                &r,
+                &p,
+                &r_bc,
+                &p_bc,
+                &anchor,
+                &(y0 + Vector2::new(d.x, d.y)),
+                rho + d.z,
+            )
+            .expect("in front")
+            .h
+        });
+        assert_close(&by_point, &n, "frozen by point");
     }
 
     #[test]
