@@ -1,6 +1,6 @@
 //! The filter of the paper's §4, as an error-state EKF.
 //!
-//! Error-state layout (`n = 30 + 6·cameras + 3·points`):
+//! Error-state layout (`n = 30 + 6·cameras + 6·clones + 3·points`):
 //!
 //! | index | state | model |
 //! | --- | --- | --- |
@@ -15,23 +15,35 @@
 //! | 24 | gyro bias | random walk |
 //! | 27 | accelerometer bias | random walk |
 //! | 30 + 6k | camera k mounting: δφ (right perturbation), T_bc | constant |
-//! | 30 + 6K + 3i | point i: y0 (2), log-depth ρ | constant |
+//! | 30 + 6K + 6c | pose clone c: δθ, T | constant |
+//! | 30 + 6K + 6C + 3i | point i: y0 (2), log-depth ρ | constant |
 //!
 //! The IMU readings are measurements of (ω, α, γ, R, biases), not inputs of
 //! an integration. W is the IMU frame at the first sample, `R(0) = I,
 //! T(0) = 0`, held with zero initial covariance.
 //!
-//! Points are anchored in the camera where each was first seen: the body
-//! pose of that moment is kept as *numbers* (not a state) and composed
-//! with the *current* mounting estimate, so that a point moves with the
-//! mounting instead of pinning it (from an unmoved camera the mounting is
-//! then unobservable at every linearisation point, as it is physically).
-//! The point's initial covariance carries its correlation with the pose
-//! through the Jacobian of that initialisation, so no anchor needs to be
-//! cloned. A track whose first and current rays do not meet at a static
-//! point in front of both cameras is not taken as a point, and one whose
-//! move between frames changes all at once (a tracker that let go of its
-//! point and caught a neighbour) is started over.
+//! Points are anchored in a camera that saw them: the body pose of that
+//! moment composed with the *current* mounting estimate, so that a point
+//! moves with the mounting instead of pinning it (from an unmoved camera
+//! the mounting is then unobservable at every linearisation point, as it
+//! is physically). Where it can, that body pose is a pose clone in the
+//! state (the newest one that saw the track, or the one it was
+//! triangulated from): relative to a state, a point's parameters carry
+//! none of the body's error, so no rigid motion of the world moves them
+//! whatever their depth does, and an update cannot read absolute position
+//! or yaw out of a point whose depth it is still learning (a fixed anchor
+//! did exactly that: after a 2 s dropout, with every point new, the
+//! position NEES was 25). When the clone leaves the window the point is
+//! anchored at the clone's estimate, held as numbers, with its covariance
+//! carried through the change of variables (`Filter::reanchor`); from then
+//! on, once its depth is known, its Jacobians are first-estimate ones
+//! ([`crate::model::first_estimate_blocks`]). A point whose track no clone
+//! saw starts with a numeric anchor and the correlation with the pose that
+//! its initialisation's Jacobian gives. A track whose first and current
+//! rays do not meet at a static point in front of both cameras is not
+//! taken as a point, and one whose move between frames changes all at once
+//! (a tracker that let go of its point and caught a neighbour) is started
+//! over.
 //!
 //! Gauge: three reference points have their `y0` frozen as Schmidt
 //! "consider" states — never updated, their covariance and cross-covariances
@@ -117,10 +129,17 @@ pub const MOUNT_TRANSLATION_HELD_ABOVE_M: f64 = 0.02;
 struct Point {
     track_id: u64,
     camera: u8,
-    /// The body pose estimated when the point was first seen (numbers, not
-    /// a state); the anchor camera is this composed with the current
-    /// mounting (see [`crate::model::point_world`]).
+    /// The anchor body pose as numbers (the estimate of it when the point
+    /// entered, or when its clone left); the anchor camera is this
+    /// composed with the current mounting (see
+    /// [`crate::model::point_world`]).
     world_from_anchor_body: Isometry3<f64>,
+    /// The pose clone the point is anchored at while that clone is in the
+    /// state (its id); `world_from_anchor_body` is then unused. Relative
+    /// to a pose that is a state, `(y0, ρ)` carry no part of the body's
+    /// error, and no gauge direction reaches them, whatever their depth
+    /// does (see `Filter::reanchor` for when the clone leaves).
+    anchor_clone: Option<u64>,
     y0: Vector2<f64>,
     rho: f64,
     /// `(y0, ρ)` where the observation Jacobians are evaluated
@@ -170,6 +189,9 @@ struct PoseClone {
 /// Counters of what the filter did and refused.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct FilterStats {
+    /// Points whose anchor clone left the state and that were anchored at
+    /// its estimate instead.
+    pub points_reanchored: u64,
     /// IMU samples used.
     pub imu_updates: u64,
     /// Camera frames that updated the state.
@@ -1005,15 +1027,33 @@ impl Filter {
 
     fn predict_obs(&self, pt: &Point, k: usize) -> Option<PointPrediction> {
         let m = &self.mounts[k];
-        predict_point(
-            &self.r,
-            &self.p,
-            &m.r_bc,
-            &m.p_bc,
-            &pt.world_from_anchor_body,
-            &pt.y0,
-            pt.rho,
-        )
+        let (anchor, _) = self.anchor_of(pt);
+        predict_point(&self.r, &self.p, &m.r_bc, &m.p_bc, &anchor, &pt.y0, pt.rho)
+    }
+
+    /// A point's anchor body pose, and the index of its clone when it is
+    /// one.
+    fn anchor_of(&self, pt: &Point) -> (Isometry3<f64>, Option<usize>) {
+        match pt
+            .anchor_clone
+            .and_then(|id| self.clones.iter().position(|c| c.id == id))
+        {
+            Some(ci) => {
+                let c = &self.clones[ci];
+                (
+                    Isometry3::from_parts(Translation3::from(c.p), c.r),
+                    Some(ci),
+                )
+            }
+            None => (pt.world_from_anchor_body, None),
+        }
+    }
+
+    /// A point's world position at the estimate.
+    fn point_world_of(&self, pt: &Point) -> Option<Vector3<f64>> {
+        let m = self.mounts.iter().find(|m| m.camera == pt.camera)?;
+        let (anchor, _) = self.anchor_of(pt);
+        Some(point_world(&anchor, &m.r_bc, &m.p_bc, &pt.y0, pt.rho))
     }
 
     /// Uses one frame of features. Frames must come in time order with the
@@ -1202,10 +1242,18 @@ impl Filter {
         let mi = self.mount_index(k);
         let j = base + 3 * i;
         // Where the observation is linearised: the estimate, or an iterate.
+        let (mut anchor, anchor_clone) = self.anchor_of(pt);
+        let ab = anchor_clone.map(|ci| self.clone_base() + 6 * ci);
         let (r, p, r_bc, p_bc, y0, rho) = match dx {
             None => (self.r, self.p, m.r_bc, m.p_bc, pt.y0, pt.rho),
             Some(d) => {
                 let v3 = |j: usize| Vector3::new(d[j], d[j + 1], d[j + 2]);
+                if let Some(a) = ab {
+                    anchor = Isometry3::from_parts(
+                        Translation3::from(anchor.translation.vector + v3(a + 3)),
+                        anchor.rotation * exp(&v3(a)),
+                    );
+                }
                 (
                     self.r * exp(&v3(TH)),
                     self.p + v3(POS),
@@ -1216,7 +1264,7 @@ impl Filter {
                 )
             }
         };
-        let mut pred = predict_point(&r, &p, &r_bc, &p_bc, &pt.world_from_anchor_body, &y0, rho)?;
+        let mut pred = predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, rho)?;
         if let Some((y0_first, rho_first)) = pt.first {
             (pred.by_theta, pred.by_point) = first_estimate_blocks(
                 &r,
@@ -1229,10 +1277,10 @@ impl Filter {
                 rho_first,
             );
         }
-        let mut cols = [0; 15];
+        let mut cols = [0; OBS_COLS];
         cols[..12].copy_from_slice(&self.pose_mount_columns(k));
-        cols[12..].copy_from_slice(&[j, j + 1, j + 2]);
-        let mut h = [[0.0; 15]; 2];
+        cols[12..15].copy_from_slice(&[j, j + 1, j + 2]);
+        let mut h = [[0.0; OBS_COLS]; 2];
         for (row, hr) in h.iter_mut().enumerate() {
             for c in 0..3 {
                 hr[c] = pred.by_theta[(row, c)];
@@ -1240,6 +1288,18 @@ impl Filter {
                 hr[6 + c] = pred.by_mount_rotation[(row, c)];
                 hr[9 + c] = pred.by_mount_translation[(row, c)];
                 hr[12 + c] = pred.by_point[(row, c)];
+            }
+        }
+        // A fixed anchor leaves the last six columns at zero (any index).
+        if let Some(a) = ab {
+            for (c, col) in cols[15..].iter_mut().enumerate() {
+                *col = a + c;
+            }
+            for (row, hr) in h.iter_mut().enumerate() {
+                for c in 0..3 {
+                    hr[15 + c] = pred.by_anchor_theta[(row, c)];
+                    hr[18 + c] = pred.by_anchor_position[(row, c)];
+                }
             }
         }
         Some(Obs {
@@ -1251,7 +1311,7 @@ impl Filter {
         })
     }
 
-    /// `P·Hᵀ` (n×2) of one observation: 15 columns of P per row.
+    /// `P·Hᵀ` (n×2) of one observation: 15 (21) columns of P per row.
     fn pht_of(&self, o: &Obs) -> DMatrix<f64> {
         let mut out = DMatrix::zeros(self.dim(), 2);
         for row in 0..2 {
@@ -1383,7 +1443,7 @@ impl Filter {
             if accepted[i] {
                 pt.rejections = 0;
                 pt.updates += 1;
-                if pt.first.is_none() && rho_var <= freeze_below {
+                if pt.first.is_none() && pt.anchor_clone.is_none() && rho_var <= freeze_below {
                     pt.first = Some((pt.y0, pt.rho));
                 }
             } else {
@@ -1524,6 +1584,7 @@ impl Filter {
         }
         if self.clones.len() >= self.cfg.clone_window {
             let gone = self.clones[0].id;
+            self.reanchor(0);
             let cb = self.clone_base();
             self.remove_states(cb..cb + 6);
             self.clones.remove(0);
@@ -1552,6 +1613,85 @@ impl Filter {
             p: self.p,
         });
         Some(id)
+    }
+
+    /// Before clone `ci` leaves the state: its points are anchored at
+    /// its estimate, held as numbers from now on. Their parameters then
+    /// also carry the clone's error, `q' = q + J·δc`: the covariance takes
+    /// that linear change of variables (`T·P·Tᵀ`, row by row; the clone's
+    /// rows, which each step reads, change only in the points' columns).
+    /// The depth has had the clone's window to converge, so the gauge
+    /// directions the covariance now holds are those at a better estimate
+    /// than the entry's. Needs a flushed filter.
+    fn reanchor(&mut self, ci: usize) {
+        let id = self.clones[ci].id;
+        let cb = self.clone_base() + 6 * ci;
+        let base = self.point_base();
+        let c = &self.clones[ci];
+        let clone = Isometry3::from_parts(Translation3::from(c.p), c.r);
+        let freeze_below = self.cfg.first_estimate_log_depth_sigma.powi(2);
+        for i in 0..self.points.len() {
+            if self.points[i].anchor_clone != Some(id) {
+                continue;
+            }
+            let Some(k) = self
+                .mounts
+                .iter()
+                .position(|m| m.camera == self.points[i].camera)
+            else {
+                continue;
+            };
+            let pt = &self.points[i];
+            let m = &self.mounts[k];
+            let camera = Isometry3::from_parts(Translation3::from(m.p_bc), m.r_bc);
+            let xa = pt.rho.exp() * Vector3::new(pt.y0.x, pt.y0.y, 1.0);
+            let to_fixed = (clone * camera).inverse();
+            let params = |dx: &[f64; 6]| -> Vector3<f64> {
+                let v = |j: usize| Vector3::new(dx[j], dx[j + 1], dx[j + 2]);
+                let moved = Isometry3::from_parts(
+                    Translation3::from(clone.translation.vector + v(3)),
+                    clone.rotation * exp(&v(0)),
+                );
+                let x = to_fixed * (moved * camera * nalgebra::Point3::from(xa));
+                Vector3::new(x.x / x.z, x.y / x.z, x.z.ln())
+            };
+            let j = numeric_jacobian(&params);
+            let q = base + 3 * i;
+            let n = self.dim();
+            let mut a = DMatrix::zeros(3, n);
+            for row in 0..3 {
+                for col in 0..n {
+                    a[(row, col)] = self.cov[(q + row, col)]
+                        + (0..6)
+                            .map(|t| j[(row, t)] * self.cov[(cb + t, col)])
+                            .sum::<f64>();
+                }
+            }
+            let mut qq = Matrix3::zeros();
+            for r in 0..3 {
+                for c in 0..3 {
+                    qq[(r, c)] =
+                        a[(r, q + c)] + (0..6).map(|t| a[(r, cb + t)] * j[(c, t)]).sum::<f64>();
+                }
+            }
+            for row in 0..3 {
+                for col in 0..n {
+                    self.cov[(q + row, col)] = a[(row, col)];
+                    self.cov[(col, q + row)] = a[(row, col)];
+                }
+            }
+            for r in 0..3 {
+                for c in 0..3 {
+                    self.cov[(q + r, q + c)] = 0.5 * (qq[(r, c)] + qq[(c, r)]);
+                }
+            }
+            let rho_var = self.cov[(q + 2, q + 2)];
+            let pt = &mut self.points[i];
+            pt.world_from_anchor_body = clone;
+            pt.anchor_clone = None;
+            pt.first = (rho_var <= freeze_below).then_some((pt.y0, pt.rho));
+            self.stats.points_reanchored += 1;
+        }
     }
 
     fn remove_points(&mut self, idx: &[usize]) {
@@ -1686,7 +1826,23 @@ impl Filter {
                     self.stats.candidates_deferred += 1;
                     continue;
                 }
-                _ => self.add_point(k, id, z, depth, self.cfg.log_depth_sigma),
+                _ => {
+                    // The newest clone that saw the track: it stays in the
+                    // state the longest.
+                    let newest = self
+                        .tracks
+                        .get(&(cam, id))
+                        .and_then(|t| t.at_clones.last().copied())
+                        .and_then(|(cid, zc)| {
+                            Some((self.clones.iter().position(|c| c.id == cid)?, zc))
+                        });
+                    match newest {
+                        Some((ci, zc)) => {
+                            self.add_point_at_clone(k, id, ci, zc, depth, self.cfg.log_depth_sigma)
+                        }
+                        None => self.add_point(k, id, z, depth, self.cfg.log_depth_sigma),
+                    }
+                }
             }
             *occupancy.entry(bucket(px)).or_default() += 1;
             added += 1;
@@ -1764,7 +1920,28 @@ impl Filter {
         let noise =
             Matrix3::from_diagonal(&Vector3::new(sn * sn, sn * sn, log_depth_sigma.powi(2)));
         let cols = self.pose_mount_columns(k).to_vec();
-        self.insert_point(k, track_id, z, depth.ln(), &cols, &jx, noise);
+        self.insert_point(k, track_id, z, depth.ln(), &cols, &jx, noise, None);
+    }
+
+    /// Undelayed initialisation at the depth prior, anchored at clone
+    /// `ci` where the track was seen at `zc`: relative to a pose in the
+    /// state, the parameters' errors are the pixel noise and the depth
+    /// prior's, independent of everything else.
+    fn add_point_at_clone(
+        &mut self,
+        k: usize,
+        track_id: u64,
+        ci: usize,
+        zc: Vector2<f64>,
+        depth: f64,
+        log_depth_sigma: f64,
+    ) {
+        let sn = self.mounts[k].sigma_n;
+        let noise =
+            Matrix3::from_diagonal(&Vector3::new(sn * sn, sn * sn, log_depth_sigma.powi(2)));
+        let none: SMatrix<f64, 3, 0> = SMatrix::zeros();
+        let id = self.clones[ci].id;
+        self.insert_point(k, track_id, zc, depth.ln(), &[], &none, noise, Some(id));
     }
 
     /// Initialisation from a triangulation between clone `ci`, where the
@@ -1781,7 +1958,6 @@ impl Filter {
         zc: Vector2<f64>,
         depth: f64,
     ) {
-        let anchor_inv = self.world_from_body(&[0.0; 12]).inverse();
         // dx: pose and mounting (12), clone (6), then the noise of the
         // current and of the clone's observation (2 + 2).
         let params = |dx: &[f64; 22]| -> Vector3<f64> {
@@ -1803,8 +1979,8 @@ impl Filter {
                 depth
             };
             let xw = now.translation.vector + t * d2;
-            let anchor_camera_inv = self.body_from_camera(k, &pm).inverse() * anchor_inv;
-            let xa = anchor_camera_inv * nalgebra::Point3::from(xw);
+            // In the clone's camera: the clone, a state, is the anchor.
+            let xa = then.inverse() * nalgebra::Point3::from(xw);
             Vector3::new(xa.x / xa.z, xa.y / xa.z, xa.z.ln())
         };
         let j = numeric_jacobian(&params);
@@ -1817,11 +1993,13 @@ impl Filter {
         let mut cols = self.pose_mount_columns(k).to_vec();
         cols.extend(cb..cb + 6);
         let rho = base.z;
-        if !rho.is_finite() {
+        if !base.iter().all(|x| x.is_finite()) {
             self.stats.candidates_refused += 1;
             return;
         }
-        self.insert_point(k, track_id, z, rho, &cols, &jx, noise);
+        let id = self.clones[ci].id;
+        let y0 = Vector2::new(base.x, base.y);
+        self.insert_point(k, track_id, y0, rho, &cols, &jx, noise, Some(id));
     }
 
     /// Appends a point with parameters `(y0, ρ)` whose error is
@@ -1836,6 +2014,7 @@ impl Filter {
         cols: &[usize],
         jx: &SMatrix<f64, 3, C>,
         noise: Matrix3<f64>,
+        anchor_clone: Option<u64>,
     ) {
         let n = self.dim();
         let mut cross = DMatrix::zeros(3, n);
@@ -1864,11 +2043,13 @@ impl Filter {
         cov.view_mut((0, n), (n, 3)).copy_from(&cross.transpose());
         cov.view_mut((n, n), (3, 3)).copy_from(&pss);
         self.cov = cov;
-        let known = pss[(2, 2)] <= self.cfg.first_estimate_log_depth_sigma.powi(2);
+        let known = anchor_clone.is_none()
+            && pss[(2, 2)] <= self.cfg.first_estimate_log_depth_sigma.powi(2);
         self.points.push(Point {
             track_id,
             camera: self.mounts[k].camera,
             world_from_anchor_body: self.world_from_body(&[0.0; 12]),
+            anchor_clone,
             y0,
             rho,
             first: known.then_some((y0, rho)),
@@ -2048,11 +2229,10 @@ impl Filter {
             .enumerate()
             .filter_map(|(i, p)| {
                 let j = base + 3 * i + 2;
-                let m = self.mounts.iter().find(|m| m.camera == p.camera)?;
                 Some((
                     p.camera,
                     p.track_id,
-                    point_world(&p.world_from_anchor_body, &m.r_bc, &m.p_bc, &p.y0, p.rho),
+                    self.point_world_of(p)?,
                     self.cov_now(j, j).max(0.0).sqrt(),
                 ))
             })
@@ -2068,6 +2248,9 @@ impl Filter {
 }
 
 /// An observation of a point in the state, linearised.
+/// Columns of one observation's Jacobian (see [`Obs`]).
+const OBS_COLS: usize = 21;
+
 struct Obs {
     /// The point's index.
     point: usize,
@@ -2075,10 +2258,11 @@ struct Obs {
     z: Vector2<f64>,
     /// Innovation `z − h(x)`.
     r: Vector2<f64>,
-    /// The 15 state columns the observation depends on.
-    cols: [usize; 15],
+    /// The state columns the observation depends on: pose, mounting,
+    /// point, and the anchor clone's pose if the point has one.
+    cols: [usize; OBS_COLS],
     /// The two Jacobian rows on those columns.
-    h: [[f64; 15]; 2],
+    h: [[f64; OBS_COLS]; 2],
 }
 
 #[cfg(test)]
@@ -2222,6 +2406,10 @@ mod tests {
         }
         let base = f.point_base();
         for (i, pt) in f.points.iter().enumerate() {
+            // Relative to a clone, a point does not move with the world.
+            if pt.anchor_clone.is_some() {
+                continue;
+            }
             let Some(k) = f.mounts.iter().position(|m| m.camera == pt.camera) else {
                 continue;
             };
@@ -2432,8 +2620,8 @@ mod tests {
         let (f, xw) = filter_with_a_triangulated_point(Isometry3::identity());
         assert_eq!(f.points.len(), 1);
         let pt = &f.points[0];
-        let m = &f.mounts[0];
-        let est = point_world(&pt.world_from_anchor_body, &m.r_bc, &m.p_bc, &pt.y0, pt.rho);
+        assert_eq!(pt.anchor_clone, Some(f.clones[0].id));
+        let est = f.point_world_of(pt).expect("a camera");
         assert!((est - xw).norm() < 1e-9, "{est} against {xw}");
         // It enters correlated with the clone it was triangulated from:
         // the clone's position error moves the point's inverse depth.
@@ -2462,8 +2650,7 @@ mod tests {
         ] {
             let (moved, xw) = filter_with_a_triangulated_point(world);
             let p = &moved.points[0];
-            let m = &moved.mounts[0];
-            let est = point_world(&p.world_from_anchor_body, &m.r_bc, &m.p_bc, &p.y0, p.rho);
+            let est = moved.point_world_of(p).expect("a camera");
             assert!((est - xw).norm() < 1e-9);
             assert!((p.y0 - f.points[0].y0).norm() < 1e-9);
             assert!((p.rho - f.points[0].rho).abs() < 1e-9);
@@ -2473,6 +2660,90 @@ mod tests {
                 let d = (a - b).abs().max() / a.abs().max();
                 // Central differences at a shifted position: rounding only.
                 assert!(d < 1e-6, "{d}");
+            }
+        }
+    }
+
+    /// The point's world position and its covariance with the world
+    /// position and with the body pose (numerical Jacobian of
+    /// `point_world_of` over the whole error state).
+    fn point_world_moments(
+        f: &Filter,
+        i: usize,
+    ) -> (Vector3<f64>, Matrix3<f64>, SMatrix<f64, 3, 6>) {
+        let n = f.dim();
+        let x = f.point_world_of(&f.points[i]).expect("a camera");
+        let mut j = DMatrix::zeros(3, n);
+        let h = 1e-6;
+        for c in 0..n {
+            let mut dx = DVector::zeros(n);
+            dx[c] = h;
+            let mut a = f.clone();
+            a.inject(&dx);
+            let mut b = f.clone();
+            b.inject(&(-dx));
+            let d = (a.point_world_of(&a.points[i]).expect("a camera")
+                - b.point_world_of(&b.points[i]).expect("a camera"))
+                / (2.0 * h);
+            j.set_column(c, &d);
+        }
+        let cov = f.covariance();
+        let sxx = &j * &cov * j.transpose();
+        let mut pose = SMatrix::<f64, 3, 6>::zeros();
+        let jp = &j * &cov;
+        for d in 0..3 {
+            for c in 0..3 {
+                pose[(d, c)] = jp[(d, TH + c)];
+                pose[(d, 3 + c)] = jp[(d, POS + c)];
+            }
+        }
+        (x, Matrix3::from_fn(|r, c| sxx[(r, c)]), pose)
+    }
+
+    #[test]
+    fn a_point_anchored_again_when_its_clone_leaves_is_the_same_point() {
+        let (mut f, _) = filter_with_a_triangulated_point(Isometry3::identity());
+        let (x0, sxx0, pose0) = point_world_moments(&f, 0);
+        f.reanchor(0);
+        assert_eq!(f.points[0].anchor_clone, None);
+        assert_eq!(f.stats.points_reanchored, 1);
+        let (x1, sxx1, pose1) = point_world_moments(&f, 0);
+        assert!((x1 - x0).norm() < 1e-12, "{x0} → {x1}");
+        let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-12);
+        for r in 0..3 {
+            for c in 0..3 {
+                assert!(
+                    rel(sxx1[(r, c)], sxx0[(r, c)]) < 1e-5,
+                    "Σ_X {sxx0} → {sxx1}"
+                );
+            }
+            for c in 0..6 {
+                assert!(
+                    (pose1[(r, c)] - pose0[(r, c)]).abs() < 1e-5 * pose0.abs().max(),
+                    "Σ_X,pose {pose0} → {pose1}"
+                );
+            }
+        }
+        assert!(f.cov.clone().cholesky().is_some());
+        // And when the window pushes the clone out, the point stays.
+        let (mut g, _) = filter_with_a_triangulated_point(Isometry3::identity());
+        let (x0, sxx0, _) = point_world_moments(&g, 0);
+        let window = g.cfg.clone_window;
+        for step in 0..window {
+            g.predict_to(800_000_000 + 600_000_000 * step as i64);
+            g.flush();
+            g.maybe_clone().expect("a clone");
+        }
+        assert_eq!(g.points[0].anchor_clone, None);
+        let (x1, sxx1, _) = point_world_moments(&g, 0);
+        assert!((x1 - x0).norm() < 1e-12);
+        // The prediction adds no uncertainty to a static point.
+        for r in 0..3 {
+            for c in 0..3 {
+                assert!(
+                    rel(sxx1[(r, c)], sxx0[(r, c)]) < 1e-5,
+                    "Σ_X {sxx0} → {sxx1}"
+                );
             }
         }
     }

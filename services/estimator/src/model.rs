@@ -62,12 +62,17 @@ pub struct PointPrediction {
     pub by_mount_translation: Matrix2x3<f64>,
     /// ∂h/∂(y0, ρ) (the point's own states).
     pub by_point: Matrix2x3<f64>,
+    /// ∂h/∂δθ of the anchor body pose, when that pose is a state (a
+    /// clone, with the body's error convention).
+    pub by_anchor_theta: Matrix2x3<f64>,
+    /// ∂h/∂p of the anchor body pose, when that pose is a state.
+    pub by_anchor_position: Matrix2x3<f64>,
 }
 
-/// The world position of a point held as its first projection `y0` and
-/// log-depth `ρ` in the camera where it was first seen. That camera is the
-/// fixed body pose `world_from_anchor_body` of the moment composed with the
-/// *current* mounting `(r_bc, p_bc)`, so that the point moves with the
+/// The world position of a point held as its projection `y0` and
+/// log-depth `ρ` in an anchor camera that saw it. That camera is the body
+/// pose `world_from_anchor_body` of the moment (a pose clone in the state,
+/// or numbers) composed with the *current* mounting `(r_bc, p_bc)`, so that the point moves with the
 /// mounting estimate instead of pinning it: from a camera that has not
 /// moved, the mounting is then exactly unobservable at any linearisation
 /// point, as it is physically. (With the mounting frozen into the anchor,
@@ -125,11 +130,14 @@ pub fn predict_point(
     // The current camera from the anchor body: how a change of the point in
     // the anchor body frame shows in the current camera.
     let c_from_ab = c_from_w * ra;
+    let by_position = -(jpi * c_from_w);
     Some(PointPrediction {
         h,
         camera_m: xc,
         by_theta: jpi * rbct * skew(&xb),
-        by_position: -(jpi * c_from_w),
+        by_position,
+        by_anchor_theta: by_position * ra * skew(&(rbc * xa + p_bc)),
+        by_anchor_position: -by_position,
         by_mount_rotation: jpi * (skew(&xc) - c_from_ab * rbc * skew(&xa)),
         by_mount_translation: jpi * (c_from_ab - rbct),
         by_point: jpi * c_from_ab * rbc * dxa,
@@ -293,6 +301,19 @@ mod tests {
         assert_close(&base.by_mount_translation, &n, "by mount translation");
         let n = num_jac(|d| f(r, p, r_bc, p_bc, y0 + Vector2::new(d.x, d.y), rho + d.z).h);
         assert_close(&base.by_point, &n, "by point");
+        let moved_anchor = |th: &Vector3<f64>, dp: &Vector3<f64>| {
+            let a = Isometry3::from_parts(
+                Translation3::from(anchor.translation.vector + dp),
+                anchor.rotation * exp(th),
+            );
+            predict_point(&r, &p, &r_bc, &p_bc, &a, &y0, rho)
+                .expect("in front")
+                .h
+        };
+        let n = num_jac(|d| moved_anchor(d, &Vector3::zeros()));
+        assert_close(&base.by_anchor_theta, &n, "by anchor rotation");
+        let n = num_jac(|d| moved_anchor(&Vector3::zeros(), d));
+        assert_close(&base.by_anchor_position, &n, "by anchor position");
     }
 
     #[test]
