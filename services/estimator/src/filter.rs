@@ -26,9 +26,9 @@
 //! moment composed with the *current* mounting estimate, so that a point
 //! moves with the mounting instead of pinning it (from an unmoved camera
 //! the mounting is then unobservable at every linearisation point, as it
-//! is physically). Where it can, that body pose is a pose clone in the
-//! state (the newest one that saw the track, or the one it was
-//! triangulated from): relative to a state, a point's parameters carry
+//! is physically). For a point that enters at the depth prior, that body
+//! pose is a pose clone in the state where it can be (the newest one that
+//! saw the track): relative to a state, a point's parameters carry
 //! none of the body's error, so no rigid motion of the world moves them
 //! whatever their depth does, and an update cannot read absolute position
 //! or yaw out of a point whose depth it is still learning (a fixed anchor
@@ -37,9 +37,12 @@
 //! anchored at the clone's estimate, held as numbers, with its covariance
 //! carried through the change of variables (`Filter::reanchor`); from then
 //! on, once its depth is known, its Jacobians are first-estimate ones
-//! ([`crate::model::first_estimate_blocks`]). A point whose track no clone
-//! saw starts with a numeric anchor and the correlation with the pose that
-//! its initialisation's Jacobian gives. A track whose first and current
+//! ([`crate::model::first_estimate_blocks`]). A point triangulated from a
+//! clone, its depth known from the start, and one whose track no clone saw
+//! start with a numeric anchor (the body now) and the correlation with the
+//! pose that their initialisation's Jacobian gives. (Triangulated points
+//! anchored at their clone did as well over a minute but let the
+//! 10-minute `circle` drift twice as far, 0.22 m against 0.13 m.) A track whose first and current
 //! rays do not meet at a static point in front of both cameras is not
 //! taken as a point, and one whose move between frames changes all at once
 //! (a tracker that let go of its point and caught a neighbour) is started
@@ -1715,12 +1718,14 @@ impl Filter {
             return;
         }
         let base = self.point_base();
-        // Long-lived, well-localised points make stable references.
+        // Long-lived, well-localised points make stable references; a
+        // point anchored at a clone would pin a direction relative to that
+        // clone, not in the world.
         let mut cands: Vec<(usize, f64)> = self
             .points
             .iter()
             .enumerate()
-            .filter(|(_, p)| !p.reference && p.updates >= 5)
+            .filter(|(_, p)| !p.reference && p.updates >= 5 && p.anchor_clone.is_none())
             .map(|(i, _)| (i, self.cov[(base + 3 * i + 2, base + 3 * i + 2)]))
             .collect();
         cands.sort_by(|a, b| a.1.total_cmp(&b.1));
@@ -1960,6 +1965,7 @@ impl Filter {
     ) {
         // dx: pose and mounting (12), clone (6), then the noise of the
         // current and of the clone's observation (2 + 2).
+        let anchor_inv = self.world_from_body(&[0.0; 12]).inverse();
         let params = |dx: &[f64; 22]| -> Vector3<f64> {
             let mut pm = [0.0; 12];
             pm.copy_from_slice(&dx[..12]);
@@ -1979,8 +1985,8 @@ impl Filter {
                 depth
             };
             let xw = now.translation.vector + t * d2;
-            // In the clone's camera: the clone, a state, is the anchor.
-            let xa = then.inverse() * nalgebra::Point3::from(xw);
+            let anchor_camera_inv = self.body_from_camera(k, &pm).inverse() * anchor_inv;
+            let xa = anchor_camera_inv * nalgebra::Point3::from(xw);
             Vector3::new(xa.x / xa.z, xa.y / xa.z, xa.z.ln())
         };
         let j = numeric_jacobian(&params);
@@ -1993,13 +1999,11 @@ impl Filter {
         let mut cols = self.pose_mount_columns(k).to_vec();
         cols.extend(cb..cb + 6);
         let rho = base.z;
-        if !base.iter().all(|x| x.is_finite()) {
+        if !rho.is_finite() {
             self.stats.candidates_refused += 1;
             return;
         }
-        let id = self.clones[ci].id;
-        let y0 = Vector2::new(base.x, base.y);
-        self.insert_point(k, track_id, y0, rho, &cols, &jx, noise, Some(id));
+        self.insert_point(k, track_id, z, rho, &cols, &jx, noise, None);
     }
 
     /// Appends a point with parameters `(y0, ρ)` whose error is
@@ -2591,6 +2595,16 @@ mod tests {
     }
 
     fn filter_with_a_triangulated_point(world: Isometry3<f64>) -> (Filter, Vector3<f64>) {
+        let (mut f, z, zc, xw) = filter_seeing_a_point_from_a_clone(world);
+        f.add_triangulated_point(0, 9, z, 0, zc, 1.0);
+        (f, xw)
+    }
+
+    /// A filter with one clone, moved on since, and a point at 3 m in
+    /// front of the clone's camera: what it sees now and at the clone.
+    fn filter_seeing_a_point_from_a_clone(
+        world: Isometry3<f64>,
+    ) -> (Filter, Vector2<f64>, Vector2<f64>, Vector3<f64>) {
         let mut f = moving_filter();
         f.gravity = Vector3::new(1.5, -2.0, -9.5).normalize() * 9.81;
         // Some pose uncertainty for the clone to copy.
@@ -2611,8 +2625,7 @@ mod tests {
         let now = f.world_from_camera(0, &[0.0; 12]).inverse() * xw;
         let z = Vector2::new(now.x / now.z, now.y / now.z);
         let zc = Vector2::new(then.x / then.z, then.y / then.z);
-        f.add_triangulated_point(0, 9, z, 0, zc, 1.0);
-        (f, xw.coords)
+        (f, z, zc, xw.coords)
     }
 
     #[test]
@@ -2620,7 +2633,7 @@ mod tests {
         let (f, xw) = filter_with_a_triangulated_point(Isometry3::identity());
         assert_eq!(f.points.len(), 1);
         let pt = &f.points[0];
-        assert_eq!(pt.anchor_clone, Some(f.clones[0].id));
+        assert_eq!(pt.anchor_clone, None);
         let est = f.point_world_of(pt).expect("a camera");
         assert!((est - xw).norm() < 1e-9, "{est} against {xw}");
         // It enters correlated with the clone it was triangulated from:
@@ -2702,7 +2715,17 @@ mod tests {
 
     #[test]
     fn a_point_anchored_again_when_its_clone_leaves_is_the_same_point() {
-        let (mut f, _) = filter_with_a_triangulated_point(Isometry3::identity());
+        let at_clone = || {
+            let (mut f, _, zc, _) = filter_seeing_a_point_from_a_clone(Isometry3::identity());
+            f.add_point_at_clone(0, 9, 0, zc, 2.5, 1.0);
+            // Some updates, for correlations with everything.
+            let z = f.predict_obs(&f.points[0], 0).expect("in front").h;
+            let seen: HashMap<u64, [f64; 2]> = [(9, [z.x + 1e-3, z.y - 2e-3])].into();
+            f.camera_update(0, &seen);
+            f
+        };
+        let mut f = at_clone();
+        assert_eq!(f.points[0].anchor_clone, Some(f.clones[0].id));
         let (x0, sxx0, pose0) = point_world_moments(&f, 0);
         f.reanchor(0);
         assert_eq!(f.points[0].anchor_clone, None);
@@ -2726,7 +2749,7 @@ mod tests {
         }
         assert!(f.cov.clone().cholesky().is_some());
         // And when the window pushes the clone out, the point stays.
-        let (mut g, _) = filter_with_a_triangulated_point(Isometry3::identity());
+        let mut g = at_clone();
         let (x0, sxx0, _) = point_world_moments(&g, 0);
         let window = g.cfg.clone_window;
         for step in 0..window {
