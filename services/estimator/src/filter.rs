@@ -56,6 +56,7 @@
 //! covariance, so the hand-over cannot make the filter jump.
 
 use crate::config::{CameraPrior, FilterConfig, GravityPrior};
+use crate::dense::{lower_solve, sub_symmetric_product};
 use crate::model::{
     first_estimate_blocks, point_world, predict_imu, predict_point, PointPrediction,
 };
@@ -65,8 +66,8 @@ use isfm_proto::{
     CameraExtrinsics, Covariance, FeatureFrame, ImuSample, Pose, StateEstimate, StatusFlags,
 };
 use nalgebra::{
-    DMatrix, DVector, Isometry3, Matrix3, SMatrix, SVector, Translation3, UnitQuaternion, Vector2,
-    Vector3,
+    Cholesky, DMatrix, DVector, Dyn, Isometry3, Matrix3, SMatrix, SVector, Translation3,
+    UnitQuaternion, Vector2, Vector3,
 };
 use std::collections::HashMap;
 
@@ -838,10 +839,12 @@ impl Filter {
         let saved = self.consider_block(&consider);
         let psi = DMatrix::from_column_slice(CORE, CORE, self.psi.as_slice());
         let t = psi * &cross_old;
-        {
-            let mut pass = self.cov.view_mut((CORE, CORE), (np, np));
-            pass.gemm(-1.0, &cross_old.transpose(), &t, 1.0);
-        }
+        sub_symmetric_product(
+            &mut self.cov,
+            CORE,
+            cross_old.transpose().as_view(),
+            t.as_view(),
+        );
         self.restore(saved);
         let phi = DMatrix::from_column_slice(CORE, CORE, self.phi.as_slice());
         let cross_new = phi * &cross_old;
@@ -944,45 +947,23 @@ impl Filter {
         }
     }
 
-    /// The Kalman update from `P·Hᵀ` (n×m), `S` (m×m) and the innovation,
-    /// with the Schmidt treatment of consider states: they get no
-    /// correction and their own block of the covariance is left as is,
-    /// which is what keeps the filter consistent while they are frozen.
-    /// `P ← P − P·Hᵀ·S⁻¹·H·P` with the Schmidt exception for consider
-    /// states. Needs a flushed filter ([`Filter::flush`]).
-    fn apply_covariance_update(&mut self, pht: &DMatrix<f64>, s: DMatrix<f64>) -> bool {
+    /// The covariance update from `P·Hᵀ` (n×m) and the Cholesky factor of
+    /// `S` (m×m), `P ← P − P·Hᵀ·S⁻¹·H·P`, with the Schmidt treatment of
+    /// consider states: their own block of the covariance is left as is
+    /// (and they get no correction), which is what keeps the filter
+    /// consistent while they are frozen. Needs a flushed filter
+    /// ([`Filter::flush`]).
+    fn apply_covariance_update(&mut self, pht: &DMatrix<f64>, chol: &Cholesky<f64, Dyn>) -> bool {
         debug_assert_eq!(self.pending, 0);
-        let Some(chol) = s.cholesky() else {
-            self.stats.singular_updates += 1;
-            return false;
-        };
-        let Some(wt) = chol.l().solve_lower_triangular(&pht.transpose()) else {
+        // `W = L⁻¹·H·P`, so that `P·Hᵀ·S⁻¹·H·P = Wᵀ·W`.
+        let Some(wt) = lower_solve(&chol.l(), &pht.transpose()) else {
             self.stats.singular_updates += 1;
             return false;
         };
         let consider = self.consider_indices();
         let saved = self.consider_block(&consider);
-        // Through `gemm` on an explicit transpose: it goes to the blocked
-        // kernel, several times faster than `gemm_tr`'s dot products. The
-        // product is symmetric: the block above the diagonal is copied from
-        // the one below instead of computed (3/4 of the work).
         let w = wt.transpose();
-        let n = self.dim();
-        let b = n / 2;
-        let (w1, w2) = (w.rows(0, b), w.rows(b, n - b));
-        let (w1t, w2t) = (wt.columns(0, b), wt.columns(b, n - b));
-        self.cov.view_mut((0, 0), (b, b)).gemm(-1.0, &w1, &w1t, 1.0);
-        self.cov
-            .view_mut((b, 0), (n - b, b))
-            .gemm(-1.0, &w2, &w1t, 1.0);
-        self.cov
-            .view_mut((b, b), (n - b, n - b))
-            .gemm(-1.0, &w2, &w2t, 1.0);
-        for j in b..n {
-            for i in 0..b {
-                self.cov[(i, j)] = self.cov[(j, i)];
-            }
-        }
+        sub_symmetric_product(&mut self.cov, 0, w.as_view(), wt.as_view());
         self.restore(saved);
         true
     }
@@ -1171,7 +1152,10 @@ impl Filter {
         self.mounts[k].last_rotation = Some(self.r);
         self.manage_points(k, &seen);
         self.pause();
-        self.symmetrize();
+        debug_assert!(
+            self.cov == self.cov.transpose(),
+            "the covariance lost its symmetry"
+        );
         true
     }
 
@@ -1314,17 +1298,66 @@ impl Filter {
         })
     }
 
-    /// `P·Hᵀ` (n×2) of one observation: 15 (21) columns of P per row.
-    fn pht_of(&self, o: &Obs) -> DMatrix<f64> {
-        let mut out = DMatrix::zeros(self.dim(), 2);
-        for row in 0..2 {
-            for (c, &h) in o.cols.iter().zip(o.h[row].iter()) {
-                if h != 0.0 {
-                    out.column_mut(row).axpy(h, &self.cov.column(*c), 1.0);
+    /// `P·Hᵀ` (n×2m) of m observations of one camera. Their first 12
+    /// columns (the pose and the camera's mounting) are common, so that
+    /// part is one `gemm`; each point's own 3 (9 with its anchor clone)
+    /// columns are added by axpy.
+    fn pht_matrix(&self, obs: &[Obs]) -> DMatrix<f64> {
+        let n = self.dim();
+        let m = 2 * obs.len();
+        let mut out = DMatrix::zeros(n, m);
+        let Some(first) = obs.first() else {
+            return out;
+        };
+        let shared = &first.cols[..12];
+        debug_assert!(obs.iter().all(|o| o.cols[..12] == *shared));
+        let h_shared = DMatrix::from_fn(12, m, |c, a| obs[a / 2].h[a % 2][c]);
+        out.gemm(1.0, &self.cov.select_columns(shared), &h_shared, 0.0);
+        let cov = self.cov.as_slice();
+        let dst = out.as_mut_slice();
+        for (j, o) in obs.iter().enumerate() {
+            for row in 0..2 {
+                let d = &mut dst[(2 * j + row) * n..(2 * j + row + 1) * n];
+                for (&c, &h) in o.cols[12..].iter().zip(o.h[row][12..].iter()) {
+                    if h != 0.0 {
+                        // Column c of the symmetric P is its row c.
+                        for (x, p) in d.iter_mut().zip(&cov[c * n..(c + 1) * n]) {
+                            *x += h * p;
+                        }
+                    }
                 }
             }
         }
         out
+    }
+
+    /// `S = H·P·Hᵀ + σ²·I` from `P·Hᵀ`. Row a of `S` sums the rows of
+    /// `P·Hᵀ` at observation a's columns, which are contiguous in its
+    /// transpose.
+    fn innovation_covariance(obs: &[Obs], pht: &DMatrix<f64>, r_var: f64) -> DMatrix<f64> {
+        let m = 2 * obs.len();
+        let hpt = pht.transpose();
+        let src = hpt.as_slice();
+        let mut s = DMatrix::zeros(m, m);
+        let dst = s.as_mut_slice();
+        for (j, o) in obs.iter().enumerate() {
+            for row in 0..2 {
+                let a = 2 * j + row;
+                // S is symmetric: its row a is its column a.
+                let d = &mut dst[a * m..(a + 1) * m];
+                for (&c, &h) in o.cols.iter().zip(o.h[row].iter()) {
+                    if h != 0.0 {
+                        for (x, p) in d.iter_mut().zip(&src[c * m..(c + 1) * m]) {
+                            *x += h * p;
+                        }
+                    }
+                }
+                d[a] += r_var;
+            }
+        }
+        // Exactly symmetric for the Cholesky factorisation.
+        let t = s.transpose();
+        (s + t) * 0.5
     }
 
     /// `H·x` of one observation for a state-sized vector or matrix column.
@@ -1354,21 +1387,23 @@ impl Filter {
         if obs.is_empty() {
             return report;
         }
-        let s_of = |o: &Obs, pht: &DMatrix<f64>| -> nalgebra::Matrix2<f64> {
+        // `S` of observation j alone, from its columns `2j, 2j + 1` of
+        // `P·Hᵀ`.
+        let s_of = |o: &Obs, pht: &DMatrix<f64>, j: usize| -> nalgebra::Matrix2<f64> {
             let mut s = nalgebra::Matrix2::identity() * r_var;
             for row in 0..2 {
                 for col in 0..2 {
-                    s[(row, col)] += Self::h_dot(o, row, |c| pht[(c, col)]);
+                    s[(row, col)] += Self::h_dot(o, row, |c| pht[(c, 2 * j + col)]);
                 }
             }
             s
         };
         // A loose individual gate (×4 the χ² gate: RANSAC decides, this
         // only removes the absurd), then 1-point RANSAC among the survivors.
-        let phts: Vec<DMatrix<f64>> = obs.iter().map(|o| self.pht_of(o)).collect();
+        let pht = self.pht_matrix(&obs);
         let gated: Vec<usize> = (0..obs.len())
             .filter(|&i| {
-                let s = s_of(&obs[i], &phts[i]);
+                let s = s_of(&obs[i], &pht, i);
                 s.try_inverse()
                     .map(|si| (obs[i].r.transpose() * si * obs[i].r)[(0, 0)])
                     .is_some_and(|d| d < 4.0 * self.cfg.chi2_gate)
@@ -1384,11 +1419,11 @@ impl Filter {
                 gated[(splitmix(&mut self.rng) % gated.len() as u64) as usize]
             };
             let o = &obs[pick];
-            let Some(si) = s_of(o, &phts[pick]).try_inverse() else {
+            let Some(si) = s_of(o, &pht, pick).try_inverse() else {
                 continue;
             };
             // The state after updating with this one observation.
-            let dx = &phts[pick] * DVector::from_column_slice((si * o.r).as_slice());
+            let dx = pht.fixed_columns::<2>(2 * pick) * (si * o.r);
             let inl: Vec<usize> = gated
                 .iter()
                 .copied()
@@ -1412,30 +1447,35 @@ impl Filter {
                 accepted[i] = true;
                 innovations.push(obs[i].r);
             }
-            let set: Vec<(usize, Vector2<f64>)> =
-                best.iter().map(|&i| (obs[i].point, obs[i].z)).collect();
-            self.iterated_update(k, &set, r_var);
+            // The first linearisation is the one RANSAC used: the same
+            // estimate, so the same Jacobians and `P·Hᵀ` columns.
+            let set: Vec<Obs> = best.iter().map(|&i| obs[i].clone()).collect();
+            let cols: Vec<usize> = best.iter().flat_map(|&i| [2 * i, 2 * i + 1]).collect();
+            self.iterated_update(k, set, pht.select_columns(&cols), r_var);
             // Second chance for the rest, against the corrected state.
-            let mut rescue: Vec<(usize, Vector2<f64>)> = Vec::new();
-            for (i, o) in obs.iter().enumerate() {
-                if accepted[i] {
-                    continue;
-                }
-                let Some(o2) = self.observe(k, o.point, o.z, None) else {
-                    continue;
-                };
-                let pht = self.pht_of(&o2);
-                let ok = s_of(&o2, &pht)
+            let again: Vec<(usize, Obs)> = obs
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| !accepted[*i])
+                .filter_map(|(i, o)| Some((i, self.observe(k, o.point, o.z, None)?)))
+                .collect();
+            let again_obs: Vec<Obs> = again.iter().map(|(_, o)| o.clone()).collect();
+            let again_pht = self.pht_matrix(&again_obs);
+            let mut rescue: Vec<Obs> = Vec::new();
+            let mut rescue_cols: Vec<usize> = Vec::new();
+            for (j, (i, o2)) in again.into_iter().enumerate() {
+                let ok = s_of(&o2, &again_pht, j)
                     .try_inverse()
                     .is_some_and(|si| (o2.r.transpose() * si * o2.r)[(0, 0)] < self.cfg.chi2_gate);
                 if ok {
                     accepted[i] = true;
-                    innovations.push(o.r);
-                    rescue.push((o.point, o.z));
+                    innovations.push(obs[i].r);
+                    rescue.push(o2);
+                    rescue_cols.extend([2 * j, 2 * j + 1]);
                 }
             }
             if !rescue.is_empty() {
-                self.iterated_update(k, &rescue, r_var);
+                self.iterated_update(k, rescue, again_pht.select_columns(&rescue_cols), r_var);
             }
         }
         let base = self.point_base();
@@ -1468,49 +1508,44 @@ impl Filter {
         report
     }
 
-    /// An iterated EKF update by a set of observations (point index,
-    /// measured normalised coordinates): the mean is re-linearised until it
-    /// settles, the covariance is updated once with the last Jacobian.
-    /// New points start with a depth known only to a factor of a few, and a
-    /// single linearisation there makes the filter over-confident.
-    fn iterated_update(&mut self, k: usize, set: &[(usize, Vector2<f64>)], r_var: f64) {
+    /// An iterated EKF update by a set of observations, linearised first
+    /// at the estimate (`obs` and their `P·Hᵀ`, n×2m): the mean is
+    /// re-linearised until it settles, the covariance is updated once with
+    /// the last Jacobian. New points start with a depth known only to a
+    /// factor of a few, and a single linearisation there makes the filter
+    /// over-confident.
+    fn iterated_update(&mut self, k: usize, obs: Vec<Obs>, pht: DMatrix<f64>, r_var: f64) {
         let n = self.dim();
         let consider = self.consider_indices();
+        let set: Vec<(usize, Vector2<f64>)> = obs.iter().map(|o| (o.point, o.z)).collect();
         let mut dx = DVector::zeros(n);
-        let mut last: Option<(DMatrix<f64>, DMatrix<f64>, DVector<f64>)> = None;
+        let mut lin = Some((obs, pht));
+        let mut last: Option<(DMatrix<f64>, Cholesky<f64, Dyn>)> = None;
         for _ in 0..self.cfg.update_iterations.max(1) {
-            let at = if last.is_some() { Some(&dx) } else { None };
-            let obs: Vec<Obs> = set
-                .iter()
-                .filter_map(|(i, z)| self.observe(k, *i, *z, at))
-                .collect();
-            if obs.len() != set.len() {
-                // A point went behind the camera at this iterate: keep the
-                // previous linearisation.
-                break;
-            }
-            let m = 2 * obs.len();
-            let mut pht = DMatrix::zeros(n, m);
-            let mut r = DVector::zeros(m);
+            let (obs, pht) = match lin.take() {
+                Some(first) => first,
+                None => {
+                    let obs: Vec<Obs> = set
+                        .iter()
+                        .filter_map(|(i, z)| self.observe(k, *i, *z, Some(&dx)))
+                        .collect();
+                    if obs.len() != set.len() {
+                        // A point went behind the camera at this iterate:
+                        // keep the previous linearisation.
+                        break;
+                    }
+                    let pht = self.pht_matrix(&obs);
+                    (obs, pht)
+                }
+            };
+            // Innovation about the prior: z − h(x_i) − H_i·(x̂ − x_i).
+            let mut r = DVector::zeros(2 * obs.len());
             for (j, o) in obs.iter().enumerate() {
-                pht.columns_mut(2 * j, 2).copy_from(&self.pht_of(o));
-                // Innovation about the prior: z − h(x_i) − H_i·(x̂ − x_i).
                 r[2 * j] = o.r.x + Self::h_dot(o, 0, |c| dx[c]);
                 r[2 * j + 1] = o.r.y + Self::h_dot(o, 1, |c| dx[c]);
             }
-            let mut s = DMatrix::zeros(m, m);
-            for (j, o) in obs.iter().enumerate() {
-                for row in 0..2 {
-                    for col in 0..m {
-                        s[(2 * j + row, col)] = Self::h_dot(o, row, |c| pht[(c, col)]);
-                    }
-                }
-            }
-            for d in 0..m {
-                s[(d, d)] += r_var;
-            }
-            let s = (&s + s.transpose()) * 0.5;
-            let Some(chol) = s.clone().cholesky() else {
+            let s = Self::innovation_covariance(&obs, &pht, r_var);
+            let Some(chol) = s.cholesky() else {
                 break;
             };
             let mut next = &pht * chol.solve(&r);
@@ -1519,16 +1554,16 @@ impl Filter {
             }
             let change = (&next - &dx).amax();
             dx = next;
-            last = Some((pht, s, r));
+            last = Some((pht, chol));
             if change < 1e-9 {
                 break;
             }
         }
-        let Some((pht, s, _)) = last else {
+        let Some((pht, chol)) = last else {
             self.stats.singular_updates += 1;
             return;
         };
-        self.apply_covariance_update(&pht, s);
+        self.apply_covariance_update(&pht, &chol);
         self.inject(&dx);
         self.pcc = self.cov.fixed_view::<CORE, CORE>(0, 0).into_owned();
     }
@@ -2041,6 +2076,9 @@ impl Filter {
                     .sum::<f64>();
             }
         }
+        // Exactly symmetric, as every update keeps the whole covariance
+        // (the observation Jacobians read its columns as its rows).
+        pss = (pss + pss.transpose()) * 0.5;
         let mut cov = DMatrix::zeros(n + 3, n + 3);
         cov.view_mut((0, 0), (n, n)).copy_from(&self.cov);
         cov.view_mut((n, 0), (3, n)).copy_from(&cross);
@@ -2062,17 +2100,6 @@ impl Filter {
             updates: 0,
         });
         self.stats.points_added += 1;
-    }
-
-    fn symmetrize(&mut self) {
-        let n = self.dim();
-        for i in 0..n {
-            for j in 0..i {
-                let m = 0.5 * (self.cov[(i, j)] + self.cov[(j, i)]);
-                self.cov[(i, j)] = m;
-                self.cov[(j, i)] = m;
-            }
-        }
     }
 
     /// An entry of the current covariance, pending IMU updates included.
@@ -2255,6 +2282,7 @@ impl Filter {
 /// Columns of one observation's Jacobian (see [`Obs`]).
 const OBS_COLS: usize = 21;
 
+#[derive(Clone)]
 struct Obs {
     /// The point's index.
     point: usize,

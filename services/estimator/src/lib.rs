@@ -16,6 +16,7 @@
 #![deny(missing_docs)]
 
 pub mod config;
+mod dense;
 pub mod filter;
 pub mod handeye;
 pub mod model;
