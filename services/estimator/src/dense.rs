@@ -3,12 +3,28 @@
 //! that is blocked and vectorised (by `matrixmultiply`), several times
 //! faster than its triangular solve, which runs one column at a time.
 
-use nalgebra::{DMatrix, DMatrixView};
+use nalgebra::{DMatrix, Dyn, Matrix, MatrixView, Storage};
 
 /// Rows of a block row in the products with a triangular or symmetric
 /// result. Smaller blocks skip more of the zero (or mirrored) triangle but
 /// give `gemm` thinner panels.
-const BLOCK: usize = 48;
+const BLOCK: usize = 32;
+
+/// Splits `0..p` into block ranges of about `BLOCK` rows (at most 8
+/// more) and nearly the same size, cut at multiples of `gemm`'s 8-row
+/// kernel where possible (edge tiles take its slower masked kernel). A
+/// remainder of a few rows would send its product down nalgebra's path
+/// for thin matrices (one column at a time, for any side of 5 or less)
+/// instead of `gemm`'s.
+fn blocks(p: usize) -> impl Iterator<Item = (usize, usize)> {
+    let count = p.div_ceil(BLOCK).max(1);
+    let cut = move |i: usize| match i {
+        0 => 0,
+        i if i == count => p,
+        i => (i * p / count + 4) / 8 * 8,
+    };
+    (0..count).map(move |i| (cut(i), cut(i + 1)))
+}
 
 /// Side of the tiles the upper triangle is mirrored in: the column-major
 /// reads and the strided writes of a tile both stay in the L1 cache.
@@ -28,16 +44,13 @@ pub fn lower_solve(l: &DMatrix<f64>, b: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     debug_assert_eq!(b.nrows(), m);
     let inv = lower_inverse(l)?;
     let mut out = DMatrix::zeros(m, b.ncols());
-    let mut r0 = 0;
-    while r0 < m {
-        let r1 = (r0 + BLOCK).min(m);
+    for (r0, r1) in blocks(m) {
         out.view_mut((r0, 0), (r1 - r0, b.ncols())).gemm(
             1.0,
             &inv.view((r0, 0), (r1 - r0, r1)),
             &b.rows(0, r1),
             0.0,
         );
-        r0 = r1;
     }
     Some(out)
 }
@@ -67,34 +80,66 @@ fn lower_inverse(l: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     Some(inv)
 }
 
-/// `T ← T − A·B` on the trailing block `T = M[off.., off..]` of a
-/// square matrix, for a product known to be symmetric (`A` p×k, `B` k×p,
-/// `T` p×p and symmetric): only the block rows' parts on and left of the
+/// `T ← T − Xᵀ·Y` on the trailing block `T = M[off.., off..]` of a
+/// square matrix, for a product known to be symmetric (`X`, `Y` k×p, `T`
+/// p×p and symmetric): only the block rows' parts on and left of the
 /// diagonal are computed and the upper triangle is mirrored from the
 /// lower, a little over half the work of the whole product. `T` comes out
 /// exactly symmetric.
+///
+/// `Xᵀ` is read in place through a strided view: `gemm` packs its operands
+/// into blocks anyway, where a transposed copy would be a strided pass over
+/// the whole matrix. Only nalgebra's path for thin products (a side of 5 or
+/// less, one column at a time) cannot take such a view, so there `Xᵀ` is
+/// copied.
 pub fn sub_symmetric_product(
     mat: &mut DMatrix<f64>,
     off: usize,
-    a: DMatrixView<'_, f64>,
-    b: DMatrixView<'_, f64>,
+    x: &DMatrix<f64>,
+    y: &DMatrix<f64>,
 ) {
     let p = mat.nrows() - off;
     debug_assert_eq!(mat.ncols(), mat.nrows());
-    debug_assert_eq!(a.nrows(), p);
-    debug_assert_eq!(b.ncols(), p);
-    let mut r0 = 0;
-    while r0 < p {
-        let r1 = (r0 + BLOCK).min(p);
+    debug_assert_eq!(x.shape(), (y.nrows(), p));
+    debug_assert_eq!(y.ncols(), p);
+    if x.nrows() > THIN && p > THIN {
+        lower_blocks_sub(mat, off, &transposed(x), y);
+    } else {
+        lower_blocks_sub(mat, off, &x.transpose(), y);
+    }
+    mirror_lower(mat, off);
+}
+
+/// The sides at or under which nalgebra's `gemm` takes its path for thin
+/// products instead of `matrixmultiply`.
+const THIN: usize = 5;
+
+/// The lower block rows of `M[off.., off..] −= A·B`.
+fn lower_blocks_sub<SA: Storage<f64, Dyn, Dyn>>(
+    mat: &mut DMatrix<f64>,
+    off: usize,
+    a: &Matrix<f64, Dyn, Dyn, SA>,
+    b: &DMatrix<f64>,
+) {
+    for (r0, r1) in blocks(mat.nrows() - off) {
         mat.view_mut((off + r0, off), (r1 - r0, r1)).gemm(
             -1.0,
             &a.rows(r0, r1 - r0),
             &b.columns(0, r1),
             1.0,
         );
-        r0 = r1;
     }
-    mirror_lower(mat, off);
+}
+
+/// `Mᵀ` as a view of `M`'s own storage.
+fn transposed(m: &DMatrix<f64>) -> MatrixView<'_, f64, Dyn, Dyn, Dyn, Dyn> {
+    MatrixView::from_slice_with_strides_generic(
+        m.as_slice(),
+        Dyn(m.ncols()),
+        Dyn(m.nrows()),
+        Dyn(m.nrows()),
+        Dyn(1),
+    )
 }
 
 /// Copies the lower triangle of `M[off.., off..]` onto its upper one.
@@ -130,6 +175,28 @@ mod tests {
     }
 
     #[test]
+    fn blocks_cover_the_rows_evenly() {
+        for p in 1..400 {
+            let b: Vec<_> = blocks(p).collect();
+            assert_eq!(b[0].0, 0);
+            assert_eq!(b[b.len() - 1].1, p);
+            assert!(b.windows(2).all(|w| w[0].1 == w[1].0));
+            let sizes: Vec<usize> = b.iter().map(|(a, b)| b - a).collect();
+            let (lo, hi) = (sizes.iter().min(), sizes.iter().max());
+            assert!(hi <= Some(&(BLOCK + 8)), "p = {p}: {b:?}");
+            assert!(
+                hi.zip(lo).is_some_and(|(h, l)| h - l <= 16),
+                "p = {p}: {b:?}"
+            );
+            assert!(
+                b[..b.len() - 1].iter().all(|(_, e)| e % 8 == 0),
+                "p = {p}: {b:?}"
+            );
+            assert!(lo > Some(&5) || b.len() == 1, "p = {p}: {b:?}");
+        }
+    }
+
+    #[test]
     fn triangular_solve_matches_nalgebras() {
         // Sizes below, at and across the block size.
         for m in [1, 7, 47, 48, 49, 100] {
@@ -158,22 +225,35 @@ mod tests {
 
     #[test]
     fn symmetric_product_matches_the_whole_product() {
-        for (p, k) in [(1, 3), (31, 2), (47, 5), (48, 10), (49, 1), (210, 100)] {
-            let a = seeded(p, k, p as u64);
+        // Thin and thick on either side, below, at and across the blocks.
+        for (p, k) in [
+            (1, 3),
+            (5, 8),
+            (6, 8),
+            (31, 2),
+            (47, 5),
+            (48, 6),
+            (49, 1),
+            (210, 100),
+        ] {
+            let x = seeded(k, p, p as u64);
             let w = seeded(k, k, 3);
-            // A·(W·Wᵀ)·Aᵀ: symmetric, as in both uses.
-            let b = &w * w.transpose() * a.transpose();
+            // Xᵀ·(W·Wᵀ)·X: symmetric, as in both uses.
+            let y = &w * w.transpose() * &x;
             // On the trailing block of a bigger matrix, whose other
             // entries stay as they are.
             for off in [0, 5] {
                 let c = seeded(p + off, p + off, 11);
                 let m0 = &c + c.transpose();
                 let mut m = m0.clone();
-                sub_symmetric_product(&mut m, off, a.as_view(), b.as_view());
+                sub_symmetric_product(&mut m, off, &x, &y);
                 let mut expect = m0.clone();
-                let block = m0.view((off, off), (p, p)) - &a * &b;
+                let block = m0.view((off, off), (p, p)) - x.transpose() * &y;
                 expect.view_mut((off, off), (p, p)).copy_from(&block);
-                assert!((&m - &expect).amax() < 1e-10 * (k as f64), "p = {p}");
+                assert!(
+                    (&m - &expect).amax() < 1e-10 * (k as f64),
+                    "p = {p}, k = {k}"
+                );
                 assert_eq!(m, m.transpose());
             }
         }

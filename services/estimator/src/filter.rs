@@ -204,6 +204,9 @@ pub struct FilterStats {
     pub features_used: u64,
     /// Observations refused by the 1-point RANSAC and the χ² gate.
     pub features_rejected: u64,
+    /// Second updates of a frame, by observations RANSAC refused that pass
+    /// the χ² gate once its inliers have corrected the state.
+    pub rescue_updates: u64,
     /// Points added to the state.
     pub points_added: u64,
     /// Tracks not taken as points because their rays do not meet (no
@@ -323,18 +326,21 @@ impl Transition {
         let dt = self.dt;
         let dt2 = dt * dt;
         let dt3 = dt2 * dt;
-        let new_th =
-            self.a * m.rows(TH, 3) + self.b * m.rows(OMEGA, 3) + self.c * m.rows(ANG_ACC, 3);
-        let add_p =
-            m.rows(VEL, 3) * dt + m.rows(ACC, 3) * (0.5 * dt2) + m.rows(JERK, 3) * (dt3 / 6.0);
-        let add_v = m.rows(ACC, 3) * dt + m.rows(JERK, 3) * (0.5 * dt2);
-        let add_a = m.rows(JERK, 3) * dt;
-        let add_w = m.rows(ANG_ACC, 3) * dt;
-        m.rows_mut(TH, 3).copy_from(&new_th);
-        m.rows_mut(POS, 3).zip_apply(&add_p, |x, y| *x += y);
-        m.rows_mut(VEL, 3).zip_apply(&add_v, |x, y| *x += y);
-        m.rows_mut(ACC, 3).zip_apply(&add_a, |x, y| *x += y);
-        m.rows_mut(OMEGA, 3).zip_apply(&add_w, |x, y| *x += y);
+        let new_th = self.a * m.fixed_rows::<3>(TH)
+            + self.b * m.fixed_rows::<3>(OMEGA)
+            + self.c * m.fixed_rows::<3>(ANG_ACC);
+        let add_p = m.fixed_rows::<3>(VEL) * dt
+            + m.fixed_rows::<3>(ACC) * (0.5 * dt2)
+            + m.fixed_rows::<3>(JERK) * (dt3 / 6.0);
+        let add_v = m.fixed_rows::<3>(ACC) * dt + m.fixed_rows::<3>(JERK) * (0.5 * dt2);
+        let add_a = m.fixed_rows::<3>(JERK) * dt;
+        let add_w = m.fixed_rows::<3>(ANG_ACC) * dt;
+        m.fixed_rows_mut::<3>(TH).copy_from(&new_th);
+        m.fixed_rows_mut::<3>(POS).zip_apply(&add_p, |x, y| *x += y);
+        m.fixed_rows_mut::<3>(VEL).zip_apply(&add_v, |x, y| *x += y);
+        m.fixed_rows_mut::<3>(ACC).zip_apply(&add_a, |x, y| *x += y);
+        m.fixed_rows_mut::<3>(OMEGA)
+            .zip_apply(&add_w, |x, y| *x += y);
     }
 }
 
@@ -419,6 +425,26 @@ fn numeric_jacobian<const N: usize>(f: &impl Fn(&[f64; N]) -> Vector3<f64>) -> S
 }
 
 /// Re-normalises a quaternion after a product, against rounding drift.
+/// `H·X` for a core measurement Jacobian `H`, which has a dozen non-zero
+/// entries in 7 rows: rows of `X` are added only where `H` is not zero.
+fn sparse_rows_times<const M: usize>(
+    h: &SMatrix<f64, M, CORE>,
+    x: &SMatrix<f64, CORE, CORE>,
+) -> SMatrix<f64, M, CORE> {
+    let mut out = SMatrix::<f64, M, CORE>::zeros();
+    for i in 0..M {
+        for j in 0..CORE {
+            let hij = h[(i, j)];
+            if hij != 0.0 {
+                for c in 0..CORE {
+                    out[(i, c)] += hij * x[(j, c)];
+                }
+            }
+        }
+    }
+    out
+}
+
 fn renorm(mut q: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
     q.renormalize();
     q
@@ -799,7 +825,8 @@ impl Filter {
         r: &SVector<f64, M>,
         noise: &SVector<f64, M>,
     ) -> bool {
-        let pht: SMatrix<f64, CORE, M> = self.pcc * h.transpose();
+        // P_cc is symmetric: P_cc·Hᵀ = (H·P_cc)ᵀ.
+        let pht: SMatrix<f64, CORE, M> = sparse_rows_times(h, &self.pcc).transpose();
         let mut s: SMatrix<f64, M, M> = h * pht;
         for d in 0..M {
             s[(d, d)] += noise[d];
@@ -808,7 +835,7 @@ impl Filter {
             self.stats.singular_updates += 1;
             return false;
         };
-        let g: SMatrix<f64, M, CORE> = h * self.phi;
+        let g: SMatrix<f64, M, CORE> = sparse_rows_times(h, &self.phi);
         let sinv_r = chol.solve(r);
         let sinv_g = chol.solve(&g);
         self.beta += g.transpose() * sinv_r;
@@ -839,12 +866,7 @@ impl Filter {
         let saved = self.consider_block(&consider);
         let psi = DMatrix::from_column_slice(CORE, CORE, self.psi.as_slice());
         let t = psi * &cross_old;
-        sub_symmetric_product(
-            &mut self.cov,
-            CORE,
-            cross_old.transpose().as_view(),
-            t.as_view(),
-        );
+        sub_symmetric_product(&mut self.cov, CORE, &cross_old, &t);
         self.restore(saved);
         let phi = DMatrix::from_column_slice(CORE, CORE, self.phi.as_slice());
         let cross_new = phi * &cross_old;
@@ -947,23 +969,22 @@ impl Filter {
         }
     }
 
-    /// The covariance update from `P·Hᵀ` (n×m) and the Cholesky factor of
+    /// The covariance update from `H·P` (m×n) and the Cholesky factor of
     /// `S` (m×m), `P ← P − P·Hᵀ·S⁻¹·H·P`, with the Schmidt treatment of
     /// consider states: their own block of the covariance is left as is
     /// (and they get no correction), which is what keeps the filter
     /// consistent while they are frozen. Needs a flushed filter
     /// ([`Filter::flush`]).
-    fn apply_covariance_update(&mut self, pht: &DMatrix<f64>, chol: &Cholesky<f64, Dyn>) -> bool {
+    fn apply_covariance_update(&mut self, hp: &DMatrix<f64>, chol: &Cholesky<f64, Dyn>) -> bool {
         debug_assert_eq!(self.pending, 0);
         // `W = L⁻¹·H·P`, so that `P·Hᵀ·S⁻¹·H·P = Wᵀ·W`.
-        let Some(wt) = lower_solve(&chol.l(), &pht.transpose()) else {
+        let Some(w) = lower_solve(&chol.l(), hp) else {
             self.stats.singular_updates += 1;
             return false;
         };
         let consider = self.consider_indices();
         let saved = self.consider_block(&consider);
-        let w = wt.transpose();
-        sub_symmetric_product(&mut self.cov, 0, w.as_view(), wt.as_view());
+        sub_symmetric_product(&mut self.cov, 0, &w, &w);
         self.restore(saved);
         true
     }
@@ -1331,13 +1352,11 @@ impl Filter {
         out
     }
 
-    /// `S = H·P·Hᵀ + σ²·I` from `P·Hᵀ`. Row a of `S` sums the rows of
-    /// `P·Hᵀ` at observation a's columns, which are contiguous in its
-    /// transpose.
-    fn innovation_covariance(obs: &[Obs], pht: &DMatrix<f64>, r_var: f64) -> DMatrix<f64> {
+    /// `S = H·P·Hᵀ + σ²·I` from `H·P` (m×n). Row a of `S` sums the
+    /// columns of `H·P` at observation a's columns, which are contiguous.
+    fn innovation_covariance(obs: &[Obs], hp: &DMatrix<f64>, r_var: f64) -> DMatrix<f64> {
         let m = 2 * obs.len();
-        let hpt = pht.transpose();
-        let src = hpt.as_slice();
+        let src = hp.as_slice();
         let mut s = DMatrix::zeros(m, m);
         let dst = s.as_mut_slice();
         for (j, o) in obs.iter().enumerate() {
@@ -1475,6 +1494,7 @@ impl Filter {
                 }
             }
             if !rescue.is_empty() {
+                self.stats.rescue_updates += 1;
                 self.iterated_update(k, rescue, again_pht.select_columns(&rescue_cols), r_var);
             }
         }
@@ -1544,7 +1564,8 @@ impl Filter {
                 r[2 * j] = o.r.x + Self::h_dot(o, 0, |c| dx[c]);
                 r[2 * j + 1] = o.r.y + Self::h_dot(o, 1, |c| dx[c]);
             }
-            let s = Self::innovation_covariance(&obs, &pht, r_var);
+            let hp = pht.transpose();
+            let s = Self::innovation_covariance(&obs, &hp, r_var);
             let Some(chol) = s.cholesky() else {
                 break;
             };
@@ -1554,16 +1575,16 @@ impl Filter {
             }
             let change = (&next - &dx).amax();
             dx = next;
-            last = Some((pht, chol));
+            last = Some((hp, chol));
             if change < 1e-9 {
                 break;
             }
         }
-        let Some((pht, chol)) = last else {
+        let Some((hp, chol)) = last else {
             self.stats.singular_updates += 1;
             return;
         };
-        self.apply_covariance_update(&pht, &chol);
+        self.apply_covariance_update(&hp, &chol);
         self.inject(&dx);
         self.pcc = self.cov.fixed_view::<CORE, CORE>(0, 0).into_owned();
     }
