@@ -33,11 +33,14 @@
 //! whatever their depth does, and an update cannot read absolute position
 //! or yaw out of a point whose depth it is still learning (a fixed anchor
 //! did exactly that: after a 2 s dropout, with every point new, the
-//! position NEES was 25). When the clone leaves the window the point is
-//! anchored at the clone's estimate, held as numbers, with its covariance
-//! carried through the change of variables (`Filter::reanchor`); from then
-//! on, once its depth is known, its Jacobians are first-estimate ones
-//! ([`crate::model::first_estimate_blocks`]). A point triangulated from a
+//! position NEES was 25). When the clone leaves the window, a point whose
+//! depth is known is anchored at the clone's estimate, held as numbers,
+//! and its Jacobians are first-estimate ones from then on
+//! ([`crate::model::first_estimate_blocks`]); one whose depth is still
+//! unknown moves to the newest clone instead (in `still`, where no depth
+//! ever converges, that took the position NEES from 10 to 4.3). Either
+//! way its covariance is carried through the change of variables
+//! (`Filter::reanchor`). A point triangulated from a
 //! clone, its depth known from the start, and one whose track no clone saw
 //! start with a numeric anchor (the body now) and the correlation with the
 //! pose that their initialisation's Jacobian gives. (Triangulated points
@@ -196,6 +199,9 @@ pub struct FilterStats {
     /// Points whose anchor clone left the state and that were anchored at
     /// its estimate instead.
     pub points_reanchored: u64,
+    /// Points whose anchor clone left the state before their depth was
+    /// known, and that were anchored at the newest clone instead.
+    pub points_moved_to_newer_clone: u64,
     /// IMU samples used.
     pub imu_updates: u64,
     /// Camera frames that updated the state.
@@ -424,7 +430,6 @@ fn numeric_jacobian<const N: usize>(f: &impl Fn(&[f64; N]) -> Vector3<f64>) -> S
     j
 }
 
-/// Re-normalises a quaternion after a product, against rounding drift.
 /// `H·X` for a core measurement Jacobian `H`, which has a dozen non-zero
 /// entries in 7 rows: rows of `X` are added only where `H` is not zero.
 fn sparse_rows_times<const M: usize>(
@@ -445,6 +450,7 @@ fn sparse_rows_times<const M: usize>(
     out
 }
 
+/// Re-normalises a quaternion after a product, against rounding drift.
 fn renorm(mut q: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
     q.renormalize();
     q
@@ -1674,20 +1680,33 @@ impl Filter {
         Some(id)
     }
 
-    /// Before clone `ci` leaves the state: its points are anchored at
-    /// its estimate, held as numbers from now on. Their parameters then
-    /// also carry the clone's error, `q' = q + J·δc`: the covariance takes
-    /// that linear change of variables (`T·P·Tᵀ`, row by row; the clone's
-    /// rows, which each step reads, change only in the points' columns).
-    /// The depth has had the clone's window to converge, so the gauge
-    /// directions the covariance now holds are those at a better estimate
-    /// than the entry's. Needs a flushed filter.
+    /// Before clone `ci` leaves the state, its points change anchor.
+    ///
+    /// - A point whose depth is known is anchored at the clone's estimate,
+    ///   held as numbers from now on, and its Jacobians are frozen there
+    ///   (first estimates). The depth has had the clone's window to
+    ///   converge, so the gauge directions the covariance now holds are
+    ///   those at a better estimate than the entry's.
+    /// - A point whose depth is still unknown moves to the newest clone
+    ///   instead: anchored at numbers, its Jacobians would have to be
+    ///   frozen at a depth still to be learnt (wrong by the factor the
+    ///   depth later moves: `circle`'s far points drift) or left live (they
+    ///   then read the body's absolute pose out of the point's parameters,
+    ///   which carry none: `still`, whose depths never converge, had a
+    ///   position NEES of 10). Relative to a clone that is a state, neither
+    ///   happens.
+    ///
+    /// Either way the parameters take a change of variables `q' = g(q, c,
+    /// …)`, and the covariance its linearisation ([`Self::change_point`]).
+    /// Needs a flushed filter.
     fn reanchor(&mut self, ci: usize) {
         let id = self.clones[ci].id;
         let cb = self.clone_base() + 6 * ci;
         let base = self.point_base();
-        let c = &self.clones[ci];
-        let clone = Isometry3::from_parts(Translation3::from(c.p), c.r);
+        let pose_of = |c: &PoseClone| Isometry3::from_parts(Translation3::from(c.p), c.r);
+        let clone = pose_of(&self.clones[ci]);
+        // The newest clone stays longest; none if it is the one leaving.
+        let newest = (self.clones.len() - 1 != ci).then(|| self.clones.len() - 1);
         let freeze_below = self.cfg.first_estimate_log_depth_sigma.powi(2);
         for i in 0..self.points.len() {
             if self.points[i].anchor_clone != Some(id) {
@@ -1700,56 +1719,123 @@ impl Filter {
             else {
                 continue;
             };
+            let q = base + 3 * i;
             let pt = &self.points[i];
             let m = &self.mounts[k];
-            let camera = Isometry3::from_parts(Translation3::from(m.p_bc), m.r_bc);
-            let xa = pt.rho.exp() * Vector3::new(pt.y0.x, pt.y0.y, 1.0);
-            let to_fixed = (clone * camera).inverse();
-            let params = |dx: &[f64; 6]| -> Vector3<f64> {
-                let v = |j: usize| Vector3::new(dx[j], dx[j + 1], dx[j + 2]);
-                let moved = Isometry3::from_parts(
-                    Translation3::from(clone.translation.vector + v(3)),
-                    clone.rotation * exp(&v(0)),
-                );
-                let x = to_fixed * (moved * camera * nalgebra::Point3::from(xa));
-                Vector3::new(x.x / x.z, x.y / x.z, x.z.ln())
+            let mi = self.mount_index(k);
+            let v = |d: &[f64], j: usize| Vector3::new(d[j], d[j + 1], d[j + 2]);
+            let moved = |c: &Isometry3<f64>, d: &[f64]| {
+                Isometry3::from_parts(
+                    Translation3::from(c.translation.vector + v(d, 3)),
+                    c.rotation * exp(&v(d, 0)),
+                )
             };
-            let j = numeric_jacobian(&params);
-            let q = base + 3 * i;
-            let n = self.dim();
-            let mut a = DMatrix::zeros(3, n);
-            for row in 0..3 {
-                for col in 0..n {
-                    a[(row, col)] = self.cov[(q + row, col)]
-                        + (0..6)
-                            .map(|t| j[(row, t)] * self.cov[(cb + t, col)])
-                            .sum::<f64>();
+            let params = |x: nalgebra::Point3<f64>| Vector3::new(x.x / x.z, x.y / x.z, x.z.ln());
+            let known = self.cov[(q + 2, q + 2)] <= freeze_below;
+            let to = newest.filter(|_| !known).and_then(|ni| {
+                let target = pose_of(&self.clones[ni]);
+                let (y0, rho) = (pt.y0, pt.rho);
+                // (δy0, δρ, δc, δc_new, δmount) ↦ the parameters relative
+                // to the new clone.
+                let g = |d: &[f64; 21]| -> Vector3<f64> {
+                    let camera = Isometry3::from_parts(
+                        Translation3::from(m.p_bc + v(d, 18)),
+                        m.r_bc * exp(&v(d, 15)),
+                    );
+                    let xa = (rho + d[2]).exp() * Vector3::new(y0.x + d[0], y0.y + d[1], 1.0);
+                    let world = moved(&clone, &d[3..9]) * camera * nalgebra::Point3::from(xa);
+                    params((moved(&target, &d[9..15]) * camera).inverse() * world)
+                };
+                let now = g(&[0.0; 21]);
+                // A point behind the new clone's camera cannot be
+                // parametrised there.
+                now.iter()
+                    .all(|x| x.is_finite())
+                    .then(|| (ni, numeric_jacobian(&g), now))
+            });
+            let nb = self.clone_base() + 6 * to.as_ref().map_or(0, |t| t.0);
+            let (new, cols, j) = match to {
+                Some((ni, j, now)) => {
+                    let mut cols = vec![q, q + 1, q + 2];
+                    cols.extend(cb..cb + 6);
+                    cols.extend(nb..nb + 6);
+                    cols.extend(mi..mi + 6);
+                    let new_id = self.clones[ni].id;
+                    (
+                        (now, Some(new_id)),
+                        cols,
+                        DMatrix::from_column_slice(3, 21, j.as_slice()),
+                    )
                 }
-            }
-            let mut qq = Matrix3::zeros();
-            for r in 0..3 {
-                for c in 0..3 {
-                    qq[(r, c)] =
-                        a[(r, q + c)] + (0..6).map(|t| a[(r, cb + t)] * j[(c, t)]).sum::<f64>();
+                None => {
+                    // Held as numbers: the mounting drops out to first
+                    // order (it is on both sides of the change).
+                    let camera = Isometry3::from_parts(Translation3::from(m.p_bc), m.r_bc);
+                    let xa = pt.rho.exp() * Vector3::new(pt.y0.x, pt.y0.y, 1.0);
+                    let to_fixed = (clone * camera).inverse();
+                    let g = |d: &[f64; 6]| -> Vector3<f64> {
+                        params(to_fixed * (moved(&clone, d) * camera * nalgebra::Point3::from(xa)))
+                    };
+                    let mut j = DMatrix::zeros(3, 9);
+                    j.view_mut((0, 0), (3, 3)).fill_with_identity();
+                    j.view_mut((0, 3), (3, 6)).copy_from(&numeric_jacobian(&g));
+                    let mut cols = vec![q, q + 1, q + 2];
+                    cols.extend(cb..cb + 6);
+                    let now = Vector3::new(pt.y0.x, pt.y0.y, pt.rho);
+                    ((now, None), cols, j)
                 }
-            }
-            for row in 0..3 {
-                for col in 0..n {
-                    self.cov[(q + row, col)] = a[(row, col)];
-                    self.cov[(col, q + row)] = a[(row, col)];
-                }
-            }
-            for r in 0..3 {
-                for c in 0..3 {
-                    self.cov[(q + r, q + c)] = 0.5 * (qq[(r, c)] + qq[(c, r)]);
-                }
-            }
-            let rho_var = self.cov[(q + 2, q + 2)];
+            };
+            self.change_point(q, &cols, &j);
+            let ((now, anchor_clone), rho_var) = (new, self.cov[(q + 2, q + 2)]);
             let pt = &mut self.points[i];
-            pt.world_from_anchor_body = clone;
-            pt.anchor_clone = None;
-            pt.first = (rho_var <= freeze_below).then_some((pt.y0, pt.rho));
-            self.stats.points_reanchored += 1;
+            pt.y0 = Vector2::new(now.x, now.y);
+            pt.rho = now.z;
+            pt.anchor_clone = anchor_clone;
+            if anchor_clone.is_none() {
+                pt.world_from_anchor_body = clone;
+                pt.first = (rho_var <= freeze_below).then_some((pt.y0, pt.rho));
+                self.stats.points_reanchored += 1;
+            } else {
+                self.stats.points_moved_to_newer_clone += 1;
+            }
+        }
+    }
+
+    /// The covariance after the change of variables `q' = q₀' + J·δx[cols]`
+    /// of point parameters `q..q+3` (`cols` may include `q`'s own): `T·P·Tᵀ`
+    /// row by row, from the old rows alone.
+    fn change_point(&mut self, q: usize, cols: &[usize], j: &DMatrix<f64>) {
+        let n = self.dim();
+        let mut a = DMatrix::zeros(3, n);
+        for row in 0..3 {
+            for col in 0..n {
+                a[(row, col)] = cols
+                    .iter()
+                    .enumerate()
+                    .map(|(t, &c)| j[(row, t)] * self.cov[(c, col)])
+                    .sum::<f64>();
+            }
+        }
+        let mut qq = Matrix3::zeros();
+        for r in 0..3 {
+            for c in 0..3 {
+                qq[(r, c)] = cols
+                    .iter()
+                    .enumerate()
+                    .map(|(t, &col)| a[(r, col)] * j[(c, t)])
+                    .sum::<f64>();
+            }
+        }
+        for row in 0..3 {
+            for col in 0..n {
+                self.cov[(q + row, col)] = a[(row, col)];
+                self.cov[(col, q + row)] = a[(row, col)];
+            }
+        }
+        for r in 0..3 {
+            for c in 0..3 {
+                self.cov[(q + r, q + c)] = 0.5 * (qq[(r, c)] + qq[(c, r)]);
+            }
         }
     }
 
@@ -2762,24 +2848,12 @@ mod tests {
         (x, Matrix3::from_fn(|r, c| sxx[(r, c)]), pose)
     }
 
-    #[test]
-    fn a_point_anchored_again_when_its_clone_leaves_is_the_same_point() {
-        let at_clone = || {
-            let (mut f, _, zc, _) = filter_seeing_a_point_from_a_clone(Isometry3::identity());
-            f.add_point_at_clone(0, 9, 0, zc, 2.5, 1.0);
-            // Some updates, for correlations with everything.
-            let z = f.predict_obs(&f.points[0], 0).expect("in front").h;
-            let seen: HashMap<u64, [f64; 2]> = [(9, [z.x + 1e-3, z.y - 2e-3])].into();
-            f.camera_update(0, &seen);
-            f
-        };
-        let mut f = at_clone();
-        assert_eq!(f.points[0].anchor_clone, Some(f.clones[0].id));
-        let (x0, sxx0, pose0) = point_world_moments(&f, 0);
-        f.reanchor(0);
-        assert_eq!(f.points[0].anchor_clone, None);
-        assert_eq!(f.stats.points_reanchored, 1);
-        let (x1, sxx1, pose1) = point_world_moments(&f, 0);
+    /// The same world position, and to 10⁻⁵ the same covariance and
+    /// covariance with the body pose.
+    fn assert_same_moments(
+        (x0, sxx0, pose0): (Vector3<f64>, Matrix3<f64>, SMatrix<f64, 3, 6>),
+        (x1, sxx1, pose1): (Vector3<f64>, Matrix3<f64>, SMatrix<f64, 3, 6>),
+    ) {
         assert!((x1 - x0).norm() < 1e-12, "{x0} → {x1}");
         let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-12);
         for r in 0..3 {
@@ -2796,6 +2870,26 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_point_anchored_again_when_its_clone_leaves_is_the_same_point() {
+        let at_clone = || {
+            let (mut f, _, zc, _) = filter_seeing_a_point_from_a_clone(Isometry3::identity());
+            f.add_point_at_clone(0, 9, 0, zc, 2.5, 1.0);
+            // Some updates, for correlations with everything.
+            let z = f.predict_obs(&f.points[0], 0).expect("in front").h;
+            let seen: HashMap<u64, [f64; 2]> = [(9, [z.x + 1e-3, z.y - 2e-3])].into();
+            f.camera_update(0, &seen);
+            f
+        };
+        let mut f = at_clone();
+        assert_eq!(f.points[0].anchor_clone, Some(f.clones[0].id));
+        let before = point_world_moments(&f, 0);
+        f.reanchor(0);
+        assert_eq!(f.points[0].anchor_clone, None);
+        assert_eq!(f.stats.points_reanchored, 1);
+        assert_same_moments(before, point_world_moments(&f, 0));
         assert!(f.cov.clone().cholesky().is_some());
         // And when the window pushes the clone out, the point stays.
         let mut g = at_clone();
@@ -2810,6 +2904,7 @@ mod tests {
         let (x1, sxx1, _) = point_world_moments(&g, 0);
         assert!((x1 - x0).norm() < 1e-12);
         // The prediction adds no uncertainty to a static point.
+        let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-12);
         for r in 0..3 {
             for c in 0..3 {
                 assert!(
@@ -2818,6 +2913,38 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_point_of_unknown_depth_moves_to_the_newest_clone_unchanged() {
+        let (mut f, z, zc, _) = filter_seeing_a_point_from_a_clone(Isometry3::identity());
+        f.add_point_at_clone(0, 9, 0, zc, 2.5, 1.0);
+        // A second clone, where the body is now; no update has told the
+        // depth.
+        f.clones[0].stamp_ns -= (f.cfg.clone_interval_s * 1e9) as i64;
+        f.maybe_clone().expect("a second clone");
+        assert_eq!(f.clones.len(), 2);
+        let before = point_world_moments(&f, 0);
+        let seen_before = f.predict_obs(&f.points[0], 0).expect("in front").h;
+        f.reanchor(0);
+        assert_eq!(f.points[0].anchor_clone, Some(f.clones[1].id));
+        assert_eq!(f.points[0].first, None);
+        assert_eq!(f.stats.points_moved_to_newer_clone, 1);
+        assert_eq!(f.stats.points_reanchored, 0);
+        // The same point, seen where it was, with the same moments.
+        let seen_after = f.predict_obs(&f.points[0], 0).expect("in front").h;
+        assert!((seen_after - seen_before).norm() < 1e-12);
+        assert!(
+            (seen_after - z).norm() > 1e-3,
+            "the observation differs from the truth"
+        );
+        assert_same_moments(before, point_world_moments(&f, 0));
+        // Still a covariance (positive semi-definite: the new clone is a
+        // copy of the pose, so not definite).
+        let eig = f.cov.clone().symmetric_eigenvalues();
+        assert!(eig.min() > -1e-12 * eig.max(), "{}", eig.min());
+        let q = f.point_base();
+        assert!(f.cov[(q + 2, q + 2)] > 0.5, "the depth is still unknown");
     }
 
     #[test]
