@@ -35,7 +35,7 @@ use crate::{GrayImage, ImageInput, Result, TrackError, Tracker};
 use isfm_proto::{CameraIntrinsics, Feature, FeatureFrame};
 use opencv::core::{self, Mat, Point2f, Rect, Size, TermCriteria, Vector};
 use opencv::prelude::*;
-use opencv::{calib3d, imgcodecs, imgproc, video};
+use opencv::{calib3d, imgproc, video};
 use std::path::Path;
 
 /// Tuning of the [`KltTracker`]. The defaults suit 752×480 images at
@@ -204,17 +204,15 @@ impl Mask {
         })
     }
 
-    /// Reads a mask image (any format OpenCV reads, taken as grey).
+    /// Reads a mask image (PNG, JPEG or BMP, taken as grey: see
+    /// [`crate::offline::decode_gray`]).
     pub fn from_image_file(path: &Path) -> Result<Mask> {
-        let mat = imgcodecs::imread(path, imgcodecs::IMREAD_GRAYSCALE)?;
-        if mat.empty() {
-            return Err(TrackError::Config(format!(
-                "mask {} could not be read as an image",
+        let (w, h, data) = crate::offline::decode_gray(path).map_err(|e| {
+            TrackError::Config(format!(
+                "mask {} could not be read as an image: {e}",
                 path.display()
-            )));
-        }
-        let data = mat.data_bytes()?.to_vec();
-        let (w, h) = (mat.cols() as u32, mat.rows() as u32);
+            ))
+        })?;
         Mask::new(w, h, data).ok_or_else(|| {
             TrackError::Config(format!("mask {} has an unexpected layout", path.display()))
         })

@@ -10,8 +10,7 @@ use crate::{GrayImage, ImageInput, KltConfig, KltStats, KltTracker, Mask, Result
 use isfm_dataset::euroc::ImageEntry;
 use isfm_dataset::Dataset;
 use isfm_proto::{CameraIntrinsics, FeatureFrame};
-use opencv::core::Mat;
-use opencv::imgcodecs;
+use opencv::core::{Mat, Scalar, CV_8UC1};
 use opencv::prelude::*;
 use std::path::Path;
 
@@ -146,14 +145,53 @@ pub fn track_images(
 /// Reads an image file as 8-bit grey. A missing or undecodable file is an
 /// error with the reason, not a panic.
 pub fn read_gray(path: &Path) -> std::result::Result<Mat, String> {
+    let (width, height, pixels) = decode_gray(path)?;
+    let (w, h) = (
+        i32::try_from(width).map_err(|_| "too wide")?,
+        i32::try_from(height).map_err(|_| "too tall")?,
+    );
+    let mut mat = Mat::new_rows_cols_with_default(h, w, CV_8UC1, Scalar::all(0.0))
+        .map_err(|e| e.to_string())?;
+    mat.data_bytes_mut()
+        .map_err(|e| e.to_string())?
+        .copy_from_slice(&pixels);
+    Ok(mat)
+}
+
+/// Decodes a PNG, JPEG or BMP file (told by its content, not its name) to
+/// 8-bit grey, row-major: width, height, pixels.
+///
+/// The decoders are the Rust `image` crate's, not OpenCV's `imgcodecs`:
+/// that module links GDAL and with it some 120 shared libraries, which
+/// took 90 ms to load at every start of every isfm command, and which a
+/// vehicle would otherwise have to carry. Conversions follow OpenCV's
+/// `IMREAD_GRAYSCALE`: 16-bit grey keeps its high byte, colour is weighted
+/// 0.299 R + 0.587 G + 0.114 B.
+pub fn decode_gray(path: &Path) -> std::result::Result<(u32, u32, Vec<u8>), String> {
+    use image::DynamicImage;
     if !path.is_file() {
         return Err("no such file".into());
     }
-    let mat = imgcodecs::imread(path, imgcodecs::IMREAD_GRAYSCALE).map_err(|e| e.to_string())?;
-    if mat.empty() {
-        return Err("not a decodable image".into());
-    }
-    Ok(mat)
+    let decoded = image::io::Reader::open(path)
+        .and_then(|r| r.with_guessed_format())
+        .map_err(|e| e.to_string())?
+        .decode()
+        .map_err(|e| format!("not a decodable image: {e}"))?;
+    let (w, h) = (decoded.width(), decoded.height());
+    let bt601 = |r: u8, g: u8, b: u8| {
+        (0.299 * f64::from(r) + 0.587 * f64::from(g) + 0.114 * f64::from(b)).round() as u8
+    };
+    let pixels = match decoded {
+        DynamicImage::ImageLuma8(img) => img.into_raw(),
+        DynamicImage::ImageLuma16(img) => img.into_raw().iter().map(|&v| (v >> 8) as u8).collect(),
+        DynamicImage::ImageRgb8(img) => img.pixels().map(|p| bt601(p[0], p[1], p[2])).collect(),
+        DynamicImage::ImageRgba8(img) => img.pixels().map(|p| bt601(p[0], p[1], p[2])).collect(),
+        other => {
+            let rgb = other.to_rgb8();
+            rgb.pixels().map(|p| bt601(p[0], p[1], p[2])).collect()
+        }
+    };
+    Ok((w, h, pixels))
 }
 
 /// Borrows a grey `Mat`'s pixels; `None` unless it is continuous 8-bit
@@ -182,5 +220,52 @@ pub fn make_tracker(
     match mask {
         Some(path) => tracker.with_mask(Mask::from_image_file(path)?),
         None => Ok(tracker),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn images_decode_to_grey_as_opencv_reads_them() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let at = |name: &str| dir.path().join(name);
+        // 8-bit grey: the bytes as they are, in a file whose name says
+        // nothing of its format.
+        let grey = image::GrayImage::from_fn(7, 3, |x, y| image::Luma([(x * 30 + y) as u8]));
+        grey.save_with_format(at("grey.img"), image::ImageFormat::Png)
+            .expect("write");
+        let (w, h, px) = decode_gray(&at("grey.img")).expect("decodes");
+        assert_eq!((w, h), (7, 3));
+        assert_eq!(px, grey.into_raw());
+        // 16-bit grey keeps its high byte.
+        let deep = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(
+            2,
+            2,
+            image::Luma([0x8fff]),
+        );
+        deep.save(at("deep.png")).expect("write");
+        assert_eq!(
+            decode_gray(&at("deep.png")).expect("decodes").2,
+            vec![0x8f; 4]
+        );
+        // Colour: BT.601 weights, as cv::cvtColor.
+        let rgb = image::RgbImage::from_pixel(1, 1, image::Rgb([200, 100, 50]));
+        rgb.save(at("rgb.png")).expect("write");
+        let expect = (0.299f64 * 200.0 + 0.587 * 100.0 + 0.114 * 50.0).round() as u8;
+        assert_eq!(
+            decode_gray(&at("rgb.png")).expect("decodes").2,
+            vec![expect]
+        );
+        // What is not an image is an error, not a panic.
+        std::fs::write(at("bad.png"), b"\x89PNG but not really").expect("write");
+        assert!(decode_gray(&at("bad.png")).is_err());
+        assert!(decode_gray(&at("missing.png")).is_err());
+        // And the Mat holds the same pixels.
+        let mat = read_gray(&at("grey.img")).expect("decodes");
+        let view = gray_view(&mat).expect("8-bit grey");
+        assert_eq!((view.width, view.height), (7, 3));
+        assert_eq!(view.data[7 * 2 + 3], 3 * 30 + 2);
     }
 }

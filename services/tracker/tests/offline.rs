@@ -145,17 +145,9 @@ fn missing_corrupt_and_wrong_size_images_are_counted_not_fatal() {
         match i {
             2 => std::fs::write(&dst, b"\x89PNG but not really").expect("corrupt"),
             4 => {} // listed, never written
-            6 => {
-                let small = opencv::core::Mat::new_rows_cols_with_default(
-                    240,
-                    376,
-                    opencv::core::CV_8UC1,
-                    opencv::core::Scalar::all(128.0),
-                )
-                .expect("mat");
-                opencv::imgcodecs::imwrite(&dst, &small, &opencv::core::Vector::new())
-                    .expect("write small");
-            }
+            6 => image::GrayImage::from_pixel(376, 240, image::Luma([128]))
+                .save(&dst)
+                .expect("write small"),
             _ => {
                 std::fs::copy(&e.path, &dst).expect("copy");
             }

@@ -76,23 +76,9 @@ async fn a_dataset_with_broken_images_is_tracked_and_the_breakage_counted() {
         match i {
             2 => {} // listed, never written: missing
             4 => std::fs::write(cam.join("data").join(&name), b"not a png").unwrap(),
-            5 => {
-                let small = opencv::core::Mat::new_rows_cols_with_default(
-                    10,
-                    10,
-                    opencv::core::CV_8UC1,
-                    opencv::core::Scalar::all(128.0),
-                )
-                .unwrap();
-                let path = cam.join("data").join(&name);
-                let ok = opencv::imgcodecs::imwrite(
-                    path.to_str().unwrap(),
-                    &small,
-                    &opencv::core::Vector::new(),
-                )
-                .unwrap();
-                assert!(ok);
-            }
+            5 => image::GrayImage::from_pixel(10, 10, image::Luma([128]))
+                .save(cam.join("data").join(&name))
+                .unwrap(),
             _ => {
                 std::fs::copy(&e.path, cam.join("data").join(&name)).unwrap();
             }
