@@ -2854,6 +2854,22 @@ mod tests {
         (x0, sxx0, pose0): (Vector3<f64>, Matrix3<f64>, SMatrix<f64, 3, 6>),
         (x1, sxx1, pose1): (Vector3<f64>, Matrix3<f64>, SMatrix<f64, 3, 6>),
     ) {
+        assert_same_point((x0, sxx0), (x1, sxx1));
+        for r in 0..3 {
+            for c in 0..6 {
+                assert!(
+                    (pose1[(r, c)] - pose0[(r, c)]).abs() < 1e-5 * pose0.abs().max(),
+                    "Σ_X,pose {pose0} → {pose1}"
+                );
+            }
+        }
+    }
+
+    /// The same world position, and to 10⁻⁵ the same covariance.
+    fn assert_same_point(
+        (x0, sxx0): (Vector3<f64>, Matrix3<f64>),
+        (x1, sxx1): (Vector3<f64>, Matrix3<f64>),
+    ) {
         assert!((x1 - x0).norm() < 1e-12, "{x0} → {x1}");
         let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-12);
         for r in 0..3 {
@@ -2861,12 +2877,6 @@ mod tests {
                 assert!(
                     rel(sxx1[(r, c)], sxx0[(r, c)]) < 1e-5,
                     "Σ_X {sxx0} → {sxx1}"
-                );
-            }
-            for c in 0..6 {
-                assert!(
-                    (pose1[(r, c)] - pose0[(r, c)]).abs() < 1e-5 * pose0.abs().max(),
-                    "Σ_X,pose {pose0} → {pose1}"
                 );
             }
         }
@@ -2902,17 +2912,8 @@ mod tests {
         }
         assert_eq!(g.points[0].anchor_clone, None);
         let (x1, sxx1, _) = point_world_moments(&g, 0);
-        assert!((x1 - x0).norm() < 1e-12);
         // The prediction adds no uncertainty to a static point.
-        let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-12);
-        for r in 0..3 {
-            for c in 0..3 {
-                assert!(
-                    rel(sxx1[(r, c)], sxx0[(r, c)]) < 1e-5,
-                    "Σ_X {sxx0} → {sxx1}"
-                );
-            }
-        }
+        assert_same_point((x0, sxx0), (x1, sxx1));
     }
 
     #[test]
