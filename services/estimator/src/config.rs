@@ -78,6 +78,13 @@ pub struct FilterConfig {
     pub default_depth_m: f64,
     /// 1σ of a new point's log-depth.
     pub log_depth_sigma: f64,
+    /// Expand each observation to second order in the log-depth of its
+    /// point while that depth is uncertain (above
+    /// `first_estimate_log_depth_sigma`): the Gaussian second-order
+    /// filter's terms, see `Filter::observe`. Without them, on 20 seeds
+    /// of `circle`, the position NEES was 7.2 and the ATE 0.094 m (median);
+    /// with them, 4.0 and 0.065 m.
+    pub depth_second_order: bool,
     /// 1σ of a point's log-depth below which its observation Jacobians
     /// are frozen at its estimate of that moment (first-estimate
     /// Jacobians, see [`crate::model::first_estimate_blocks`]). Frozen at
@@ -195,6 +202,7 @@ impl Default for FilterConfig {
             min_track_frames: 3,
             default_depth_m: 5.0,
             log_depth_sigma: 1.0,
+            depth_second_order: true,
             first_estimate_log_depth_sigma: 0.05,
             clone_interval_s: 0.5,
             clone_window: 4,

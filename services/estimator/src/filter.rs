@@ -57,6 +57,12 @@
 //! When a reference point leaves the view, another long-lived point is
 //! frozen in its place; freezing changes no number in the state or the
 //! covariance, so the hand-over cannot make the filter jump.
+//!
+//! While a point's depth is uncertain, its observations are expanded to
+//! second order in the log-depth (the Gaussian second-order filter's
+//! terms, `Filter::observe`): the projection depends on the baseline
+//! times the inverse depth, and while both are uncertain a first-order
+//! expansion reads depth out of an estimated baseline that is only noise.
 
 use crate::config::{CameraPrior, FilterConfig, GravityPrior};
 use crate::dense::{lower_solve, sub_symmetric_product};
@@ -69,7 +75,7 @@ use isfm_proto::{
     CameraExtrinsics, Covariance, FeatureFrame, ImuSample, Pose, StateEstimate, StatusFlags,
 };
 use nalgebra::{
-    Cholesky, DMatrix, DVector, Dyn, Isometry3, Matrix3, SMatrix, SVector, Translation3,
+    Cholesky, DMatrix, DVector, Dyn, Isometry3, Matrix2, Matrix3, SMatrix, SVector, Translation3,
     UnitQuaternion, Vector2, Vector3,
 };
 use std::collections::HashMap;
@@ -1294,34 +1300,78 @@ impl Filter {
         let mut cols = [0; OBS_COLS];
         cols[..12].copy_from_slice(&self.pose_mount_columns(k));
         cols[12..15].copy_from_slice(&[j, j + 1, j + 2]);
-        let mut h = [[0.0; OBS_COLS]; 2];
-        for (row, hr) in h.iter_mut().enumerate() {
-            for c in 0..3 {
-                hr[c] = pred.by_theta[(row, c)];
-                hr[3 + c] = pred.by_position[(row, c)];
-                hr[6 + c] = pred.by_mount_rotation[(row, c)];
-                hr[9 + c] = pred.by_mount_translation[(row, c)];
-                hr[12 + c] = pred.by_point[(row, c)];
-            }
-        }
         // A fixed anchor leaves the last six columns at zero (any index).
         if let Some(a) = ab {
             for (c, col) in cols[15..].iter_mut().enumerate() {
                 *col = a + c;
             }
-            for (row, hr) in h.iter_mut().enumerate() {
-                for c in 0..3 {
-                    hr[15 + c] = pred.by_anchor_theta[(row, c)];
-                    hr[18 + c] = pred.by_anchor_position[(row, c)];
+        }
+        let h = obs_rows(&pred, ab.is_some());
+        let mut innovation = z - pred.h;
+        let mut extra = Matrix2::zeros();
+        let var_rho = self.cov[(j + 2, j + 2)];
+        if self.cfg.depth_second_order
+            && pt.first.is_none()
+            && var_rho > self.cfg.first_estimate_log_depth_sigma.powi(2)
+        {
+            // The Gaussian second-order terms of the depth. The
+            // projection depends on the baseline times the inverse depth:
+            // near zero estimated baseline, and while both are uncertain,
+            // the linearisation finds depth information that is not there
+            // (at a start from rest, with the velocity known to 1 m/s,
+            // a few frames took 45 points' log-depth σ from 1 to 0.3, at
+            // the default depth half the true one, and the filter then
+            // halved the speed it measured). Expanding to second order in
+            // the log-depth adds, for the rows a, b of this observation,
+            // `σ²_ρ·mₐᵀPm_b + (mₐᵀP·ρ)(m_bᵀP·ρ) + ½h″ₐh″_bσ⁴_ρ` to `S`
+            // (mₐ the mixed derivatives of row a by ρ and the other
+            // columns, h″ₐ its second derivative by ρ), and
+            // `mₐᵀP·ρ + ½h″ₐσ²_ρ` to the predicted measurement.
+            const EPS: f64 = 1e-3;
+            let at = |rho: f64| predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, rho);
+            if let (Some(up), Some(down)) = (at(rho + EPS), at(rho - EPS)) {
+                let hu = obs_rows(&up, ab.is_some());
+                let hd = obs_rows(&down, ab.is_some());
+                let used = if ab.is_some() { OBS_COLS } else { 15 };
+                let mut mp_rho = [0.0; 2];
+                let mut m = [[0.0; OBS_COLS]; 2];
+                for row in 0..2 {
+                    for c in 0..used {
+                        if c != 14 {
+                            m[row][c] = (hu[row][c] - hd[row][c]) / (2.0 * EPS);
+                        }
+                    }
+                    mp_rho[row] = (0..used)
+                        .map(|c| m[row][c] * self.cov[(cols[c], j + 2)])
+                        .sum();
+                }
+                let h2 = (up.h - 2.0 * pred.h + down.h) / (EPS * EPS);
+                let mut pm = [[0.0; OBS_COLS]; 2];
+                for row in 0..2 {
+                    for a in 0..used {
+                        pm[row][a] = (0..used)
+                            .map(|c| self.cov[(cols[a], cols[c])] * m[row][c])
+                            .sum();
+                    }
+                }
+                for a in 0..2 {
+                    for b in 0..2 {
+                        let mpm: f64 = (0..used).map(|c| m[a][c] * pm[b][c]).sum();
+                        extra[(a, b)] = var_rho * mpm
+                            + mp_rho[a] * mp_rho[b]
+                            + 0.5 * h2[a] * h2[b] * var_rho * var_rho;
+                    }
+                    innovation[a] -= mp_rho[a] + 0.5 * h2[a] * var_rho;
                 }
             }
         }
         Some(Obs {
             point: i,
             z,
-            r: z - pred.h,
+            r: innovation,
             cols,
             h,
+            extra,
         })
     }
 
@@ -1378,6 +1428,8 @@ impl Filter {
                     }
                 }
                 d[a] += r_var;
+                d[2 * j] += o.extra[(row, 0)];
+                d[2 * j + 1] += o.extra[(row, 1)];
             }
         }
         // Exactly symmetric for the Cholesky factorisation.
@@ -1414,8 +1466,8 @@ impl Filter {
         }
         // `S` of observation j alone, from its columns `2j, 2j + 1` of
         // `P·Hᵀ`.
-        let s_of = |o: &Obs, pht: &DMatrix<f64>, j: usize| -> nalgebra::Matrix2<f64> {
-            let mut s = nalgebra::Matrix2::identity() * r_var;
+        let s_of = |o: &Obs, pht: &DMatrix<f64>, j: usize| -> Matrix2<f64> {
+            let mut s = Matrix2::identity() * r_var + o.extra;
             for row in 0..2 {
                 for col in 0..2 {
                     s[(row, col)] += Self::h_dot(o, row, |c| pht[(c, 2 * j + col)]);
@@ -2402,6 +2454,29 @@ struct Obs {
     cols: [usize; OBS_COLS],
     /// The two Jacobian rows on those columns.
     h: [[f64; OBS_COLS]; 2],
+    /// What the second-order terms of the depth add to this
+    /// observation's block of `S` (see [`Filter::observe`]).
+    extra: Matrix2<f64>,
+}
+
+/// The two Jacobian rows of an observation on its [`OBS_COLS`] columns;
+/// the anchor clone's six are zero without one.
+fn obs_rows(pred: &PointPrediction, with_clone: bool) -> [[f64; OBS_COLS]; 2] {
+    let mut h = [[0.0; OBS_COLS]; 2];
+    for (row, hr) in h.iter_mut().enumerate() {
+        for c in 0..3 {
+            hr[c] = pred.by_theta[(row, c)];
+            hr[3 + c] = pred.by_position[(row, c)];
+            hr[6 + c] = pred.by_mount_rotation[(row, c)];
+            hr[9 + c] = pred.by_mount_translation[(row, c)];
+            hr[12 + c] = pred.by_point[(row, c)];
+            if with_clone {
+                hr[15 + c] = pred.by_anchor_theta[(row, c)];
+                hr[18 + c] = pred.by_anchor_position[(row, c)];
+            }
+        }
+    }
+    h
 }
 
 #[cfg(test)]
@@ -2971,6 +3046,80 @@ mod tests {
         }
         f.stamp_ns += dt / 2;
         assert_eq!(f.maybe_clone(), None, "not due yet");
+    }
+
+    #[test]
+    fn second_order_depth_terms_match_finite_differences() {
+        // The terms `observe` adds for a point of uncertain depth are the
+        // Gaussian second-order filter's, `½·tr(Hₐ·P)` to the prediction
+        // and `½·tr(Hₐ·P·H_b·P)` to `S`, with Hₐ the Hessian of row a kept
+        // on the log-depth's row and column. Here that Hessian comes from
+        // second differences of the prediction itself.
+        let mut f = moving_filter();
+        let z = Vector2::new(0.1, -0.05);
+        f.add_point(0, 7, z, 4.0, 0.6);
+        f.flush();
+        // A baseline since the point entered, and a position known to
+        // 5 cm: the case where the mixed terms matter.
+        f.p += Vector3::new(0.03, -0.01, 0.02);
+        for d in 0..3 {
+            f.cov[(POS + d, POS + d)] += 0.05 * 0.05;
+        }
+        f.pcc = f.cov.fixed_view::<CORE, CORE>(0, 0).into_owned();
+        let second = f.observe(0, 0, z, None).expect("in front");
+        let mut plain_filter = f.clone();
+        plain_filter.cfg.depth_second_order = false;
+        let plain = plain_filter.observe(0, 0, z, None).expect("in front");
+        assert_eq!(plain.extra, Matrix2::zeros());
+        let n = f.dim();
+        let cols = &second.cols[..15];
+        let rho_at = 14;
+        let h_at = |steps: &[(usize, f64)]| -> Vector2<f64> {
+            let mut dx = DVector::zeros(n);
+            for &(c, e) in steps {
+                dx[cols[c]] += e;
+            }
+            let o = plain_filter.observe(0, 0, z, Some(&dx)).expect("in front");
+            z - o.r
+        };
+        let eps = 1e-4;
+        let mut hess = [SMatrix::<f64, 15, 15>::zeros(); 2];
+        for c in 0..15 {
+            let v = if c == rho_at {
+                (h_at(&[(c, eps)]) - 2.0 * h_at(&[]) + h_at(&[(c, -eps)])) / (eps * eps)
+            } else {
+                (h_at(&[(rho_at, eps), (c, eps)])
+                    - h_at(&[(rho_at, eps), (c, -eps)])
+                    - h_at(&[(rho_at, -eps), (c, eps)])
+                    + h_at(&[(rho_at, -eps), (c, -eps)]))
+                    / (4.0 * eps * eps)
+            };
+            for a in 0..2 {
+                hess[a][(rho_at, c)] = v[a];
+                hess[a][(c, rho_at)] = v[a];
+            }
+        }
+        let p = SMatrix::<f64, 15, 15>::from_fn(|a, b| f.cov[(cols[a], cols[b])]);
+        for a in 0..2 {
+            let shift = 0.5 * (hess[a] * p).trace();
+            let got = plain.r[a] - second.r[a];
+            assert!(
+                (got - shift).abs() <= 1e-4 * shift.abs().max(1e-9),
+                "row {a}: mean shift {got:e}, finite differences {shift:e}"
+            );
+            for b in 0..2 {
+                let want = 0.5 * (hess[a] * p * hess[b] * p).trace();
+                let got = second.extra[(a, b)];
+                assert!(
+                    (got - want).abs() <= 1e-4 * want.abs().max(1e-12),
+                    "S[{a},{b}]: {got:e}, finite differences {want:e}"
+                );
+            }
+        }
+        // Here the terms are not negligible next to the first-order `S`.
+        let h = SMatrix::<f64, 2, 15>::from_fn(|a, c| second.h[a][c]);
+        let first = h * p * h.transpose();
+        assert!(second.extra.trace() > 0.2 * first.trace());
     }
 
     #[test]
