@@ -83,8 +83,8 @@ enum Command {
     Demo(isfm::demo::DemoArgs),
     /// Run the filter over an EuRoC dataset (features.csv where a camera has
     /// one, else its images through the KLT tracker): writes
-    /// trajectory.tum, calibration.yaml, states.csv and summary.json to
-    /// --out. --calib-prior truth|identity|perturbed:DEG,M|file:PATH says
+    /// trajectory.tum, calibration.yaml, states.csv and summary.json (and
+    /// with ground truth groundtruth.tum and consistency.csv) to --out. --calib-prior truth|identity|perturbed:DEG,M|file:PATH says
     /// where the camera-IMU calibration starts (wider than 5°: hand-eye
     /// first); --no-vision runs inertial only.
     Run(isfm::offline::run::RunArgs),

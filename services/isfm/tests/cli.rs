@@ -29,3 +29,70 @@ fn usage_errors_exit_2_and_failures_exit_1_with_context() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/nonexistent/rec.mcap"), "{err}");
 }
+
+#[test]
+fn a_run_with_ground_truth_writes_the_samples_its_nees_averages() {
+    let dir = std::env::temp_dir().join(format!("isfm-cli-consistency-{}", std::process::id()));
+    let data = dir.join("data");
+    let out = dir.join("out");
+    let sim = isfm(&[
+        "sim",
+        "--scenario",
+        "generic",
+        "--duration",
+        "3",
+        "--seed",
+        "3",
+        "--out",
+        data.to_str().expect("utf-8 path"),
+    ]);
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let run = isfm(&[
+        "run",
+        "--dataset",
+        data.to_str().expect("utf-8 path"),
+        "--out",
+        out.to_str().expect("utf-8 path"),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json"),
+    )
+    .expect("summary is JSON");
+    let csv = std::fs::read_to_string(out.join("consistency.csv")).expect("consistency.csv");
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+    assert_eq!(header.len(), 15);
+    assert_eq!(header[13], "nees_pos");
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().expect("a number")).collect())
+        .collect();
+    // 20 Hz over about 3 s.
+    assert!((50..=62).contains(&rows.len()), "{} rows", rows.len());
+    for r in &rows {
+        assert_eq!(r.len(), 15);
+        assert!(r[4..7]
+            .iter()
+            .chain(&r[10..13])
+            .all(|s| *s > 0.0 && s.is_finite()));
+        assert!(r[13] >= 0.0 && r[14] >= 0.0);
+    }
+    let mean = |c: usize| rows.iter().map(|r| r[c]).sum::<f64>() / rows.len() as f64;
+    for (c, field) in [(13, "nees_pos"), (14, "nees_rot")] {
+        let want = summary[field].as_f64().expect("a NEES in the summary");
+        assert!(
+            (mean(c) - want).abs() <= 1e-9 * want.max(1.0),
+            "{field}: mean of the samples {} against {want}",
+            mean(c)
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,7 +1,8 @@
 //! The files of a run: `trajectory.tum`, `calibration.yaml`, `states.csv`,
-//! `summary.json`.
+//! `summary.json`, and with ground truth `groundtruth.tum` and
+//! `consistency.csv`.
 
-use super::run::RunResult;
+use super::run::{ConsistencySample, RunResult};
 use anyhow::Context;
 use isfm_dataset::yaml::{camera_sensor_yaml, CameraSensor};
 use isfm_proto::state::cov_index;
@@ -18,6 +19,11 @@ pub fn write_all(dir: &Path, result: &RunResult) -> anyhow::Result<()> {
     }
     write_calibration(&dir.join("calibration.yaml"), &result.last, &result.cameras)?;
     write_states(&dir.join("states.csv"), &result.states)?;
+    if !result.consistency.is_empty() {
+        let path = dir.join("consistency.csv");
+        std::fs::write(&path, consistency_csv(&result.consistency))
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     let json = serde_json::to_string_pretty(&result.summary)?;
     std::fs::write(dir.join("summary.json"), json + "\n")
         .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
@@ -84,6 +90,30 @@ fn write_calibration(
 ) -> anyhow::Result<()> {
     std::fs::write(path, calibration_yaml(est, cameras))
         .with_context(|| format!("writing {}", path.display()))
+}
+
+/// The pose error against ground truth and its σ over time, with the NEES
+/// of each sample: what a consistency plot needs (the error should stay
+/// within a few σ, and the NEES average 3).
+pub fn consistency_csv(samples: &[ConsistencySample]) -> String {
+    let mut s = String::from(
+        "#t [s],ex [m],ey [m],ez [m],s_px [m],s_py [m],s_pz [m],erx [rad],ery [rad],erz [rad],s_rx [rad],s_ry [rad],s_rz [rad],nees_pos,nees_rot\n",
+    );
+    for c in samples {
+        let _ = write!(s, "{}", isfm_dataset::tum::format_seconds(c.stamp_ns));
+        for v in c
+            .position_error_m
+            .iter()
+            .chain(&c.position_sigma_m)
+            .chain(&c.rotation_error_rad)
+            .chain(&c.rotation_sigma_rad)
+            .chain([&c.nees_pos, &c.nees_rot])
+        {
+            let _ = write!(s, ",{v:e}");
+        }
+        s.push('\n');
+    }
+    s
 }
 
 /// Every non-point state and its σ over time.

@@ -66,7 +66,8 @@ pub struct RunArgs {
     #[arg(long)]
     pub all_imu: bool,
     /// Output folder (trajectory.tum, calibration.yaml, states.csv,
-    /// summary.json).
+    /// summary.json; groundtruth.tum and consistency.csv where there is
+    /// ground truth).
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -198,6 +199,29 @@ pub struct RunResult {
     pub last: StateEstimate,
     /// The cameras used, with their reference calibration.
     pub cameras: Vec<(u8, CameraSensor)>,
+    /// The pose error against ground truth and its σ at 20 Hz (empty
+    /// without ground truth): the samples the NEES means average.
+    pub consistency: Vec<ConsistencySample>,
+}
+
+/// The pose error at one time against ground truth, with the filter's σ
+/// for it, for consistency plots.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConsistencySample {
+    /// Time, ns.
+    pub stamp_ns: i64,
+    /// True minus estimated position, world frame, m.
+    pub position_error_m: [f64; 3],
+    /// 1σ of the position, per world axis, m.
+    pub position_sigma_m: [f64; 3],
+    /// Rotation error `log(R̂ᵀR)`, body frame, rad.
+    pub rotation_error_rad: [f64; 3],
+    /// 1σ of the rotation, per body axis, rad.
+    pub rotation_sigma_rad: [f64; 3],
+    /// NEES of the position (3 dof).
+    pub nees_pos: f64,
+    /// NEES of the rotation (3 dof).
+    pub nees_rot: f64,
 }
 
 /// Reads a dataset into memory, tracking images where a camera has no
@@ -448,6 +472,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
     let mut est_paired = Vec::new();
     let mut states = Vec::new();
     let (mut nees_p, mut nees_r, mut n_nees) = (0.0, 0.0, 0usize);
+    let mut consistency = Vec::new();
     let mut start_calib = None;
     let wall = Instant::now();
     let frames = &frames[frames.partition_point(|f| f.stamp_ns < t0)..];
@@ -493,6 +518,16 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
                     &cov_block(&est, cov_index::ROTATION),
                 );
                 if let (Some(np), Some(nr)) = (np, nr) {
+                    let sigmas = |block: &[f64]| [0, 4, 8].map(|i| block[i].max(0.0).sqrt());
+                    consistency.push(ConsistencySample {
+                        stamp_ns: stamp,
+                        position_error_m: e.position_world_m.into(),
+                        position_sigma_m: sigmas(&cov_block(&est, cov_index::POSITION)),
+                        rotation_error_rad: e.rotation_body_rad.into(),
+                        rotation_sigma_rad: sigmas(&cov_block(&est, cov_index::ROTATION)),
+                        nees_pos: np,
+                        nees_rot: nr,
+                    });
                     nees_p += np;
                     nees_r += nr;
                     n_nees += 1;
@@ -599,6 +634,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         groundtruth: gt_traj,
         last,
         cameras,
+        consistency,
     })
 }
 
