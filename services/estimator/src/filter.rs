@@ -1332,12 +1332,16 @@ impl Filter {
             if let (Some(up), Some(down)) = (at(rho + EPS), at(rho - EPS)) {
                 let hu = obs_rows(&up, ab.is_some());
                 let hd = obs_rows(&down, ab.is_some());
-                let used = if ab.is_some() { OBS_COLS } else { 15 };
+                let used = if ab.is_some() {
+                    OBS_COLS
+                } else {
+                    OBS_COLS_NO_CLONE
+                };
                 let mut mp_rho = [0.0; 2];
                 let mut m = [[0.0; OBS_COLS]; 2];
                 for row in 0..2 {
                     for c in 0..used {
-                        if c != 14 {
+                        if c != OBS_RHO {
                             m[row][c] = (hu[row][c] - hd[row][c]) / (2.0 * EPS);
                         }
                     }
@@ -2440,6 +2444,10 @@ impl Filter {
 /// An observation of a point in the state, linearised.
 /// Columns of one observation's Jacobian (see [`Obs`]).
 const OBS_COLS: usize = 21;
+/// Of those, the ones used without an anchor clone: pose, mounting, point.
+const OBS_COLS_NO_CLONE: usize = 15;
+/// The point's log-depth among them.
+const OBS_RHO: usize = 14;
 
 #[derive(Clone)]
 struct Obs {
@@ -3072,8 +3080,8 @@ mod tests {
         let plain = plain_filter.observe(0, 0, z, None).expect("in front");
         assert_eq!(plain.extra, Matrix2::zeros());
         let n = f.dim();
-        let cols = &second.cols[..15];
-        let rho_at = 14;
+        let cols = &second.cols[..OBS_COLS_NO_CLONE];
+        let rho_at = OBS_RHO;
         let h_at = |steps: &[(usize, f64)]| -> Vector2<f64> {
             let mut dx = DVector::zeros(n);
             for &(c, e) in steps {
@@ -3083,8 +3091,8 @@ mod tests {
             z - o.r
         };
         let eps = 1e-4;
-        let mut hess = [SMatrix::<f64, 15, 15>::zeros(); 2];
-        for c in 0..15 {
+        let mut hess = [SMatrix::<f64, OBS_COLS_NO_CLONE, OBS_COLS_NO_CLONE>::zeros(); 2];
+        for c in 0..OBS_COLS_NO_CLONE {
             let v = if c == rho_at {
                 (h_at(&[(c, eps)]) - 2.0 * h_at(&[]) + h_at(&[(c, -eps)])) / (eps * eps)
             } else {
@@ -3099,7 +3107,9 @@ mod tests {
                 hess[a][(c, rho_at)] = v[a];
             }
         }
-        let p = SMatrix::<f64, 15, 15>::from_fn(|a, b| f.cov[(cols[a], cols[b])]);
+        let p = SMatrix::<f64, OBS_COLS_NO_CLONE, OBS_COLS_NO_CLONE>::from_fn(|a, b| {
+            f.cov[(cols[a], cols[b])]
+        });
         for a in 0..2 {
             let shift = 0.5 * (hess[a] * p).trace();
             let got = plain.r[a] - second.r[a];
@@ -3117,7 +3127,7 @@ mod tests {
             }
         }
         // Here the terms are not negligible next to the first-order `S`.
-        let h = SMatrix::<f64, 2, 15>::from_fn(|a, c| second.h[a][c]);
+        let h = SMatrix::<f64, 2, OBS_COLS_NO_CLONE>::from_fn(|a, c| second.h[a][c]);
         let first = h * p * h.transpose();
         assert!(second.extra.trace() > 0.2 * first.trace());
     }
