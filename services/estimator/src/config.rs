@@ -117,6 +117,13 @@ pub struct FilterConfig {
     /// point. At 99.7 % (11.8) slow-drifting and swapped outlier tracks
     /// passed often enough to double the NEES of a run with 20 % of them.
     pub chi2_gate: f64,
+    /// χ² gate (2 dof) on each member of RANSAC's consensus, against the
+    /// state before the update; those that fail get the second chance
+    /// that `chi2_gate` judges. 9.21 is the 99 % point. On 20 seeds of
+    /// `generic` with 20 % outlier tracks, no such gate gave a position
+    /// NEES of 6.0 and 9.21 gave 5.1; 6.0 here gave 4.8 but took `circle`
+    /// from 4.0 to 5.7 and its ATE from 0.065 m to 0.096 m.
+    pub inlier_chi2_gate: f64,
     /// A point that fails the gate this many frames in a row is dropped.
     pub max_consecutive_rejections: u32,
     /// Norm of gravity, m/s² (the pseudo-measurement `‖γ‖`).
@@ -210,6 +217,7 @@ impl Default for FilterConfig {
             ransac_hypotheses: 24,
             update_iterations: 1,
             chi2_gate: 6.0,
+            inlier_chi2_gate: 9.21,
             max_consecutive_rejections: 3,
             gravity_norm_m_s2: 9.81,
             gravity_norm_sigma_m_s2: 0.01,

@@ -1521,6 +1521,16 @@ impl Filter {
                 best = inl;
             }
         }
+        // RANSAC's threshold is in pixels, whatever the point's own
+        // uncertainty; a track that follows a neighbour of its point fits
+        // the consensus within it, and on a well-known point is still many
+        // σ off. Those get their second chance below, against the
+        // corrected state.
+        best.retain(|&i| {
+            s_of(&obs[i], &pht, i).try_inverse().is_some_and(|si| {
+                (obs[i].r.transpose() * si * obs[i].r)[(0, 0)] < self.cfg.inlier_chi2_gate
+            })
+        });
         let mut accepted = vec![false; obs.len()];
         let mut innovations: Vec<Vector2<f64>> = Vec::new();
         if !best.is_empty() {
@@ -2699,6 +2709,43 @@ mod tests {
             // And the direction is not nothing: it moves the state.
             assert!(n.column(col).norm() > 0.5);
         }
+    }
+
+    #[test]
+    fn a_consensus_member_many_sigma_off_gets_only_the_second_chance() {
+        // Well-known points seen where they are predicted, but for one seen
+        // 2.4 px off: inside RANSAC's 2.5 px, but χ² ≈ 12 against its own
+        // S. It must not enter the update with the consensus, and the
+        // second chance (χ² gate 6) refuses it too.
+        let mut f = moving_filter();
+        let px = 1.0 / 450.0;
+        for id in 0..12u64 {
+            let a = id as f64 * 0.5;
+            let z = Vector2::new(0.3 * a.cos(), 0.2 * a.sin());
+            f.add_point(0, id, z, 3.0 + 0.5 * id as f64, 0.005);
+        }
+        // Known to a tenth of their first sighting's noise (a congruence:
+        // the covariance stays positive definite).
+        for i in f.point_base()..f.dim() {
+            f.cov.row_mut(i).scale_mut(0.1);
+            f.cov.column_mut(i).scale_mut(0.1);
+        }
+        f.flush();
+        let mut seen = HashMap::new();
+        for (i, pt) in f.points.iter().enumerate() {
+            let h = f.predict_obs(pt, 0).expect("in front").h;
+            let off = if i == 5 { 2.4 * px } else { 0.0 };
+            seen.insert(pt.track_id, [h.x + off, h.y]);
+        }
+        let report = f.camera_update(0, &seen);
+        assert_eq!(report.observed, 12);
+        assert_eq!(report.inliers, 11);
+        assert_eq!(f.points[5].rejections, 1);
+        assert!(f
+            .points
+            .iter()
+            .enumerate()
+            .all(|(i, p)| i == 5 || p.rejections == 0));
     }
 
     #[test]
