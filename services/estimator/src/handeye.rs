@@ -24,7 +24,20 @@ pub struct HandEye {
     pub pairs: usize,
     /// RMS angle between the body axes and the mapped camera axes, rad.
     pub residual_rad: f64,
+    /// When the body turned about one axis only (in the body frame): the
+    /// rotation of the mounting about it is then not found (any turn
+    /// about the axis maps the axes alike), and is left as the prior had
+    /// it. `None` when the axes spread enough to fix all three.
+    pub unresolved_axis: Option<Vector3<f64>>,
 }
+
+/// The turn about the body's main rotation axis counts as found when the
+/// axes' spread away from it fixes it to 1σ better than this, rad (2°,
+/// the width of the prior the filter is given after a hand-eye
+/// estimate). `planar`'s turns, all about the vertical, fix it to tens of
+/// degrees; `udel_gore`'s first seconds, mostly about one axis, to a
+/// fraction of a degree.
+pub const AXIS_RESOLVED_BELOW_RAD: f64 = 0.035;
 
 fn splitmix(state: &mut u64) -> u64 {
     *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -166,6 +179,48 @@ fn body_rotation(imu: &[ImuSample], t_i: i64, t_j: i64) -> UnitQuaternion<f64> {
     q.inverse()
 }
 
+/// Wahba's problem for the pairs `(a_b, a_c)`: the `R` maximising
+/// `Σ a_bᵀ·R·a_c`. When the axes do not spread enough about the main one
+/// to fix the turn about it (see [`AXIS_RESOLVED_BELOW_RAD`]), `prior`
+/// fixes that turn and the axis is returned.
+fn wahba(
+    axes: &[(Vector3<f64>, Vector3<f64>)],
+    prior: &UnitQuaternion<f64>,
+) -> Option<(UnitQuaternion<f64>, Option<Vector3<f64>>)> {
+    let mut b = Matrix3::zeros();
+    for (ab, ac) in axes {
+        b += ab * ac.transpose();
+    }
+    let svd = b.svd(true, true);
+    let (u, vt) = (svd.u?, svd.v_t?);
+    let d = (u * vt).determinant().signum();
+    let full =
+        UnitQuaternion::from_matrix(&(u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt));
+    let main = svd.singular_values.imax();
+    let a_b: Vector3<f64> = u.column(main).normalize();
+    let a_c: Vector3<f64> = vt.row(main).transpose().normalize();
+    // The turn about the main axis is fixed by the axes' components
+    // across it, each to the pair's noise: σ ≈ ε / √Σ|a⊥|², with ε the
+    // RMS misfit of the full solution.
+    let misfit: f64 = axes
+        .iter()
+        .map(|(ab, ac)| (ab - full * ac).norm_squared())
+        .sum();
+    let across: f64 = axes
+        .iter()
+        .map(|(ab, _)| (ab - a_b * a_b.dot(ab)).norm_squared())
+        .sum();
+    let sigma_about = (misfit / axes.len().max(1) as f64 / across.max(1e-300)).sqrt();
+    if sigma_about < AXIS_RESOLVED_BELOW_RAD {
+        return Some((full, None));
+    }
+    // Of the rotations that map a_c onto a_b, the one nearest the prior:
+    // the prior, then the shortest turn that puts its image of a_c on a_b.
+    let turn = UnitQuaternion::rotation_between(&(prior * a_c), &a_b)
+        .unwrap_or_else(UnitQuaternion::identity);
+    Some((turn * prior, Some(a_b)))
+}
+
 /// Estimates the mounting rotation of camera `camera` from the IMU and its
 /// frames between `start_ns` and `end_ns`: frame pairs `gap` frames apart,
 /// every `stride` frames, turning by at least `min_angle_rad`.
@@ -180,6 +235,7 @@ pub fn estimate(
     stride: usize,
     min_angle_rad: f64,
     sigma_n: f64,
+    prior: &UnitQuaternion<f64>,
 ) -> Option<HandEye> {
     let cam: Vec<&FeatureFrame> = frames
         .iter()
@@ -227,16 +283,7 @@ pub fn estimate(
     if axes.len() < 3 {
         return None;
     }
-    // Wahba: R maximising Σ a_bᵀ R a_c.
-    let mut b = Matrix3::zeros();
-    for (ab, ac) in &axes {
-        b += ab * ac.transpose();
-    }
-    let svd = b.svd(true, true);
-    let (u, vt) = (svd.u?, svd.v_t?);
-    let d = (u * vt).determinant().signum();
-    let r = u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt;
-    let q = UnitQuaternion::from_matrix(&r);
+    let (q, unresolved_axis) = wahba(&axes, prior)?;
     let residual = (axes
         .iter()
         .map(|(ab, ac)| {
@@ -250,6 +297,7 @@ pub fn estimate(
         body_from_camera: q,
         pairs: axes.len(),
         residual_rad: residual,
+        unresolved_axis,
     })
 }
 
@@ -257,6 +305,47 @@ pub fn estimate(
 mod tests {
     use super::*;
     use nalgebra::Translation3;
+
+    #[test]
+    fn axes_about_one_axis_leave_the_turn_about_it_to_the_prior() {
+        let truth = exp(&Vector3::new(0.3, -1.1, 0.7));
+        let prior = truth * exp(&Vector3::new(0.1, 0.12, -0.08));
+        let mut s = 3u64;
+        let mut u = || (splitmix(&mut s) >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+        // Both axes of a pair are estimates, each with its own noise.
+        let mut noisy = |ac: Vector3<f64>| {
+            let nb = Vector3::new(u(), u(), u()) * 2e-3;
+            let nc = Vector3::new(u(), u(), u()) * 2e-3;
+            (truth * ac + nb, ac + nc)
+        };
+        // Spread axes: the rotation itself, whatever the prior.
+        let spread: Vec<_> = (0..20)
+            .map(|i| {
+                let a = i as f64;
+                noisy(Vector3::new(a.sin(), (2.0 * a).cos(), (0.7 * a).sin()) * 0.2)
+            })
+            .collect();
+        let (q, axis) = wahba(&spread, &prior).expect("solved");
+        assert!(q.angle_to(&truth) < 0.2f64.to_radians() && axis.is_none());
+        // One axis, turns of either sign: the axis is mapped, the prior
+        // kept about it.
+        let ac_axis = Vector3::new(0.2, 0.9, -0.1).normalize();
+        let single: Vec<_> = (0..20)
+            .map(|i| {
+                let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+                noisy(ac_axis * (0.1 + 0.01 * i as f64) * sign)
+            })
+            .collect();
+        let (q, axis) = wahba(&single, &prior).expect("solved");
+        let ab_axis = truth * ac_axis;
+        let axis = axis.expect("flagged unresolved");
+        assert!(axis.cross(&ab_axis).norm() < 0.01);
+        assert!((q * ac_axis).angle(&ab_axis) < 0.01);
+        // Nearest the prior: what is left is a turn about the axis.
+        let left = (q * truth.inverse()).scaled_axis();
+        assert!(left.cross(&ab_axis).norm() < 0.01);
+        assert!(q.angle_to(&prior) <= truth.angle_to(&prior));
+    }
 
     #[test]
     fn essential_matrix_gives_the_camera_rotation() {

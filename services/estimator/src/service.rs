@@ -605,6 +605,7 @@ impl Worker {
                 2,
                 3f64.to_radians(),
                 sigma_n,
+                &p.body_from_camera.rotation,
             ) else {
                 return false;
             };
@@ -612,6 +613,7 @@ impl Worker {
                 camera = p.camera,
                 pairs = he.pairs,
                 residual_deg = he.residual_rad.to_degrees(),
+                one_axis = he.unresolved_axis.is_some(),
                 "hand-eye rotation found"
             );
             found.push((k, he));
@@ -619,7 +621,11 @@ impl Worker {
         for (k, he) in found {
             let p = &mut self.config.cameras[k];
             p.body_from_camera.rotation = he.body_from_camera;
-            p.rotation_sigma_rad = 2f64.to_radians().max(3.0 * he.residual_rad);
+            // About an axis the motion did not resolve, the prior's
+            // rotation and its σ stand.
+            if he.unresolved_axis.is_none() {
+                p.rotation_sigma_rad = 2f64.to_radians().max(3.0 * he.residual_rad);
+            }
         }
         true
     }

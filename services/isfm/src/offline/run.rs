@@ -417,6 +417,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
                 2,
                 3f64.to_radians(),
                 sigma_n,
+                &p.body_from_camera.rotation,
             )
             .with_context(|| {
                 format!(
@@ -433,12 +434,17 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
                 camera = p.camera,
                 pairs = he.pairs,
                 residual_deg = he.residual_rad.to_degrees(),
+                one_axis = he.unresolved_axis.is_some(),
                 error_deg = err,
                 "hand-eye rotation"
             );
             handeye_err = Some(handeye_err.map_or(err, |e: f64| e.max(err)));
             p.body_from_camera.rotation = he.body_from_camera;
-            p.rotation_sigma_rad = 2f64.to_radians().max(3.0 * he.residual_rad);
+            // About an axis the motion did not resolve, the prior's
+            // rotation and its σ stand.
+            if he.unresolved_axis.is_none() {
+                p.rotation_sigma_rad = 2f64.to_radians().max(3.0 * he.residual_rad);
+            }
         }
     }
     let imu: &[ImuSample] = &input.imu;
