@@ -117,13 +117,23 @@ pub struct FilterConfig {
     /// point. At 99.7 % (11.8) slow-drifting and swapped outlier tracks
     /// passed often enough to double the NEES of a run with 20 % of them.
     pub chi2_gate: f64,
-    /// χ² gate (2 dof) on each member of RANSAC's consensus, against the
-    /// state before the update; those that fail get the second chance
-    /// that `chi2_gate` judges. 9.21 is the 99 % point. On 20 seeds of
-    /// `generic` with 20 % outlier tracks, no such gate gave a position
-    /// NEES of 6.0 and 9.21 gave 5.1; 6.0 here gave 4.8 but took `circle`
-    /// from 4.0 to 5.7 and its ATE from 0.065 m to 0.096 m.
+    /// χ² gate (2 dof) on each member of RANSAC's consensus whose point
+    /// is young (see `inlier_gate_below_updates`), against the state
+    /// before the update; those that fail get the second chance that
+    /// `chi2_gate` judges. 9.21 is the 99 % point.
     pub inlier_chi2_gate: f64,
+    /// Points updated fewer times than this are young. A track that slid
+    /// onto a neighbour of its point does so early, and fits RANSAC's
+    /// pixel threshold; a point that has been consistent for many frames
+    /// and is now many σ off is more often telling an over-confident
+    /// filter that it is off (and one that keeps failing is dropped by
+    /// `max_consecutive_rejections`). On 20 seeds of `generic` with 20 %
+    /// outlier tracks the position NEES was 6.04 without the gate, 5.09
+    /// with it on every point and 5.26 with it on young points; on six
+    /// seeds of the 10-minute `circle`, 4.7, 7.6 (a seed that started
+    /// with a scale error never worked it off) and 4.1, with the median
+    /// ATE 0.10, 0.10 and 0.064 m.
+    pub inlier_gate_below_updates: u32,
     /// A point that fails the gate this many frames in a row is dropped.
     pub max_consecutive_rejections: u32,
     /// Norm of gravity, m/s² (the pseudo-measurement `‖γ‖`).
@@ -218,6 +228,7 @@ impl Default for FilterConfig {
             update_iterations: 1,
             chi2_gate: 6.0,
             inlier_chi2_gate: 9.21,
+            inlier_gate_below_updates: 10,
             max_consecutive_rejections: 3,
             gravity_norm_m_s2: 9.81,
             gravity_norm_sigma_m_s2: 0.01,

@@ -1524,13 +1524,38 @@ impl Filter {
         // RANSAC's threshold is in pixels, whatever the point's own
         // uncertainty; a track that follows a neighbour of its point fits
         // the consensus within it, and on a well-known point is still many
-        // σ off. Those get their second chance below, against the
-        // corrected state.
-        best.retain(|&i| {
-            s_of(&obs[i], &pht, i).try_inverse().is_some_and(|si| {
-                (obs[i].r.transpose() * si * obs[i].r)[(0, 0)] < self.cfg.inlier_chi2_gate
+        // σ off. Young points get the χ² gate as well, and those that fail
+        // it their second chance below, against the corrected state (see
+        // `inlier_gate_below_updates` for why old ones do not). The gate
+        // is relative to the consensus: when its median χ² is above the
+        // 1.39 of 2 dof, the state is off for every track alike, and the
+        // gate widens by as much, so that it never refuses the consensus
+        // itself.
+        let chi2: Vec<f64> = best
+            .iter()
+            .map(|&i| {
+                s_of(&obs[i], &pht, i)
+                    .try_inverse()
+                    .map_or(f64::INFINITY, |si| {
+                        (obs[i].r.transpose() * si * obs[i].r)[(0, 0)]
+                    })
             })
-        });
+            .collect();
+        let mut sorted = chi2.clone();
+        sorted.sort_by(f64::total_cmp);
+        const CHI2_2DOF_MEDIAN: f64 = 1.386;
+        let spread = sorted
+            .get(sorted.len() / 2)
+            .map_or(1.0, |m| (m / CHI2_2DOF_MEDIAN).max(1.0));
+        let gate = self.cfg.inlier_chi2_gate * spread;
+        let young = self.cfg.inlier_gate_below_updates;
+        let keep: Vec<bool> = chi2
+            .iter()
+            .zip(&best)
+            .map(|(&c, &i)| c < gate || self.points[obs[i].point].updates >= young)
+            .collect();
+        let mut keep = keep.into_iter();
+        best.retain(|_| keep.next().unwrap_or(false));
         let mut accepted = vec![false; obs.len()];
         let mut innovations: Vec<Vector2<f64>> = Vec::new();
         if !best.is_empty() {
@@ -2712,11 +2737,11 @@ mod tests {
     }
 
     #[test]
-    fn a_consensus_member_many_sigma_off_gets_only_the_second_chance() {
-        // Well-known points seen where they are predicted, but for one seen
-        // 2.4 px off: inside RANSAC's 2.5 px, but χ² ≈ 12 against its own
-        // S. It must not enter the update with the consensus, and the
-        // second chance (χ² gate 6) refuses it too.
+    fn a_young_consensus_member_many_sigma_off_gets_only_the_second_chance() {
+        // Young, well-known points seen where they are predicted, but for
+        // one seen 2.4 px off: inside RANSAC's 2.5 px, but χ² ≈ 12 against
+        // its own S. It must not enter the update with the consensus, and
+        // the second chance (χ² gate 6) refuses it too.
         let mut f = moving_filter();
         let px = 1.0 / 450.0;
         for id in 0..12u64 {
@@ -2737,6 +2762,7 @@ mod tests {
             let off = if i == 5 { 2.4 * px } else { 0.0 };
             seen.insert(pt.track_id, [h.x + off, h.y]);
         }
+        let mut old = f.clone();
         let report = f.camera_update(0, &seen);
         assert_eq!(report.observed, 12);
         assert_eq!(report.inliers, 11);
@@ -2746,6 +2772,11 @@ mod tests {
             .iter()
             .enumerate()
             .all(|(i, p)| i == 5 || p.rejections == 0));
+        // The same points with a long consistent history: RANSAC decides.
+        for p in &mut old.points {
+            p.updates = old.cfg.inlier_gate_below_updates;
+        }
+        assert_eq!(old.camera_update(0, &seen).inliers, 12);
     }
 
     #[test]
