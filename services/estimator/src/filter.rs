@@ -1479,16 +1479,17 @@ impl Filter {
             }
             s
         };
+        // Its χ² (infinite when `S` is singular).
+        let chi2_of = |o: &Obs, pht: &DMatrix<f64>, j: usize| -> f64 {
+            s_of(o, pht, j)
+                .try_inverse()
+                .map_or(f64::INFINITY, |si| (o.r.transpose() * si * o.r)[(0, 0)])
+        };
         // A loose individual gate (×4 the χ² gate: RANSAC decides, this
         // only removes the absurd), then 1-point RANSAC among the survivors.
         let pht = self.pht_matrix(&obs);
         let gated: Vec<usize> = (0..obs.len())
-            .filter(|&i| {
-                let s = s_of(&obs[i], &pht, i);
-                s.try_inverse()
-                    .map(|si| (obs[i].r.transpose() * si * obs[i].r)[(0, 0)])
-                    .is_some_and(|d| d < 4.0 * self.cfg.chi2_gate)
-            })
+            .filter(|&i| chi2_of(&obs[i], &pht, i) < 4.0 * self.cfg.chi2_gate)
             .collect();
         let thr2 = (self.cfg.ransac_threshold_px / self.cfg.pixel_sigma_px).powi(2) * r_var;
         let mut best: Vec<usize> = Vec::new();
@@ -1531,16 +1532,7 @@ impl Filter {
         // 1.39 of 2 dof, the state is off for every track alike, and the
         // gate widens by as much, so that it never refuses the consensus
         // itself.
-        let chi2: Vec<f64> = best
-            .iter()
-            .map(|&i| {
-                s_of(&obs[i], &pht, i)
-                    .try_inverse()
-                    .map_or(f64::INFINITY, |si| {
-                        (obs[i].r.transpose() * si * obs[i].r)[(0, 0)]
-                    })
-            })
-            .collect();
+        let chi2: Vec<f64> = best.iter().map(|&i| chi2_of(&obs[i], &pht, i)).collect();
         let mut sorted = chi2.clone();
         sorted.sort_by(f64::total_cmp);
         const CHI2_2DOF_MEDIAN: f64 = 1.386;
@@ -1549,13 +1541,12 @@ impl Filter {
             .map_or(1.0, |m| (m / CHI2_2DOF_MEDIAN).max(1.0));
         let gate = self.cfg.inlier_chi2_gate * spread;
         let young = self.cfg.inlier_gate_below_updates;
-        let keep: Vec<bool> = chi2
+        best = best
             .iter()
-            .zip(&best)
-            .map(|(&c, &i)| c < gate || self.points[obs[i].point].updates >= young)
+            .zip(&chi2)
+            .filter(|&(&i, &c)| c < gate || self.points[obs[i].point].updates >= young)
+            .map(|(&i, _)| i)
             .collect();
-        let mut keep = keep.into_iter();
-        best.retain(|_| keep.next().unwrap_or(false));
         let mut accepted = vec![false; obs.len()];
         let mut innovations: Vec<Vector2<f64>> = Vec::new();
         if !best.is_empty() {
@@ -1580,9 +1571,7 @@ impl Filter {
             let mut rescue: Vec<Obs> = Vec::new();
             let mut rescue_cols: Vec<usize> = Vec::new();
             for (j, (i, o2)) in again.into_iter().enumerate() {
-                let ok = s_of(&o2, &again_pht, j)
-                    .try_inverse()
-                    .is_some_and(|si| (o2.r.transpose() * si * o2.r)[(0, 0)] < self.cfg.chi2_gate);
+                let ok = chi2_of(&o2, &again_pht, j) < self.cfg.chi2_gate;
                 if ok {
                     accepted[i] = true;
                     innovations.push(obs[i].r);
