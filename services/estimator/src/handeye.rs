@@ -10,6 +10,7 @@
 //! linearisation needs a prior within a few degrees; this gives one from
 //! any start, including the identity.
 
+use crate::config::CameraPrior;
 use crate::so3::exp;
 use isfm_proto::{FeatureFrame, ImuSample};
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector2, Vector3};
@@ -29,6 +30,19 @@ pub struct HandEye {
     /// about the axis maps the axes alike), and is left as the prior had
     /// it. `None` when the axes spread enough to fix all three.
     pub unresolved_axis: Option<Vector3<f64>>,
+}
+
+impl HandEye {
+    /// Puts this estimate into a camera's prior: the rotation, and a σ
+    /// the filter's linearisation can start from (2°, or three times the
+    /// misfit if worse). About an axis the motion did not resolve, the
+    /// rotation is the prior's and so its σ stands.
+    pub fn apply_to(&self, prior: &mut CameraPrior) {
+        prior.body_from_camera.rotation = self.body_from_camera;
+        if self.unresolved_axis.is_none() {
+            prior.rotation_sigma_rad = 2f64.to_radians().max(3.0 * self.residual_rad);
+        }
+    }
 }
 
 /// The turn about the body's main rotation axis counts as found when the

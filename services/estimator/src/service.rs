@@ -619,13 +619,7 @@ impl Worker {
             found.push((k, he));
         }
         for (k, he) in found {
-            let p = &mut self.config.cameras[k];
-            p.body_from_camera.rotation = he.body_from_camera;
-            // About an axis the motion did not resolve, the prior's
-            // rotation and its σ stand.
-            if he.unresolved_axis.is_none() {
-                p.rotation_sigma_rad = 2f64.to_radians().max(3.0 * he.residual_rad);
-            }
+            he.apply_to(&mut self.config.cameras[k]);
         }
         true
     }

@@ -439,12 +439,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
                 "hand-eye rotation"
             );
             handeye_err = Some(handeye_err.map_or(err, |e: f64| e.max(err)));
-            p.body_from_camera.rotation = he.body_from_camera;
-            // About an axis the motion did not resolve, the prior's
-            // rotation and its σ stand.
-            if he.unresolved_axis.is_none() {
-                p.rotation_sigma_rad = 2f64.to_radians().max(3.0 * he.residual_rad);
-            }
+            he.apply_to(p);
         }
     }
     let imu: &[ImuSample] = &input.imu;
