@@ -24,7 +24,7 @@ fn warmed_up() -> (
             body_from_camera: c.body_from_camera,
             rotation_sigma_rad: 0.02,
             translation_sigma_m: 0.05,
-            focal_px: c.intrinsics.fx,
+            intrinsics: c.intrinsics,
         })
         .collect();
     let cfg = FilterConfig {

@@ -1,6 +1,7 @@
 //! What the filter is told before it starts: noise models, the prior on
 //! each camera's mounting, gravity, and how many points it may carry.
 
+use isfm_proto::camera::CameraIntrinsics;
 use nalgebra::{Isometry3, Vector3};
 
 /// The prior on one camera's mounting (`body_from_camera`, EuRoC's `T_BS`).
@@ -14,9 +15,12 @@ pub struct CameraPrior {
     pub rotation_sigma_rad: f64,
     /// 1σ of the translation, per axis, metres.
     pub translation_sigma_m: f64,
-    /// Focal length in pixels, to turn the pixel noise into normalised
-    /// coordinates (the filter never sees pixels).
-    pub focal_px: f64,
+    /// The camera's intrinsics (not estimated: the filter is given them),
+    /// to turn the tracker's pixel noise into the normalised coordinates
+    /// the filter works in. The lens's distortion matters there: a pixel
+    /// near the corner of a EuRoC lens is up to about twice as far in
+    /// normalised coordinates as one at the centre.
+    pub intrinsics: CameraIntrinsics,
 }
 
 /// How the gravity state starts.

@@ -71,12 +71,13 @@ use crate::model::{
 };
 use crate::so3::{exp, right_jacobian};
 use crate::stillness::{Stillness, StillnessConfig};
+use isfm_proto::camera::CameraIntrinsics;
 use isfm_proto::{
     CameraExtrinsics, Covariance, FeatureFrame, ImuSample, Pose, StateEstimate, StatusFlags,
 };
 use nalgebra::{
-    Cholesky, DMatrix, DVector, Dyn, Isometry3, Matrix2, Matrix3, SMatrix, SVector, Translation3,
-    UnitQuaternion, Vector2, Vector3,
+    Cholesky, DMatrix, DVector, Dyn, Isometry3, Matrix2, Matrix3, Matrix4, SMatrix, SVector,
+    Translation3, UnitQuaternion, Vector2, Vector3,
 };
 use std::collections::HashMap;
 
@@ -99,7 +100,13 @@ struct Mount {
     camera: u8,
     r_bc: UnitQuaternion<f64>,
     p_bc: Vector3<f64>,
+    /// The pixel noise in normalised coordinates at the image centre (its
+    /// isotropic approximation, for the detectors; see
+    /// [`Mount::noise_at`]).
     sigma_n: f64,
+    intrinsics: CameraIntrinsics,
+    /// The tracker's pixel noise, px².
+    pixel_var: f64,
     /// Whether the translation is estimated yet; until then it is a
     /// Schmidt consider state (see [`MOUNT_LEVER_ARM_RELEASE_M`]).
     translation_free: bool,
@@ -109,6 +116,28 @@ struct Mount {
     last_rotation: Option<UnitQuaternion<f64>>,
     /// How far the camera turned between its two previous frames, rad.
     last_turn_rad: f64,
+}
+
+impl Mount {
+    /// The covariance in normalised coordinates of a feature measured at
+    /// `z`: `σ²·(JᵀJ)⁻¹` for the pixels' Jacobian `J = K·∂distort/∂z`.
+    /// The tracker's noise is isotropic in the raw image; through a
+    /// EuRoC lens a pixel near the corners spans about twice the
+    /// normalised distance of one at the centre, and with one σ for the
+    /// whole image those features counted as twice as precise as they
+    /// are. On 20 seeds, the position NEES of `generic` with
+    /// `perturbed:10,0.2` went from 3.35 to 2.56, with 20 % outliers from
+    /// 5.26 to 3.45, of `circle` from 4.01 to 3.03.
+    fn noise_at(&self, z: &Vector2<f64>) -> Matrix2<f64> {
+        let (_, jd) = self.intrinsics.distortion.distort_with_jacobian([z.x, z.y]);
+        let (fx, fy) = (self.intrinsics.fx, self.intrinsics.fy);
+        let j = Matrix2::new(fx * jd[0][0], fx * jd[0][1], fy * jd[1][0], fy * jd[1][1]);
+        (j.transpose() * j)
+            .try_inverse()
+            .map(|m| m * self.pixel_var)
+            .filter(|m| m.iter().all(|x| x.is_finite()) && m[(0, 0)] > 0.0 && m[(1, 1)] > 0.0)
+            .unwrap_or_else(|| Matrix2::identity() * self.sigma_n * self.sigma_n)
+    }
 }
 
 /// A mounting translation known worse than [`MOUNT_TRANSLATION_HELD_ABOVE_M`]
@@ -497,7 +526,9 @@ impl Filter {
                 camera: c.camera,
                 r_bc: c.body_from_camera.rotation,
                 p_bc: c.body_from_camera.translation.vector,
-                sigma_n: cfg.pixel_sigma_px / c.focal_px.max(1.0),
+                sigma_n: cfg.pixel_sigma_px / c.intrinsics.fx.max(1.0),
+                intrinsics: c.intrinsics,
+                pixel_var: cfg.pixel_sigma_px * cfg.pixel_sigma_px,
                 translation_free: c.translation_sigma_m <= MOUNT_TRANSLATION_HELD_ABOVE_M,
                 release_rad: (MOUNT_LEVER_ARM_RELEASE_M / c.translation_sigma_m.max(1e-6))
                     .min(std::f64::consts::FRAC_PI_2),
@@ -1376,6 +1407,7 @@ impl Filter {
             cols,
             h,
             extra,
+            noise: self.mounts[k].noise_at(&z),
         })
     }
 
@@ -1412,9 +1444,10 @@ impl Filter {
         out
     }
 
-    /// `S = H·P·Hᵀ + σ²·I` from `H·P` (m×n). Row a of `S` sums the
+    /// `S = H·P·Hᵀ + R` from `H·P` (m×n), `R` the observations' noise
+    /// and second-order blocks. Row a of `S` sums the
     /// columns of `H·P` at observation a's columns, which are contiguous.
-    fn innovation_covariance(obs: &[Obs], hp: &DMatrix<f64>, r_var: f64) -> DMatrix<f64> {
+    fn innovation_covariance(obs: &[Obs], hp: &DMatrix<f64>) -> DMatrix<f64> {
         let m = 2 * obs.len();
         let src = hp.as_slice();
         let mut s = DMatrix::zeros(m, m);
@@ -1431,9 +1464,9 @@ impl Filter {
                         }
                     }
                 }
-                d[a] += r_var;
-                d[2 * j] += o.extra[(row, 0)];
-                d[2 * j + 1] += o.extra[(row, 1)];
+                let add = o.extra + o.noise;
+                d[2 * j] += add[(row, 0)];
+                d[2 * j + 1] += add[(row, 1)];
             }
         }
         // Exactly symmetric for the Cholesky factorisation.
@@ -1452,8 +1485,6 @@ impl Filter {
 
     fn camera_update(&mut self, k: usize, seen: &HashMap<u64, [f64; 2]>) -> CameraUpdateReport {
         let cam = self.mounts[k].camera;
-        let sigma_n = self.mounts[k].sigma_n;
-        let r_var = sigma_n * sigma_n;
         let obs: Vec<Obs> = (0..self.points.len())
             .filter(|&i| self.points[i].camera == cam)
             .filter_map(|i| {
@@ -1471,7 +1502,7 @@ impl Filter {
         // `S` of observation j alone, from its columns `2j, 2j + 1` of
         // `P·Hᵀ`.
         let s_of = |o: &Obs, pht: &DMatrix<f64>, j: usize| -> Matrix2<f64> {
-            let mut s = Matrix2::identity() * r_var + o.extra;
+            let mut s = o.noise + o.extra;
             for row in 0..2 {
                 for col in 0..2 {
                     s[(row, col)] += Self::h_dot(o, row, |c| pht[(c, 2 * j + col)]);
@@ -1491,7 +1522,13 @@ impl Filter {
         let gated: Vec<usize> = (0..obs.len())
             .filter(|&i| chi2_of(&obs[i], &pht, i) < 4.0 * self.cfg.chi2_gate)
             .collect();
-        let thr2 = (self.cfg.ransac_threshold_px / self.cfg.pixel_sigma_px).powi(2) * r_var;
+        // The threshold is in raw pixels: in normalised coordinates it is
+        // the residual's Mahalanobis distance under the pixel noise.
+        let thr2 = (self.cfg.ransac_threshold_px / self.cfg.pixel_sigma_px).powi(2);
+        let noise_inv: Vec<Matrix2<f64>> = obs
+            .iter()
+            .map(|o| o.noise.try_inverse().unwrap_or_else(Matrix2::zeros))
+            .collect();
         let mut best: Vec<usize> = Vec::new();
         let hyps = self.cfg.ransac_hypotheses.min(gated.len());
         for hyp in 0..hyps {
@@ -1515,7 +1552,7 @@ impl Filter {
                         oi.r.x - Self::h_dot(oi, 0, |c| dx[c]),
                         oi.r.y - Self::h_dot(oi, 1, |c| dx[c]),
                     );
-                    e.norm_squared() < thr2
+                    (e.transpose() * noise_inv[i] * e)[(0, 0)] < thr2
                 })
                 .collect();
             if inl.len() > best.len() {
@@ -1558,7 +1595,7 @@ impl Filter {
             // estimate, so the same Jacobians and `P·Hᵀ` columns.
             let set: Vec<Obs> = best.iter().map(|&i| obs[i].clone()).collect();
             let cols: Vec<usize> = best.iter().flat_map(|&i| [2 * i, 2 * i + 1]).collect();
-            self.iterated_update(k, set, pht.select_columns(&cols), r_var);
+            self.iterated_update(k, set, pht.select_columns(&cols));
             // Second chance for the rest, against the corrected state.
             let again: Vec<(usize, Obs)> = obs
                 .iter()
@@ -1581,7 +1618,7 @@ impl Filter {
             }
             if !rescue.is_empty() {
                 self.stats.rescue_updates += 1;
-                self.iterated_update(k, rescue, again_pht.select_columns(&rescue_cols), r_var);
+                self.iterated_update(k, rescue, again_pht.select_columns(&rescue_cols));
             }
         }
         let base = self.point_base();
@@ -1603,7 +1640,7 @@ impl Filter {
         let used = innovations.len();
         self.stats.features_used += used as u64;
         if used > 0 {
-            let f = self.priors[k].focal_px;
+            let f = self.priors[k].intrinsics.fx;
             let nf = used as f64;
             report.inliers = used;
             report.rms_innovation_px =
@@ -1620,7 +1657,7 @@ impl Filter {
     /// the last Jacobian. New points start with a depth known only to a
     /// factor of a few, and a single linearisation there makes the filter
     /// over-confident.
-    fn iterated_update(&mut self, k: usize, obs: Vec<Obs>, pht: DMatrix<f64>, r_var: f64) {
+    fn iterated_update(&mut self, k: usize, obs: Vec<Obs>, pht: DMatrix<f64>) {
         let n = self.dim();
         let consider = self.consider_indices();
         let set: Vec<(usize, Vector2<f64>)> = obs.iter().map(|o| (o.point, o.z)).collect();
@@ -1651,7 +1688,7 @@ impl Filter {
                 r[2 * j + 1] = o.r.y + Self::h_dot(o, 1, |c| dx[c]);
             }
             let hp = pht.transpose();
-            let s = Self::innovation_covariance(&obs, &hp, r_var);
+            let s = Self::innovation_covariance(&obs, &hp);
             let Some(chol) = s.cholesky() else {
                 break;
             };
@@ -2143,11 +2180,20 @@ impl Filter {
             Vector3::new(xa.x / xa.z, xa.y / xa.z, xa.z.ln())
         };
         let jx = numeric_jacobian(&params);
-        let sn = self.mounts[k].sigma_n;
-        let noise =
-            Matrix3::from_diagonal(&Vector3::new(sn * sn, sn * sn, log_depth_sigma.powi(2)));
+        let noise = self.new_point_noise(k, &z, log_depth_sigma);
         let cols = self.pose_mount_columns(k).to_vec();
         self.insert_point(k, track_id, z, depth.ln(), &cols, &jx, noise, None);
+    }
+
+    /// The noise of a new point's parameters `(y0, ρ)` seen at `z`: the
+    /// measurement's and the depth prior's.
+    fn new_point_noise(&self, k: usize, z: &Vector2<f64>, log_depth_sigma: f64) -> Matrix3<f64> {
+        let mut noise = Matrix3::zeros();
+        noise
+            .fixed_view_mut::<2, 2>(0, 0)
+            .copy_from(&self.mounts[k].noise_at(z));
+        noise[(2, 2)] = log_depth_sigma.powi(2);
+        noise
     }
 
     /// Undelayed initialisation at the depth prior, anchored at clone
@@ -2163,9 +2209,7 @@ impl Filter {
         depth: f64,
         log_depth_sigma: f64,
     ) {
-        let sn = self.mounts[k].sigma_n;
-        let noise =
-            Matrix3::from_diagonal(&Vector3::new(sn * sn, sn * sn, log_depth_sigma.powi(2)));
+        let noise = self.new_point_noise(k, &zc, log_depth_sigma);
         let none: SMatrix<f64, 3, 0> = SMatrix::zeros();
         let id = self.clones[ci].id;
         self.insert_point(k, track_id, zc, depth.ln(), &[], &none, noise, Some(id));
@@ -2215,8 +2259,14 @@ impl Filter {
         let base = params(&[0.0; 22]);
         let jx: SMatrix<f64, 3, 18> = j.fixed_columns::<18>(0).into_owned();
         let jn: SMatrix<f64, 3, 4> = j.fixed_columns::<4>(18).into_owned();
-        let sn = self.mounts[k].sigma_n;
-        let noise: Matrix3<f64> = jn * jn.transpose() * (sn * sn);
+        let mut obs_noise: Matrix4<f64> = Matrix4::zeros();
+        obs_noise
+            .fixed_view_mut::<2, 2>(0, 0)
+            .copy_from(&self.mounts[k].noise_at(&z));
+        obs_noise
+            .fixed_view_mut::<2, 2>(2, 2)
+            .copy_from(&self.mounts[k].noise_at(&zc));
+        let noise: Matrix3<f64> = jn * obs_noise * jn.transpose();
         let cb = self.clone_base() + 6 * ci;
         let mut cols = self.pose_mount_columns(k).to_vec();
         cols.extend(cb..cb + 6);
@@ -2489,6 +2539,8 @@ struct Obs {
     /// What the second-order terms of the depth add to this
     /// observation's block of `S` (see [`Filter::observe`]).
     extra: Matrix2<f64>,
+    /// The measurement's noise covariance (see [`Mount::noise_at`]).
+    noise: Matrix2<f64>,
 }
 
 /// The two Jacobian rows of an observation on its [`OBS_COLS`] columns;
@@ -2526,7 +2578,7 @@ mod tests {
                 ),
                 rotation_sigma_rad: 0.01,
                 translation_sigma_m: 0.01,
-                focal_px: 450.0,
+                intrinsics: CameraIntrinsics::euroc_cam0(),
             }],
         );
         f.process_imu(&ImuSample {
@@ -3213,6 +3265,50 @@ mod tests {
         let n = f.dim();
         let block = f.cov.view((n - 3, n - 3), (3, 3)).into_owned();
         assert!(block.cholesky().is_some());
+    }
+
+    #[test]
+    fn pixel_noise_maps_through_the_lens_to_normalised_coordinates() {
+        // The moving filter's camera is EuRoC's cam0 (radial-tangential).
+        let f = moving_filter();
+        let m = &f.mounts[0];
+        let intr = m.intrinsics;
+        let var = f.cfg.pixel_sigma_px.powi(2);
+        for z in [
+            Vector2::new(0.0, 0.0),
+            Vector2::new(0.3, -0.2),
+            Vector2::new(-0.7, 0.45),
+        ] {
+            // The pixels' Jacobian by central differences of the
+            // projection itself.
+            let h = 1e-6;
+            let mut j = Matrix2::zeros();
+            for c in 0..2 {
+                let mut a = z;
+                let mut b = z;
+                a[c] += h;
+                b[c] -= h;
+                let (pa, pb) = (
+                    intr.normalized_to_pixel([a.x, a.y]),
+                    intr.normalized_to_pixel([b.x, b.y]),
+                );
+                j[(0, c)] = (pa[0] - pb[0]) / (2.0 * h);
+                j[(1, c)] = (pa[1] - pb[1]) / (2.0 * h);
+            }
+            // Pushed back through the Jacobian, the covariance is the
+            // isotropic pixel noise again.
+            let back = j * m.noise_at(&z) * j.transpose();
+            assert!(
+                (back - Matrix2::identity() * var).abs().max() < 1e-6 * var,
+                "at {z:?}: {back}"
+            );
+        }
+        // At the centre it is the focal length's σ; toward the corner the
+        // barrel distortion compresses the image, so a pixel spans more.
+        let centre = m.noise_at(&Vector2::zeros());
+        assert!((centre[(0, 0)] - var / (intr.fx * intr.fx)).abs() < 1e-12 * var);
+        let corner = m.noise_at(&Vector2::new(-0.7, 0.45));
+        assert!(corner.determinant() > 2.0 * centre.determinant());
     }
 
     #[test]

@@ -100,7 +100,6 @@ impl CalibPrior {
         reference: &CameraSensor,
         seed: u64,
     ) -> anyhow::Result<CameraPrior> {
-        let focal_px = reference.intrinsics.fx;
         let (body_from_camera, rot_sigma, trans_sigma) = match self {
             CalibPrior::Truth => (reference.body_from_camera, 1e-5, 1e-5),
             CalibPrior::Identity => (Isometry3::identity(), 30f64.to_radians(), 0.1),
@@ -138,7 +137,7 @@ impl CalibPrior {
             body_from_camera,
             rotation_sigma_rad: rot_sigma,
             translation_sigma_m: trans_sigma,
-            focal_px,
+            intrinsics: reference.intrinsics,
         })
     }
 }

@@ -594,7 +594,7 @@ impl Worker {
             if p.rotation_sigma_rad <= HANDEYE_ABOVE_RAD {
                 continue;
             }
-            let sigma_n = pixel_sigma / p.focal_px.max(1.0);
+            let sigma_n = pixel_sigma / p.intrinsics.fx.max(1.0);
             let Some(he) = crate::handeye::estimate(
                 &imu,
                 &frames,
@@ -1215,7 +1215,7 @@ mod tests {
                 body_from_camera: nalgebra::Isometry3::identity(),
                 rotation_sigma_rad: 0.1,
                 translation_sigma_m: 0.2,
-                focal_px: 400.0,
+                intrinsics: isfm_proto::camera::CameraIntrinsics::euroc_cam0(),
             }],
         );
         assert!(f.process_imu(&ImuSample {

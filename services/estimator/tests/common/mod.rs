@@ -28,7 +28,7 @@ pub fn priors_from_truth(sim: &SimOutput) -> Vec<CameraPrior> {
             body_from_camera: c.body_from_camera,
             rotation_sigma_rad: 1e-4,
             translation_sigma_m: 1e-4,
-            focal_px: c.intrinsics.fx,
+            intrinsics: c.intrinsics,
         })
         .collect()
 }

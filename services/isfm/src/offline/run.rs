@@ -406,7 +406,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         let first_frame = input.frames.first().map_or(t0, |f| f.stamp_ns);
         let end = first_frame + HANDEYE_WINDOW_NS;
         for (p, (_, sensor)) in priors.iter_mut().zip(&cameras) {
-            let sigma_n = cfg.pixel_sigma_px / p.focal_px.max(1.0);
+            let sigma_n = cfg.pixel_sigma_px / p.intrinsics.fx.max(1.0);
             let he = isfm_estimator::handeye::estimate(
                 &input.imu,
                 &input.frames,
