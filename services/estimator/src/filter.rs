@@ -1483,6 +1483,15 @@ impl Filter {
             .sum()
     }
 
+    /// Observations linearised together: their `P·Hᵀ` (n×2m), its
+    /// transpose `H·P` and their innovation covariance `S` (2m×2m).
+    fn linearise(&self, obs: Vec<Obs>) -> Linearised {
+        let pht = self.pht_matrix(&obs);
+        let hp = pht.transpose();
+        let s = Self::innovation_covariance(&obs, &hp);
+        Linearised { obs, pht, hp, s }
+    }
+
     fn camera_update(&mut self, k: usize, seen: &HashMap<u64, [f64; 2]>) -> CameraUpdateReport {
         let cam = self.mounts[k].camera;
         let obs: Vec<Obs> = (0..self.points.len())
@@ -1499,28 +1508,30 @@ impl Filter {
         if obs.is_empty() {
             return report;
         }
-        // `S` of observation j alone, from its columns `2j, 2j + 1` of
-        // `P·Hᵀ`.
-        let s_of = |o: &Obs, pht: &DMatrix<f64>, j: usize| -> Matrix2<f64> {
-            let mut s = o.noise + o.extra;
-            for row in 0..2 {
-                for col in 0..2 {
-                    s[(row, col)] += Self::h_dot(o, row, |c| pht[(c, 2 * j + col)]);
-                }
-            }
-            s
+        // One `S` of all the observations: its diagonal blocks are each
+        // one's own, for the gates, and its off-diagonal blocks
+        // `H_i·P·H_jᵀ` give RANSAC each hypothesis's prediction of every
+        // other observation, and then the update its `S`, without another
+        // pass over `P·Hᵀ`.
+        let all = self.linearise(obs);
+        let obs = &all.obs;
+        let s_all = &all.s;
+        let block = |i: usize, j: usize| -> Matrix2<f64> {
+            s_all.fixed_view::<2, 2>(2 * i, 2 * j).into_owned()
         };
         // Its χ² (infinite when `S` is singular).
-        let chi2_of = |o: &Obs, pht: &DMatrix<f64>, j: usize| -> f64 {
-            s_of(o, pht, j)
+        let chi2_of = |lin: &Linearised, j: usize| -> f64 {
+            let o = &lin.obs[j];
+            lin.s
+                .fixed_view::<2, 2>(2 * j, 2 * j)
+                .into_owned()
                 .try_inverse()
                 .map_or(f64::INFINITY, |si| (o.r.transpose() * si * o.r)[(0, 0)])
         };
         // A loose individual gate (×4 the χ² gate: RANSAC decides, this
         // only removes the absurd), then 1-point RANSAC among the survivors.
-        let pht = self.pht_matrix(&obs);
         let gated: Vec<usize> = (0..obs.len())
-            .filter(|&i| chi2_of(&obs[i], &pht, i) < 4.0 * self.cfg.chi2_gate)
+            .filter(|&i| chi2_of(&all, i) < 4.0 * self.cfg.chi2_gate)
             .collect();
         // The threshold is in raw pixels: in normalised coordinates it is
         // the residual's Mahalanobis distance under the pixel noise.
@@ -1538,20 +1549,23 @@ impl Filter {
                 gated[(splitmix(&mut self.rng) % gated.len() as u64) as usize]
             };
             let o = &obs[pick];
-            let Some(si) = s_of(o, &pht, pick).try_inverse() else {
+            let Some(si) = block(pick, pick).try_inverse() else {
                 continue;
             };
-            // The state after updating with this one observation.
-            let dx = pht.fixed_columns::<2>(2 * pick) * (si * o.r);
+            // After updating with this one observation, observation i's
+            // residual is `r_i − H_i·P·H_pickᵀ·S_pick⁻¹·r_pick`; `S`'s
+            // diagonal block holds the noise as well, which is not part of
+            // `H·P·Hᵀ`.
+            let g = si * o.r;
             let inl: Vec<usize> = gated
                 .iter()
                 .copied()
                 .filter(|&i| {
-                    let oi = &obs[i];
-                    let e = Vector2::new(
-                        oi.r.x - Self::h_dot(oi, 0, |c| dx[c]),
-                        oi.r.y - Self::h_dot(oi, 1, |c| dx[c]),
-                    );
+                    let mut hph = block(i, pick);
+                    if i == pick {
+                        hph -= o.noise + o.extra;
+                    }
+                    let e = obs[i].r - hph * g;
                     (e.transpose() * noise_inv[i] * e)[(0, 0)] < thr2
                 })
                 .collect();
@@ -1569,7 +1583,7 @@ impl Filter {
         // 1.39 of 2 dof, the state is off for every track alike, and the
         // gate widens by as much, so that it never refuses the consensus
         // itself.
-        let chi2: Vec<f64> = best.iter().map(|&i| chi2_of(&obs[i], &pht, i)).collect();
+        let chi2: Vec<f64> = best.iter().map(|&i| chi2_of(&all, i)).collect();
         let mut sorted = chi2.clone();
         sorted.sort_by(f64::total_cmp);
         const CHI2_2DOF_MEDIAN: f64 = 1.386;
@@ -1592,10 +1606,8 @@ impl Filter {
                 innovations.push(obs[i].r);
             }
             // The first linearisation is the one RANSAC used: the same
-            // estimate, so the same Jacobians and `P·Hᵀ` columns.
-            let set: Vec<Obs> = best.iter().map(|&i| obs[i].clone()).collect();
-            let cols: Vec<usize> = best.iter().flat_map(|&i| [2 * i, 2 * i + 1]).collect();
-            self.iterated_update(k, set, pht.select_columns(&cols));
+            // estimate, so the same Jacobians, `P·Hᵀ` columns and `S`.
+            self.iterated_update(k, all.subset(&best));
             // Second chance for the rest, against the corrected state.
             let again: Vec<(usize, Obs)> = obs
                 .iter()
@@ -1603,22 +1615,20 @@ impl Filter {
                 .filter(|(i, _)| !accepted[*i])
                 .filter_map(|(i, o)| Some((i, self.observe(k, o.point, o.z, None)?)))
                 .collect();
-            let again_obs: Vec<Obs> = again.iter().map(|(_, o)| o.clone()).collect();
-            let again_pht = self.pht_matrix(&again_obs);
-            let mut rescue: Vec<Obs> = Vec::new();
-            let mut rescue_cols: Vec<usize> = Vec::new();
-            for (j, (i, o2)) in again.into_iter().enumerate() {
-                let ok = chi2_of(&o2, &again_pht, j) < self.cfg.chi2_gate;
-                if ok {
-                    accepted[i] = true;
-                    innovations.push(obs[i].r);
-                    rescue.push(o2);
-                    rescue_cols.extend([2 * j, 2 * j + 1]);
+            if !again.is_empty() {
+                let (idx, again_obs): (Vec<usize>, Vec<Obs>) = again.into_iter().unzip();
+                let again = self.linearise(again_obs);
+                let rescue: Vec<usize> = (0..idx.len())
+                    .filter(|&j| chi2_of(&again, j) < self.cfg.chi2_gate)
+                    .collect();
+                for &j in &rescue {
+                    accepted[idx[j]] = true;
+                    innovations.push(obs[idx[j]].r);
                 }
-            }
-            if !rescue.is_empty() {
-                self.stats.rescue_updates += 1;
-                self.iterated_update(k, rescue, again_pht.select_columns(&rescue_cols));
+                if !rescue.is_empty() {
+                    self.stats.rescue_updates += 1;
+                    self.iterated_update(k, again.subset(&rescue));
+                }
             }
         }
         let base = self.point_base();
@@ -1657,15 +1667,15 @@ impl Filter {
     /// the last Jacobian. New points start with a depth known only to a
     /// factor of a few, and a single linearisation there makes the filter
     /// over-confident.
-    fn iterated_update(&mut self, k: usize, obs: Vec<Obs>, pht: DMatrix<f64>) {
+    fn iterated_update(&mut self, k: usize, first: Linearised) {
         let n = self.dim();
         let consider = self.consider_indices();
-        let set: Vec<(usize, Vector2<f64>)> = obs.iter().map(|o| (o.point, o.z)).collect();
+        let set: Vec<(usize, Vector2<f64>)> = first.obs.iter().map(|o| (o.point, o.z)).collect();
         let mut dx = DVector::zeros(n);
-        let mut lin = Some((obs, pht));
+        let mut lin = Some(first);
         let mut last: Option<(DMatrix<f64>, Cholesky<f64, Dyn>)> = None;
         for _ in 0..self.cfg.update_iterations.max(1) {
-            let (obs, pht) = match lin.take() {
+            let Linearised { obs, pht, hp, s } = match lin.take() {
                 Some(first) => first,
                 None => {
                     let obs: Vec<Obs> = set
@@ -1677,8 +1687,7 @@ impl Filter {
                         // keep the previous linearisation.
                         break;
                     }
-                    let pht = self.pht_matrix(&obs);
-                    (obs, pht)
+                    self.linearise(obs)
                 }
             };
             // Innovation about the prior: z − h(x_i) − H_i·(x̂ − x_i).
@@ -1687,8 +1696,6 @@ impl Filter {
                 r[2 * j] = o.r.x + Self::h_dot(o, 0, |c| dx[c]);
                 r[2 * j + 1] = o.r.y + Self::h_dot(o, 1, |c| dx[c]);
             }
-            let hp = pht.transpose();
-            let s = Self::innovation_covariance(&obs, &hp);
             let Some(chol) = s.cholesky() else {
                 break;
             };
@@ -2541,6 +2548,30 @@ struct Obs {
     extra: Matrix2<f64>,
     /// The measurement's noise covariance (see [`Mount::noise_at`]).
     noise: Matrix2<f64>,
+}
+
+/// Observations linearised at one estimate (see [`Filter::linearise`]).
+struct Linearised {
+    obs: Vec<Obs>,
+    /// `P·Hᵀ`, n×2m.
+    pht: DMatrix<f64>,
+    /// `H·P`, 2m×n.
+    hp: DMatrix<f64>,
+    /// `S = H·P·Hᵀ + R`, 2m×2m.
+    s: DMatrix<f64>,
+}
+
+impl Linearised {
+    /// Observations `idx` alone: their rows and columns.
+    fn subset(&self, idx: &[usize]) -> Linearised {
+        let rows: Vec<usize> = idx.iter().flat_map(|&i| [2 * i, 2 * i + 1]).collect();
+        Linearised {
+            obs: idx.iter().map(|&i| self.obs[i].clone()).collect(),
+            pht: self.pht.select_columns(&rows),
+            hp: self.hp.select_rows(&rows),
+            s: self.s.select_rows(&rows).select_columns(&rows),
+        }
+    }
 }
 
 /// The two Jacobian rows of an observation on its [`OBS_COLS`] columns;
