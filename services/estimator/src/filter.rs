@@ -1455,11 +1455,14 @@ impl Filter {
         for (j, o) in obs.iter().enumerate() {
             for row in 0..2 {
                 let a = 2 * j + row;
-                // S is symmetric: its row a is its column a.
-                let d = &mut dst[a * m..(a + 1) * m];
+                // S is symmetric: its row a is its column a, and only its
+                // part down to this observation's diagonal block is
+                // summed; the rest is mirrored below.
+                let end = 2 * j + 2;
+                let d = &mut dst[a * m..a * m + end];
                 for (&c, &h) in o.cols.iter().zip(o.h[row].iter()) {
                     if h != 0.0 {
-                        for (x, p) in d.iter_mut().zip(&src[c * m..(c + 1) * m]) {
+                        for (x, p) in d.iter_mut().zip(&src[c * m..c * m + end]) {
                             *x += h * p;
                         }
                     }
@@ -1469,9 +1472,21 @@ impl Filter {
                 d[2 * j + 1] += add[(row, 1)];
             }
         }
-        // Exactly symmetric for the Cholesky factorisation.
-        let t = s.transpose();
-        (s + t) * 0.5
+        // Exactly symmetric for the Cholesky factorisation: each diagonal
+        // block's two off-diagonal entries were both summed, every other
+        // entry once.
+        for j in 0..obs.len() {
+            let (a, b) = (2 * j, 2 * j + 1);
+            let mean = 0.5 * (s[(a, b)] + s[(b, a)]);
+            s[(a, b)] = mean;
+            s[(b, a)] = mean;
+        }
+        for col in 0..m {
+            for row in (col + 1)..m {
+                s[(row, col)] = s[(col, row)];
+            }
+        }
+        s
     }
 
     /// `H·x` of one observation for a state-sized vector or matrix column.
@@ -1514,7 +1529,8 @@ impl Filter {
         // other observation, and then the update its `S`, without another
         // pass over `P·Hᵀ`.
         let all = self.linearise(obs);
-        let obs = &all.obs;
+        let obs = all.obs.clone();
+        let obs = &obs;
         let s_all = &all.s;
         let block = |i: usize, j: usize| -> Matrix2<f64> {
             s_all.fixed_view::<2, 2>(2 * i, 2 * j).into_owned()
@@ -1606,8 +1622,14 @@ impl Filter {
                 innovations.push(obs[i].r);
             }
             // The first linearisation is the one RANSAC used: the same
-            // estimate, so the same Jacobians, `P·Hᵀ` columns and `S`.
-            self.iterated_update(k, all.subset(&best));
+            // estimate, so the same Jacobians, `P·Hᵀ` columns and `S`
+            // (all of it, not a copy, when the consensus is everyone).
+            let first = if best.len() == obs.len() {
+                all
+            } else {
+                all.subset(&best)
+            };
+            self.iterated_update(k, first);
             // Second chance for the rest, against the corrected state.
             let again: Vec<(usize, Obs)> = obs
                 .iter()
