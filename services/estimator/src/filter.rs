@@ -100,13 +100,9 @@ struct Mount {
     camera: u8,
     r_bc: UnitQuaternion<f64>,
     p_bc: Vector3<f64>,
-    /// The pixel noise in normalised coordinates at the image centre (its
-    /// isotropic approximation, for the detectors; see
-    /// [`Mount::noise_at`]).
-    sigma_n: f64,
     intrinsics: CameraIntrinsics,
-    /// The tracker's pixel noise, px².
-    pixel_var: f64,
+    /// The tracker's pixel noise, 1σ, px.
+    pixel_sigma_px: f64,
     /// Whether the translation is estimated yet; until then it is a
     /// Schmidt consider state (see [`MOUNT_LEVER_ARM_RELEASE_M`]).
     translation_free: bool,
@@ -119,6 +115,13 @@ struct Mount {
 }
 
 impl Mount {
+    /// The pixel noise in normalised coordinates at the image centre: its
+    /// isotropic approximation, for the detectors (see
+    /// [`Mount::noise_at`] for the measurements).
+    fn sigma_n(&self) -> f64 {
+        self.pixel_sigma_px / self.intrinsics.fx.max(1.0)
+    }
+
     /// The covariance in normalised coordinates of a feature measured at
     /// `z`: `σ²·(JᵀJ)⁻¹` for the pixels' Jacobian `J = K·∂distort/∂z`.
     /// The tracker's noise is isotropic in the raw image; through a
@@ -134,9 +137,9 @@ impl Mount {
         let j = Matrix2::new(fx * jd[0][0], fx * jd[0][1], fy * jd[1][0], fy * jd[1][1]);
         (j.transpose() * j)
             .try_inverse()
-            .map(|m| m * self.pixel_var)
+            .map(|m| m * (self.pixel_sigma_px * self.pixel_sigma_px))
             .filter(|m| m.iter().all(|x| x.is_finite()) && m[(0, 0)] > 0.0 && m[(1, 1)] > 0.0)
-            .unwrap_or_else(|| Matrix2::identity() * self.sigma_n * self.sigma_n)
+            .unwrap_or_else(|| Matrix2::identity() * self.sigma_n().powi(2))
     }
 }
 
@@ -526,9 +529,8 @@ impl Filter {
                 camera: c.camera,
                 r_bc: c.body_from_camera.rotation,
                 p_bc: c.body_from_camera.translation.vector,
-                sigma_n: cfg.pixel_sigma_px / c.intrinsics.fx.max(1.0),
                 intrinsics: c.intrinsics,
-                pixel_var: cfg.pixel_sigma_px * cfg.pixel_sigma_px,
+                pixel_sigma_px: cfg.pixel_sigma_px,
                 translation_free: c.translation_sigma_m <= MOUNT_TRANSLATION_HELD_ABOVE_M,
                 release_rad: (MOUNT_LEVER_ARM_RELEASE_M / c.translation_sigma_m.max(1e-6))
                     .min(std::f64::consts::FRAC_PI_2),
@@ -1136,7 +1138,7 @@ impl Filter {
                 .collect();
             let still = self
                 .stillness
-                .frame(frame.stamp_ns, &feats, self.mounts[0].sigma_n);
+                .frame(frame.stamp_ns, &feats, self.mounts[0].sigma_n());
             if still && self.cfg.zero_velocity_updates {
                 self.zero_velocity_update();
             }
@@ -1257,7 +1259,7 @@ impl Filter {
             .fold(0.0, f64::max)
             .sqrt();
         let derotation = 3.0 * mount_sigma * (turn.angle() + self.mounts[k].last_turn_rad);
-        let bound = JUMP_SIGMAS * self.mounts[k].sigma_n + derotation;
+        let bound = JUMP_SIGMAS * self.mounts[k].sigma_n() + derotation;
         frame
             .features
             .iter()
@@ -2075,7 +2077,7 @@ impl Filter {
                 );
             let (id, _, px) = cands.swap_remove(best);
             let z = Vector2::new(seen[&id][0], seen[&id][1]);
-            let sn = self.mounts[k].sigma_n;
+            let sn = self.mounts[k].sigma_n();
             let whole = self
                 .tracks
                 .get(&(cam, id))
