@@ -41,7 +41,8 @@
 //! ever converges, that took the position NEES from 10 to 4.3). Either
 //! way its covariance is carried through the change of variables
 //! (`Filter::reanchor`). A point triangulated from a
-//! clone, its depth known from the start, and one whose track no clone saw
+//! clone, its depth known from the start (to 5 %, or it enters at the
+//! prior: `Filter::precise_triangulation`), and one whose track no clone saw
 //! start with a numeric anchor (the body now) and the correlation with the
 //! pose that their initialisation's Jacobian gives. (Triangulated points
 //! anchored at their clone did as well over a minute but let the
@@ -258,6 +259,10 @@ pub struct FilterStats {
     pub candidates_refused: u64,
     /// Times a track with parallax waited for a pose clone to see it.
     pub candidates_deferred: u64,
+    /// Tracks that entered at the depth prior although a clone gave them
+    /// parallax: the triangulated depth was less precise than a depth the
+    /// filter takes as known (see `Filter::precise_triangulation`).
+    pub triangulations_declined: u64,
     /// Points removed from the state.
     pub points_dropped: u64,
     /// Tracks that jumped between frames (see `Filter::find_jumps`) and
@@ -390,6 +395,15 @@ impl Transition {
 
 /// Nearer than this, a triangulated point is taken for a track that slid.
 const MIN_TRIANGULATED_DEPTH_M: f64 = 0.2;
+
+/// A triangulated point's parameters `(y0, ρ)` (y0 the current
+/// observation) and their error, `jx · δx[cols] + noise`.
+struct TriangulatedPoint {
+    rho: f64,
+    cols: Vec<usize>,
+    jx: SMatrix<f64, 3, 18>,
+    noise: Matrix3<f64>,
+}
 
 /// What the first and the current ray of a track say about its point.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -2106,37 +2120,52 @@ impl Filter {
                 }
                 None => Triangulation::NoParallax,
             };
-            match (tri, at_clone) {
+            if tri == Triangulation::Inconsistent {
+                self.stats.candidates_refused += 1;
+                continue;
+            }
+            let precise = match (tri, at_clone) {
                 (Triangulation::Depth(d), Some((ci, zc))) => {
-                    self.add_triangulated_point(k, id, z, ci, zc, d)
+                    match self.triangulated_point(k, z, ci, zc, d) {
+                        Some(t) if self.precise_triangulation(&t) => Some(t),
+                        Some(_) => {
+                            self.stats.triangulations_declined += 1;
+                            None
+                        }
+                        None => {
+                            self.stats.candidates_refused += 1;
+                            continue;
+                        }
+                    }
                 }
-                (Triangulation::Inconsistent, _) => {
-                    self.stats.candidates_refused += 1;
-                    continue;
-                }
+                _ => None,
+            };
+            if let Some(t) = precise {
+                self.add_triangulated_point(k, id, z, t);
+            } else if self.cfg.clone_window > 0
+                && tri == Triangulation::NoParallax
+                && matches!(whole, Triangulation::Depth(..))
+            {
                 // The track has parallax, but no clone has seen it long
                 // enough to say so: it waits rather than enter at the
                 // depth prior (unless there are no clones to wait for).
-                _ if self.cfg.clone_window > 0 && matches!(whole, Triangulation::Depth(..)) => {
-                    self.stats.candidates_deferred += 1;
-                    continue;
-                }
-                _ => {
-                    // The newest clone that saw the track: it stays in the
-                    // state the longest.
-                    let newest = self
-                        .tracks
-                        .get(&(cam, id))
-                        .and_then(|t| t.at_clones.last().copied())
-                        .and_then(|(cid, zc)| {
-                            Some((self.clones.iter().position(|c| c.id == cid)?, zc))
-                        });
-                    match newest {
-                        Some((ci, zc)) => {
-                            self.add_point_at_clone(k, id, ci, zc, depth, self.cfg.log_depth_sigma)
-                        }
-                        None => self.add_point(k, id, z, depth, self.cfg.log_depth_sigma),
+                self.stats.candidates_deferred += 1;
+                continue;
+            } else {
+                // The newest clone that saw the track: it stays in the
+                // state the longest.
+                let newest = self
+                    .tracks
+                    .get(&(cam, id))
+                    .and_then(|t| t.at_clones.last().copied())
+                    .and_then(|(cid, zc)| {
+                        Some((self.clones.iter().position(|c| c.id == cid)?, zc))
+                    });
+                match newest {
+                    Some((ci, zc)) => {
+                        self.add_point_at_clone(k, id, ci, zc, depth, self.cfg.log_depth_sigma)
                     }
+                    None => self.add_point(k, id, z, depth, self.cfg.log_depth_sigma),
                 }
             }
             *occupancy.entry(bucket(px)).or_default() += 1;
@@ -2246,20 +2275,19 @@ impl Filter {
         self.insert_point(k, track_id, zc, depth.ln(), &[], &none, noise, Some(id));
     }
 
-    /// Initialisation from a triangulation between clone `ci`, where the
-    /// track was seen at `zc`, and now: the parameters are a function of
-    /// the two poses, the mounting and the two observations, so the point
-    /// enters correlated with the baseline's own error and the scale it
-    /// implies is not counted as news.
-    fn add_triangulated_point(
-        &mut self,
+    /// A point triangulated between clone `ci`, where the track was seen
+    /// at `zc`, and now: its parameters are a function of the two poses,
+    /// the mounting and the two observations, so the point enters
+    /// correlated with the baseline's own error and the scale it implies
+    /// is not counted as news. `None` when the parameters are not finite.
+    fn triangulated_point(
+        &self,
         k: usize,
-        track_id: u64,
         z: Vector2<f64>,
         ci: usize,
         zc: Vector2<f64>,
         depth: f64,
-    ) {
+    ) -> Option<TriangulatedPoint> {
         // dx: pose and mounting (12), clone (6), then the noise of the
         // current and of the clone's observation (2 + 2).
         let anchor_inv = self.world_from_body(&[0.0; 12]).inverse();
@@ -2303,10 +2331,52 @@ impl Filter {
         cols.extend(cb..cb + 6);
         let rho = base.z;
         if !rho.is_finite() {
-            self.stats.candidates_refused += 1;
-            return;
+            return None;
         }
-        self.insert_point(k, track_id, z, rho, &cols, &jx, noise, None);
+        Some(TriangulatedPoint {
+            rho,
+            cols,
+            jx,
+            noise,
+        })
+    }
+
+    /// Whether a triangulation knows its log-depth (through the baseline's
+    /// error and the pixel noise) as well as a point whose Jacobians the
+    /// filter freezes at their first estimate. A looser one is no better
+    /// than the depth prior, and worse for the filter: a track is tried at
+    /// every frame and taken the first time its parallax clears the bar,
+    /// so (we think) its measured parallax is most often one the noise has
+    /// pushed up: the point comes in nearer than it is, sure of it, and
+    /// with every other such point tells the filter the scene is smaller
+    /// than it is. Taken from 8 σ of parallax on (log-depth σ up to
+    /// about 0.18), such points held the position NEES of the two recorded
+    /// trajectories at 20; entered at the prior, with the filter learning
+    /// their depth, it is 8 and 10.
+    fn precise_triangulation(&self, t: &TriangulatedPoint) -> bool {
+        self.log_depth_sigma(t) <= self.cfg.first_estimate_log_depth_sigma
+    }
+
+    /// The σ of a triangulation's log-depth, from the state's covariance
+    /// (flushed) and the pixel noise.
+    fn log_depth_sigma(&self, t: &TriangulatedPoint) -> f64 {
+        let mut var = t.noise[(2, 2)];
+        for (a, &ca) in t.cols.iter().enumerate() {
+            for (b, &cb) in t.cols.iter().enumerate() {
+                var += t.jx[(2, a)] * self.cov[(ca, cb)] * t.jx[(2, b)];
+            }
+        }
+        var.max(0.0).sqrt()
+    }
+
+    fn add_triangulated_point(
+        &mut self,
+        k: usize,
+        track_id: u64,
+        z: Vector2<f64>,
+        t: TriangulatedPoint,
+    ) {
+        self.insert_point(k, track_id, z, t.rho, &t.cols, &t.jx, t.noise, None);
     }
 
     /// Appends a point with parameters `(y0, ρ)` whose error is
@@ -2988,8 +3058,62 @@ mod tests {
 
     fn filter_with_a_triangulated_point(world: Isometry3<f64>) -> (Filter, Vector3<f64>) {
         let (mut f, z, zc, xw) = filter_seeing_a_point_from_a_clone(world);
-        f.add_triangulated_point(0, 9, z, 0, zc, 1.0);
+        let t = f.triangulated_point(0, z, 0, zc, 1.0).expect("finite");
+        f.add_triangulated_point(0, 9, z, t);
         (f, xw)
+    }
+
+    #[test]
+    fn a_triangulation_looser_than_a_known_depth_is_declined() {
+        // 0.7 m of baseline to a point at 3 m: the rays meet at 13°.
+        let (mut f, z, zc, _) = filter_seeing_a_point_from_a_clone(Isometry3::identity());
+        let t = f.triangulated_point(0, z, 0, zc, 1.0).expect("finite");
+        // Just after the start the baseline is known to decimetres, and so
+        // is the depth to a fraction of itself.
+        let loose = f.log_depth_sigma(&t);
+        assert!(loose > 0.5, "{loose}");
+        assert!(!f.precise_triangulation(&t));
+        // With the poses known, only the pixel noise is left: σ of about
+        // a hundredth.
+        f.cov *= 1e-8;
+        let t = f.triangulated_point(0, z, 0, zc, 1.0).expect("finite");
+        let tight = f.log_depth_sigma(&t);
+        assert!(
+            tight < 0.5 * f.cfg.first_estimate_log_depth_sigma,
+            "{tight}"
+        );
+        assert!(f.precise_triangulation(&t));
+        // The same point seen again from a tenth of that baseline: the
+        // pixel noise alone makes it too loose.
+        let now = f.world_from_camera(0, &[0.0; 12]);
+        let then = f.world_from_clone_camera(0, 0, &[0.0; 18]);
+        let xw = then * nalgebra::Point3::new(zc.x * 3.0, zc.y * 3.0, 3.0);
+        let near = Isometry3::from_parts(
+            Translation3::from(then.translation.vector.lerp(&now.translation.vector, 0.1)),
+            now.rotation,
+        );
+        let body_from_camera = f.body_from_camera(0, &[0.0; 12]);
+        let body = near * body_from_camera.inverse();
+        f.p = body.translation.vector;
+        f.r = body.rotation;
+        let c = near.inverse() * xw;
+        let z_near = Vector2::new(c.x / c.z, c.y / c.z);
+        let t = f.triangulated_point(0, z_near, 0, zc, 1.0).expect("finite");
+        let short = f.log_depth_sigma(&t);
+        assert!(
+            short > f.cfg.first_estimate_log_depth_sigma,
+            "{short} (at the full baseline {tight})"
+        );
+        assert!(!f.precise_triangulation(&t));
+        // And its depth is still where the rays meet.
+        let xa = f.world_from_body(&[0.0; 12]).inverse() * xw;
+        let xa = body_from_camera.inverse() * xa;
+        assert!(
+            (t.rho - xa.z.ln()).abs() < 1e-6,
+            "{} against {}",
+            t.rho,
+            xa.z.ln()
+        );
     }
 
     /// A filter with one clone, moved on since, and a point at 3 m in
