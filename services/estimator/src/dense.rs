@@ -55,25 +55,65 @@ pub fn lower_solve(l: &DMatrix<f64>, b: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     Some(out)
 }
 
-/// The inverse of a lower-triangular matrix, column by column by forward
-/// substitution (each step a contiguous axpy down a column of `L`).
+/// The inverse of a lower-triangular matrix by forward substitution,
+/// four columns at a time: each column of `L` below the diagonal is read
+/// once for the four (a contiguous axpy into each, fused), and the
+/// diagonal is inverted once rather than divided by at every step.
 fn lower_inverse(l: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     let m = l.nrows();
     let ls = l.as_slice();
+    let mut recip = Vec::with_capacity(m);
+    for k in 0..m {
+        let d = ls[k * m + k];
+        if d == 0.0 || !d.is_finite() {
+            return None;
+        }
+        recip.push(1.0 / d);
+    }
     let mut inv = DMatrix::zeros(m, m);
     let xs = inv.as_mut_slice();
-    for j in 0..m {
-        let x = &mut xs[j * m..(j + 1) * m];
-        x[j] = 1.0;
-        for k in j..m {
-            let d = ls[k * m + k];
-            if d == 0.0 || !d.is_finite() {
-                return None;
-            }
-            x[k] /= d;
-            let xk = x[k];
-            for (xi, lik) in x[k + 1..].iter_mut().zip(&ls[k * m + k + 1..(k + 1) * m]) {
-                *xi -= xk * lik;
+    let mut blocks = xs.chunks_mut(4 * m);
+    for j0 in (0..m).step_by(4) {
+        let Some(block) = blocks.next() else { break };
+        let mut cols: Vec<&mut [f64]> = block.chunks_exact_mut(m).collect();
+        for (c, x) in cols.iter_mut().enumerate() {
+            x[j0 + c] = 1.0;
+        }
+        // Column j0 + c is zero above row j0 + c, so it takes no part in
+        // the steps before its own (its x[k] is zero there): all the
+        // block's columns go through every step from j0 on.
+        for k in j0..m {
+            let lcol = &ls[k * m + k + 1..(k + 1) * m];
+            if let [a, b, c, d] = &mut cols[..] {
+                a[k] *= recip[k];
+                b[k] *= recip[k];
+                c[k] *= recip[k];
+                d[k] *= recip[k];
+                let (xa, xb, xc, xd) = (a[k], b[k], c[k], d[k]);
+                // Slices of one length, so that the loop carries no
+                // bounds checks and vectorises.
+                let n = lcol.len();
+                let (a, b, c, d) = (
+                    &mut a[k + 1..k + 1 + n],
+                    &mut b[k + 1..k + 1 + n],
+                    &mut c[k + 1..k + 1 + n],
+                    &mut d[k + 1..k + 1 + n],
+                );
+                for i in 0..n {
+                    let lik = lcol[i];
+                    a[i] -= xa * lik;
+                    b[i] -= xb * lik;
+                    c[i] -= xc * lik;
+                    d[i] -= xd * lik;
+                }
+            } else {
+                for x in cols.iter_mut() {
+                    x[k] *= recip[k];
+                    let xk = x[k];
+                    for (xi, lik) in x[k + 1..].iter_mut().zip(lcol) {
+                        *xi -= xk * lik;
+                    }
+                }
             }
         }
     }
