@@ -2351,8 +2351,8 @@ impl Filter {
     /// with every other such point tells the filter the scene is smaller
     /// than it is. Taken from 8 σ of parallax on (log-depth σ up to
     /// about 0.18), such points held the position NEES of the two recorded
-    /// trajectories at 20; entered at the prior, with the filter learning
-    /// their depth, it is 8 and 10.
+    /// trajectories at 19 and 12 (20 seeds of 60 s); with this bar it is
+    /// 4.7 and 7.8.
     fn precise_triangulation(&self, t: &TriangulatedPoint) -> bool {
         self.log_depth_sigma(t) <= self.cfg.first_estimate_log_depth_sigma
     }
