@@ -2360,6 +2360,7 @@ impl Filter {
     /// The σ of a triangulation's log-depth, from the state's covariance
     /// (flushed) and the pixel noise.
     fn log_depth_sigma(&self, t: &TriangulatedPoint) -> f64 {
+        debug_assert_eq!(self.pending, 0);
         let mut var = t.noise[(2, 2)];
         for (a, &ca) in t.cols.iter().enumerate() {
             for (b, &cb) in t.cols.iter().enumerate() {
