@@ -42,9 +42,11 @@
 //! way its covariance is carried through the change of variables
 //! (`Filter::reanchor`). A point triangulated from a
 //! clone, its depth known from the start (to 5 %, or it enters at the
-//! prior: `Filter::precise_triangulation`), and one whose track no clone saw
-//! start with a numeric anchor (the body now) and the correlation with the
-//! pose that their initialisation's Jacobian gives. (Triangulated points
+//! prior: `Filter::precise_triangulation`), starts with a numeric anchor
+//! (the body now), first-estimate Jacobians and the correlation with the
+//! pose that its initialisation's Jacobian gives. A track no clone has
+//! seen waits for the next clone; only without clones (`clone_window: 0`)
+//! does it enter at the body now, like a triangulated point. (Triangulated points
 //! anchored at their clone did as well over a minute but let the
 //! 10-minute `circle` drift twice as far, 0.22 m against 0.13 m.) A track whose first and current
 //! rays do not meet at a static point in front of both cameras is not
@@ -257,7 +259,8 @@ pub struct FilterStats {
     /// Tracks not taken as points because their rays do not meet (no
     /// static point explains them).
     pub candidates_refused: u64,
-    /// Times a track with parallax waited for a pose clone to see it.
+    /// Times a track waited for a pose clone to see it (or to see it
+    /// long enough ago to show its parallax).
     pub candidates_deferred: u64,
     /// Tracks that entered at the depth prior although a clone gave them
     /// parallax: the triangulated depth was less precise than a depth the
@@ -2144,11 +2147,19 @@ impl Filter {
                 self.add_triangulated_point(k, id, z, t);
             } else if self.cfg.clone_window > 0
                 && tri == Triangulation::NoParallax
-                && matches!(whole, Triangulation::Depth(..))
+                && (at_clone.is_none() || matches!(whole, Triangulation::Depth(..)))
             {
-                // The track has parallax, but no clone has seen it long
-                // enough to say so: it waits rather than enter at the
-                // depth prior (unless there are no clones to wait for).
+                // No clone has seen the track, or none long enough to
+                // show the parallax it has: it waits rather than enter at
+                // the depth prior (unless there are no clones to wait
+                // for). Entered now, it would be anchored at the body's
+                // estimate held as numbers, with Jacobians at the current
+                // estimate until its depth is known, and in a fast turn
+                // such points read absolute position out of the updates:
+                // on the whole `tum_corridor1` file the position σ fell
+                // from 46 to 16 mm in six frames of a 2.5 rad/s turn, the
+                // error staying at 60 mm (position NEES 151 over the run;
+                // waiting for the clone, at most 0.5 s away, 6.5).
                 self.stats.candidates_deferred += 1;
                 continue;
             } else {
@@ -3062,6 +3073,51 @@ mod tests {
         let t = f.triangulated_point(0, z, 0, zc, 1.0).expect("finite");
         f.add_triangulated_point(0, 9, z, t);
         (f, xw)
+    }
+
+    #[test]
+    fn a_track_no_clone_has_seen_waits_for_one() {
+        let (mut f, z, zc, _) = filter_seeing_a_point_from_a_clone(Isometry3::identity());
+        let seen: HashMap<u64, [f64; 2]> = [(7, [z.x, z.y])].into_iter().collect();
+        f.tracks.insert(
+            (0, 7),
+            Track {
+                frames: 5,
+                last_pixel: [300.0, 200.0],
+                last_z: Some(z),
+                ..Track::default()
+            },
+        );
+        let before = f.points.len();
+        f.add_points(0, &seen);
+        assert_eq!(f.points.len(), before, "entered with no clone to anchor at");
+        assert_eq!(f.stats.candidates_deferred, 1);
+        // Seen by a clone, it enters anchored there (the fixture's poses
+        // are too uncertain for its triangulation to be taken).
+        let id = f.clones[0].id;
+        f.tracks
+            .get_mut(&(0, 7))
+            .expect("the track")
+            .at_clones
+            .push((id, zc));
+        f.add_points(0, &seen);
+        assert_eq!(f.points.len(), before + 1);
+        assert_eq!(f.points[before].anchor_clone, Some(id));
+        assert_eq!(f.stats.triangulations_declined, 1);
+        // Without clones there is nothing to wait for.
+        let (mut g, z, _, _) = filter_seeing_a_point_from_a_clone(Isometry3::identity());
+        g.cfg.clone_window = 0;
+        g.tracks.insert(
+            (0, 7),
+            Track {
+                frames: 5,
+                last_z: Some(z),
+                ..Track::default()
+            },
+        );
+        g.add_points(0, &seen);
+        assert_eq!(g.points.len(), before + 1);
+        assert_eq!(g.points[before].anchor_clone, None);
     }
 
     #[test]
