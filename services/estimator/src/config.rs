@@ -59,8 +59,19 @@ pub struct FilterConfig {
     /// (paper §4: `w(t+1) = w(t) + n_w`), rad/s³/√Hz. Large: the gyro at
     /// 200 Hz pins ω, and a small value would make the model lag real motion.
     pub angular_accel_random_walk: f64,
-    /// Density of the random walk of the translational jerk `ξ`, m/s⁴/√Hz.
+    /// Density of the random walk of the translational jerk `ξ`, m/s⁴/√Hz,
+    /// while the accelerometer shows smooth motion: the floor of the
+    /// density measured from it (see [`crate::roughness`]). The smooth
+    /// analytic scenarios run at it; the simulated `tum_corridor1`
+    /// (hand-held) measures 400–1600, and EuRoC's multicopter at rest, its
+    /// rotors shaking the IMU, 1000–4000.
     pub jerk_random_walk: f64,
+    /// The ceiling of that measured density, m/s⁴/√Hz: a burst of bad
+    /// accelerometer samples must not let the acceleration go anywhere.
+    /// Equal to `jerk_random_walk`, the density is fixed.
+    pub jerk_random_walk_max: f64,
+    /// How long the accelerometer's roughness is averaged over, s.
+    pub jerk_roughness_window_s: f64,
     /// Random walk of each camera's mounting rotation, rad/√s (the paper's
     /// `Ω_cb(t+1) = Ω_cb(t) + n`): it keeps a linearisation error made
     /// early, while the mounting was poorly known, from being locked in by
@@ -215,6 +226,8 @@ impl Default for FilterConfig {
             imu_rate_hz: 200.0,
             angular_accel_random_walk: 20.0,
             jerk_random_walk: 40.0,
+            jerk_random_walk_max: 4000.0,
+            jerk_roughness_window_s: 0.3,
             mount_rotation_random_walk: 1e-4,
             mount_translation_random_walk: 5e-4,
             gravity_random_walk: 0.0,

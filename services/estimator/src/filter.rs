@@ -10,7 +10,7 @@
 //! | 9  | ω, angular velocity in B | `ω ← ω + w dt` |
 //! | 12 | w, angular acceleration in B | random walk |
 //! | 15 | α, acceleration in W | `α ← α + ξ dt` |
-//! | 18 | ξ, jerk in W | random walk |
+//! | 18 | ξ, jerk in W | random walk (its density measured: [`crate::roughness`]) |
 //! | 21 | γ, gravity in W | constant, `‖γ‖` pseudo-measured |
 //! | 24 | gyro bias | random walk |
 //! | 27 | accelerometer bias | random walk |
@@ -72,6 +72,7 @@ use crate::dense::{lower_solve, sub_symmetric_product};
 use crate::model::{
     first_estimate_blocks, point_world, predict_imu, predict_point, PointPrediction,
 };
+use crate::roughness::JerkDensity;
 use crate::so3::{exp, right_jacobian};
 use crate::stillness::{Stillness, StillnessConfig};
 use isfm_proto::camera::CameraIntrinsics;
@@ -358,6 +359,9 @@ pub struct Filter {
     /// Running mean of its square over `scale_window_s`, m²/s⁴: the
     /// excitation that makes the scale observable.
     accel_energy: f64,
+    /// The jerk density the motion model uses, measured from the
+    /// accelerometer.
+    jerk_density: JerkDensity,
     /// Whether the body stands still, from the first camera and the IMU.
     stillness: Stillness,
 }
@@ -556,6 +560,13 @@ impl Filter {
             })
             .collect();
         let rng = cfg.seed ^ 0x5DEE_CE66;
+        let jerk_density = JerkDensity::new(
+            cfg.jerk_random_walk,
+            cfg.jerk_random_walk_max,
+            cfg.jerk_roughness_window_s,
+            cfg.accel_noise_density,
+            cfg.imu_rate_hz,
+        );
         let stillness = Stillness::new(StillnessConfig {
             min_window_s: cfg.stillness_window_s,
             min_tracks: cfg.stillness_min_tracks,
@@ -599,6 +610,7 @@ impl Filter {
             priors: cameras,
             accel_lowpass: Vector3::zeros(),
             accel_energy: 0.0,
+            jerk_density,
             stillness,
         }
     }
@@ -744,6 +756,11 @@ impl Filter {
         }
         let dt = (s.stamp_ns - self.stamp_ns) as f64 * 1e-9;
         self.predict_to(s.stamp_ns);
+        // Rotated by the predicted attitude: its error changes little
+        // from one sample to the next, and a second difference drops what
+        // is constant or linear in time.
+        self.jerk_density
+            .push(s.stamp_ns, self.r * Vector3::from(s.accel_m_s2));
         self.imu_update(s);
         self.stillness
             .imu(&Vector3::from(s.gyro_rad_s), &Vector3::from(s.accel_m_s2));
@@ -782,7 +799,7 @@ impl Filter {
         // Process noise: white w-dot and ξ-dot integrated over the step,
         // bias random walks.
         let qw = self.cfg.angular_accel_random_walk.powi(2);
-        let qj = self.cfg.jerk_random_walk.powi(2);
+        let qj = self.jerk_density.density().powi(2);
         let qbg = self.cfg.gyro_random_walk.powi(2) * dt;
         let qba = self.cfg.accel_random_walk.powi(2) * dt;
         let qg = self.cfg.gravity_random_walk.powi(2) * dt;

@@ -22,6 +22,7 @@ pub mod handeye;
 pub mod model;
 pub mod predictor;
 pub mod prior;
+pub mod roughness;
 pub mod runner;
 pub mod service;
 pub mod so3;

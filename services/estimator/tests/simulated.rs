@@ -172,3 +172,38 @@ fn zero_velocity_updates_only_while_standing_still() {
         );
     }
 }
+
+/// The shared recorded trajectories, or `None` (and a note) without them.
+fn recorded_trajectory(name: &str) -> Option<std::path::PathBuf> {
+    let data = std::env::var("ISFM_DATA").unwrap_or_else(|_| "../../../shared/data".into());
+    let path = std::path::Path::new(&data).join("trajectories").join(name);
+    if path.is_file() {
+        Some(path)
+    } else {
+        eprintln!("SKIPPED: {} not found (set ISFM_DATA)", path.display());
+        None
+    }
+}
+
+/// Recorded hand-held motion jerks far harder than the analytic
+/// scenarios, and the motion model must let the acceleration follow the
+/// accelerometer (see `isfm_estimator::roughness`): a model too stiff for
+/// it explains the readings by turning the body instead. Without vision
+/// nothing else observes the attitude, and a fixed jerk density of 40
+/// m/s⁴/√Hz left it 8° off with a σ of 0.35° after 5 s (rotation NEES
+/// about 3000 over these 10 s; 15 as measured now).
+#[test]
+fn the_accelerometer_on_recorded_motion_does_not_turn_the_attitude() {
+    let Some(path) = recorded_trajectory("tum_corridor1_512_16_okvis.txt") else {
+        return;
+    };
+    let s = sim(Scenario::Trajectory(path), 10.0, 6);
+    let cfg = FilterConfig::default();
+    let io = run(&s, cfg.clone(), priors_from_truth(&s), false);
+    print("inertial-only", &io);
+    assert!(io.mean_nees_rot < 30.0, "{}", io.mean_nees_rot);
+    let vi = run(&s, cfg, priors_from_truth(&s), true);
+    print("vision-inertial", &vi);
+    assert!(vi.mean_nees_rot < 6.0, "{}", vi.mean_nees_rot);
+    assert!(vi.mean_nees_pos < 10.0, "{}", vi.mean_nees_pos);
+}
