@@ -5,7 +5,7 @@
 //! services' health messages and for matching subscribers instead.
 //!
 //! The binary is `target/<profile>/isfm` next to this test binary (cargo
-//! builds it for `cargo test --workspace`, through `services/isfm`'s own
+//! builds it for `cargo test --workspace`, through `app`'s own
 //! tests), or `$ISFM_BIN`.
 
 mod util;

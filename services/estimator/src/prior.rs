@@ -6,9 +6,9 @@
 //! it and the estimator crate cannot depend on `isfm`. `isfm run` and
 //! `isfm demo` use the same parser.
 
-use crate::CameraPrior;
 use anyhow::{bail, Context};
 use isfm_dataset::CameraSensor;
+use isfm_filter::CameraPrior;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use std::path::PathBuf;
 use std::str::FromStr;
@@ -33,7 +33,7 @@ pub enum CalibPrior {
     /// Nothing known: the camera axes along the IMU's and at its origin
     /// (σ 30°, 0.1 m). Too far for the filter's linearisation by itself:
     /// `isfm run` first finds the rotation by hand-eye calibration
-    /// ([`crate::handeye`]) whenever the prior's rotation σ exceeds 5°.
+    /// ([`isfm_filter::handeye`]) whenever the prior's rotation σ exceeds 5°.
     Identity,
 }
 

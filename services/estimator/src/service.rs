@@ -8,7 +8,7 @@
 //!   sample the filter used,
 //! - [`StateEstimate`] on `state/fast` the moment each IMU sample arrives:
 //!   the last filtered state carried forward by the samples the filter has
-//!   not used yet ([`crate::predictor`]). The filter must hold the samples
+//!   not used yet ([`isfm_filter::predictor`]). The filter must hold the samples
 //!   after a frame's instant until the tracker has delivered that frame and
 //!   the camera update is done; this stream is published from Zenoh's
 //!   receive callback instead, so neither delays it,
@@ -34,13 +34,13 @@
 //! `unknown_camera` (a camera without a prior), `restart` (the filter was
 //! started over).
 
-use crate::predictor::{ImuNoise, Predictor};
 use crate::prior::CalibPrior;
-use crate::{CameraPrior, Filter, FilterConfig, FilterStats, GravityPrior};
 use anyhow::Context;
 use isfm_bus::{
     HealthCounters, LatestPublisher, Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs,
 };
+use isfm_filter::predictor::{ImuNoise, Predictor};
+use isfm_filter::{CameraPrior, Filter, FilterConfig, FilterStats, GravityPrior};
 use isfm_proto::state::cov_index;
 use isfm_proto::{
     topics, CalibrationEstimate, CameraCalibration, CameraIntrinsics, FeatureFrame, ImuSample,
@@ -173,7 +173,7 @@ impl Input {
     }
 
     /// At equal stamps the IMU sample goes first, as in
-    /// [`crate::runner::replay`]: the filter refuses an IMU sample that is
+    /// [`isfm_filter::runner::replay`]: the filter refuses an IMU sample that is
     /// not after its time, and a frame sets that time.
     fn rank(&self) -> u8 {
         match self {
@@ -595,7 +595,7 @@ impl Worker {
                 continue;
             }
             let sigma_n = pixel_sigma / p.intrinsics.fx.max(1.0);
-            let Some(he) = crate::handeye::estimate(
+            let Some(he) = isfm_filter::handeye::estimate(
                 &imu,
                 &frames,
                 p.camera,

@@ -87,10 +87,10 @@ enum Command {
     /// with ground truth groundtruth.tum and consistency.csv) to --out. --calib-prior truth|identity|perturbed:DEG,M|file:PATH says
     /// where the camera-IMU calibration starts (wider than 5°: hand-eye
     /// first); --no-vision runs inertial only.
-    Run(isfm::offline::run::RunArgs),
+    Run(isfm::run::RunArgs),
     /// Seeded simulations of a scenario, each through the filter: a table of
     /// mean / median / max of the run summaries (--json for all of it).
-    Montecarlo(isfm::offline::montecarlo::MonteCarloArgs),
+    Montecarlo(isfm::montecarlo::MonteCarloArgs),
 }
 
 fn main() -> ExitCode {
@@ -121,8 +121,8 @@ fn run() -> anyhow::Result<()> {
         Command::Sim(args) => isfm_sim::cli::run_cli(args),
         Command::Estimator(args) => isfm_estimator::service::run_cli(args),
         Command::Demo(args) => isfm::demo::run_cli(args),
-        Command::Run(args) => isfm::offline::run::run_cli(args),
-        Command::Montecarlo(args) => isfm::offline::montecarlo::run_cli(args),
+        Command::Run(args) => isfm::run::run_cli(args),
+        Command::Montecarlo(args) => isfm::montecarlo::run_cli(args),
     }
 }
 

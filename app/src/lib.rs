@@ -3,5 +3,6 @@
 #![deny(missing_docs)]
 
 pub mod demo;
-pub mod offline;
+pub mod montecarlo;
 pub mod plots;
+pub mod run;

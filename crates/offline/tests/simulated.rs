@@ -6,7 +6,7 @@
 mod common;
 
 use common::*;
-use isfm_estimator::FilterConfig;
+use isfm_filter::FilterConfig;
 use isfm_sim::{simulate, Scenario, SimConfig};
 
 #[test]
@@ -187,7 +187,7 @@ fn recorded_trajectory(name: &str) -> Option<std::path::PathBuf> {
 
 /// Recorded hand-held motion jerks far harder than the analytic
 /// scenarios, and the motion model must let the acceleration follow the
-/// accelerometer (see `isfm_estimator::roughness`): a model too stiff for
+/// accelerometer (see `isfm_filter::roughness`): a model too stiff for
 /// it explains the readings by turning the body instead. Without vision
 /// nothing else observes the attitude, and a fixed jerk density of 40
 /// m/s⁴/√Hz left it 8° off with a σ of 0.35° after 5 s (rotation NEES

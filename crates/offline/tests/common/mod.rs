@@ -1,8 +1,8 @@
 //! Runs the filter on simulated data and measures it against the truth.
 #![allow(dead_code)]
 
-use isfm_estimator::runner::{replay, Step};
-use isfm_estimator::{CameraPrior, Filter, FilterConfig, GravityPrior};
+use isfm_filter::runner::{replay, Step};
+use isfm_filter::{CameraPrior, Filter, FilterConfig, GravityPrior};
 use isfm_sim::{simulate, Scenario, SimConfig, SimOutput};
 use nalgebra::{Isometry3, Vector3};
 

@@ -1,29 +1,27 @@
 //! `isfm run`: the filter over a dataset (or a simulation, in memory),
 //! with its outputs and the summary of how it did.
 
-use super::outputs;
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use isfm_dataset::euroc::WorldPoint;
 use isfm_dataset::tum::StampedPose;
 use isfm_dataset::{CameraSensor, Dataset, ImuNoise};
 use isfm_estimator::prior::CalibPrior;
-use isfm_estimator::runner::{replay, Step};
-use isfm_estimator::{Filter, FilterConfig, GravityPrior};
+use isfm_filter::runner::{replay, Step};
+use isfm_filter::{Filter, FilterConfig, GravityPrior};
 use isfm_proto::state::cov_index;
 use isfm_proto::{FeatureFrame, GroundTruth, ImuSample, StateEstimate, StatusFlags};
 use isfm_validator::{ate, calib_errors, gravity_dir_err_deg, nees, Alignment};
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 use std::collections::HashMap;
-use std::path::PathBuf;
 use std::time::Instant;
 
 /// How long the hand-eye calibration watches before the filter starts.
 const HANDEYE_WINDOW_NS: i64 = 8_000_000_000;
 
 /// How gravity starts.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum GravityStart {
     /// From the first accelerometer reading; its direction is estimated.
     Accel,
@@ -31,45 +29,15 @@ pub enum GravityStart {
     Truth,
 }
 
-/// `isfm run` arguments.
-#[derive(Debug, clap::Args)]
-pub struct RunArgs {
-    /// A dataset in the EuRoC layout (the folder holding `mav0`, or `mav0`).
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// Cameras to use, by index.
-    #[arg(long, value_delimiter = ',', default_value = "0")]
-    pub cams: Vec<u8>,
-    /// Where the camera-IMU calibration starts, relative to the dataset's
-    /// `sensor.yaml`: truth | identity | perturbed:DEG,M | file:PATH. A
-    /// rotation prior wider than 5° is first refined by hand-eye
-    /// calibration over the first 8 s.
-    #[arg(long, default_value = "truth")]
-    pub calib_prior: CalibPrior,
-    /// Seed of the calibration perturbation and the RANSAC.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Ignore the cameras: inertial only.
-    #[arg(long)]
-    pub no_vision: bool,
-    /// How gravity starts.
-    #[arg(long, value_enum, default_value = "accel")]
-    pub gravity: GravityStart,
-    /// Points carried in the state.
-    #[arg(long, default_value_t = 45)]
-    pub max_points: usize,
-    /// Use the whole IMU file even where no camera frame is: by default the
-    /// IMU is cut to the span of the frames (±0.1 s), since a dataset's IMU
-    /// often runs far longer than its images (EuRoC's micro set: 145 s of
-    /// IMU, 4.7 s of images) and inertial-only navigation beyond is
-    /// meaningless.
-    #[arg(long)]
-    pub all_imu: bool,
-    /// Output folder (trajectory.tum, calibration.yaml, states.csv,
-    /// summary.json; groundtruth.tum and consistency.csv where there is
-    /// ground truth).
-    #[arg(long)]
-    pub out: PathBuf,
+impl std::str::FromStr for GravityStart {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "accel" => Ok(GravityStart::Accel),
+            "truth" => Ok(GravityStart::Truth),
+            other => Err(format!("{other:?}: expected accel or truth")),
+        }
+    }
 }
 
 /// The true points of a simulation and which point each track follows
@@ -407,7 +375,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         let end = first_frame + HANDEYE_WINDOW_NS;
         for (p, (_, sensor)) in priors.iter_mut().zip(&cameras) {
             let sigma_n = cfg.pixel_sigma_px / p.intrinsics.fx.max(1.0);
-            let he = isfm_estimator::handeye::estimate(
+            let he = isfm_filter::handeye::estimate(
                 &input.imu,
                 &input.frames,
                 p.camera,
@@ -637,39 +605,4 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         cameras,
         consistency,
     })
-}
-
-/// `isfm run`.
-pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
-    let mut input = load_dataset(&args.dataset, &args.cams, !args.no_vision)?;
-    if !args.all_imu {
-        if let (Some(a), Some(b)) = (input.frames.first(), input.frames.last()) {
-            let (lo, hi) = (a.stamp_ns - 100_000_000, b.stamp_ns + 100_000_000);
-            let before = input.imu.len();
-            input.imu.retain(|m| (lo..=hi).contains(&m.stamp_ns));
-            if input.imu.len() < before {
-                tracing::info!(
-                    kept = input.imu.len(),
-                    of = before,
-                    "IMU cut to the span of the camera frames (--all-imu keeps it all)"
-                );
-            }
-            if input.imu.len() < 2 {
-                bail!("no IMU samples within the span of the camera frames");
-            }
-        }
-    }
-    let opts = RunOptions {
-        cams: args.cams.clone(),
-        calib_prior: args.calib_prior.clone(),
-        seed: args.seed,
-        no_vision: args.no_vision,
-        gravity: args.gravity,
-        max_points: args.max_points,
-        progress: true,
-    };
-    let result = run(&input, &opts)?;
-    outputs::write_all(&args.out, &result)?;
-    println!("{}", serde_json::to_string_pretty(&result.summary)?);
-    Ok(())
 }

@@ -2,11 +2,11 @@
 //! `generic` scenario with 50 points in the state, then one more IMU
 //! sample or one more camera frame.
 //!
-//! `cargo bench -p isfm-estimator --bench filter`
+//! `cargo bench -p isfm-filter --bench filter`
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
-use isfm_estimator::runner::replay;
-use isfm_estimator::{CameraPrior, Filter, FilterConfig};
+use isfm_filter::runner::replay;
+use isfm_filter::{CameraPrior, Filter, FilterConfig};
 use isfm_sim::{simulate, Scenario, SimConfig};
 
 fn warmed_up() -> (

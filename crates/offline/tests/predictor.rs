@@ -3,8 +3,8 @@
 mod common;
 
 use common::{known_gravity, priors_from_truth, sim};
-use isfm_estimator::predictor::{ImuNoise, Predictor};
-use isfm_estimator::{Filter, FilterConfig};
+use isfm_filter::predictor::{ImuNoise, Predictor};
+use isfm_filter::{Filter, FilterConfig};
 use isfm_proto::state::cov_index as ci;
 use isfm_proto::StateEstimate;
 use isfm_sim::Scenario;

@@ -15,16 +15,16 @@
 //! An inertial-only filter runs on the same IMU samples afterwards, in
 //! memory, for the trajectory plot.
 
-use crate::offline::outputs::calibration_yaml;
 use crate::plots;
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use isfm_bus::{HealthCounters, Shutdown, TypedSubscriber, ZenohArgs};
 use isfm_dataset::tum::StampedPose;
 use isfm_estimator::prior::CalibPrior;
-use isfm_estimator::runner::{replay, Step};
 use isfm_estimator::service::{Diagnostic, EstimatorConfig};
-use isfm_estimator::{FilterConfig, GravityPrior};
+use isfm_filter::runner::{replay, Step};
+use isfm_filter::{FilterConfig, GravityPrior};
+use isfm_offline::outputs::calibration_yaml;
 use isfm_proto::{topics, Health, Metrics, StateEstimate, VehicleId};
 use isfm_sim::service::PublishConfig;
 use isfm_sim::{Scenario, SimConfig, SimOutput};
@@ -245,9 +245,9 @@ fn filter_config(sim: &SimOutput, seed: u64) -> FilterConfig {
 fn inertial_only(
     sim: &SimOutput,
     config: FilterConfig,
-    priors: Vec<isfm_estimator::CameraPrior>,
+    priors: Vec<isfm_filter::CameraPrior>,
 ) -> Vec<StampedPose> {
-    let mut filter = isfm_estimator::Filter::new(config, priors);
+    let mut filter = isfm_filter::Filter::new(config, priors);
     let mut out = Vec::with_capacity(sim.imu.len());
     replay(&mut filter, &sim.imu, &[], |f, step| {
         if let Step::Imu { accepted: true, .. } = step {
