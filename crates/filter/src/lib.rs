@@ -13,18 +13,47 @@
 //! This crate is pure math: no bus, no files, no threads. The same
 //! [`Filter`] runs in the estimator service, in `isfm run` on a dataset, in
 //! Monte Carlo sweeps and in the benchmarks.
+//!
+//! ## The parts
+//!
+//! | module | job |
+//! | --- | --- |
+//! | [`filter`] | the [`Filter`]: the order of the steps of an IMU sample and of a frame |
+//! | `state` | the nominal state, the covariance and the one API that changes it, the layout |
+//! | `propagation` | the random-walk motion model over one step |
+//! | `update` | the IMU (+ gravity norm), zero-velocity and camera updates |
+//! | `features` | tracks, triangulation, which tracks enter the state, anchors, the gauge |
+//! | `clones` | the pose clones |
+//! | `output` | the estimate, its covariance and the status flags |
+//! | [`model`] | the measurement models and their Jacobians, as pure functions |
+//! | [`startup`] | what comes before the filter: hand-eye calibration of a wide prior |
+//! | [`predictor`] | the low-latency prediction ahead of the filter (`state/fast`) |
+//! | [`runner`] | feeding recorded streams in time order |
 #![deny(missing_docs)]
 
+mod clones;
 pub mod config;
 mod dense;
+mod features;
 pub mod filter;
-pub mod handeye;
 pub mod model;
+mod numeric;
+mod output;
 pub mod predictor;
+mod propagation;
 pub mod roughness;
 pub mod runner;
 pub mod so3;
+pub mod startup;
+mod state;
 pub mod stillness;
+mod update;
+
+#[cfg(test)]
+mod tests;
 
 pub use config::{CameraPrior, FilterConfig, GravityPrior};
-pub use filter::{CameraUpdateReport, Filter, FilterStats};
+pub use filter::{Filter, FilterStats};
+pub use state::layout::CORE;
+pub use state::{MOUNT_LEVER_ARM_RELEASE_M, MOUNT_TRANSLATION_HELD_ABOVE_M};
+pub use update::camera::CameraUpdateReport;

@@ -12,6 +12,12 @@ pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
 
+/// Re-normalises a quaternion after a product, against rounding drift.
+pub fn renorm(mut q: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    q.renormalize();
+    q
+}
+
 /// The exponential map `so(3) → SO(3)`.
 pub fn exp(v: &Vector3<f64>) -> UnitQuaternion<f64> {
     UnitQuaternion::from_scaled_axis(*v)

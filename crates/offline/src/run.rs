@@ -375,7 +375,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         let end = first_frame + HANDEYE_WINDOW_NS;
         for (p, (_, sensor)) in priors.iter_mut().zip(&cameras) {
             let sigma_n = cfg.pixel_sigma_px / p.intrinsics.fx.max(1.0);
-            let he = isfm_filter::handeye::estimate(
+            let he = isfm_filter::startup::handeye::estimate(
                 &input.imu,
                 &input.frames,
                 p.camera,

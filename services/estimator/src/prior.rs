@@ -33,7 +33,7 @@ pub enum CalibPrior {
     /// Nothing known: the camera axes along the IMU's and at its origin
     /// (σ 30°, 0.1 m). Too far for the filter's linearisation by itself:
     /// `isfm run` first finds the rotation by hand-eye calibration
-    /// ([`isfm_filter::handeye`]) whenever the prior's rotation σ exceeds 5°.
+    /// ([`isfm_filter::startup::handeye`]) whenever the prior's rotation σ exceeds 5°.
     Identity,
 }
 

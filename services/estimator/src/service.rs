@@ -595,7 +595,7 @@ impl Worker {
                 continue;
             }
             let sigma_n = pixel_sigma / p.intrinsics.fx.max(1.0);
-            let Some(he) = isfm_filter::handeye::estimate(
+            let Some(he) = isfm_filter::startup::handeye::estimate(
                 &imu,
                 &frames,
                 p.camera,

@@ -1,0 +1,187 @@
+//! Track bookkeeping: each track's age, last position, the ray it was
+//! first seen along and what each pose clone saw of it; and the check
+//! that a track did not let go of its point and catch a neighbour.
+
+use crate::filter::Filter;
+use isfm_proto::FeatureFrame;
+use nalgebra::{Vector2, Vector3};
+use std::collections::{HashMap, HashSet};
+
+/// A track jumped when, the camera's rotation taken out, its move between
+/// two frames differs from its move between the two before by more than
+/// this many pixel σ (the second difference of three noisy positions has
+/// σ √6 per axis)…
+pub(crate) const JUMP_SIGMAS: f64 = 12.0;
+/// …plus this fraction of its move before: the parallax of a close point
+/// in fast motion changes by many σ from one frame to the next (without
+/// it, 640 clean tracks a minute were restarted on `udel_gore`, 8 on
+/// `generic`; with it, 13 and none, and a jump is still tens of pixels).
+pub(crate) const JUMP_FLOW_FRACTION: f64 = 0.5;
+
+/// What the filter remembers of a track.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Track {
+    pub(crate) frames: u32,
+    pub(crate) last_pixel: [f64; 2],
+    /// Normalised coordinates at the camera's previous frame.
+    pub(crate) last_z: Option<Vector2<f64>>,
+    /// The move from the frame before that to the previous one, the
+    /// camera's rotation taken out (see `Filter::find_jumps`).
+    pub(crate) last_flow: Option<Vector2<f64>>,
+    /// What the track saw at each pose clone still in the state (clone id,
+    /// normalised coordinates), oldest first: with the current ray, a
+    /// triangulation of the depth of a new point.
+    pub(crate) at_clones: Vec<(u64, Vector2<f64>)>,
+    /// Where the camera was (estimated) when the track began, and the ray
+    /// it saw, in the world: not information (the pose is taken as exact)
+    /// but a check that a static point explains the whole track, from its
+    /// first frame, before a clone may have seen it.
+    pub(crate) first_ray: Option<(Vector3<f64>, Vector3<f64>)>,
+}
+
+/// A frame's tracks after the bookkeeping: what each one sees, and which
+/// jumped.
+pub(crate) struct FrameTracks {
+    /// Every track of the frame: track id → normalised coordinates.
+    pub(crate) seen: HashMap<u64, [f64; 2]>,
+    /// The tracks that jumped (see [`Filter::find_jumps`]), started over.
+    pub(crate) jumped: HashSet<u64>,
+}
+
+impl FrameTracks {
+    /// The observations an update may use: those of the tracks that did
+    /// not jump.
+    pub(crate) fn usable(&self) -> std::borrow::Cow<'_, HashMap<u64, [f64; 2]>> {
+        if self.jumped.is_empty() {
+            return std::borrow::Cow::Borrowed(&self.seen);
+        }
+        std::borrow::Cow::Owned(
+            self.seen
+                .iter()
+                .filter(|(id, _)| !self.jumped.contains(id))
+                .map(|(id, z)| (*id, *z))
+                .collect(),
+        )
+    }
+}
+
+impl Filter {
+    /// Each track of camera `k`'s frame one frame older: its age and last
+    /// position, the ray it was first seen along, what the clone taken at
+    /// this instant (if any) saw of it; a track that jumped starts over,
+    /// and the tracks that ended are forgotten.
+    pub(crate) fn update_tracks(
+        &mut self,
+        k: usize,
+        frame: &FeatureFrame,
+        clone_id: Option<u64>,
+    ) -> FrameTracks {
+        let cam = frame.camera;
+        let mut seen: HashMap<u64, [f64; 2]> = HashMap::with_capacity(frame.features.len());
+        let world_from_camera = self.state.world_from_camera(k, &[0.0; 12]);
+        let flows = self.find_jumps(k, frame);
+        if let Some(prev) = self.state.mounts[k].last_rotation {
+            self.state.mounts[k].last_turn_rad = (self.state.r.inverse() * prev).angle();
+        }
+        let jumped: HashSet<u64> = flows.iter().filter(|f| f.2).map(|f| f.0).collect();
+        let flow: HashMap<u64, Vector2<f64>> = flows.iter().map(|f| (f.0, f.1)).collect();
+        for f in &frame.features {
+            seen.insert(f.track_id, f.normalized);
+            let t = self.tracks.entry((cam, f.track_id)).or_default();
+            if jumped.contains(&f.track_id) {
+                // From here on it is another point: the track starts over,
+                // with no move to compare the next one with.
+                *t = Track::default();
+                self.stats.tracks_restarted += 1;
+            } else {
+                t.last_flow = flow.get(&f.track_id).copied();
+            }
+            t.frames += 1;
+            t.last_pixel = f.pixel;
+            t.last_z = Some(Vector2::new(f.normalized[0], f.normalized[1]));
+            if t.first_ray.is_none() {
+                let ray = world_from_camera.rotation
+                    * Vector3::new(f.normalized[0], f.normalized[1], 1.0).normalize();
+                t.first_ray = Some((world_from_camera.translation.vector, ray));
+            }
+            if let Some(id) = clone_id {
+                t.at_clones
+                    .push((id, Vector2::new(f.normalized[0], f.normalized[1])));
+            }
+        }
+        self.tracks
+            .retain(|(c, id), _| *c != cam || seen.contains_key(id));
+        FrameTracks { seen, jumped }
+    }
+
+    /// The point of a track that jumped follows another point from now on:
+    /// it has failed as many times as a point may, and leaves the state at
+    /// the point management.
+    pub(crate) fn fail_jumped_points(&mut self, k: usize, jumped: &HashSet<u64>) {
+        let cam = self.state.mounts[k].camera;
+        let max_rej = self.cfg.max_consecutive_rejections;
+        for p in self.state.points.iter_mut() {
+            if p.camera == cam && jumped.contains(&p.track_id) {
+                p.rejections = max_rej;
+            }
+        }
+    }
+
+    /// Each track's move since the camera's previous frame with the
+    /// camera's rotation taken out (the filter's estimate, good to a
+    /// fraction of a pixel over one frame), and whether it jumped: a
+    /// tracker that let go of its point and caught a neighbour, the
+    /// commonest gross outlier, and one a point in the state can absorb
+    /// for a while (after the jump it follows a real point, from the wrong
+    /// history). What is left of a static point's move is parallax, which
+    /// changes from one frame to the next only as fast as the motion and
+    /// the depth do (at 3 m/s² and 1 m, 3 px; more where the parallax
+    /// itself is large); a jump changes it at once by the distance to the
+    /// neighbour. The comparison is with the track's
+    /// own last move, not with the other tracks', whose parallax differs
+    /// with depth (tenfold across a corridor).
+    pub(crate) fn find_jumps(
+        &self,
+        k: usize,
+        frame: &FeatureFrame,
+    ) -> Vec<(u64, Vector2<f64>, bool)> {
+        let Some(prev) = self.state.mounts[k].last_rotation else {
+            return Vec::new();
+        };
+        let cam = self.state.mounts[k].camera;
+        // The body's turn seen from the camera, both ends through the
+        // mounting as it is estimated now: a mounting estimate that moved
+        // between the frames (as it does while the calibration converges)
+        // is not a turn of the camera.
+        let r_bc = self.state.mounts[k].r_bc;
+        let turn = r_bc.inverse() * (self.state.r.inverse() * prev) * r_bc;
+        // Taking the rotation out is only as good as the mounting's: with
+        // the mounting off by δ, a turn by θ leaves up to about δ·θ in the
+        // flow. While the calibration converges that is many pixels, and
+        // the test all but stands aside.
+        let mi = self.state.mount_index(k);
+        let mount_sigma = (0..3)
+            .map(|d| self.state.cov.get(mi + d, mi + d))
+            .fold(0.0, f64::max)
+            .sqrt();
+        let derotation = 3.0 * mount_sigma * (turn.angle() + self.state.mounts[k].last_turn_rad);
+        let bound = JUMP_SIGMAS * self.state.mounts[k].sigma_n() + derotation;
+        frame
+            .features
+            .iter()
+            .filter_map(|f| {
+                let t = self.tracks.get(&(cam, f.track_id))?;
+                let z0 = t.last_z?;
+                let q = turn * Vector3::new(z0.x, z0.y, 1.0);
+                if q.z <= 1e-6 {
+                    return None;
+                }
+                let d = Vector2::new(f.normalized[0] - q.x / q.z, f.normalized[1] - q.y / q.z);
+                let jumped = t
+                    .last_flow
+                    .is_some_and(|l| (d - l).norm() > bound + JUMP_FLOW_FRACTION * l.norm());
+                Some((f.track_id, d, jumped))
+            })
+            .collect()
+    }
+}

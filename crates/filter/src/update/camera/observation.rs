@@ -1,0 +1,402 @@
+//! The observation of a point in the state: its prediction, its Jacobian
+//! on the few states it depends on, the Gaussian second-order terms of an
+//! uncertain depth, and the products with the covariance that the update
+//! needs (`P·Hᵀ`, `S`), arranged so that nearly all of their work is one
+//! `gemm`.
+
+use crate::filter::Filter;
+use crate::model::{first_estimate_blocks, predict_point, PointPrediction};
+use crate::so3::exp;
+use crate::state::layout::*;
+use nalgebra::{DMatrix, DVector, Isometry3, Matrix2, Translation3, Vector2, Vector3};
+
+/// An observation of a point in the state, linearised.
+/// Columns of one observation's Jacobian (see [`Obs`]).
+pub(crate) const OBS_COLS: usize = 21;
+/// Of those, the ones used without an anchor clone: pose, mounting, point.
+pub(crate) const OBS_COLS_NO_CLONE: usize = 15;
+/// The point's log-depth among them.
+pub(crate) const OBS_RHO: usize = 14;
+
+#[derive(Clone)]
+pub(crate) struct Obs {
+    /// The point's index.
+    pub(crate) point: usize,
+    /// The measurement.
+    pub(crate) z: Vector2<f64>,
+    /// Innovation `z − h(x)`.
+    pub(crate) r: Vector2<f64>,
+    /// The state columns the observation depends on: pose, mounting,
+    /// point, and the anchor clone's pose if the point has one.
+    pub(crate) cols: [usize; OBS_COLS],
+    /// The two Jacobian rows on those columns.
+    pub(crate) h: [[f64; OBS_COLS]; 2],
+    /// What the second-order terms of the depth add to this
+    /// observation's block of `S` (see [`Filter::observe`]).
+    pub(crate) extra: Matrix2<f64>,
+    /// The measurement's noise covariance (see [`Mount::noise_at`]).
+    pub(crate) noise: Matrix2<f64>,
+}
+
+/// Observations linearised at one estimate (see [`Filter::linearise`]).
+pub(crate) struct Linearised {
+    pub(crate) obs: Vec<Obs>,
+    /// `P·Hᵀ`, n×2m.
+    pub(crate) pht: DMatrix<f64>,
+    /// `H·P`, 2m×n.
+    pub(crate) hp: DMatrix<f64>,
+    /// `S = H·P·Hᵀ + R`, 2m×2m.
+    pub(crate) s: DMatrix<f64>,
+}
+
+impl Linearised {
+    /// Observations `idx` alone: their rows and columns.
+    pub(crate) fn subset(&self, idx: &[usize]) -> Linearised {
+        let rows: Vec<usize> = idx.iter().flat_map(|&i| [2 * i, 2 * i + 1]).collect();
+        Linearised {
+            obs: idx.iter().map(|&i| self.obs[i].clone()).collect(),
+            pht: self.pht.select_columns(&rows),
+            hp: self.hp.select_rows(&rows),
+            s: self.s.select_rows(&rows).select_columns(&rows),
+        }
+    }
+}
+
+/// The two Jacobian rows of an observation on its [`OBS_COLS`] columns;
+/// the anchor clone's six are zero without one.
+pub(crate) fn obs_rows(pred: &PointPrediction, with_clone: bool) -> [[f64; OBS_COLS]; 2] {
+    let mut h = [[0.0; OBS_COLS]; 2];
+    for (row, hr) in h.iter_mut().enumerate() {
+        for c in 0..3 {
+            hr[c] = pred.by_theta[(row, c)];
+            hr[3 + c] = pred.by_position[(row, c)];
+            hr[6 + c] = pred.by_mount_rotation[(row, c)];
+            hr[9 + c] = pred.by_mount_translation[(row, c)];
+            hr[12 + c] = pred.by_point[(row, c)];
+            if with_clone {
+                hr[15 + c] = pred.by_anchor_theta[(row, c)];
+                hr[18 + c] = pred.by_anchor_position[(row, c)];
+            }
+        }
+    }
+    h
+}
+
+impl Filter {
+    /// The prediction of point `i`'s observation in camera `k` at the
+    /// nominal state moved by `dx` (error-state coordinates; `None` = at
+    /// the nominal state).
+    pub(crate) fn observe(
+        &self,
+        k: usize,
+        i: usize,
+        z: Vector2<f64>,
+        dx: Option<&DVector<f64>>,
+    ) -> Option<Obs> {
+        let pt = &self.state.points[i];
+        let m = &self.state.mounts[k];
+        let base = self.state.point_base();
+        let mi = self.state.mount_index(k);
+        let j = base + 3 * i;
+        // Where the observation is linearised: the estimate, or an iterate.
+        let (mut anchor, anchor_clone) = self.state.anchor_of(pt);
+        let ab = anchor_clone.map(|ci| self.state.clone_base() + 6 * ci);
+        let (r, p, r_bc, p_bc, y0, rho) = match dx {
+            None => (self.state.r, self.state.p, m.r_bc, m.p_bc, pt.y0, pt.rho),
+            Some(d) => {
+                let v3 = |j: usize| Vector3::new(d[j], d[j + 1], d[j + 2]);
+                if let Some(a) = ab {
+                    anchor = Isometry3::from_parts(
+                        Translation3::from(anchor.translation.vector + v3(a + 3)),
+                        anchor.rotation * exp(&v3(a)),
+                    );
+                }
+                (
+                    self.state.r * exp(&v3(TH)),
+                    self.state.p + v3(POS),
+                    m.r_bc * exp(&v3(mi)),
+                    m.p_bc + v3(mi + 3),
+                    pt.y0 + Vector2::new(d[j], d[j + 1]),
+                    pt.rho + d[j + 2],
+                )
+            }
+        };
+        let mut pred = predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, rho)?;
+        if let Some((y0_first, rho_first)) = pt.first {
+            (pred.by_theta, pred.by_point) = first_estimate_blocks(
+                &r,
+                &p,
+                &pred.by_position,
+                &pt.world_from_anchor_body,
+                &r_bc,
+                &p_bc,
+                &y0_first,
+                rho_first,
+            );
+        }
+        let mut cols = [0; OBS_COLS];
+        cols[..12].copy_from_slice(&self.state.pose_mount_columns(k));
+        cols[12..15].copy_from_slice(&[j, j + 1, j + 2]);
+        // A fixed anchor leaves the last six columns at zero (any index).
+        if let Some(a) = ab {
+            for (c, col) in cols[15..].iter_mut().enumerate() {
+                *col = a + c;
+            }
+        }
+        let h = obs_rows(&pred, ab.is_some());
+        let mut innovation = z - pred.h;
+        let mut extra = Matrix2::zeros();
+        let var_rho = self.state.cov.get(j + 2, j + 2);
+        if self.cfg.depth_second_order
+            && pt.first.is_none()
+            && var_rho > self.cfg.first_estimate_log_depth_sigma.powi(2)
+        {
+            // The Gaussian second-order terms of the depth. The
+            // projection depends on the baseline times the inverse depth:
+            // near zero estimated baseline, and while both are uncertain,
+            // the linearisation finds depth information that is not there
+            // (at a start from rest, with the velocity known to 1 m/s,
+            // a few frames took 45 points' log-depth σ from 1 to 0.3, at
+            // the default depth half the true one, and the filter then
+            // halved the speed it measured). Expanding to second order in
+            // the log-depth adds, for the rows a, b of this observation,
+            // `σ²_ρ·mₐᵀPm_b + (mₐᵀP·ρ)(m_bᵀP·ρ) + ½h″ₐh″_bσ⁴_ρ` to `S`
+            // (mₐ the mixed derivatives of row a by ρ and the other
+            // columns, h″ₐ its second derivative by ρ), and
+            // `mₐᵀP·ρ + ½h″ₐσ²_ρ` to the predicted measurement.
+            const EPS: f64 = 1e-3;
+            let at = |rho: f64| predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, rho);
+            if let (Some(up), Some(down)) = (at(rho + EPS), at(rho - EPS)) {
+                let hu = obs_rows(&up, ab.is_some());
+                let hd = obs_rows(&down, ab.is_some());
+                let used = if ab.is_some() {
+                    OBS_COLS
+                } else {
+                    OBS_COLS_NO_CLONE
+                };
+                let mut mp_rho = [0.0; 2];
+                let mut m = [[0.0; OBS_COLS]; 2];
+                for row in 0..2 {
+                    for c in 0..used {
+                        if c != OBS_RHO {
+                            m[row][c] = (hu[row][c] - hd[row][c]) / (2.0 * EPS);
+                        }
+                    }
+                    mp_rho[row] = (0..used)
+                        .map(|c| m[row][c] * self.state.cov.get(cols[c], j + 2))
+                        .sum();
+                }
+                let h2 = (up.h - 2.0 * pred.h + down.h) / (EPS * EPS);
+                let mut pm = [[0.0; OBS_COLS]; 2];
+                for row in 0..2 {
+                    for a in 0..used {
+                        pm[row][a] = (0..used)
+                            .map(|c| self.state.cov.get(cols[a], cols[c]) * m[row][c])
+                            .sum();
+                    }
+                }
+                for a in 0..2 {
+                    for b in 0..2 {
+                        let mpm: f64 = (0..used).map(|c| m[a][c] * pm[b][c]).sum();
+                        extra[(a, b)] = var_rho * mpm
+                            + mp_rho[a] * mp_rho[b]
+                            + 0.5 * h2[a] * h2[b] * var_rho * var_rho;
+                    }
+                    innovation[a] -= mp_rho[a] + 0.5 * h2[a] * var_rho;
+                }
+            }
+        }
+        Some(Obs {
+            point: i,
+            z,
+            r: innovation,
+            cols,
+            h,
+            extra,
+            noise: self.state.mounts[k].noise_at(&z),
+        })
+    }
+
+    /// `P·Hᵀ` (n×2m) of m observations of one camera. Their first 12
+    /// columns (the pose and the camera's mounting) are common, so that
+    /// part is one `gemm`; each point's own 3 (9 with its anchor clone)
+    /// columns are added by axpy.
+    pub(crate) fn pht_matrix(&self, obs: &[Obs]) -> DMatrix<f64> {
+        let n = self.dim();
+        let m = 2 * obs.len();
+        let mut out = DMatrix::zeros(n, m);
+        let Some(first) = obs.first() else {
+            return out;
+        };
+        let shared = &first.cols[..12];
+        debug_assert!(obs.iter().all(|o| o.cols[..12] == *shared));
+        let h_shared = DMatrix::from_fn(12, m, |c, a| obs[a / 2].h[a % 2][c]);
+        out.gemm(
+            1.0,
+            &self.state.cov.full().select_columns(shared),
+            &h_shared,
+            0.0,
+        );
+        let cov = self.state.cov.full().as_slice();
+        let dst = out.as_mut_slice();
+        for (j, o) in obs.iter().enumerate() {
+            for row in 0..2 {
+                let d = &mut dst[(2 * j + row) * n..(2 * j + row + 1) * n];
+                for (&c, &h) in o.cols[12..].iter().zip(o.h[row][12..].iter()) {
+                    if h != 0.0 {
+                        // Column c of the symmetric P is its row c.
+                        for (x, p) in d.iter_mut().zip(&cov[c * n..(c + 1) * n]) {
+                            *x += h * p;
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// `S = H·P·Hᵀ + R` from `H·P` (m×n), `R` the observations' noise
+    /// and second-order blocks. Row a of `S` sums the
+    /// columns of `H·P` at observation a's columns, which are contiguous.
+    pub(crate) fn innovation_covariance(obs: &[Obs], hp: &DMatrix<f64>) -> DMatrix<f64> {
+        let m = 2 * obs.len();
+        let src = hp.as_slice();
+        let mut s = DMatrix::zeros(m, m);
+        let dst = s.as_mut_slice();
+        for (j, o) in obs.iter().enumerate() {
+            for row in 0..2 {
+                let a = 2 * j + row;
+                // S is symmetric: its row a is its column a, and only its
+                // part down to this observation's diagonal block is
+                // summed; the rest is mirrored below.
+                let end = 2 * j + 2;
+                let d = &mut dst[a * m..a * m + end];
+                for (&c, &h) in o.cols.iter().zip(o.h[row].iter()) {
+                    if h != 0.0 {
+                        for (x, p) in d.iter_mut().zip(&src[c * m..c * m + end]) {
+                            *x += h * p;
+                        }
+                    }
+                }
+                let add = o.extra + o.noise;
+                d[2 * j] += add[(row, 0)];
+                d[2 * j + 1] += add[(row, 1)];
+            }
+        }
+        // Exactly symmetric for the Cholesky factorisation: each diagonal
+        // block's two off-diagonal entries were both summed, every other
+        // entry once.
+        for j in 0..obs.len() {
+            let (a, b) = (2 * j, 2 * j + 1);
+            let mean = 0.5 * (s[(a, b)] + s[(b, a)]);
+            s[(a, b)] = mean;
+            s[(b, a)] = mean;
+        }
+        for col in 0..m {
+            for row in (col + 1)..m {
+                s[(row, col)] = s[(col, row)];
+            }
+        }
+        s
+    }
+
+    /// `H·x` of one observation for a state-sized vector or matrix column.
+    pub(crate) fn h_dot(o: &Obs, row: usize, x: impl Fn(usize) -> f64) -> f64 {
+        o.cols
+            .iter()
+            .zip(o.h[row].iter())
+            .map(|(c, h)| h * x(*c))
+            .sum()
+    }
+
+    /// Observations linearised together: their `P·Hᵀ` (n×2m), its
+    /// transpose `H·P` and their innovation covariance `S` (2m×2m).
+    pub(crate) fn linearise(&self, obs: Vec<Obs>) -> Linearised {
+        let pht = self.pht_matrix(&obs);
+        let hp = pht.transpose();
+        let s = Self::innovation_covariance(&obs, &hp);
+        Linearised { obs, pht, hp, s }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tests::*;
+
+    #[test]
+    fn second_order_depth_terms_match_finite_differences() {
+        // The terms `observe` adds for a point of uncertain depth are the
+        // Gaussian second-order filter's, `½·tr(Hₐ·P)` to the prediction
+        // and `½·tr(Hₐ·P·H_b·P)` to `S`, with Hₐ the Hessian of row a kept
+        // on the log-depth's row and column. Here that Hessian comes from
+        // second differences of the prediction itself.
+        let mut f = moving_filter();
+        let z = Vector2::new(0.1, -0.05);
+        f.add_point(0, 7, z, 4.0, 0.6);
+        f.state.flush();
+        // A baseline since the point entered, and a position known to
+        // 5 cm: the case where the mixed terms matter.
+        f.state.p += Vector3::new(0.03, -0.01, 0.02);
+        for d in 0..3 {
+            f.state.cov.full_mut()[(POS + d, POS + d)] += 0.05 * 0.05;
+        }
+        f.state.cov.sync_core();
+        let second = f.observe(0, 0, z, None).expect("in front");
+        let mut plain_filter = f.clone();
+        plain_filter.cfg.depth_second_order = false;
+        let plain = plain_filter.observe(0, 0, z, None).expect("in front");
+        assert_eq!(plain.extra, Matrix2::zeros());
+        let n = f.dim();
+        let cols = &second.cols[..OBS_COLS_NO_CLONE];
+        let rho_at = OBS_RHO;
+        let h_at = |steps: &[(usize, f64)]| -> Vector2<f64> {
+            let mut dx = DVector::zeros(n);
+            for &(c, e) in steps {
+                dx[cols[c]] += e;
+            }
+            let o = plain_filter.observe(0, 0, z, Some(&dx)).expect("in front");
+            z - o.r
+        };
+        let eps = 1e-4;
+        let mut hess = [SMatrix::<f64, OBS_COLS_NO_CLONE, OBS_COLS_NO_CLONE>::zeros(); 2];
+        for c in 0..OBS_COLS_NO_CLONE {
+            let v = if c == rho_at {
+                (h_at(&[(c, eps)]) - 2.0 * h_at(&[]) + h_at(&[(c, -eps)])) / (eps * eps)
+            } else {
+                (h_at(&[(rho_at, eps), (c, eps)])
+                    - h_at(&[(rho_at, eps), (c, -eps)])
+                    - h_at(&[(rho_at, -eps), (c, eps)])
+                    + h_at(&[(rho_at, -eps), (c, -eps)]))
+                    / (4.0 * eps * eps)
+            };
+            for a in 0..2 {
+                hess[a][(rho_at, c)] = v[a];
+                hess[a][(c, rho_at)] = v[a];
+            }
+        }
+        let p = SMatrix::<f64, OBS_COLS_NO_CLONE, OBS_COLS_NO_CLONE>::from_fn(|a, b| {
+            f.state.cov.get(cols[a], cols[b])
+        });
+        for a in 0..2 {
+            let shift = 0.5 * (hess[a] * p).trace();
+            let got = plain.r[a] - second.r[a];
+            assert!(
+                (got - shift).abs() <= 1e-4 * shift.abs().max(1e-9),
+                "row {a}: mean shift {got:e}, finite differences {shift:e}"
+            );
+            for b in 0..2 {
+                let want = 0.5 * (hess[a] * p * hess[b] * p).trace();
+                let got = second.extra[(a, b)];
+                assert!(
+                    (got - want).abs() <= 1e-4 * want.abs().max(1e-12),
+                    "S[{a},{b}]: {got:e}, finite differences {want:e}"
+                );
+            }
+        }
+        // Here the terms are not negligible next to the first-order `S`.
+        let h = SMatrix::<f64, 2, OBS_COLS_NO_CLONE>::from_fn(|a, c| second.h[a][c]);
+        let first = h * p * h.transpose();
+        assert!(second.extra.trace() > 0.2 * first.trace());
+    }
+}

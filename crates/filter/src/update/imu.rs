@@ -1,0 +1,93 @@
+//! The IMU update: each sample measures the state (the paper's eq. 4), it
+//! is not integrated. The gyro reads `ω + b_g`, the accelerometer the
+//! specific force `Rᵀ(α − γ) + b_a`; the norm of gravity rides along as a
+//! pseudo-measurement `‖γ‖ = g`.
+
+use crate::filter::Filter;
+use crate::model::predict_imu;
+use crate::state::layout::*;
+use isfm_proto::ImuSample;
+use nalgebra::{Matrix3, SMatrix, SVector};
+
+impl Filter {
+    /// Updates the state with one IMU sample (the state already
+    /// predicted to its stamp).
+    pub(crate) fn imu_update(&mut self, s: &ImuSample) {
+        let pred = predict_imu(
+            &self.state.r,
+            &self.state.omega,
+            &self.state.acc,
+            &self.state.gravity,
+            &self.state.bg,
+            &self.state.ba,
+        );
+        let mut h = SMatrix::<f64, 7, CORE>::zeros();
+        let mut r = SVector::<f64, 7>::zeros();
+        for d in 0..3 {
+            r[d] = s.gyro_rad_s[d] - pred.h[d];
+            r[3 + d] = s.accel_m_s2[d] - pred.h[3 + d];
+        }
+        for d in 0..6 {
+            self.last_imu_innovation[d] = r[d];
+        }
+        h.fixed_view_mut::<3, 3>(0, OMEGA)
+            .copy_from(&Matrix3::identity());
+        h.fixed_view_mut::<3, 3>(0, BG)
+            .copy_from(&Matrix3::identity());
+        h.fixed_view_mut::<3, 3>(3, TH)
+            .copy_from(&pred.accel_by_theta);
+        h.fixed_view_mut::<3, 3>(3, ACC)
+            .copy_from(&pred.r_transpose);
+        h.fixed_view_mut::<3, 3>(3, GRAV)
+            .copy_from(&(-pred.r_transpose));
+        h.fixed_view_mut::<3, 3>(3, BA)
+            .copy_from(&Matrix3::identity());
+        // The norm of gravity rides along as a seventh row: `‖γ‖ = g`.
+        // It is linearised afresh at every sample, along the current
+        // direction of γ̂; each application with a near-zero variance
+        // therefore also pins γ across that direction a little, and as γ̂
+        // turns, 200 times a second, the filter grew sure of a gravity
+        // direction it had not measured (0.4° off with σ 0.03° on some
+        // seeds). A per-sample σ of `gravity_norm_sigma_m_s2` still holds
+        // the norm to under a mm/s² within a second.
+        let gn = self.state.gravity.norm().max(1e-9);
+        h.fixed_view_mut::<1, 3>(6, GRAV)
+            .copy_from(&(self.state.gravity.transpose() / gn));
+        r[6] = self.cfg.gravity_norm_m_s2 - gn;
+        let sg = self.cfg.gyro_noise_density.powi(2) * self.cfg.imu_rate_hz;
+        let sa = self.cfg.accel_noise_density.powi(2) * self.cfg.imu_rate_hz;
+        let sn = self.cfg.gravity_norm_sigma_m_s2.powi(2);
+        let noise = SVector::<f64, 7>::from([sg, sg, sg, sa, sa, sa, sn]);
+        self.core_update(&h, &r, &noise);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tests::*;
+
+    #[test]
+    fn gravity_norm_is_held() {
+        let mut f = Filter::new(FilterConfig::default(), vec![]);
+        let rest = ImuSample {
+            stamp_ns: 0,
+            gyro_rad_s: [0.0; 3],
+            accel_m_s2: [0.0, 0.0, 9.81],
+        };
+        f.process_imu(&rest);
+        f.state.gravity = Vector3::new(0.3, 0.2, -9.5);
+        for i in 1..=20 {
+            f.process_imu(&ImuSample {
+                stamp_ns: i * 5_000_000,
+                gyro_rad_s: [0.0; 3],
+                accel_m_s2: [0.0, 0.0, 9.81],
+            });
+        }
+        assert!(
+            (f.state.gravity.norm() - 9.81).abs() < 1e-3,
+            "{}",
+            f.state.gravity.norm()
+        );
+    }
+}

@@ -1,0 +1,43 @@
+//! The measurement updates, one module each:
+//!
+//! - [`imu`]: every IMU sample, gyro and accelerometer as measurements of
+//!   the motion state (the paper's eq. 4), and the norm of gravity as a
+//!   pseudo-measurement;
+//! - [`zero_velocity`]: `v = 0` while the body stands still;
+//! - [`camera`]: the tracked features of a frame, robustly (1-point
+//!   RANSAC, χ² gates, a second chance).
+//!
+//! The first two measure core states only and go through the compressed
+//! core update; the camera update goes through the full EKF update of
+//! [`crate::state::Covariance`].
+
+pub mod camera;
+pub mod imu;
+pub mod zero_velocity;
+
+use crate::filter::Filter;
+use crate::state::layout::CORE;
+use nalgebra::{SMatrix, SVector};
+
+impl Filter {
+    /// A Kalman update by measurements of core states only, in the
+    /// compressed form ([`crate::state::Covariance::core_update`]).
+    /// `false`, and counted, when the innovation covariance is singular.
+    pub(crate) fn core_update<const M: usize>(
+        &mut self,
+        h: &SMatrix<f64, M, CORE>,
+        r: &SVector<f64, M>,
+        noise: &SVector<f64, M>,
+    ) -> bool {
+        match self.state.cov.core_update(h, r, noise) {
+            Some(dc) => {
+                self.state.inject_core(dc.as_slice());
+                true
+            }
+            None => {
+                self.stats.singular_updates += 1;
+                false
+            }
+        }
+    }
+}
