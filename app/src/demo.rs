@@ -20,10 +20,10 @@ use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use isfm_bus::{HealthCounters, Shutdown, TypedSubscriber, ZenohArgs};
 use isfm_dataset::tum::StampedPose;
-use isfm_estimator::prior::CalibPrior;
+use isfm_dataset::CalibPrior;
 use isfm_estimator::service::{Diagnostic, EstimatorConfig};
 use isfm_filter::runner::{replay, Step};
-use isfm_filter::{FilterConfig, GravityPrior};
+use isfm_filter::FilterConfig;
 use isfm_offline::outputs::calibration_yaml;
 use isfm_proto::{topics, Health, Metrics, StateEstimate, VehicleId};
 use isfm_sim::service::PublishConfig;
@@ -138,10 +138,7 @@ pub fn run_cli(args: DemoArgs) -> anyhow::Result<()> {
         .enumerate()
         .map(|(n, c)| (u8::try_from(n).unwrap_or(u8::MAX), c.clone()))
         .collect();
-    let priors = sensors
-        .iter()
-        .map(|(n, s)| args.calib_prior.prior(*n, s, args.seed))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let priors = isfm_estimator::camera_priors(&sensors, &args.calib_prior, args.seed)?;
     let filter = filter_config(&sim, args.seed);
     let inertial_priors = priors.clone();
     let vehicle = VehicleId::new(VEHICLE).context("vehicle name")?;
@@ -230,12 +227,7 @@ pub fn run_cli(args: DemoArgs) -> anyhow::Result<()> {
 /// (the simulator publishes them as a real IMU's `sensor.yaml` would).
 fn filter_config(sim: &SimOutput, seed: u64) -> FilterConfig {
     FilterConfig {
-        gyro_noise_density: sim.noise.gyro_noise_density,
-        accel_noise_density: sim.noise.accel_noise_density,
-        gyro_random_walk: sim.noise.gyro_random_walk,
-        accel_random_walk: sim.noise.accel_random_walk,
-        imu_rate_hz: sim.noise.rate_hz,
-        gravity: GravityPrior::FromAccelerometer { sigma_m_s2: 0.5 },
+        imu: sim.noise,
         seed,
         ..FilterConfig::default()
     }

@@ -2,7 +2,7 @@
 //! filter, and a table of their summaries.
 
 use anyhow::Context;
-use isfm_estimator::prior::CalibPrior;
+use isfm_dataset::CalibPrior;
 use isfm_offline::montecarlo::{sweep, MonteCarloOptions};
 use isfm_offline::run::GravityStart;
 use std::path::PathBuf;

@@ -1,9 +1,12 @@
 //! `isfm run`: the filter over a dataset, its outputs and its summary.
 
 use anyhow::bail;
-use isfm_estimator::prior::CalibPrior;
+use isfm_dataset::CalibPrior;
+use isfm_filter::config::{FilterConfig, PointOptions};
+use isfm_filter::startup::HandEyeOptions;
+use isfm_offline::input::load_dataset;
 use isfm_offline::outputs;
-use isfm_offline::run::{load_dataset, run, GravityStart, RunOptions};
+use isfm_offline::run::{run, GravityStart, RunOptions};
 use std::path::PathBuf;
 
 /// `isfm run` arguments.
@@ -73,7 +76,14 @@ pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
         seed: args.seed,
         no_vision: args.no_vision,
         gravity: args.gravity,
-        max_points: args.max_points,
+        startup: HandEyeOptions::default(),
+        filter: FilterConfig {
+            points: PointOptions {
+                max_points: args.max_points,
+                ..PointOptions::default()
+            },
+            ..FilterConfig::default()
+        },
         progress: true,
     };
     let result = run(&input, &opts)?;

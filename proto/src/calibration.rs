@@ -44,3 +44,40 @@ impl crate::Message for CalibrationEstimate {
         self.stamp_ns
     }
 }
+
+impl CalibrationEstimate {
+    /// The calibration part of a state, with its 1σ from the state's
+    /// covariance; `intrinsics` (by camera) are copied in where given.
+    pub fn from_state(
+        est: &crate::StateEstimate,
+        intrinsics: &[(u8, CameraIntrinsics)],
+    ) -> CalibrationEstimate {
+        use crate::state::cov_index;
+        let cov = &est.covariance;
+        let cameras = est
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(k, c)| {
+                let base = cov_index::CAMERAS + 6 * k;
+                CameraCalibration {
+                    camera: c.camera,
+                    intrinsics: intrinsics
+                        .iter()
+                        .find(|(n, _)| *n == c.camera)
+                        .map(|(_, i)| *i),
+                    body_from_camera: c.body_from_camera,
+                    rotation_sigma_rad: cov.sigma3(base),
+                    translation_sigma_m: cov.sigma3(base + 3),
+                }
+            })
+            .collect();
+        CalibrationEstimate {
+            stamp_ns: est.stamp_ns,
+            cameras,
+            gravity_world_m_s2: est.gravity_world_m_s2,
+            gravity_sigma_m_s2: cov.sigma3(cov_index::GRAVITY),
+            flags: est.flags,
+        }
+    }
+}

@@ -51,7 +51,7 @@ pub use geometry::{Pose, Quat};
 pub use groundtruth::GroundTruth;
 pub use health::{CauseCount, Health};
 pub use image::{CameraImage, PixelFormat};
-pub use imu::ImuSample;
+pub use imu::{ImuNoise, ImuSample};
 pub use metrics::Metrics;
 pub use state::{CameraExtrinsics, Covariance, StateEstimate, StatusFlags};
 pub use topics::VehicleId;

@@ -129,6 +129,32 @@ impl Covariance {
         let d = self.dim as usize;
         (r < d && c < d).then(|| self.data.get(r * d + c).copied())?
     }
+
+    /// The `dim × dim` block starting at row and column `start`,
+    /// row-major; `None` if it does not fit (or `data` does not match
+    /// `dim`).
+    pub fn block(&self, start: usize, dim: usize) -> Option<Vec<f64>> {
+        let n = self.dim as usize;
+        if self.data.len() != n * n || start + dim > n {
+            return None;
+        }
+        let mut out = Vec::with_capacity(dim * dim);
+        for r in start..start + dim {
+            out.extend_from_slice(&self.data[r * n + start..r * n + start + dim]);
+        }
+        Some(out)
+    }
+
+    /// 1σ of element `i`, the square root of its variance (a negative
+    /// rounding residue counts as zero); NaN outside the matrix.
+    pub fn sigma(&self, i: usize) -> f64 {
+        self.get(i, i).map_or(f64::NAN, |v| v.max(0.0).sqrt())
+    }
+
+    /// 1σ of the three elements from `start` (see [`Covariance::sigma`]).
+    pub fn sigma3(&self, start: usize) -> [f64; 3] {
+        [0, 1, 2].map(|d| self.sigma(start + d))
+    }
 }
 
 /// Index of the first row of each block in [`StateEstimate::covariance`].

@@ -5,6 +5,7 @@
 //!   `features.csv`, `sensor.yaml`, ground truth). The simulator writes this
 //!   layout, so one reader serves real and simulated data.
 //! - [`yaml`]: EuRoC `sensor.yaml` files and Kalibr camchains.
+//! - [`prior`]: where the camera-IMU calibration starts (`--calib-prior`).
 //! - [`tum`]: TUM trajectories (`t tx ty tz qx qy qz qw`, seconds).
 //!
 //! Readers never stop at the first bad row: a malformed, non-finite or
@@ -14,6 +15,7 @@
 #![deny(missing_docs)]
 
 pub mod euroc;
+pub mod prior;
 pub mod tum;
 pub mod yaml;
 
@@ -22,5 +24,6 @@ mod rows;
 
 pub use error::{Error, Result};
 pub use euroc::Dataset;
+pub use prior::{CalibPrior, MountPrior};
 pub use rows::{Loaded, Rejected};
 pub use yaml::{CameraSensor, ImuNoise};

@@ -26,33 +26,7 @@ pub struct CameraSensor {
     pub rate_hz: f64,
 }
 
-/// The IMU noise model, in the EuRoC/Kalibr convention: continuous-time
-/// densities. A sample at rate `f` has white noise of σ = density · √f; the
-/// bias moves by σ = random_walk / √f between samples.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ImuNoise {
-    /// Gyroscope white noise, rad/s/√Hz.
-    pub gyro_noise_density: f64,
-    /// Gyroscope bias random walk, rad/s²/√Hz.
-    pub gyro_random_walk: f64,
-    /// Accelerometer white noise, m/s²/√Hz.
-    pub accel_noise_density: f64,
-    /// Accelerometer bias random walk, m/s³/√Hz.
-    pub accel_random_walk: f64,
-    /// Sample rate, Hz.
-    pub rate_hz: f64,
-}
-
-impl ImuNoise {
-    /// The ADIS16448 of the EuRoC MAV (its `imu0/sensor.yaml`).
-    pub const EUROC: ImuNoise = ImuNoise {
-        gyro_noise_density: 1.6968e-04,
-        gyro_random_walk: 1.9393e-05,
-        accel_noise_density: 2.0e-3,
-        accel_random_walk: 3.0e-3,
-        rate_hz: 200.0,
-    };
-}
+pub use isfm_proto::ImuNoise;
 
 fn parse_yaml(path: &Path) -> Result<Value> {
     let text = read_text(path)?;

@@ -27,10 +27,8 @@ fn warmed_up() -> (
             intrinsics: c.intrinsics,
         })
         .collect();
-    let cfg = FilterConfig {
-        max_points: 50,
-        ..FilterConfig::default()
-    };
+    let mut cfg = FilterConfig::default();
+    cfg.points.max_points = 50;
     let mut filter = Filter::new(cfg, priors);
     let split = 8_000_000_000;
     let imu_a: Vec<_> = sim

@@ -14,7 +14,7 @@ impl Filter {
     /// same instant shares it). Needs a flushed filter.
     pub(crate) fn maybe_clone(&mut self) -> Option<u64> {
         debug_assert!(self.state.cov.is_flushed());
-        if self.cfg.clone_window == 0 {
+        if self.cfg.clones.window == 0 {
             return None;
         }
         if let Some(last) = self.state.clones.last() {
@@ -22,11 +22,11 @@ impl Filter {
                 return Some(last.id);
             }
             let age = (self.stamp_ns - last.stamp_ns) as f64 * 1e-9;
-            if age < self.cfg.clone_interval_s {
+            if age < self.cfg.clones.interval_s {
                 return None;
             }
         }
-        if self.state.clones.len() >= self.cfg.clone_window {
+        if self.state.clones.len() >= self.cfg.clones.window {
             let gone = self.state.clones[0].id;
             self.reanchor(0);
             let cb = self.state.clone_base();
@@ -61,7 +61,7 @@ mod tests {
     #[test]
     fn clones_come_and_go_with_their_window() {
         let mut f = moving_filter();
-        let dt = (f.cfg.clone_interval_s * 1e9) as i64;
+        let dt = (f.cfg.clones.interval_s * 1e9) as i64;
         for step in 1..=20 {
             f.stamp_ns = step * dt;
             f.state.flush();
@@ -71,7 +71,7 @@ mod tests {
             assert_eq!(f.maybe_clone(), Some(id));
             assert_eq!(
                 f.state.clones.len(),
-                (step as usize).min(f.cfg.clone_window)
+                (step as usize).min(f.cfg.clones.window)
             );
             assert_eq!(f.dim(), CORE + 6 + 6 * f.state.clones.len());
         }

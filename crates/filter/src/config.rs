@@ -1,7 +1,10 @@
 //! What the filter is told before it starts: noise models, the prior on
-//! each camera's mounting, gravity, and how many points it may carry.
+//! each camera's mounting, gravity, and how each of its parts behaves —
+//! one options struct per part, so that a part's knobs are read together
+//! (and a configuration file has a section per part).
 
 use isfm_proto::camera::CameraIntrinsics;
+pub use isfm_proto::ImuNoise;
 use nalgebra::{Isometry3, Vector3};
 
 /// The prior on one camera's mounting (`body_from_camera`, EuRoC's `T_BS`).
@@ -18,9 +21,30 @@ pub struct CameraPrior {
     /// The camera's intrinsics (not estimated: the filter is given them),
     /// to turn the tracker's pixel noise into the normalised coordinates
     /// the filter works in. The lens's distortion matters there: a pixel
-    /// near the corner of a EuRoC lens is up to about twice as far in
-    /// normalised coordinates as one at the centre.
+    /// near the corner of a wide-angle lens spans more normalised distance
+    /// than one at the centre.
     pub intrinsics: CameraIntrinsics,
+}
+
+impl CameraPrior {
+    /// Camera `camera` with intrinsics `intrinsics`, starting at
+    /// `body_from_camera` known to `rotation_sigma_rad` and
+    /// `translation_sigma_m` (per axis).
+    pub fn new(
+        camera: u8,
+        intrinsics: CameraIntrinsics,
+        body_from_camera: Isometry3<f64>,
+        rotation_sigma_rad: f64,
+        translation_sigma_m: f64,
+    ) -> CameraPrior {
+        CameraPrior {
+            camera,
+            body_from_camera,
+            rotation_sigma_rad,
+            translation_sigma_m,
+            intrinsics,
+        }
+    }
 }
 
 /// How the gravity state starts.
@@ -43,28 +67,46 @@ pub enum GravityPrior {
 
 /// Every tuning of the filter, with defaults for an EuRoC-class IMU and a
 /// 752×480 camera.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct FilterConfig {
-    /// Gyroscope white noise, rad/s/√Hz.
-    pub gyro_noise_density: f64,
-    /// Accelerometer white noise, m/s²/√Hz.
-    pub accel_noise_density: f64,
-    /// Gyroscope bias random walk, rad/s²/√Hz.
-    pub gyro_random_walk: f64,
-    /// Accelerometer bias random walk, m/s³/√Hz.
-    pub accel_random_walk: f64,
-    /// The IMU's sample rate, Hz (sets the discrete measurement noise).
-    pub imu_rate_hz: f64,
+    /// The IMU's noise model and rate (its white noise sets the IMU
+    /// update's noise, its bias random walks the biases' process noise).
+    pub imu: ImuNoise,
+    /// The motion model's random walks (paper §4).
+    pub motion: MotionModel,
+    /// Gravity: how it starts, its norm, its random walk.
+    pub gravity: GravityOptions,
+    /// The cameras' mountings as states.
+    pub mounting: MountingOptions,
+    /// The uncertainty of the motion and biases at the start.
+    pub initial: InitialUncertainty,
+    /// The camera update: pixel noise and the robust gates.
+    pub camera: CameraOptions,
+    /// Which tracks become points in the state, and how.
+    pub points: PointOptions,
+    /// The pose clones.
+    pub clones: CloneOptions,
+    /// The standstill detector and its zero-velocity update.
+    pub stillness: StillnessOptions,
+    /// When the status flags say a quantity is not to be trusted yet.
+    pub health: HealthOptions,
+    /// Seed of the RANSAC's sampling.
+    pub seed: u64,
+}
+
+/// The random walks of the paper's motion model: the angular
+/// acceleration and the translational jerk are Brownian motions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MotionModel {
     /// Density of the random walk of the angular acceleration `w`
     /// (paper §4: `w(t+1) = w(t) + n_w`), rad/s³/√Hz. Large: the gyro at
-    /// 200 Hz pins ω, and a small value would make the model lag real motion.
+    /// 200 Hz pins ω, and a small value would make the model lag real
+    /// motion.
     pub angular_accel_random_walk: f64,
     /// Density of the random walk of the translational jerk `ξ`, m/s⁴/√Hz,
     /// while the accelerometer shows smooth motion: the floor of the
-    /// density measured from it (see [`crate::roughness`]). The smooth
-    /// analytic scenarios run at it; the simulated `tum_corridor1`
-    /// (hand-held) measures 400–1600, and EuRoC's multicopter at rest, its
-    /// rotors shaking the IMU, 1000–4000.
+    /// density measured from it (see [`crate::roughness`]). Hand-held and
+    /// multicopter motion measure one to two orders of magnitude more.
     pub jerk_random_walk: f64,
     /// The ceiling of that measured density, m/s⁴/√Hz: a burst of bad
     /// accelerometer samples must not let the acceleration go anywhere.
@@ -72,65 +114,106 @@ pub struct FilterConfig {
     pub jerk_random_walk_max: f64,
     /// How long the accelerometer's roughness is averaged over, s.
     pub jerk_roughness_window_s: f64,
+}
+
+impl Default for MotionModel {
+    fn default() -> Self {
+        MotionModel {
+            angular_accel_random_walk: 20.0,
+            jerk_random_walk: 40.0,
+            jerk_random_walk_max: 4000.0,
+            jerk_roughness_window_s: 0.3,
+        }
+    }
+}
+
+/// Gravity as a state (paper §3.3).
+#[derive(Clone, Debug, PartialEq)]
+pub struct GravityOptions {
+    /// How gravity starts.
+    pub prior: GravityPrior,
+    /// Norm of gravity, m/s² (the pseudo-measurement `‖γ‖`).
+    pub norm_m_s2: f64,
+    /// 1σ of that pseudo-measurement at each IMU sample, m/s² (see the IMU
+    /// update for why not smaller).
+    pub norm_sigma_m_s2: f64,
+    /// Random walk of gravity, m/s²/√s.
+    pub random_walk: f64,
+}
+
+impl Default for GravityOptions {
+    fn default() -> Self {
+        GravityOptions {
+            prior: GravityPrior::FromAccelerometer { sigma_m_s2: 0.5 },
+            norm_m_s2: 9.81,
+            norm_sigma_m_s2: 0.01,
+            random_walk: 0.0,
+        }
+    }
+}
+
+/// Each camera's mounting on the IMU, a state (paper §3.2).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MountingOptions {
     /// Random walk of each camera's mounting rotation, rad/√s (the paper's
     /// `Ω_cb(t+1) = Ω_cb(t) + n`): it keeps a linearisation error made
     /// early, while the mounting was poorly known, from being locked in by
     /// an over-confident covariance.
-    pub mount_rotation_random_walk: f64,
+    pub rotation_random_walk: f64,
     /// Random walk of each camera's mounting translation, m/√s.
-    pub mount_translation_random_walk: f64,
-    /// Random walk of gravity, m/s²/√s.
-    pub gravity_random_walk: f64,
+    pub translation_random_walk: f64,
+}
+
+impl Default for MountingOptions {
+    fn default() -> Self {
+        MountingOptions {
+            rotation_random_walk: 1e-4,
+            translation_random_walk: 5e-4,
+        }
+    }
+}
+
+/// The uncertainty of the motion and biases at the first IMU sample
+/// (the pose is `R(0) = I, T(0) = 0` exactly, by definition of the world).
+#[derive(Clone, Debug, PartialEq)]
+pub struct InitialUncertainty {
+    /// 1σ of the initial velocity, m/s, per axis.
+    pub velocity_sigma_m_s: f64,
+    /// 1σ of the initial acceleration, m/s², per axis.
+    pub accel_sigma_m_s2: f64,
+    /// 1σ of the initial gyro bias, rad/s, per axis.
+    pub gyro_bias_sigma_rad_s: f64,
+    /// 1σ of the initial accelerometer bias, m/s², per axis.
+    pub accel_bias_sigma_m_s2: f64,
+}
+
+impl Default for InitialUncertainty {
+    fn default() -> Self {
+        InitialUncertainty {
+            velocity_sigma_m_s: 1.0,
+            accel_sigma_m_s2: 1.0,
+            gyro_bias_sigma_rad_s: 0.02,
+            accel_bias_sigma_m_s2: 0.2,
+        }
+    }
+}
+
+/// The camera update ([`crate::update::camera`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CameraOptions {
     /// Pixel noise of the tracker, 1σ, px.
     pub pixel_sigma_px: f64,
-    /// Points carried in the state.
-    pub max_points: usize,
-    /// A track must have been seen this many frames before its point enters
-    /// the state: tracking failures are mostly short-lived.
-    pub min_track_frames: u32,
-    /// Depth assumed for a new point when none of the state's points gives
-    /// a better guess, m.
-    pub default_depth_m: f64,
-    /// 1σ of a new point's log-depth.
-    pub log_depth_sigma: f64,
-    /// Expand each observation to second order in the log-depth of its
-    /// point while that depth is uncertain (above
-    /// `first_estimate_log_depth_sigma`): the Gaussian second-order
-    /// filter's terms, see `Filter::observe`. Without them, on 20 seeds
-    /// of `circle`, the position NEES was 7.2 and the ATE 0.094 m (median);
-    /// with them, 4.0 and 0.065 m.
-    pub depth_second_order: bool,
-    /// 1σ of a point's log-depth below which its observation Jacobians
-    /// are frozen at its estimate of that moment (first-estimate
-    /// Jacobians, see [`crate::model::first_estimate_blocks`]). Frozen at
-    /// entry instead, a point that entered at the depth prior would be
-    /// linearised for its whole life at a depth off by a factor of two
-    /// (`circle`'s points are at 10 m, the prior 5 m): the wrong Jacobians
-    /// cost more than the consistency gains, and `circle` drifted to 1 m.
-    /// While the depth converges the Jacobians follow the estimate, as a
-    /// plain EKF's do. On 20 seeds each of `circle` and of `generic` with
-    /// `perturbed:10,0.2`: 0.05 and 0.1 are alike; 0.02 let one `circle`
-    /// seed drift (position NEES 250); never freezing gave `circle` 0.13 m
-    /// and NEES 24, freezing at entry 1 m.
-    pub first_estimate_log_depth_sigma: f64,
-    /// How often a copy of the body pose joins the state, s: new points
-    /// are triangulated from these clones (see `PoseClone` in the filter).
-    pub clone_interval_s: f64,
-    /// How many clones are kept (0: none; new points then start at the
-    /// depth prior). With the interval, how long a baseline can get.
-    pub clone_window: usize,
     /// Inlier threshold of the 1-point RANSAC, px.
     pub ransac_threshold_px: f64,
     /// RANSAC hypotheses per frame.
     pub ransac_hypotheses: usize,
     /// Re-linearisations of a camera update (1 = plain EKF). Iterating
     /// is available but off: with new points' log-depth known only to a
-    /// factor of a few, the undamped Gauss-Newton steps overshoot and made
-    /// the simulated runs worse, not better.
+    /// factor of a few, the undamped Gauss-Newton steps overshoot.
     pub update_iterations: usize,
     /// χ² gate (2 dof) for a single feature's innovation: 6.0 is the 95 %
-    /// point. At 99.7 % (11.8) slow-drifting and swapped outlier tracks
-    /// passed often enough to double the NEES of a run with 20 % of them.
+    /// point. A looser gate lets slow-drifting and swapped outlier tracks
+    /// through often enough to make the filter over-confident.
     pub chi2_gate: f64,
     /// χ² gate (2 dof) on each member of RANSAC's consensus whose point
     /// is young (see `inlier_gate_below_updates`), against the state
@@ -142,57 +225,136 @@ pub struct FilterConfig {
     /// pixel threshold; a point that has been consistent for many frames
     /// and is now many σ off is more often telling an over-confident
     /// filter that it is off (and one that keeps failing is dropped by
-    /// `max_consecutive_rejections`). On 20 seeds of `generic` with 20 %
-    /// outlier tracks the position NEES was 6.04 without the gate, 5.09
-    /// with it on every point and 5.26 with it on young points; on six
-    /// seeds of the 10-minute `circle`, 4.7, 7.6 (a seed that started
-    /// with a scale error never worked it off) and 4.1, with the median
-    /// ATE 0.10, 0.10 and 0.064 m.
+    /// `max_consecutive_rejections`).
     pub inlier_gate_below_updates: u32,
     /// A point that fails the gate this many frames in a row is dropped.
     pub max_consecutive_rejections: u32,
-    /// Norm of gravity, m/s² (the pseudo-measurement `‖γ‖`).
-    pub gravity_norm_m_s2: f64,
-    /// 1σ of that pseudo-measurement at each IMU sample, m/s² (see the
-    /// IMU update for why not smaller).
-    pub gravity_norm_sigma_m_s2: f64,
-    /// How gravity starts.
-    pub gravity: GravityPrior,
-    /// 1σ of the initial velocity, m/s, per axis.
-    pub velocity_sigma_m_s: f64,
-    /// 1σ of the initial acceleration, m/s², per axis.
-    pub accel_sigma_m_s2: f64,
-    /// 1σ of the initial gyro bias, rad/s, per axis.
-    pub gyro_bias_sigma_rad_s: f64,
-    /// 1σ of the initial accelerometer bias, m/s², per axis.
-    pub accel_bias_sigma_m_s2: f64,
+    /// Expand each observation to second order in the log-depth of its
+    /// point while that depth is uncertain (above
+    /// [`PointOptions::first_estimate_log_depth_sigma`]): the Gaussian
+    /// second-order filter's terms
+    /// ([`crate::update::camera::observation`]).
+    pub depth_second_order: bool,
+}
+
+impl Default for CameraOptions {
+    fn default() -> Self {
+        CameraOptions {
+            pixel_sigma_px: 0.7,
+            ransac_threshold_px: 2.5,
+            ransac_hypotheses: 24,
+            update_iterations: 1,
+            chi2_gate: 6.0,
+            inlier_chi2_gate: 9.21,
+            inlier_gate_below_updates: 10,
+            max_consecutive_rejections: 3,
+            depth_second_order: true,
+        }
+    }
+}
+
+/// The points in the state ([`crate::features::points`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PointOptions {
+    /// Points carried in the state.
+    pub max_points: usize,
+    /// A track must have been seen this many frames before its point enters
+    /// the state: tracking failures are mostly short-lived.
+    pub min_track_frames: u32,
+    /// Depth assumed for a new point when none of the state's points gives
+    /// a better guess, m.
+    pub default_depth_m: f64,
+    /// 1σ of a new point's log-depth.
+    pub log_depth_sigma: f64,
+    /// 1σ of a point's log-depth below which its observation Jacobians
+    /// are frozen at its estimate of that moment (first-estimate
+    /// Jacobians, see [`crate::model::first_estimate_blocks`]), and below
+    /// which a triangulation counts as knowing the depth. Frozen at entry
+    /// instead, a point that entered at the depth prior would be
+    /// linearised for its whole life at a depth off by a factor of two;
+    /// while the depth converges the Jacobians follow the estimate, as a
+    /// plain EKF's do.
+    pub first_estimate_log_depth_sigma: f64,
+}
+
+impl Default for PointOptions {
+    fn default() -> Self {
+        PointOptions {
+            max_points: 45,
+            min_track_frames: 3,
+            default_depth_m: 5.0,
+            log_depth_sigma: 1.0,
+            first_estimate_log_depth_sigma: 0.05,
+        }
+    }
+}
+
+/// The pose clones ([`crate::clones`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CloneOptions {
+    /// How often a copy of the body pose joins the state, s: new points
+    /// are triangulated from these clones.
+    pub interval_s: f64,
+    /// How many clones are kept (0: none; new points then start at the
+    /// depth prior). With the interval, how long a baseline can get.
+    pub window: usize,
+}
+
+impl Default for CloneOptions {
+    fn default() -> Self {
+        CloneOptions {
+            interval_s: 0.5,
+            window: 4,
+        }
+    }
+}
+
+/// The standstill detector ([`crate::stillness`]) and its zero-velocity
+/// update.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StillnessOptions {
     /// Zero-velocity updates while the images and the IMU agree that the
-    /// body stands still (see [`crate::stillness`]).
+    /// body stands still.
     pub zero_velocity_updates: bool,
     /// 1σ of a zero-velocity update, m/s, per axis, at each frame of the
     /// first camera: the velocity of a vehicle at rest, vibration
-    /// included. It is tight because the stillness tests are strict (see
-    /// [`crate::stillness`]): a smooth start from rest ends the standstill
-    /// within a frame or two, and a creep across the view is seen within
-    /// the window from about 3 cm/s at 5 m. On the simulated `generic`
-    /// start, 0.03 here made no difference to the position NEES; 0.005
-    /// took its mean from 6.7 to 5.0.
+    /// included. It is tight because the stillness tests are strict: a
+    /// smooth start from rest ends the standstill within a frame or two,
+    /// and a creep across the view is seen within the window from a few
+    /// cm/s.
     pub zero_velocity_sigma_m_s: f64,
     /// How long both stillness tests must pass before the first
     /// zero-velocity update, s.
-    pub stillness_window_s: f64,
+    pub window_s: f64,
     /// Tracks the image stillness test needs.
-    pub stillness_min_tracks: usize,
+    pub min_tracks: usize,
     /// How far above their white noise the IMU readings may spread at a
-    /// standstill, as a factor of σ. Large: at rest on the ground, the
-    /// rotors of EuRoC's MAV spread its readings 5–40× the datasheet's
-    /// noise. Motion is caught by the change of the readings' mean, not
-    /// by their spread.
-    pub stillness_imu_noise_factor: f64,
+    /// standstill, as a factor of σ. Large: at rest on the ground, a
+    /// multicopter's rotors spread its readings far beyond the datasheet's
+    /// noise. Motion is caught by the change of the readings' mean, not by
+    /// their spread.
+    pub imu_noise_factor: f64,
+}
+
+impl Default for StillnessOptions {
+    fn default() -> Self {
+        StillnessOptions {
+            zero_velocity_updates: true,
+            zero_velocity_sigma_m_s: 0.005,
+            window_s: 0.5,
+            min_tracks: 10,
+            imu_noise_factor: 60.0,
+        }
+    }
+}
+
+/// When the status flags of the state say a quantity is not to be trusted
+/// yet: its 1σ above a threshold, vision silent, the scale unexcited.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HealthOptions {
     /// Vision counts as lost after this long without a camera update, s.
     pub vision_lost_after_s: f64,
-    /// Convergence thresholds for the status flags (1σ): calibration
-    /// rotation, rad.
+    /// Calibration rotation counts as converged below this 1σ, rad.
     pub converged_rotation_sigma_rad: f64,
     /// Calibration translation, m.
     pub converged_translation_sigma_m: f64,
@@ -212,53 +374,11 @@ pub struct FilterConfig {
     /// Time constant of that RMS, s: how long a burst of acceleration
     /// vouches for the scale.
     pub scale_window_s: f64,
-    /// Seed of the RANSAC's sampling.
-    pub seed: u64,
 }
 
-impl Default for FilterConfig {
+impl Default for HealthOptions {
     fn default() -> Self {
-        FilterConfig {
-            gyro_noise_density: 1.6968e-4,
-            accel_noise_density: 2.0e-3,
-            gyro_random_walk: 1.9393e-5,
-            accel_random_walk: 3.0e-3,
-            imu_rate_hz: 200.0,
-            angular_accel_random_walk: 20.0,
-            jerk_random_walk: 40.0,
-            jerk_random_walk_max: 4000.0,
-            jerk_roughness_window_s: 0.3,
-            mount_rotation_random_walk: 1e-4,
-            mount_translation_random_walk: 5e-4,
-            gravity_random_walk: 0.0,
-            pixel_sigma_px: 0.7,
-            max_points: 45,
-            min_track_frames: 3,
-            default_depth_m: 5.0,
-            log_depth_sigma: 1.0,
-            depth_second_order: true,
-            first_estimate_log_depth_sigma: 0.05,
-            clone_interval_s: 0.5,
-            clone_window: 4,
-            ransac_threshold_px: 2.5,
-            ransac_hypotheses: 24,
-            update_iterations: 1,
-            chi2_gate: 6.0,
-            inlier_chi2_gate: 9.21,
-            inlier_gate_below_updates: 10,
-            max_consecutive_rejections: 3,
-            gravity_norm_m_s2: 9.81,
-            gravity_norm_sigma_m_s2: 0.01,
-            gravity: GravityPrior::FromAccelerometer { sigma_m_s2: 0.5 },
-            velocity_sigma_m_s: 1.0,
-            accel_sigma_m_s2: 1.0,
-            gyro_bias_sigma_rad_s: 0.02,
-            accel_bias_sigma_m_s2: 0.2,
-            zero_velocity_updates: true,
-            zero_velocity_sigma_m_s: 0.005,
-            stillness_window_s: 0.5,
-            stillness_min_tracks: 10,
-            stillness_imu_noise_factor: 60.0,
+        HealthOptions {
             vision_lost_after_s: 0.5,
             converged_rotation_sigma_rad: 0.3_f64.to_radians(),
             converged_translation_sigma_m: 0.02,
@@ -268,7 +388,6 @@ impl Default for FilterConfig {
             scale_accel_rms_m_s2: 0.1,
             scale_lowpass_s: 0.5,
             scale_window_s: 30.0,
-            seed: 0,
         }
     }
 }

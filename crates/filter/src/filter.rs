@@ -145,7 +145,7 @@ impl Filter {
                 r_bc: c.body_from_camera.rotation,
                 p_bc: c.body_from_camera.translation.vector,
                 intrinsics: c.intrinsics,
-                pixel_sigma_px: cfg.pixel_sigma_px,
+                pixel_sigma_px: cfg.camera.pixel_sigma_px,
                 translation_free: c.translation_sigma_m <= MOUNT_TRANSLATION_HELD_ABOVE_M,
                 release_rad: (MOUNT_LEVER_ARM_RELEASE_M / c.translation_sigma_m.max(1e-6))
                     .min(std::f64::consts::FRAC_PI_2),
@@ -155,18 +155,18 @@ impl Filter {
             .collect();
         let rng = cfg.seed ^ 0x5DEE_CE66;
         let jerk_density = JerkDensity::new(
-            cfg.jerk_random_walk,
-            cfg.jerk_random_walk_max,
-            cfg.jerk_roughness_window_s,
-            cfg.accel_noise_density,
-            cfg.imu_rate_hz,
+            cfg.motion.jerk_random_walk,
+            cfg.motion.jerk_random_walk_max,
+            cfg.motion.jerk_roughness_window_s,
+            cfg.imu.accel_noise_density,
+            cfg.imu.rate_hz,
         );
         let stillness = Stillness::new(StillnessConfig {
-            min_window_s: cfg.stillness_window_s,
-            min_tracks: cfg.stillness_min_tracks,
-            imu_noise_factor: cfg.stillness_imu_noise_factor,
-            gyro_sigma: cfg.gyro_noise_density * cfg.imu_rate_hz.sqrt(),
-            accel_sigma: cfg.accel_noise_density * cfg.imu_rate_hz.sqrt(),
+            min_window_s: cfg.stillness.window_s,
+            min_tracks: cfg.stillness.min_tracks,
+            imu_noise_factor: cfg.stillness.imu_noise_factor,
+            gyro_sigma: cfg.imu.gyro_noise_density * cfg.imu.rate_hz.sqrt(),
+            accel_sigma: cfg.imu.accel_noise_density * cfg.imu.rate_hz.sqrt(),
         });
         Filter {
             cfg,
@@ -191,6 +191,11 @@ impl Filter {
             jerk_density,
             stillness,
         }
+    }
+
+    /// The configuration it runs with.
+    pub fn config(&self) -> &FilterConfig {
+        &self.cfg
     }
 
     /// Whether the first IMU sample has arrived.
@@ -239,14 +244,14 @@ impl Filter {
     fn initialize(&mut self, s: &ImuSample) {
         let cfg = &self.cfg;
         let a = Vector3::from(s.accel_m_s2);
-        let (gravity, g_sigma) = match cfg.gravity {
+        let (gravity, g_sigma) = match cfg.gravity.prior {
             GravityPrior::FromAccelerometer { sigma_m_s2 } => {
                 // At rest the accelerometer reads −Rᵀγ with R = I.
                 let n = a.norm();
                 let g = if n > 1.0 {
-                    -a * (cfg.gravity_norm_m_s2 / n)
+                    -a * (cfg.gravity.norm_m_s2 / n)
                 } else {
-                    Vector3::new(0.0, 0.0, -cfg.gravity_norm_m_s2)
+                    Vector3::new(0.0, 0.0, -cfg.gravity.norm_m_s2)
                 };
                 (g, sigma_m_s2)
             }
@@ -267,15 +272,15 @@ impl Filter {
                 cov[(i + d, i + d)] = sigma * sigma;
             }
         };
-        let gyro_sigma = cfg.gyro_noise_density * cfg.imu_rate_hz.sqrt();
-        set(VEL, cfg.velocity_sigma_m_s);
-        set(OMEGA, cfg.gyro_bias_sigma_rad_s + 3.0 * gyro_sigma);
+        let gyro_sigma = cfg.imu.gyro_noise_density * cfg.imu.rate_hz.sqrt();
+        set(VEL, cfg.initial.velocity_sigma_m_s);
+        set(OMEGA, cfg.initial.gyro_bias_sigma_rad_s + 3.0 * gyro_sigma);
         set(ANG_ACC, 1.0);
-        set(ACC, cfg.accel_sigma_m_s2);
+        set(ACC, cfg.initial.accel_sigma_m_s2);
         set(JERK, 1.0);
         set(GRAV, g_sigma);
-        set(BG, cfg.gyro_bias_sigma_rad_s);
-        set(BA, cfg.accel_bias_sigma_m_s2);
+        set(BG, cfg.initial.gyro_bias_sigma_rad_s);
+        set(BA, cfg.initial.accel_bias_sigma_m_s2);
         for (k, prior) in self.priors.iter().enumerate() {
             set(CORE + 6 * k, prior.rotation_sigma_rad);
             set(CORE + 6 * k + 3, prior.translation_sigma_m);
@@ -395,7 +400,7 @@ impl Filter {
         let still = self
             .stillness
             .frame(frame.stamp_ns, &feats, self.state.mounts[0].sigma_n());
-        if still && self.cfg.zero_velocity_updates {
+        if still && self.cfg.stillness.zero_velocity_updates {
             self.zero_velocity_update();
         }
     }
@@ -430,8 +435,8 @@ impl Filter {
     fn track_excitation(&mut self, dt: f64) {
         let ewma = |tau: f64| (dt / tau.max(dt)).min(1.0);
         self.accel_lowpass +=
-            ewma(self.cfg.scale_lowpass_s) * (self.state.acc - self.accel_lowpass);
-        let w = ewma(self.cfg.scale_window_s);
+            ewma(self.cfg.health.scale_lowpass_s) * (self.state.acc - self.accel_lowpass);
+        let w = ewma(self.cfg.health.scale_window_s);
         self.accel_energy += w * (self.accel_lowpass.norm_squared() - self.accel_energy);
     }
 }

@@ -72,25 +72,25 @@ impl Filter {
         let max = |s: [f64; 3]| s.into_iter().fold(0.0, f64::max);
         for k in 0..self.state.mounts.len() {
             let i = self.state.mount_index(k);
-            if max(self.state.sigma3(i)) > c.converged_rotation_sigma_rad {
+            if max(self.state.sigma3(i)) > c.health.converged_rotation_sigma_rad {
                 f.set(StatusFlags::CALIB_ROTATION_UNCONVERGED, true);
             }
-            if max(self.state.sigma3(i + 3)) > c.converged_translation_sigma_m {
+            if max(self.state.sigma3(i + 3)) > c.health.converged_translation_sigma_m {
                 f.set(StatusFlags::CALIB_TRANSLATION_UNCONVERGED, true);
             }
         }
-        if self.gravity_direction_sigma_rad() > c.converged_gravity_sigma_rad {
+        if self.gravity_direction_sigma_rad() > c.health.converged_gravity_sigma_rad {
             f.set(StatusFlags::GRAVITY_UNCONVERGED, true);
         }
-        if max(self.state.sigma3(BG)) > c.converged_gyro_bias_sigma {
+        if max(self.state.sigma3(BG)) > c.health.converged_gyro_bias_sigma {
             f.set(StatusFlags::GYRO_BIAS_UNCONVERGED, true);
         }
-        if max(self.state.sigma3(BA)) > c.converged_accel_bias_sigma {
+        if max(self.state.sigma3(BA)) > c.health.converged_accel_bias_sigma {
             f.set(StatusFlags::ACCEL_BIAS_UNCONVERGED, true);
         }
         let lost = match self.last_vision_ns {
             None => true,
-            Some(t) => (self.stamp_ns - t) as f64 * 1e-9 > c.vision_lost_after_s,
+            Some(t) => (self.stamp_ns - t) as f64 * 1e-9 > c.health.vision_lost_after_s,
         };
         if lost {
             f.set(StatusFlags::VISION_LOST, true);
@@ -99,7 +99,7 @@ impl Filter {
         if self.state.points.iter().filter(|p| p.reference).count() < 3 {
             f.set(StatusFlags::GAUGE_FREE, true);
         }
-        if self.accel_energy.sqrt() < c.scale_accel_rms_m_s2 {
+        if self.accel_energy.sqrt() < c.health.scale_accel_rms_m_s2 {
             f.set(StatusFlags::SCALE_UNOBSERVED, true);
         }
         f

@@ -17,22 +17,9 @@
 
 use crate::so3::{exp, right_jacobian, skew};
 use isfm_proto::state::cov_index as ci;
-use isfm_proto::{ImuSample, Pose, StateEstimate, StatusFlags};
+use isfm_proto::{ImuNoise, ImuSample, Pose, StateEstimate, StatusFlags};
 use nalgebra::{DMatrix, Matrix3, UnitQuaternion, Vector3};
 use std::collections::VecDeque;
-
-/// The white noise and bias random walks of the IMU, as densities.
-#[derive(Clone, Copy, Debug)]
-pub struct ImuNoise {
-    /// Gyroscope white noise, rad/s/√Hz.
-    pub gyro: f64,
-    /// Accelerometer white noise, m/s²/√Hz.
-    pub accel: f64,
-    /// Gyroscope bias random walk, rad/s²/√Hz.
-    pub gyro_bias: f64,
-    /// Accelerometer bias random walk, m/s³/√Hz.
-    pub accel_bias: f64,
-}
 
 /// How many samples a predictor keeps past its base before it stops
 /// predicting: 200 ms at 200 Hz, far more than a tracker's latency plus a
@@ -226,14 +213,17 @@ fn propagate(
             next[(at + d, at + d)] += var;
         }
     };
-    let (g2, a2) = (noise.gyro.powi(2), noise.accel.powi(2));
+    let (g2, a2) = (
+        noise.gyro_noise_density.powi(2),
+        noise.accel_noise_density.powi(2),
+    );
     add(ci::ROTATION, g2 * dt);
     add(ci::VELOCITY, a2 * dt);
     add(ci::POSITION, a2 * dt * dt * dt / 3.0);
     // One reading's white noise: density² × rate.
     add(ci::ANGULAR_VELOCITY, g2 / dt);
-    add(ci::GYRO_BIAS, noise.gyro_bias.powi(2) * dt);
-    add(ci::ACCEL_BIAS, noise.accel_bias.powi(2) * dt);
+    add(ci::GYRO_BIAS, noise.gyro_random_walk.powi(2) * dt);
+    add(ci::ACCEL_BIAS, noise.accel_random_walk.powi(2) * dt);
     let sym = 0.5 * (&next + next.transpose());
     // Row-major, as on the wire.
     Some(sym.transpose().as_slice().to_vec())
@@ -247,10 +237,11 @@ mod tests {
 
     fn noise() -> ImuNoise {
         ImuNoise {
-            gyro: 1.7e-4,
-            accel: 2.0e-3,
-            gyro_bias: 1.9e-5,
-            accel_bias: 3.0e-3,
+            gyro_noise_density: 1.7e-4,
+            accel_noise_density: 2.0e-3,
+            gyro_random_walk: 1.9e-5,
+            accel_random_walk: 3.0e-3,
+            rate_hz: 200.0,
         }
     }
 

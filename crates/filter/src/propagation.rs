@@ -66,11 +66,11 @@ impl Filter {
         let t = Transition { a, b, c, dt };
         // Process noise: white w-dot and ξ-dot integrated over the step,
         // bias random walks.
-        let qw = self.cfg.angular_accel_random_walk.powi(2);
+        let qw = self.cfg.motion.angular_accel_random_walk.powi(2);
         let qj = self.jerk_density.density().powi(2);
-        let qbg = self.cfg.gyro_random_walk.powi(2) * dt;
-        let qba = self.cfg.accel_random_walk.powi(2) * dt;
-        let qg = self.cfg.gravity_random_walk.powi(2) * dt;
+        let qbg = self.cfg.imu.gyro_random_walk.powi(2) * dt;
+        let qba = self.cfg.imu.accel_random_walk.powi(2) * dt;
+        let qg = self.cfg.gravity.random_walk.powi(2) * dt;
         // Only the core moves: P_cc ← F·P_cc·Fᵀ and the pending
         // cross-covariance factor Φ ← F·Φ.
         self.state.cov.propagate(
@@ -110,8 +110,8 @@ impl Filter {
         if dt <= 0.0 {
             return;
         }
-        let qr = self.cfg.mount_rotation_random_walk.powi(2) * dt;
-        let qt = self.cfg.mount_translation_random_walk.powi(2) * dt;
+        let qr = self.cfg.mounting.rotation_random_walk.powi(2) * dt;
+        let qt = self.cfg.mounting.translation_random_walk.powi(2) * dt;
         for k in 0..self.state.mounts.len() {
             let i = self.state.mount_index(k);
             for d in 0..3 {

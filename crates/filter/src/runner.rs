@@ -51,9 +51,42 @@ impl Timing {
     }
 }
 
+/// One input of a merged pair of streams, with its index in its stream.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Merged<'a> {
+    /// The IMU sample at this index.
+    Imu(usize, &'a ImuSample),
+    /// The frame at this index.
+    Frame(usize, &'a FeatureFrame),
+}
+
+/// `imu` and `frames` (each in time order) merged by time stamp, an IMU
+/// sample before a frame of the same stamp: the filter refuses an IMU
+/// sample that is not after its time, and a frame sets that time.
+pub fn merged<'a>(
+    imu: &'a [ImuSample],
+    frames: &'a [FeatureFrame],
+) -> impl Iterator<Item = Merged<'a>> {
+    let (mut i, mut j) = (0, 0);
+    std::iter::from_fn(move || {
+        let take_imu = match (imu.get(i), frames.get(j)) {
+            (Some(a), Some(b)) => a.stamp_ns <= b.stamp_ns,
+            (Some(_), None) => true,
+            (None, Some(_)) => false,
+            (None, None) => return None,
+        };
+        if take_imu {
+            i += 1;
+            Some(Merged::Imu(i - 1, &imu[i - 1]))
+        } else {
+            j += 1;
+            Some(Merged::Frame(j - 1, &frames[j - 1]))
+        }
+    })
+}
+
 /// Feeds `imu` and `frames` (each in time order) to `filter` merged by
-/// time stamp, an IMU sample before a frame of the same stamp, calling
-/// `observe` after every step.
+/// time stamp ([`merged`]), calling `observe` after every step.
 pub fn replay(
     filter: &mut Filter,
     imu: &[ImuSample],
@@ -61,27 +94,21 @@ pub fn replay(
     mut observe: impl FnMut(&Filter, Step),
 ) -> Timing {
     let mut timing = Timing::default();
-    let (mut i, mut j) = (0, 0);
-    while i < imu.len() || j < frames.len() {
-        let take_imu = match (imu.get(i), frames.get(j)) {
-            (Some(a), Some(b)) => a.stamp_ns <= b.stamp_ns,
-            (Some(_), None) => true,
-            _ => false,
-        };
-        if take_imu {
-            let t0 = Instant::now();
-            let accepted = filter.process_imu(&imu[i]);
-            timing.imu += t0.elapsed();
-            timing.imu_steps += 1;
-            observe(filter, Step::Imu { index: i, accepted });
-            i += 1;
-        } else {
-            let t0 = Instant::now();
-            let accepted = filter.process_frame(&frames[j]);
-            timing.camera += t0.elapsed();
-            timing.camera_steps += 1;
-            observe(filter, Step::Frame { index: j, accepted });
-            j += 1;
+    for next in merged(imu, frames) {
+        let t0 = Instant::now();
+        match next {
+            Merged::Imu(index, s) => {
+                let accepted = filter.process_imu(s);
+                timing.imu += t0.elapsed();
+                timing.imu_steps += 1;
+                observe(filter, Step::Imu { index, accepted });
+            }
+            Merged::Frame(index, f) => {
+                let accepted = filter.process_frame(f);
+                timing.camera += t0.elapsed();
+                timing.camera_steps += 1;
+                observe(filter, Step::Frame { index, accepted });
+            }
         }
     }
     timing

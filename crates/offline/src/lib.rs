@@ -6,7 +6,8 @@
 //! fed in time order ([`isfm_filter::runner::replay`]), with the truth
 //! where there is one.
 //!
-//! - [`run`]: one run over a [`run::RunInput`], its [`run::Summary`]
+//! - [`input`]: a [`RunInput`] from a dataset or a simulation;
+//! - [`run`]: one run over a [`RunInput`], its [`run::Summary`]
 //!   (ATE as `evo_ape -a` gives it, NEES, calibration and gravity errors,
 //!   timing) and its trajectories;
 //! - [`montecarlo`]: many seeds of a simulated scenario, and the
@@ -15,6 +16,11 @@
 //!   `states.csv`, `consistency.csv`, `summary.json`).
 #![deny(missing_docs)]
 
+pub mod input;
 pub mod montecarlo;
 pub mod outputs;
 pub mod run;
+mod truth;
+
+pub use input::RunInput;
+pub use run::{run, RunOptions, RunResult, Summary};

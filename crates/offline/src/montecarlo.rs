@@ -1,9 +1,12 @@
 //! `isfm montecarlo`: N seeded simulations, each run through the filter,
 //! and the mean / median / max of every summary figure.
 
-use super::run::{run, GravityStart, RunInput, RunOptions, Summary};
+use crate::input::RunInput;
+use crate::run::{run, GravityStart, RunOptions, Summary};
 use anyhow::Context;
-use isfm_estimator::prior::CalibPrior;
+use isfm_dataset::CalibPrior;
+use isfm_filter::config::{FilterConfig, PointOptions};
+use isfm_filter::startup::HandEyeOptions;
 use isfm_sim::{simulate, Scenario, SimConfig};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -86,26 +89,21 @@ pub fn trial(args: &MonteCarloOptions, seed: u64) -> anyhow::Result<Summary> {
     sc.outlier_fraction = args.outliers;
     sc.dropouts = args.dropout.clone();
     let sim = simulate(&sc).with_context(|| format!("simulating seed {seed}"))?;
-    let input = RunInput {
-        imu: sim.imu,
-        frames: sim.frames,
-        groundtruth: sim.groundtruth,
-        cameras: sim
-            .cameras
-            .iter()
-            .enumerate()
-            .map(|(i, c)| (i as u8, c.clone()))
-            .collect(),
-        noise: Some(sim.noise),
-        points: Some((sim.points, sim.track_points)),
-    };
+    let input = RunInput::from_sim(sim);
     let opts = RunOptions {
-        cams: (0..input.cameras.len() as u8).collect(),
+        cams: input.camera_indices(),
         calib_prior: args.calib_prior.clone(),
         seed,
         no_vision: args.no_vision,
         gravity: args.gravity,
-        max_points: args.max_points,
+        startup: HandEyeOptions::default(),
+        filter: FilterConfig {
+            points: PointOptions {
+                max_points: args.max_points,
+                ..PointOptions::default()
+            },
+            ..FilterConfig::default()
+        },
         progress: false,
     };
     Ok(run(&input, &opts)?.summary)

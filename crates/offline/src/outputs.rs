@@ -5,8 +5,7 @@
 use super::run::{ConsistencySample, RunResult};
 use anyhow::Context;
 use isfm_dataset::yaml::{camera_sensor_yaml, CameraSensor};
-use isfm_proto::state::cov_index;
-use isfm_proto::{StateEstimate, StatusFlags};
+use isfm_proto::{CalibrationEstimate, StateEstimate, StatusFlags};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -34,14 +33,8 @@ pub fn write_all(dir: &Path, result: &RunResult) -> anyhow::Result<()> {
 /// (`T_BS`, camera to body) with its 1σ, and gravity in the filter's world.
 pub fn calibration_yaml(est: &StateEstimate, cameras: &[(u8, CameraSensor)]) -> String {
     let mut s = String::from("%YAML:1.0\n# isfm estimated calibration. T_BS maps camera (sensor) to body (IMU) coordinates, as in EuRoC.\n");
-    let n = est.covariance.dim as usize;
-    let sigma = |i: usize| {
-        est.covariance
-            .data
-            .get(i * n + i)
-            .map_or(f64::NAN, |v| v.max(0.0).sqrt())
-    };
-    for (k, e) in est.cameras.iter().enumerate() {
+    let cal = CalibrationEstimate::from_state(est, &[]);
+    for e in &cal.cameras {
         let Some(iso) = e.body_from_camera.to_nalgebra() else {
             continue;
         };
@@ -57,28 +50,28 @@ pub fn calibration_yaml(est: &StateEstimate, cameras: &[(u8, CameraSensor)]) -> 
         for line in body.lines().filter(|l| !l.starts_with('%')) {
             let _ = writeln!(s, "  {line}");
         }
-        let base = cov_index::CAMERAS + 6 * k;
+        let (r, t) = (e.rotation_sigma_rad, e.translation_sigma_m);
         let _ = writeln!(
             s,
             "  rotation_sigma_deg: [{:.6}, {:.6}, {:.6}]\n  translation_sigma_m: [{:.6}, {:.6}, {:.6}]",
-            sigma(base).to_degrees(),
-            sigma(base + 1).to_degrees(),
-            sigma(base + 2).to_degrees(),
-            sigma(base + 3),
-            sigma(base + 4),
-            sigma(base + 5)
+            r[0].to_degrees(),
+            r[1].to_degrees(),
+            r[2].to_degrees(),
+            t[0],
+            t[1],
+            t[2]
         );
     }
-    let g = est.gravity_world_m_s2;
+    let (g, gs) = (cal.gravity_world_m_s2, cal.gravity_sigma_m_s2);
     let _ = writeln!(
         s,
         "gravity_world_m_s2: [{:.9}, {:.9}, {:.9}]  # world = the IMU frame at the first sample\ngravity_sigma_m_s2: [{:.6}, {:.6}, {:.6}]",
         g[0],
         g[1],
         g[2],
-        sigma(cov_index::GRAVITY),
-        sigma(cov_index::GRAVITY + 1),
-        sigma(cov_index::GRAVITY + 2)
+        gs[0],
+        gs[1],
+        gs[2]
     );
     s
 }
@@ -155,14 +148,7 @@ fn write_states(path: &Path, states: &[StateEstimate]) -> anyhow::Result<()> {
             vals.extend([b.rotation.w, b.rotation.x, b.rotation.y, b.rotation.z]);
         }
         let n = e.covariance.dim as usize;
-        for i in 0..n {
-            vals.push(
-                e.covariance
-                    .data
-                    .get(i * n + i)
-                    .map_or(f64::NAN, |v| v.max(0.0).sqrt()),
-            );
-        }
+        vals.extend((0..n).map(|i| e.covariance.sigma(i)));
         for v in vals {
             let _ = write!(s, ",{v:e}");
         }

@@ -1,24 +1,24 @@
 //! `isfm run`: the filter over a dataset (or a simulation, in memory),
 //! with its outputs and the summary of how it did.
 
-use anyhow::{bail, Context};
+use anyhow::bail;
 use indicatif::{ProgressBar, ProgressStyle};
-use isfm_dataset::euroc::WorldPoint;
 use isfm_dataset::tum::StampedPose;
-use isfm_dataset::{CameraSensor, Dataset, ImuNoise};
-use isfm_estimator::prior::CalibPrior;
-use isfm_filter::runner::{replay, Step};
-use isfm_filter::{Filter, FilterConfig, GravityPrior};
+use isfm_dataset::CalibPrior;
+use isfm_dataset::CameraSensor;
+use isfm_filter::runner::{merged, replay, Merged, Step};
+use isfm_filter::startup::{HandEyeOptions, HandEyeStartup, StartupStep};
+use isfm_filter::{Filter, FilterConfig, FilterStats, GravityPrior};
 use isfm_proto::state::cov_index;
-use isfm_proto::{FeatureFrame, GroundTruth, ImuSample, StateEstimate, StatusFlags};
-use isfm_validator::{ate, calib_errors, gravity_dir_err_deg, nees, Alignment};
+use isfm_proto::{FeatureFrame, ImuSample, StateEstimate, StatusFlags};
+use isfm_validator::{ate, block_nees, calib_errors, gravity_dir_err_deg, Alignment};
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 use std::collections::HashMap;
-use std::time::Instant;
 
-/// How long the hand-eye calibration watches before the filter starts.
-const HANDEYE_WINDOW_NS: i64 = 8_000_000_000;
+use crate::input::RunInput;
+use crate::truth::Truth;
+use std::time::Instant;
 
 /// How gravity starts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -40,27 +40,6 @@ impl std::str::FromStr for GravityStart {
     }
 }
 
-/// The true points of a simulation and which point each track follows
-/// (`None`: a gross outlier track).
-pub type TruePoints = (Vec<WorldPoint>, HashMap<u64, Option<u64>>);
-
-/// What a run needs, in memory.
-#[derive(Clone, Debug, Default)]
-pub struct RunInput {
-    /// IMU samples, time order.
-    pub imu: Vec<ImuSample>,
-    /// Feature frames of every camera, time order.
-    pub frames: Vec<FeatureFrame>,
-    /// Ground truth, if any.
-    pub groundtruth: Vec<GroundTruth>,
-    /// The reference calibration of each camera.
-    pub cameras: Vec<(u8, CameraSensor)>,
-    /// IMU noise, if known.
-    pub noise: Option<ImuNoise>,
-    /// True points and the track → point map (simulation only).
-    pub points: Option<TruePoints>,
-}
-
 /// How to run.
 #[derive(Clone, Debug)]
 pub struct RunOptions {
@@ -74,8 +53,11 @@ pub struct RunOptions {
     pub no_vision: bool,
     /// How gravity starts.
     pub gravity: GravityStart,
-    /// Points in the state.
-    pub max_points: usize,
+    /// The hand-eye start-up of a wide rotation prior.
+    pub startup: HandEyeOptions,
+    /// The filter's tuning (its seed, the IMU noise of the input and the
+    /// gravity start are set from the rest of the options).
+    pub filter: FilterConfig,
     /// Draw a progress bar.
     pub progress: bool,
 }
@@ -165,6 +147,8 @@ pub struct RunResult {
     pub groundtruth: Vec<StampedPose>,
     /// The last estimate.
     pub last: StateEstimate,
+    /// What the filter did and refused, over the run.
+    pub stats: FilterStats,
     /// The cameras used, with their reference calibration.
     pub cameras: Vec<(u8, CameraSensor)>,
     /// The pose error against ground truth and its σ at 20 Hz (empty
@@ -192,127 +176,28 @@ pub struct ConsistencySample {
     pub nees_rot: f64,
 }
 
-/// Reads a dataset into memory, tracking images where a camera has no
-/// `features.csv`.
-pub fn load_dataset(dir: &std::path::Path, cams: &[u8], vision: bool) -> anyhow::Result<RunInput> {
-    let ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
-    let imu = ds.read_imu().context("reading the IMU")?;
-    for (cause, n) in imu.rejected_by_cause() {
-        tracing::warn!(cause, n, "IMU rows skipped");
-    }
-    if imu.rows.len() < 2 {
-        bail!(
-            "{}: fewer than two usable IMU samples",
-            ds.imu_csv().display()
-        );
-    }
-    let mut cameras = Vec::new();
-    let mut frames = Vec::new();
-    for &c in cams {
-        let sensor = ds.camera(c).with_context(|| {
-            format!(
-                "camera {c}: no {}",
-                ds.camera_dir(c).join("sensor.yaml").display()
-            )
-        })?;
-        cameras.push((c, sensor.clone()));
-        if !vision {
-            continue;
-        }
-        if ds.has_features(c) {
-            let f = ds
-                .read_features(c)
-                .with_context(|| format!("camera {c}: features"))?;
-            for (cause, n) in f.rejected_by_cause() {
-                tracing::warn!(camera = c, cause, n, "feature rows skipped");
-            }
-            frames.extend(f.rows);
-        } else {
-            tracing::info!(camera = c, "no features.csv: tracking the images");
-            let tracked = isfm_tracker::track_dataset(
-                &ds,
-                c,
-                &isfm_tracker::KltConfig::default(),
-                &mut |_| {},
-            )
-            .with_context(|| format!("camera {c}: tracking"))?;
-            tracing::info!(camera = c, summary = ?tracked.summary, "tracked");
-            frames.extend(tracked.frames);
-        }
-    }
-    frames.sort_by_key(|f| (f.stamp_ns, f.camera));
-    let groundtruth = match ds.read_groundtruth().context("reading ground truth")? {
-        Some(l) => l.rows,
-        None => Vec::new(),
-    };
-    let points = if ds.points_csv().is_file() {
-        let pts = isfm_dataset::euroc::read_points(&ds.points_csv())?.rows;
-        let mut map = HashMap::new();
-        for &c in cams {
-            let p = ds.camera_dir(c).join("tracks.csv");
-            if p.is_file() {
-                map.extend(
-                    isfm_dataset::euroc::read_tracks(&p)?
-                        .rows
-                        .into_iter()
-                        .map(|t| (t.track_id, t.point_id)),
-                );
-            }
-        }
-        Some((pts, map))
-    } else {
-        None
-    };
-    Ok(RunInput {
-        imu: imu.rows,
-        frames,
-        groundtruth,
-        cameras,
-        noise: ds.imu_noise,
-        points,
-    })
+/// A filter ready to run over an input, and what the run measures it
+/// against.
+pub struct Prepared {
+    /// The filter, configured and with its camera priors (after the
+    /// hand-eye start-up where the prior needed it).
+    pub filter: Filter,
+    /// The cameras used, with their reference calibration.
+    pub cameras: Vec<(u8, CameraSensor)>,
+    /// The worst camera's rotation error after the hand-eye start-up,
+    /// degrees, when there was one.
+    pub handeye_err_deg: Option<f64>,
+    /// The filter's world (the IMU frame at the first sample) from the
+    /// ground truth's, where there is ground truth then.
+    pub world_from_gt: Option<Isometry3<f64>>,
+    /// Gravity in the filter's world, where there is ground truth.
+    pub gravity_truth: Option<Vector3<f64>>,
 }
 
-/// Ground truth as a function of time (linear in position, slerp in
-/// rotation between samples); `None` outside its span.
-struct Truth<'a> {
-    rows: &'a [GroundTruth],
-}
-
-impl Truth<'_> {
-    fn pose(&self, stamp_ns: i64) -> Option<Isometry3<f64>> {
-        let i = self.rows.partition_point(|g| g.stamp_ns < stamp_ns);
-        let at = |j: usize| self.rows[j].world_from_body.to_nalgebra();
-        if i < self.rows.len() && self.rows[i].stamp_ns == stamp_ns {
-            return at(i);
-        }
-        if i == 0 || i >= self.rows.len() {
-            return None;
-        }
-        let (a, b) = (at(i - 1)?, at(i)?);
-        let (ta, tb) = (self.rows[i - 1].stamp_ns, self.rows[i].stamp_ns);
-        if tb - ta > 100_000_000 {
-            // A gap in the ground truth: no interpolation across it.
-            return None;
-        }
-        let s = (stamp_ns - ta) as f64 / (tb - ta) as f64;
-        Some(a.lerp_slerp(&b, s))
-    }
-}
-
-fn cov_block(est: &StateEstimate, start: usize) -> Vec<f64> {
-    let n = est.covariance.dim as usize;
-    let mut out = Vec::with_capacity(9);
-    for i in 0..3 {
-        for j in 0..3 {
-            out.push(est.covariance.data[(start + i) * n + start + j]);
-        }
-    }
-    out
-}
-
-/// Runs the filter over `input`.
-pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
+/// The filter `run` would run over `input`: its configuration from the
+/// options and the input's IMU noise, its priors from the input's
+/// reference calibration, the hand-eye start-up done.
+pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> {
     let Some(first) = input.imu.first() else {
         bail!("no IMU samples");
     };
@@ -330,87 +215,112 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
             .map(|g| w.rotation * Vector3::from(g.gravity_world_m_s2))
     });
     let mut cfg = FilterConfig {
-        max_points: opts.max_points,
         seed: opts.seed,
-        ..FilterConfig::default()
+        ..opts.filter.clone()
     };
     if let Some(n) = input.noise {
-        cfg.gyro_noise_density = n.gyro_noise_density;
-        cfg.accel_noise_density = n.accel_noise_density;
-        cfg.gyro_random_walk = n.gyro_random_walk;
-        cfg.accel_random_walk = n.accel_random_walk;
-        cfg.imu_rate_hz = n.rate_hz;
+        cfg.imu = n;
     }
     if opts.gravity == GravityStart::Truth {
         let Some(g) = gravity_truth else {
             bail!("--gravity truth needs ground truth at the first IMU sample");
         };
-        cfg.gravity = GravityPrior::Known {
+        cfg.gravity.prior = GravityPrior::Known {
             gravity_world_m_s2: g,
             sigma_m_s2: 1e-3,
         };
     }
     let mut cameras = Vec::new();
-    let mut priors = Vec::new();
     for &c in &opts.cams {
         let Some((_, sensor)) = input.cameras.iter().find(|(i, _)| *i == c) else {
             bail!("camera {c} is not in the dataset");
         };
-        priors.push(opts.calib_prior.prior(c, sensor, opts.seed)?);
         cameras.push((c, sensor.clone()));
     }
+    let mut priors = isfm_estimator::camera_priors(&cameras, &opts.calib_prior, opts.seed)?;
     // A rotation prior wider than a few degrees is beyond the filter's
-    // linearisation: find the rotation first from gyro against visual
-    // rotations (hand-eye) over the first seconds of data, then run the
-    // filter from the start: a delayed start, as the estimator service's
-    // warm-up does live (starting after the window instead would start in
-    // motion, where the accelerometer no longer gives gravity).
+    // linearisation: the start-up finds the rotation first, gyro against
+    // the visual rotations of the first seconds, as the estimator service
+    // does live; then the filter runs from the start (starting after the
+    // window instead would start in motion, where the accelerometer no
+    // longer gives gravity).
     let mut handeye_err: Option<f64> = None;
-    if !opts.no_vision
-        && priors
-            .iter()
-            .any(|p| p.rotation_sigma_rad > isfm_estimator::service::HANDEYE_ABOVE_RAD)
-    {
-        let first_frame = input.frames.first().map_or(t0, |f| f.stamp_ns);
-        let end = first_frame + HANDEYE_WINDOW_NS;
-        for (p, (_, sensor)) in priors.iter_mut().zip(&cameras) {
-            let sigma_n = cfg.pixel_sigma_px / p.intrinsics.fx.max(1.0);
-            let he = isfm_filter::startup::handeye::estimate(
-                &input.imu,
-                &input.frames,
-                p.camera,
-                first_frame,
-                end,
-                10,
-                2,
-                3f64.to_radians(),
-                sigma_n,
-                &p.body_from_camera.rotation,
+    let startup = (!opts.no_vision)
+        .then(|| {
+            HandEyeStartup::new(
+                priors.clone(),
+                cfg.camera.pixel_sigma_px,
+                opts.startup.clone(),
             )
-            .with_context(|| {
-                format!(
-                    "camera {}: hand-eye calibration found too little rotation in the first {} s",
-                    p.camera,
-                    HANDEYE_WINDOW_NS / 1_000_000_000
-                )
-            })?;
-            let err = he
-                .body_from_camera
-                .angle_to(&sensor.body_from_camera.rotation)
-                .to_degrees();
-            tracing::info!(
-                camera = p.camera,
-                pairs = he.pairs,
-                residual_deg = he.residual_rad.to_degrees(),
-                one_axis = he.unresolved_axis.is_some(),
-                error_deg = err,
-                "hand-eye rotation"
-            );
-            handeye_err = Some(handeye_err.map_or(err, |e: f64| e.max(err)));
-            he.apply_to(p);
+        })
+        .flatten();
+    if let Some(mut startup) = startup {
+        let mut outcome = StartupStep::GaveUp;
+        for next in merged(&input.imu, &input.frames) {
+            let step = match next {
+                Merged::Imu(_, s) => startup.imu(s),
+                Merged::Frame(_, f) => startup.frame(f),
+            };
+            if !matches!(step, StartupStep::Waiting) {
+                outcome = step;
+                break;
+            }
+        }
+        match outcome {
+            StartupStep::Found(found) => {
+                for f in &found {
+                    let he = &f.estimate;
+                    let err = cameras
+                        .iter()
+                        .find(|(c, _)| *c == f.camera)
+                        .map(|(_, sensor)| {
+                            he.body_from_camera
+                                .angle_to(&sensor.body_from_camera.rotation)
+                                .to_degrees()
+                        });
+                    tracing::info!(
+                        camera = f.camera,
+                        pairs = he.pairs,
+                        residual_deg = he.residual_rad.to_degrees(),
+                        one_axis = he.unresolved_axis.is_some(),
+                        error_deg = err,
+                        "hand-eye rotation"
+                    );
+                    if let Some(err) = err {
+                        handeye_err = Some(handeye_err.map_or(err, |e: f64| e.max(err)));
+                    }
+                }
+                priors = startup.priors().to_vec();
+            }
+            _ => tracing::warn!(
+                "hand-eye: too little rotation for the start-up; the filter starts from the prior"
+            ),
         }
     }
+    Ok(Prepared {
+        filter: Filter::new(cfg, priors),
+        cameras,
+        handeye_err_deg: handeye_err,
+        world_from_gt,
+        gravity_truth,
+    })
+}
+
+/// Runs the filter over `input`.
+pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
+    let Prepared {
+        mut filter,
+        cameras,
+        handeye_err_deg: handeye_err,
+        world_from_gt,
+        gravity_truth,
+    } = prepare(input, opts)?;
     let imu: &[ImuSample] = &input.imu;
+    // `prepare` refuses an input without IMU samples.
+    let t0 = imu.first().map_or(0, |s| s.stamp_ns);
+    let truth = Truth {
+        rows: &input.groundtruth,
+    };
     let calib_err = |est: &StateEstimate| -> Option<(f64, f64)> {
         let mut worst: Option<(f64, f64)> = None;
         for (c, sensor) in &cameras {
@@ -423,7 +333,6 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         }
         worst
     };
-    let mut filter = Filter::new(cfg, priors);
     let frames: &[FeatureFrame] = if opts.no_vision { &[] } else { &input.frames };
     let bar = if opts.progress {
         let b = ProgressBar::new(imu.len() as u64);
@@ -478,22 +387,16 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         if index > 0 {
             if let (Some(w), Some(g)) = (world_from_gt, truth.pose(stamp)) {
                 let e = isfm_validator::pose_error(&r, &(w * g));
-                let np = nees(
-                    e.position_world_m.as_slice(),
-                    &cov_block(&est, cov_index::POSITION),
-                );
-                let nr = nees(
-                    e.rotation_body_rad.as_slice(),
-                    &cov_block(&est, cov_index::ROTATION),
-                );
+                let cov = &est.covariance;
+                let np = block_nees(cov, cov_index::POSITION, e.position_world_m.as_slice());
+                let nr = block_nees(cov, cov_index::ROTATION, e.rotation_body_rad.as_slice());
                 if let (Some(np), Some(nr)) = (np, nr) {
-                    let sigmas = |block: &[f64]| [0, 4, 8].map(|i| block[i].max(0.0).sqrt());
                     consistency.push(ConsistencySample {
                         stamp_ns: stamp,
                         position_error_m: e.position_world_m.into(),
-                        position_sigma_m: sigmas(&cov_block(&est, cov_index::POSITION)),
+                        position_sigma_m: cov.sigma3(cov_index::POSITION),
                         rotation_error_rad: e.rotation_body_rad.into(),
-                        rotation_sigma_rad: sigmas(&cov_block(&est, cov_index::ROTATION)),
+                        rotation_sigma_rad: cov.sigma3(cov_index::ROTATION),
                         nees_pos: np,
                         nees_rot: nr,
                     });
@@ -602,6 +505,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         states,
         groundtruth: gt_traj,
         last,
+        stats: filter.stats().clone(),
         cameras,
         consistency,
     })

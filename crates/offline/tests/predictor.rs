@@ -2,9 +2,10 @@
 
 mod common;
 
-use common::{known_gravity, priors_from_truth, sim};
-use isfm_filter::predictor::{ImuNoise, Predictor};
-use isfm_filter::{Filter, FilterConfig};
+use common::{known, sim};
+use isfm_filter::predictor::Predictor;
+use isfm_filter::FilterConfig;
+use isfm_offline::run::prepare;
 use isfm_proto::state::cov_index as ci;
 use isfm_proto::StateEstimate;
 use isfm_sim::Scenario;
@@ -20,16 +21,9 @@ fn pos(e: &StateEstimate) -> Vector3<f64> {
 #[test]
 fn a_prediction_a_frame_ahead_agrees_with_the_filter() {
     let sim = sim(Scenario::Generic, 12.0, 3);
-    let mut cfg = FilterConfig::default();
-    known_gravity(&sim, &mut cfg);
-    let noise = ImuNoise {
-        gyro: cfg.gyro_noise_density,
-        accel: cfg.accel_noise_density,
-        gyro_bias: cfg.gyro_random_walk,
-        accel_bias: cfg.accel_random_walk,
-    };
-    let mut filter = Filter::new(cfg, priors_from_truth(&sim));
-    let mut pr = Predictor::new(noise);
+    let opts = known(&sim, FilterConfig::default());
+    let mut filter = prepare(&sim, &opts).expect("a filter").filter;
+    let mut pr = Predictor::new(filter.config().imu);
     let mut frames = sim.frames.iter().peekable();
     let (mut checked, mut worst_m, mut worst_sigmas, mut sum_sq) = (0, 0.0f64, 0.0f64, 0.0);
     for (k, s) in sim.imu.iter().enumerate() {

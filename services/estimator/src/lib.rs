@@ -6,5 +6,7 @@
 //! The filter itself is the `isfm-filter` crate.
 #![deny(missing_docs)]
 
-pub mod prior;
+mod priors;
 pub mod service;
+
+pub use priors::camera_priors;

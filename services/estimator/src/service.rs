@@ -24,7 +24,7 @@
 //! [`RESET_AFTER_BACKWARDS`]) starts the filter over too, instead of
 //! refusing every sample from then on as late.
 //!
-//! A camera rotation prior wider than [`HANDEYE_ABOVE_RAD`] starts with a
+//! A camera rotation prior wider than [`HandEyeOptions::above_rad`] starts with a
 //! hand-eye warm-up (see `Warmup`): inputs are held until the mounting
 //! rotation is found from them, then the filter runs through them.
 //!
@@ -34,16 +34,16 @@
 //! `unknown_camera` (a camera without a prior), `restart` (the filter was
 //! started over).
 
-use crate::prior::CalibPrior;
 use anyhow::Context;
 use isfm_bus::{
     HealthCounters, LatestPublisher, Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs,
 };
-use isfm_filter::predictor::{ImuNoise, Predictor};
-use isfm_filter::{CameraPrior, Filter, FilterConfig, FilterStats, GravityPrior};
-use isfm_proto::state::cov_index;
+use isfm_dataset::CalibPrior;
+use isfm_filter::predictor::Predictor;
+use isfm_filter::startup::{HandEyeOptions, HandEyeStartup, StartupStep};
+use isfm_filter::{CameraPrior, Filter, FilterConfig, FilterStats};
 use isfm_proto::{
-    topics, CalibrationEstimate, CameraCalibration, CameraIntrinsics, FeatureFrame, ImuSample,
+    topics, CalibrationEstimate, CameraIntrinsics, FeatureFrame, ImuNoise, ImuSample,
     StateEstimate, VehicleId,
 };
 use std::cmp::Reverse;
@@ -92,6 +92,8 @@ pub struct EstimatorConfig {
     pub vehicle: VehicleId,
     /// The filter's tuning.
     pub filter: FilterConfig,
+    /// The hand-eye start-up of a wide rotation prior.
+    pub startup: HandEyeOptions,
     /// One prior per camera; frames of other cameras are dropped.
     pub cameras: Vec<CameraPrior>,
     /// Intrinsics to copy into the calibration messages, by camera.
@@ -118,6 +120,7 @@ impl EstimatorConfig {
         EstimatorConfig {
             vehicle,
             filter,
+            startup: HandEyeOptions::default(),
             cameras,
             intrinsics: Vec::new(),
             reorder_window: Duration::from_millis(100),
@@ -401,40 +404,30 @@ impl Reorderer {
     }
 }
 
-/// A camera whose rotation prior is wider than this starts with a
-/// hand-eye warm-up ([`Warmup`]), as `isfm run` does offline.
-pub const HANDEYE_ABOVE_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
-
-/// Sensor time after the first frame before the first hand-eye try, and
-/// between tries.
-const HANDEYE_FIRST_TRY: Duration = Duration::from_secs(8);
-const HANDEYE_RETRY: Duration = Duration::from_secs(4);
-/// Sensor time after which the warm-up gives up and starts the filter from
-/// the wide prior (flagged unconverged, as it then is).
-const HANDEYE_GIVE_UP: Duration = Duration::from_secs(30);
-
 /// The hand-eye warm-up of a run whose camera rotation prior is too wide
-/// for the filter: the released inputs are held (nothing is published)
-/// until the gyro against the visual rotations of the held frames gives
-/// the mounting rotation; then the filter starts from the first held input
-/// with that prior and catches up through everything held. Only data
-/// already received is used, so the run stays causal: the first states
-/// come out a warm-up late, not from the future.
+/// for the filter ([`HandEyeStartup`]): the released inputs are held
+/// (nothing is published) until the gyro against the visual rotations of
+/// the held frames gives the mounting rotation; then the filter starts
+/// from the first held input with that prior and catches up through
+/// everything held. Only data already received is used, so the run stays
+/// causal: the first states come out a warm-up late, not from the future.
 struct Warmup {
+    startup: HandEyeStartup,
     held: Vec<Input>,
-    first_ns: Option<i64>,
-    first_frame_ns: Option<i64>,
-    next_try_ns: i64,
 }
 
 impl Warmup {
-    fn new() -> Warmup {
-        Warmup {
+    /// The warm-up the configuration needs, if any.
+    fn new(config: &EstimatorConfig) -> Option<Warmup> {
+        let startup = HandEyeStartup::new(
+            config.cameras.clone(),
+            config.filter.camera.pixel_sigma_px,
+            config.startup.clone(),
+        )?;
+        Some(Warmup {
+            startup,
             held: Vec::new(),
-            first_ns: None,
-            first_frame_ns: None,
-            next_try_ns: i64::MAX,
-        }
+        })
     }
 }
 
@@ -453,11 +446,6 @@ struct Worker {
     warmup: Option<Warmup>,
     /// Shared with the `state/fast` callback.
     predictor: Arc<Mutex<Predictor>>,
-}
-
-/// Nanoseconds of a duration that fits (these are all seconds).
-fn ns(d: Duration) -> i64 {
-    i64::try_from(d.as_nanos()).unwrap_or(i64::MAX)
 }
 
 impl Worker {
@@ -495,7 +483,7 @@ impl Worker {
                     self.filter = Self::new_filter(&self.config);
                     self.predictor().reset();
                     if self.warmup.is_some() {
-                        self.warmup = Some(Warmup::new());
+                        self.warmup = Warmup::new(&self.config);
                     }
                     self.reorder = Reorderer::new(self.config.reorder_window);
                     self.imu_used = 0;
@@ -536,92 +524,35 @@ impl Worker {
         let Some(w) = &mut self.warmup else {
             return self.feed(input).await;
         };
-        let t = input.stamp_ns();
-        let first = *w.first_ns.get_or_insert(t);
-        if let Input::Frame(f) = &input {
-            if w.first_frame_ns.is_none() {
-                w.first_frame_ns = Some(f.stamp_ns);
-                w.next_try_ns = f.stamp_ns.saturating_add(ns(HANDEYE_FIRST_TRY));
-            }
-        }
+        let step = match &input {
+            Input::Imu(s) => w.startup.imu(s),
+            Input::Frame(f) => w.startup.frame(f),
+        };
         w.held.push(input);
-        // Without frames (or rotation) for long enough, hand-eye cannot
-        // work: give up rather than hold the IMU for ever.
-        let give_up = t.saturating_sub(first) >= ns(HANDEYE_GIVE_UP);
-        let due = w.first_frame_ns.filter(|_| t >= w.next_try_ns);
-        if let Some(t0) = due {
-            w.next_try_ns = t.saturating_add(ns(HANDEYE_RETRY));
-            if self.try_handeye(t0, t) {
-                return self.end_warmup(true).await;
+        match step {
+            StartupStep::Waiting => Ok(()),
+            StartupStep::Found(found) => {
+                for f in &found {
+                    tracing::info!(
+                        camera = f.camera,
+                        pairs = f.estimate.pairs,
+                        residual_deg = f.estimate.residual_rad.to_degrees(),
+                        one_axis = f.estimate.unresolved_axis.is_some(),
+                        "hand-eye rotation found"
+                    );
+                }
+                self.config.cameras = w.startup.priors().to_vec();
+                self.end_warmup(true).await
+            }
+            StartupStep::GaveUp => {
+                tracing::warn!(
+                    "hand-eye: too little rotation in {} s; starting from the prior",
+                    self.config.startup.give_up_s
+                );
+                self.counters.dropped("handeye_failed");
+                self.end_warmup(false).await
             }
         }
-        if give_up {
-            tracing::warn!(
-                "hand-eye: too little rotation in {} s of frames; starting from the prior",
-                HANDEYE_GIVE_UP.as_secs()
-            );
-            self.counters.dropped("handeye_failed");
-            self.end_warmup(false).await
-        } else {
-            Ok(())
-        }
-    }
-
-    /// One hand-eye estimate for every camera that needs it, from the held
-    /// inputs between `from_ns` and `to_ns`; the priors change only when
-    /// every camera got one.
-    fn try_handeye(&mut self, from_ns: i64, to_ns: i64) -> bool {
-        let Some(w) = &self.warmup else { return false };
-        let imu: Vec<ImuSample> = w
-            .held
-            .iter()
-            .filter_map(|i| match i {
-                Input::Imu(s) => Some(*s),
-                Input::Frame(_) => None,
-            })
-            .collect();
-        let frames: Vec<FeatureFrame> = w
-            .held
-            .iter()
-            .filter_map(|i| match i {
-                Input::Frame(f) => Some(f.clone()),
-                Input::Imu(_) => None,
-            })
-            .collect();
-        let pixel_sigma = self.config.filter.pixel_sigma_px;
-        let mut found = Vec::new();
-        for (k, p) in self.config.cameras.iter().enumerate() {
-            if p.rotation_sigma_rad <= HANDEYE_ABOVE_RAD {
-                continue;
-            }
-            let sigma_n = pixel_sigma / p.intrinsics.fx.max(1.0);
-            let Some(he) = isfm_filter::startup::handeye::estimate(
-                &imu,
-                &frames,
-                p.camera,
-                from_ns,
-                to_ns,
-                10,
-                2,
-                3f64.to_radians(),
-                sigma_n,
-                &p.body_from_camera.rotation,
-            ) else {
-                return false;
-            };
-            tracing::info!(
-                camera = p.camera,
-                pairs = he.pairs,
-                residual_deg = he.residual_rad.to_degrees(),
-                one_axis = he.unresolved_axis.is_some(),
-                "hand-eye rotation found"
-            );
-            found.push((k, he));
-        }
-        for (k, he) in found {
-            he.apply_to(&mut self.config.cameras[k]);
-        }
-        true
     }
 
     /// Ends the warm-up: a fresh filter (with the hand-eye rotation when
@@ -700,7 +631,7 @@ impl Worker {
                     }
                     if due_calibration {
                         self.last_calibration_ns = Some(s.stamp_ns);
-                        let cal = calibration_from_state(&est, &self.config.intrinsics);
+                        let cal = CalibrationEstimate::from_state(&est, &self.config.intrinsics);
                         self.calibration.put(&cal).await?;
                         self.counters.set_status(status_line(&est));
                     }
@@ -743,46 +674,6 @@ fn status_line(est: &StateEstimate) -> String {
     )
 }
 
-/// The calibration part of a state, with its 1σ from the covariance.
-pub fn calibration_from_state(
-    est: &StateEstimate,
-    intrinsics: &[(u8, CameraIntrinsics)],
-) -> CalibrationEstimate {
-    let sigma3 = |i: usize| {
-        let s = |k: usize| {
-            est.covariance
-                .get(i + k, i + k)
-                .map_or(f64::NAN, |v| v.max(0.0).sqrt())
-        };
-        [s(0), s(1), s(2)]
-    };
-    let cameras = est
-        .cameras
-        .iter()
-        .enumerate()
-        .map(|(k, c)| {
-            let base = cov_index::CAMERAS + 6 * k;
-            CameraCalibration {
-                camera: c.camera,
-                intrinsics: intrinsics
-                    .iter()
-                    .find(|(n, _)| *n == c.camera)
-                    .map(|(_, i)| *i),
-                body_from_camera: c.body_from_camera,
-                rotation_sigma_rad: sigma3(base),
-                translation_sigma_m: sigma3(base + 3),
-            }
-        })
-        .collect();
-    CalibrationEstimate {
-        stamp_ns: est.stamp_ns,
-        cameras,
-        gravity_world_m_s2: est.gravity_world_m_s2,
-        gravity_sigma_m_s2: sigma3(cov_index::GRAVITY),
-        flags: est.flags,
-    }
-}
-
 /// Estimates until `shutdown` (or the session closing), then uses what is
 /// still waiting in the reorder buffer and publishes a last health message.
 pub async fn run(
@@ -804,13 +695,7 @@ pub async fn run(
         TypedSubscriber::<FeatureFrame>::new(session, topics::features_all(&v), &counters)
             .await?
             .validated();
-    let f = &config.filter;
-    let predictor = Arc::new(Mutex::new(Predictor::new(ImuNoise {
-        gyro: f.gyro_noise_density,
-        accel: f.accel_noise_density,
-        gyro_bias: f.gyro_random_walk,
-        accel_bias: f.accel_random_walk,
-    })));
+    let predictor = Arc::new(Mutex::new(Predictor::new(config.filter.imu)));
     let _fast = if config.fast_state {
         Some(fast_state(session, &v, predictor.clone()).await?)
     } else {
@@ -834,14 +719,9 @@ pub async fn run(
         warmup: None,
     };
     counters.set_status("waiting for IMU");
-    if worker
-        .config
-        .cameras
-        .iter()
-        .any(|c| c.rotation_sigma_rad > HANDEYE_ABOVE_RAD)
-    {
+    worker.warmup = Warmup::new(&worker.config);
+    if worker.warmup.is_some() {
         counters.set_status("hand-eye: waiting for rotation");
-        worker.warmup = Some(Warmup::new());
     }
     isfm_bus::with_health(
         session,
@@ -1045,27 +925,21 @@ impl EstimatorArgs {
         if sensors.is_empty() {
             tracing::warn!("no camera calibration (--dataset or --calib): inertial only");
         }
-        let cameras = sensors
-            .iter()
-            .map(|(n, s)| self.calib_prior.prior(*n, s, self.seed))
-            .collect::<anyhow::Result<Vec<_>>>()?;
-        let mut filter = FilterConfig {
-            seed: self.seed,
-            gravity: GravityPrior::FromAccelerometer { sigma_m_s2: 0.5 },
-            ..FilterConfig::default()
-        };
+        let cameras = crate::camera_priors(&sensors, &self.calib_prior, self.seed)?;
         anyhow::ensure!(
             self.imu_rate.is_finite() && self.imu_rate > 0.0,
             "--imu-rate {} must be a positive number",
             self.imu_rate
         );
-        filter.imu_rate_hz = self.imu_rate;
-        if let Some(n) = noise {
-            filter.gyro_noise_density = n.gyro_noise_density;
-            filter.accel_noise_density = n.accel_noise_density;
-            filter.gyro_random_walk = n.gyro_random_walk;
-            filter.accel_random_walk = n.accel_random_walk;
-        }
+        // The dataset's noise densities, at the rate the samples come.
+        let filter = FilterConfig {
+            seed: self.seed,
+            imu: ImuNoise {
+                rate_hz: self.imu_rate,
+                ..noise.unwrap_or_default()
+            },
+            ..FilterConfig::default()
+        };
         let window = Duration::try_from_secs_f64(self.reorder_window_ms * 1e-3)
             .with_context(|| format!("--reorder-window-ms {}", self.reorder_window_ms))?;
         let mut config = EstimatorConfig::new(self.zenoh.vehicle.clone(), filter, cameras);
@@ -1223,7 +1097,7 @@ mod tests {
             gyro_rad_s: [0.0; 3],
             accel_m_s2: [0.0, 0.0, 9.81],
         }));
-        let cal = calibration_from_state(&f.estimate(), &[]);
+        let cal = CalibrationEstimate::from_state(&f.estimate(), &[]);
         assert_eq!(cal.cameras.len(), 1);
         assert_eq!(cal.cameras[0].camera, 3);
         assert!((cal.cameras[0].rotation_sigma_rad[0] - 0.1).abs() < 1e-9);

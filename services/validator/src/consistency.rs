@@ -104,17 +104,11 @@ pub fn nees(error: &[f64], cov: &[f64]) -> Option<f64> {
     Some(y.norm_squared())
 }
 
-/// The `dim × dim` block of a row-major `n × n` matrix starting at row and
-/// column `start`, row-major; `None` if it does not fit.
-pub fn covariance_block(cov: &[f64], n: usize, start: usize, dim: usize) -> Option<Vec<f64>> {
-    if cov.len() != n * n || start + dim > n {
-        return None;
-    }
-    let mut out = Vec::with_capacity(dim * dim);
-    for r in start..start + dim {
-        out.extend_from_slice(&cov[r * n + start..r * n + start + dim]);
-    }
-    Some(out)
+/// The NEES of `error` against the block of `cov` it is the error of
+/// (starting at row and column `start`, as big as `error`); `None` when
+/// the block does not fit or is not a covariance.
+pub fn block_nees(cov: &isfm_proto::Covariance, start: usize, error: &[f64]) -> Option<f64> {
+    cov.block(start, error.len()).and_then(|p| nees(error, &p))
 }
 
 /// The error of an estimated camera mounting against a reference, both
@@ -218,13 +212,19 @@ mod tests {
     }
 
     #[test]
-    fn covariance_block_extracts_rows_and_columns() {
-        let cov: Vec<f64> = (0..16).map(f64::from).collect();
-        assert_eq!(
-            covariance_block(&cov, 4, 1, 2).unwrap(),
-            vec![5.0, 6.0, 9.0, 10.0]
-        );
-        assert!(covariance_block(&cov, 4, 3, 2).is_none());
+    fn the_nees_of_a_block_reads_its_rows_and_columns() {
+        let cov = isfm_proto::Covariance {
+            dim: 4,
+            data: vec![
+                9.0, 0.0, 0.0, 0.0, //
+                0.0, 4.0, 0.0, 0.0, //
+                0.0, 0.0, 1.0, 0.0, //
+                0.0, 0.0, 0.0, 25.0,
+            ],
+        };
+        let got = block_nees(&cov, 1, &[2.0, 1.0]).unwrap();
+        assert!((got - 2.0).abs() < 1e-12, "{got}");
+        assert!(block_nees(&cov, 3, &[1.0, 1.0]).is_none());
     }
 
     #[test]

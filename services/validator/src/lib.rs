@@ -33,7 +33,7 @@ pub mod trajectory;
 pub use align::{posyaw, umeyama, AlignError, Alignment, Similarity};
 pub use associate::{associate, matching_time_indices};
 pub use consistency::{
-    calib_errors, gravity_dir_err_deg, nees, pose_error, rotation_error_deg, PoseError,
+    block_nees, calib_errors, gravity_dir_err_deg, nees, pose_error, rotation_error_deg, PoseError,
 };
 pub use running::{RunningConfig, RunningCounters, RunningMetrics};
 pub use service::{run, ValidatorConfig, ValidatorError, ValidatorReport};

@@ -45,7 +45,7 @@
 
 use crate::align::umeyama_core;
 use crate::consistency::{
-    calib_errors, covariance_block, gravity_dir_err_deg, nees, pose_error, rotation_angle_rad,
+    block_nees, calib_errors, gravity_dir_err_deg, pose_error, rotation_angle_rad,
 };
 use isfm_proto::state::cov_index;
 use isfm_proto::{GroundTruth, Metrics, StateEstimate};
@@ -376,14 +376,16 @@ impl RunningMetrics {
         self.unaligned_sse += pos_err * pos_err;
 
         let cov = &state.covariance;
-        let n = cov.dim as usize;
-        let block_nees = |start, e: &Vector3<f64>| {
-            covariance_block(&cov.data, n, start, 3).and_then(|p| nees(e.as_slice(), &p))
-        };
-        self.nees_pos
-            .add(block_nees(cov_index::POSITION, &err.position_world_m));
-        self.nees_rot
-            .add(block_nees(cov_index::ROTATION, &err.rotation_body_rad));
+        self.nees_pos.add(block_nees(
+            cov,
+            cov_index::POSITION,
+            err.position_world_m.as_slice(),
+        ));
+        self.nees_rot.add(block_nees(
+            cov,
+            cov_index::ROTATION,
+            err.rotation_body_rad.as_slice(),
+        ));
 
         // The aligned ATE compares in the ground truth's world, as evo does.
         self.aligned.push(

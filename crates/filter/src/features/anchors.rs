@@ -37,7 +37,7 @@ impl Filter {
         let clone = pose_of(&self.state.clones[ci]);
         // The newest clone stays longest; none if it is the one leaving.
         let newest = (self.state.clones.len() - 1 != ci).then(|| self.state.clones.len() - 1);
-        let freeze_below = self.cfg.first_estimate_log_depth_sigma.powi(2);
+        let freeze_below = self.cfg.points.first_estimate_log_depth_sigma.powi(2);
         for i in 0..self.state.points.len() {
             if self.state.points[i].anchor_clone != Some(id) {
                 continue;
@@ -164,7 +164,7 @@ mod tests {
         // And when the window pushes the clone out, the point stays.
         let mut g = at_clone();
         let (x0, sxx0, _) = point_world_moments(&g, 0);
-        let window = g.cfg.clone_window;
+        let window = g.cfg.clones.window;
         for step in 0..window {
             g.predict_to(800_000_000 + 600_000_000 * step as i64);
             g.state.flush();
@@ -182,7 +182,7 @@ mod tests {
         f.add_point_at_clone(0, 9, 0, zc, 2.5, 1.0);
         // A second clone, where the body is now; no update has told the
         // depth.
-        f.state.clones[0].stamp_ns -= (f.cfg.clone_interval_s * 1e9) as i64;
+        f.state.clones[0].stamp_ns -= (f.cfg.clones.interval_s * 1e9) as i64;
         f.maybe_clone().expect("a second clone");
         assert_eq!(f.state.clones.len(), 2);
         let before = point_world_moments(&f, 0);

@@ -25,7 +25,7 @@ impl Filter {
     /// reference role over when needed, and adds new points.
     pub(crate) fn manage_points(&mut self, k: usize, seen: &HashMap<u64, [f64; 2]>) {
         let cam = self.state.mounts[k].camera;
-        let max_rej = self.cfg.max_consecutive_rejections;
+        let max_rej = self.cfg.camera.max_consecutive_rejections;
         let drop: Vec<usize> = self
             .state
             .points

@@ -27,7 +27,11 @@ use std::collections::HashMap;
 impl Filter {
     pub(crate) fn add_points(&mut self, k: usize, seen: &HashMap<u64, [f64; 2]>) {
         let cam = self.state.mounts[k].camera;
-        let room = self.cfg.max_points.saturating_sub(self.state.points.len());
+        let room = self
+            .cfg
+            .points
+            .max_points
+            .saturating_sub(self.state.points.len());
         if room == 0 {
             return;
         }
@@ -54,11 +58,13 @@ impl Filter {
                     .get(&(cam, *id))
                     .map(|t| (*id, t.frames, t.last_pixel))
             })
-            .filter(|(_, frames, _)| *frames >= self.cfg.min_track_frames)
+            .filter(|(_, frames, _)| *frames >= self.cfg.points.min_track_frames)
             .collect();
         // Deterministic order whatever the hash map did.
         cands.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
-        let depth = self.typical_depth(k).unwrap_or(self.cfg.default_depth_m);
+        let depth = self
+            .typical_depth(k)
+            .unwrap_or(self.cfg.points.default_depth_m);
         let world_from_camera = self.state.world_from_camera(k, &[0.0; 12]);
         let mut added = 0;
         while added < room && !cands.is_empty() {
@@ -126,7 +132,7 @@ impl Filter {
             };
             if let Some(t) = precise {
                 self.add_triangulated_point(k, id, z, t);
-            } else if self.cfg.clone_window > 0
+            } else if self.cfg.clones.window > 0
                 && tri == Triangulation::NoParallax
                 && (at_clone.is_none() || matches!(whole, Triangulation::Depth(..)))
             {
@@ -154,10 +160,15 @@ impl Filter {
                         Some((self.state.clones.iter().position(|c| c.id == cid)?, zc))
                     });
                 match newest {
-                    Some((ci, zc)) => {
-                        self.add_point_at_clone(k, id, ci, zc, depth, self.cfg.log_depth_sigma)
-                    }
-                    None => self.add_point(k, id, z, depth, self.cfg.log_depth_sigma),
+                    Some((ci, zc)) => self.add_point_at_clone(
+                        k,
+                        id,
+                        ci,
+                        zc,
+                        depth,
+                        self.cfg.points.log_depth_sigma,
+                    ),
+                    None => self.add_point(k, id, z, depth, self.cfg.points.log_depth_sigma),
                 }
             }
             *occupancy.entry(bucket(px)).or_default() += 1;
@@ -271,7 +282,7 @@ impl Filter {
     ) {
         let pss = self.state.cov.append(cols, jx, noise);
         let known = anchor_clone.is_none()
-            && pss[(2, 2)] <= self.cfg.first_estimate_log_depth_sigma.powi(2);
+            && pss[(2, 2)] <= self.cfg.points.first_estimate_log_depth_sigma.powi(2);
         self.state.points.push(Point {
             track_id,
             camera: self.state.mounts[k].camera,
@@ -344,7 +355,7 @@ mod tests {
         assert_eq!(f.stats.triangulations_declined, 1);
         // Without clones there is nothing to wait for.
         let (mut g, z, _, _) = filter_seeing_a_point_from_a_clone(Isometry3::identity());
-        g.cfg.clone_window = 0;
+        g.cfg.clones.window = 0;
         g.tracks.insert(
             (0, 7),
             Track {

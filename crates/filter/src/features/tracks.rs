@@ -119,7 +119,7 @@ impl Filter {
     /// the point management.
     pub(crate) fn fail_jumped_points(&mut self, k: usize, jumped: &HashSet<u64>) {
         let cam = self.state.mounts[k].camera;
-        let max_rej = self.cfg.max_consecutive_rejections;
+        let max_rej = self.cfg.camera.max_consecutive_rejections;
         for p in self.state.points.iter_mut() {
             if p.camera == cam && jumped.contains(&p.track_id) {
                 p.rejections = max_rej;

@@ -161,7 +161,7 @@ impl Filter {
     /// trajectories at 19 and 12 (20 seeds of 60 s); with this bar it is
     /// 4.7 and 7.8.
     pub(crate) fn precise_triangulation(&self, t: &TriangulatedPoint) -> bool {
-        self.log_depth_sigma(t) <= self.cfg.first_estimate_log_depth_sigma
+        self.log_depth_sigma(t) <= self.cfg.points.first_estimate_log_depth_sigma
     }
 
     /// The σ of a triangulation's log-depth, from the state's covariance
@@ -199,7 +199,7 @@ mod tests {
         let t = f.triangulated_point(0, z, 0, zc, 1.0).expect("finite");
         let tight = f.log_depth_sigma(&t);
         assert!(
-            tight < 0.5 * f.cfg.first_estimate_log_depth_sigma,
+            tight < 0.5 * f.cfg.points.first_estimate_log_depth_sigma,
             "{tight}"
         );
         assert!(f.precise_triangulation(&t));
@@ -221,7 +221,7 @@ mod tests {
         let t = f.triangulated_point(0, z_near, 0, zc, 1.0).expect("finite");
         let short = f.log_depth_sigma(&t);
         assert!(
-            short > f.cfg.first_estimate_log_depth_sigma,
+            short > f.cfg.points.first_estimate_log_depth_sigma,
             "{short} (at the full baseline {tight})"
         );
         assert!(!f.precise_triangulation(&t));

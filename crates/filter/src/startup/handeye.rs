@@ -11,6 +11,7 @@
 //! any start, including the identity.
 
 use crate::config::CameraPrior;
+use crate::numeric::splitmix;
 use crate::so3::exp;
 use isfm_proto::{FeatureFrame, ImuSample};
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector2, Vector3};
@@ -52,14 +53,6 @@ impl HandEye {
 /// degrees; `udel_gore`'s first seconds, mostly about one axis, to a
 /// fraction of a degree.
 pub const AXIS_RESOLVED_BELOW_RAD: f64 = 0.035;
-
-fn splitmix(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
 
 /// The essential matrix of `x_jᵀ E x_i = 0` from ≥ 8 correspondences
 /// (the linear eight-point algorithm, projected onto the essential

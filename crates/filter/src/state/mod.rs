@@ -354,7 +354,7 @@ mod tests {
         let f = moving_filter();
         let m = &f.state.mounts[0];
         let intr = m.intrinsics;
-        let var = f.cfg.pixel_sigma_px.powi(2);
+        let var = f.cfg.camera.pixel_sigma_px.powi(2);
         for z in [
             Vector2::new(0.0, 0.0),
             Vector2::new(0.3, -0.2),

@@ -53,10 +53,10 @@ impl Filter {
         let gn = self.state.gravity.norm().max(1e-9);
         h.fixed_view_mut::<1, 3>(6, GRAV)
             .copy_from(&(self.state.gravity.transpose() / gn));
-        r[6] = self.cfg.gravity_norm_m_s2 - gn;
-        let sg = self.cfg.gyro_noise_density.powi(2) * self.cfg.imu_rate_hz;
-        let sa = self.cfg.accel_noise_density.powi(2) * self.cfg.imu_rate_hz;
-        let sn = self.cfg.gravity_norm_sigma_m_s2.powi(2);
+        r[6] = self.cfg.gravity.norm_m_s2 - gn;
+        let sg = self.cfg.imu.gyro_noise_density.powi(2) * self.cfg.imu.rate_hz;
+        let sa = self.cfg.imu.accel_noise_density.powi(2) * self.cfg.imu.rate_hz;
+        let sn = self.cfg.gravity.norm_sigma_m_s2.powi(2);
         let noise = SVector::<f64, 7>::from([sg, sg, sg, sa, sa, sa, sn]);
         self.core_update(&h, &r, &noise);
     }

@@ -14,7 +14,7 @@ impl Filter {
         h.fixed_view_mut::<3, 3>(0, VEL)
             .copy_from(&Matrix3::identity());
         let r = -self.state.v;
-        let noise = SVector::<f64, 3>::repeat(self.cfg.zero_velocity_sigma_m_s.powi(2));
+        let noise = SVector::<f64, 3>::repeat(self.cfg.stillness.zero_velocity_sigma_m_s.powi(2));
         if self.core_update(&h, &r, &noise) {
             self.stats.zero_velocity_updates += 1;
         }

@@ -82,17 +82,17 @@ impl Filter {
         // A loose individual gate (×4 the χ² gate: RANSAC decides, this
         // only removes the absurd), then 1-point RANSAC among the survivors.
         let gated: Vec<usize> = (0..obs.len())
-            .filter(|&i| chi2_of(&all, i) < 4.0 * self.cfg.chi2_gate)
+            .filter(|&i| chi2_of(&all, i) < 4.0 * self.cfg.camera.chi2_gate)
             .collect();
         // The threshold is in raw pixels: in normalised coordinates it is
         // the residual's Mahalanobis distance under the pixel noise.
-        let thr2 = (self.cfg.ransac_threshold_px / self.cfg.pixel_sigma_px).powi(2);
+        let thr2 = (self.cfg.camera.ransac_threshold_px / self.cfg.camera.pixel_sigma_px).powi(2);
         let noise_inv: Vec<Matrix2<f64>> = obs
             .iter()
             .map(|o| o.noise.try_inverse().unwrap_or_else(Matrix2::zeros))
             .collect();
         let mut best: Vec<usize> = Vec::new();
-        let hyps = self.cfg.ransac_hypotheses.min(gated.len());
+        let hyps = self.cfg.camera.ransac_hypotheses.min(gated.len());
         for hyp in 0..hyps {
             let pick = if hyps == gated.len() {
                 gated[hyp]
@@ -141,8 +141,8 @@ impl Filter {
         let spread = sorted
             .get(sorted.len() / 2)
             .map_or(1.0, |m| (m / CHI2_2DOF_MEDIAN).max(1.0));
-        let gate = self.cfg.inlier_chi2_gate * spread;
-        let young = self.cfg.inlier_gate_below_updates;
+        let gate = self.cfg.camera.inlier_chi2_gate * spread;
+        let young = self.cfg.camera.inlier_gate_below_updates;
         best = best
             .iter()
             .zip(&chi2)
@@ -176,7 +176,7 @@ impl Filter {
                 let (idx, again_obs): (Vec<usize>, Vec<Obs>) = again.into_iter().unzip();
                 let again = self.linearise(again_obs);
                 let rescue: Vec<usize> = (0..idx.len())
-                    .filter(|&j| chi2_of(&again, j) < self.cfg.chi2_gate)
+                    .filter(|&j| chi2_of(&again, j) < self.cfg.camera.chi2_gate)
                     .collect();
                 for &j in &rescue {
                     accepted[idx[j]] = true;
@@ -189,7 +189,7 @@ impl Filter {
             }
         }
         let base = self.state.point_base();
-        let freeze_below = self.cfg.first_estimate_log_depth_sigma.powi(2);
+        let freeze_below = self.cfg.points.first_estimate_log_depth_sigma.powi(2);
         for (i, o) in obs.iter().enumerate() {
             let rho_var = self
                 .state
@@ -234,7 +234,7 @@ impl Filter {
         let mut dx = DVector::zeros(n);
         let mut lin = Some(first);
         let mut last: Option<(DMatrix<f64>, Cholesky<f64, Dyn>)> = None;
-        for _ in 0..self.cfg.update_iterations.max(1) {
+        for _ in 0..self.cfg.camera.update_iterations.max(1) {
             let Linearised { obs, pht, hp, s } = match lin.take() {
                 Some(first) => first,
                 None => {
@@ -325,7 +325,7 @@ mod tests {
             .all(|(i, p)| i == 5 || p.rejections == 0));
         // The same points with a long consistent history: RANSAC decides.
         for p in &mut old.state.points {
-            p.updates = old.cfg.inlier_gate_below_updates;
+            p.updates = old.cfg.camera.inlier_gate_below_updates;
         }
         assert_eq!(old.camera_update(0, &seen).inliers, 12);
     }

@@ -147,9 +147,9 @@ impl Filter {
         let mut innovation = z - pred.h;
         let mut extra = Matrix2::zeros();
         let var_rho = self.state.cov.get(j + 2, j + 2);
-        if self.cfg.depth_second_order
+        if self.cfg.camera.depth_second_order
             && pt.first.is_none()
-            && var_rho > self.cfg.first_estimate_log_depth_sigma.powi(2)
+            && var_rho > self.cfg.points.first_estimate_log_depth_sigma.powi(2)
         {
             // The Gaussian second-order terms of the depth. The
             // projection depends on the baseline times the inverse depth:
@@ -344,7 +344,7 @@ mod tests {
         f.state.cov.sync_core();
         let second = f.observe(0, 0, z, None).expect("in front");
         let mut plain_filter = f.clone();
-        plain_filter.cfg.depth_second_order = false;
+        plain_filter.cfg.camera.depth_second_order = false;
         let plain = plain_filter.observe(0, 0, z, None).expect("in front");
         assert_eq!(plain.extra, Matrix2::zeros());
         let n = f.dim();

@@ -1,14 +1,10 @@
-//! `--calib-prior`: what the filter starts from, relative to a reference
-//! calibration (the dataset's `sensor.yaml`).
-//!
-//! It lives here, not in the `isfm` command-line crate, because the
-//! estimator service's own arguments (`isfm estimator --calib-prior`) need
-//! it and the estimator crate cannot depend on `isfm`. `isfm run` and
-//! `isfm demo` use the same parser.
+//! `--calib-prior`: where the camera-IMU calibration starts, relative to a
+//! reference calibration (the dataset's `sensor.yaml`): the truth, a
+//! seeded perturbation of it, a calibration file, or nothing at all.
+//! `isfm run`, `isfm estimator`, `isfm montecarlo` and `isfm demo` take
+//! the same values.
 
-use anyhow::{bail, Context};
-use isfm_dataset::CameraSensor;
-use isfm_filter::CameraPrior;
+use crate::{CameraSensor, Error, Result};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use std::path::PathBuf;
 use std::str::FromStr;
@@ -33,13 +29,14 @@ pub enum CalibPrior {
     /// Nothing known: the camera axes along the IMU's and at its origin
     /// (σ 30°, 0.1 m). Too far for the filter's linearisation by itself:
     /// `isfm run` first finds the rotation by hand-eye calibration
-    /// ([`isfm_filter::startup::handeye`]) whenever the prior's rotation σ exceeds 5°.
+    /// (the filter's start-up) whenever the prior's rotation σ exceeds
+    /// its threshold (5° by default).
     Identity,
 }
 
 impl FromStr for CalibPrior {
     type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
         if s == "truth" {
             return Ok(CalibPrior::Truth);
         }
@@ -72,6 +69,17 @@ impl FromStr for CalibPrior {
     }
 }
 
+impl std::fmt::Display for CalibPrior {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CalibPrior::Truth => f.write_str("truth"),
+            CalibPrior::Identity => f.write_str("identity"),
+            CalibPrior::Perturbed { deg, m } => write!(f, "perturbed:{deg},{m}"),
+            CalibPrior::File(p) => write!(f, "file:{}", p.display()),
+        }
+    }
+}
+
 /// A unit vector drawn from `seed` (SplitMix64, so that the same seed
 /// gives the same perturbation on every machine).
 fn random_direction(seed: u64) -> Vector3<f64> {
@@ -92,14 +100,22 @@ fn random_direction(seed: u64) -> Vector3<f64> {
     }
 }
 
+/// Where one camera's mounting starts, and how well it is known.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MountPrior {
+    /// The mounting the filter starts from (EuRoC's `T_BS`).
+    pub body_from_camera: Isometry3<f64>,
+    /// 1σ of its rotation, per axis, radians.
+    pub rotation_sigma_rad: f64,
+    /// 1σ of its translation, per axis, metres.
+    pub translation_sigma_m: f64,
+}
+
 impl CalibPrior {
-    /// The filter's prior for camera `camera` given its reference.
-    pub fn prior(
-        &self,
-        camera: u8,
-        reference: &CameraSensor,
-        seed: u64,
-    ) -> anyhow::Result<CameraPrior> {
+    /// Camera `camera`'s starting mounting given its reference (`seed`
+    /// draws the perturbation). Fails when a calibration file does not
+    /// read, or gives a mounting that is not finite.
+    pub fn mount(&self, camera: u8, reference: &CameraSensor, seed: u64) -> Result<MountPrior> {
         let (body_from_camera, rot_sigma, trans_sigma) = match self {
             CalibPrior::Truth => (reference.body_from_camera, 1e-5, 1e-5),
             CalibPrior::Identity => (Isometry3::identity(), 30f64.to_radians(), 0.1),
@@ -119,8 +135,7 @@ impl CalibPrior {
                 )
             }
             CalibPrior::File(path) => {
-                let s = isfm_dataset::yaml::read_camera_sensor(path)
-                    .with_context(|| format!("reading the calibration prior {}", path.display()))?;
+                let s = crate::yaml::read_camera_sensor(path)?;
                 (s.body_from_camera, 2f64.to_radians(), 0.05)
             }
         };
@@ -130,14 +145,15 @@ impl CalibPrior {
             .iter()
             .all(|x| x.is_finite())
         {
-            bail!("camera {camera}: the calibration prior is not finite");
+            return Err(Error::invalid(
+                self.to_string(),
+                format!("camera {camera}: the calibration prior is not finite"),
+            ));
         }
-        Ok(CameraPrior {
-            camera,
+        Ok(MountPrior {
             body_from_camera,
             rotation_sigma_rad: rot_sigma,
             translation_sigma_m: trans_sigma,
-            intrinsics: reference.intrinsics,
         })
     }
 }
@@ -158,9 +174,9 @@ mod tests {
             rate_hz: 20.0,
         };
         let p: CalibPrior = "perturbed:10,0.2".parse().unwrap();
-        let a = p.prior(0, &reference, 7).unwrap();
-        let b = p.prior(0, &reference, 7).unwrap();
-        let c = p.prior(0, &reference, 8).unwrap();
+        let a = p.mount(0, &reference, 7).unwrap();
+        let b = p.mount(0, &reference, 7).unwrap();
+        let c = p.mount(0, &reference, 8).unwrap();
         assert_eq!(a.body_from_camera, b.body_from_camera);
         assert_ne!(a.body_from_camera, c.body_from_camera);
         let rot = a

@@ -1,0 +1,137 @@
+//! What a run reads: the IMU, the feature frames, the reference
+//! calibration and, where there is one, the truth — from a dataset in the
+//! EuRoC layout or from a simulation in memory.
+
+use anyhow::{bail, Context};
+use isfm_dataset::euroc::WorldPoint;
+use isfm_dataset::{CameraSensor, Dataset, ImuNoise};
+use isfm_proto::{FeatureFrame, GroundTruth, ImuSample};
+use isfm_sim::SimOutput;
+use std::collections::HashMap;
+
+/// The true points of a simulation and which point each track follows
+/// (`None`: a gross outlier track).
+pub type TruePoints = (Vec<WorldPoint>, HashMap<u64, Option<u64>>);
+
+/// What a run needs, in memory.
+#[derive(Clone, Debug, Default)]
+pub struct RunInput {
+    /// IMU samples, time order.
+    pub imu: Vec<ImuSample>,
+    /// Feature frames of every camera, time order.
+    pub frames: Vec<FeatureFrame>,
+    /// Ground truth, if any.
+    pub groundtruth: Vec<GroundTruth>,
+    /// The reference calibration of each camera.
+    pub cameras: Vec<(u8, CameraSensor)>,
+    /// IMU noise, if known.
+    pub noise: Option<ImuNoise>,
+    /// True points and the track → point map (simulation only).
+    pub points: Option<TruePoints>,
+}
+
+impl RunInput {
+    /// A simulation, with its truth: its IMU noise model, its cameras'
+    /// true calibration, its points and which point each track follows.
+    pub fn from_sim(sim: SimOutput) -> RunInput {
+        RunInput {
+            imu: sim.imu,
+            frames: sim.frames,
+            groundtruth: sim.groundtruth,
+            cameras: sim
+                .cameras
+                .iter()
+                .enumerate()
+                .map(|(i, c)| (u8::try_from(i).unwrap_or(u8::MAX), c.clone()))
+                .collect(),
+            noise: Some(sim.noise),
+            points: Some((sim.points, sim.track_points)),
+        }
+    }
+
+    /// The indices of its cameras.
+    pub fn camera_indices(&self) -> Vec<u8> {
+        self.cameras.iter().map(|(c, _)| *c).collect()
+    }
+}
+
+/// Reads a dataset into memory, tracking images where a camera has no
+/// `features.csv`.
+pub fn load_dataset(dir: &std::path::Path, cams: &[u8], vision: bool) -> anyhow::Result<RunInput> {
+    let ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
+    let imu = ds.read_imu().context("reading the IMU")?;
+    for (cause, n) in imu.rejected_by_cause() {
+        tracing::warn!(cause, n, "IMU rows skipped");
+    }
+    if imu.rows.len() < 2 {
+        bail!(
+            "{}: fewer than two usable IMU samples",
+            ds.imu_csv().display()
+        );
+    }
+    let mut cameras = Vec::new();
+    let mut frames = Vec::new();
+    for &c in cams {
+        let sensor = ds.camera(c).with_context(|| {
+            format!(
+                "camera {c}: no {}",
+                ds.camera_dir(c).join("sensor.yaml").display()
+            )
+        })?;
+        cameras.push((c, sensor.clone()));
+        if !vision {
+            continue;
+        }
+        if ds.has_features(c) {
+            let f = ds
+                .read_features(c)
+                .with_context(|| format!("camera {c}: features"))?;
+            for (cause, n) in f.rejected_by_cause() {
+                tracing::warn!(camera = c, cause, n, "feature rows skipped");
+            }
+            frames.extend(f.rows);
+        } else {
+            tracing::info!(camera = c, "no features.csv: tracking the images");
+            let tracked = isfm_tracker::track_dataset(
+                &ds,
+                c,
+                &isfm_tracker::KltConfig::default(),
+                &mut |_| {},
+            )
+            .with_context(|| format!("camera {c}: tracking"))?;
+            tracing::info!(camera = c, summary = ?tracked.summary, "tracked");
+            frames.extend(tracked.frames);
+        }
+    }
+    frames.sort_by_key(|f| (f.stamp_ns, f.camera));
+    let groundtruth = match ds.read_groundtruth().context("reading ground truth")? {
+        Some(l) => l.rows,
+        None => Vec::new(),
+    };
+    let points = if ds.points_csv().is_file() {
+        let pts = isfm_dataset::euroc::read_points(&ds.points_csv())?.rows;
+        let mut map = HashMap::new();
+        for &c in cams {
+            let p = ds.camera_dir(c).join("tracks.csv");
+            if p.is_file() {
+                map.extend(
+                    isfm_dataset::euroc::read_tracks(&p)?
+                        .rows
+                        .into_iter()
+                        .map(|t| (t.track_id, t.point_id)),
+                );
+            }
+        }
+        Some((pts, map))
+    } else {
+        None
+    };
+    Ok(RunInput {
+        imu: imu.rows,
+        frames,
+        groundtruth,
+        cameras,
+        noise: ds.imu_noise,
+        points,
+    })
+}
