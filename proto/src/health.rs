@@ -44,3 +44,26 @@ impl crate::Message for Health {
         self.stamp_ns
     }
 }
+
+impl Health {
+    /// What the counters say, in one line: messages in and out, and the
+    /// dropped and invalid ones by cause.
+    pub fn summary(&self) -> String {
+        let causes = |c: &[CauseCount]| -> String {
+            if c.is_empty() {
+                return "none".to_owned();
+            }
+            c.iter()
+                .map(|c| format!("{} {}", c.cause, c.count))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        format!(
+            "received {}, published {}, dropped: {}, invalid: {}",
+            self.received,
+            self.published,
+            causes(&self.dropped),
+            causes(&self.invalid)
+        )
+    }
+}

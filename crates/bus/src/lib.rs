@@ -10,13 +10,16 @@
 //!   validation and counting by cause on the other.
 //! - [`HealthCounters`] and [`spawn_health`]: a service's counters,
 //!   published as [`isfm_proto::Health`] about once a second.
-//! - [`Pacer`]: replaying a recorded stream at its timing × a rate, or
-//!   flat out.
+//! - [`Events`]: a service's inputs, timer ticks and stop signal as one
+//!   stream; [`run_cli`]: a service's command line around its `run`.
+//! - [`Pacer`] and [`PacingArgs`]: replaying a recorded stream at its
+//!   timing × a rate, or flat out, and the flags that say which.
 //! - [`Shutdown`]: the stop signal a service's `run` takes (ctrl-c in
 //!   `main`, a trigger in tests).
 #![deny(missing_docs)]
 
 mod args;
+pub mod events;
 mod health;
 mod pacing;
 mod pubsub;
@@ -25,10 +28,11 @@ mod shutdown;
 pub mod testing;
 
 pub use args::{Mode, OnOff, ZenohArgs};
+pub use events::{Event, Events};
 pub use health::{
     finished_or_stopped, publish_health, spawn_health, with_health, HealthCounters, HEALTH_PERIOD,
 };
-pub use pacing::{Pacer, Pacing};
+pub use pacing::{Pacer, Pacing, PacingArgs};
 pub use pubsub::{
     declare_publisher, subscribe_callback, wait_for_subscriber, LatestPublisher, TypedPublisher,
     TypedSubscriber, DEFAULT_SUBSCRIBER_CAPACITY,
@@ -117,6 +121,27 @@ where
         let out = out?;
         closed.map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
         Ok(out)
+    })
+}
+
+/// A service's whole command line around its `run`: a runtime, a session
+/// opened as `zenoh` says, `work` on it with a [`Shutdown`] that fires on
+/// ctrl-c or SIGTERM, the session closed afterwards, and the report's
+/// one-line summary logged as `"{what} done: {report}"` (an error gets
+/// `what` as its context).
+pub fn run_cli<R, E, F, Fut>(zenoh: &ZenohArgs, what: &str, work: F) -> anyhow::Result<()>
+where
+    R: std::fmt::Display,
+    E: Into<anyhow::Error>,
+    F: FnOnce(Session, Shutdown) -> Fut,
+    Fut: std::future::Future<Output = Result<R, E>>,
+{
+    with_session(zenoh, |session| async move {
+        let report = work(session, Shutdown::ctrl_c())
+            .await
+            .map_err(|e| e.into().context(what.to_owned()))?;
+        tracing::info!("{what} done: {report}");
+        Ok(())
     })
 }
 

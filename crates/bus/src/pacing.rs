@@ -29,6 +29,41 @@ impl Pacing {
     }
 }
 
+/// The flags of every source that replays a recorded stream onto the bus
+/// (`imu-ingest`, `tracker --dataset`, `replay`, `sim --publish`): flatten
+/// this into its arguments with `#[command(flatten)]`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct PacingArgs {
+    /// Replay speed: 1 = the recording's own timing, 2 = twice as fast.
+    #[arg(long, default_value_t = 1.0, conflicts_with = "flat_out")]
+    pub rate: f64,
+    /// As fast as the bus takes the messages.
+    #[arg(long)]
+    pub flat_out: bool,
+    /// Before the first message, wait up to this many seconds for a
+    /// subscriber (0: start at once), so that nothing is published to
+    /// nobody.
+    #[arg(long, value_name = "S", default_value_t = 0.0)]
+    pub wait_for_subscriber: f64,
+}
+
+impl PacingArgs {
+    /// The pacing these flags ask for.
+    pub fn pacing(&self) -> anyhow::Result<Pacing> {
+        Pacing::new(self.rate, self.flat_out).map_err(|e| anyhow::anyhow!("--rate: {e}"))
+    }
+
+    /// How long to wait for a subscriber, if at all.
+    pub fn wait_for_subscriber(&self) -> anyhow::Result<Option<Duration>> {
+        let s = self.wait_for_subscriber;
+        anyhow::ensure!(
+            s.is_finite() && s >= 0.0,
+            "--wait-for-subscriber {s}: need a number of seconds, 0 or more"
+        );
+        Ok((s > 0.0).then(|| Duration::from_secs_f64(s)))
+    }
+}
+
 /// Waits until each message of a stream is due.
 #[derive(Debug)]
 pub struct Pacer {

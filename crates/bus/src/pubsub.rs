@@ -206,6 +206,21 @@ impl<T: Message> TypedSubscriber<T> {
         }
     }
 
+    /// A valid message already waiting, if any, without waiting.
+    pub fn try_recv(&mut self) -> Option<Envelope<T>> {
+        loop {
+            let sample = self.subscriber.try_recv().ok()??;
+            if let Some(msg) = self.accept(&sample) {
+                return Some(msg);
+            }
+        }
+    }
+
+    /// How many messages are waiting (valid or not).
+    pub fn backlog(&self) -> usize {
+        self.subscriber.handler().len()
+    }
+
     /// Decodes, validates and counts one sample.
     fn accept(&self, sample: &Sample) -> Option<Envelope<T>> {
         self.counters.received();

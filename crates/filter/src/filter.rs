@@ -8,70 +8,17 @@
 //! [`crate::state::layout`]'s.
 
 use crate::config::{CameraPrior, FilterConfig, GravityPrior};
-use crate::features::tracks::Track;
+use crate::features::track::Track;
 use crate::roughness::JerkDensity;
 use crate::state::layout::*;
 use crate::state::{
     Covariance, Mount, State, MOUNT_LEVER_ARM_RELEASE_M, MOUNT_TRANSLATION_HELD_ABOVE_M,
 };
+use crate::stats::{CameraUpdateReport, FilterStats};
 use crate::stillness::{Stillness, StillnessConfig};
-use crate::update::camera::CameraUpdateReport;
 use isfm_proto::{FeatureFrame, ImuSample};
 use nalgebra::{DMatrix, Vector2, Vector3};
 use std::collections::HashMap;
-
-/// Counters of what the filter did and refused.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct FilterStats {
-    /// Points whose anchor clone left the state and that were anchored at
-    /// its estimate instead.
-    pub points_reanchored: u64,
-    /// Points whose anchor clone left the state before their depth was
-    /// known, and that were anchored at the newest clone instead.
-    pub points_moved_to_newer_clone: u64,
-    /// IMU samples used.
-    pub imu_updates: u64,
-    /// Camera frames that updated the state.
-    pub camera_updates: u64,
-    /// Feature observations used in updates.
-    pub features_used: u64,
-    /// Observations refused by the 1-point RANSAC and the χ² gate.
-    pub features_rejected: u64,
-    /// Second updates of a frame, by observations RANSAC refused that pass
-    /// the χ² gate once its inliers have corrected the state.
-    pub rescue_updates: u64,
-    /// Points added to the state.
-    pub points_added: u64,
-    /// Tracks not taken as points because their rays do not meet (no
-    /// static point explains them).
-    pub candidates_refused: u64,
-    /// Times a track waited for a pose clone to see it (or to see it
-    /// long enough ago to show its parallax).
-    pub candidates_deferred: u64,
-    /// Tracks that entered at the depth prior although a clone gave them
-    /// parallax: the triangulated depth was less precise than a depth the
-    /// filter takes as known (see `Filter::precise_triangulation`).
-    pub triangulations_declined: u64,
-    /// Points removed from the state.
-    pub points_dropped: u64,
-    /// Tracks that jumped between frames (see `Filter::find_jumps`) and
-    /// were started over.
-    pub tracks_restarted: u64,
-    /// Zero-velocity updates made (frames of the first camera found
-    /// standing still).
-    pub zero_velocity_updates: u64,
-    /// Reference points designated after the first three.
-    pub reference_handovers: u64,
-    /// Inputs refused: IMU or frames older than the filter's time.
-    pub late_inputs: u64,
-    /// Inputs refused: non-finite values.
-    pub invalid_inputs: u64,
-    /// Frames of a camera the filter was not configured with.
-    pub unknown_camera: u64,
-    /// Updates skipped because the innovation covariance was not positive
-    /// definite (numerical trouble, should stay zero).
-    pub singular_updates: u64,
-}
 
 /// The paper's filter. Feed it IMU samples and feature frames in time
 /// order; read [`Filter::estimate`] at any time.

@@ -46,6 +46,7 @@ pub mod runner;
 pub mod so3;
 pub mod startup;
 mod state;
+pub mod stats;
 pub mod stillness;
 mod update;
 
@@ -53,7 +54,7 @@ mod update;
 mod tests;
 
 pub use config::{CameraPrior, FilterConfig, GravityPrior};
-pub use filter::{Filter, FilterStats};
+pub use filter::Filter;
 pub use state::layout::CORE;
 pub use state::{MOUNT_LEVER_ARM_RELEASE_M, MOUNT_TRANSLATION_HELD_ABOVE_M};
-pub use update::camera::CameraUpdateReport;
+pub use stats::{CameraUpdateReport, FilterStats};

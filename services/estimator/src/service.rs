@@ -36,7 +36,8 @@
 
 use anyhow::Context;
 use isfm_bus::{
-    HealthCounters, LatestPublisher, Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs,
+    Event, Events, HealthCounters, LatestPublisher, Shutdown, TypedPublisher, TypedSubscriber,
+    ZenohArgs,
 };
 use isfm_dataset::CalibPrior;
 use isfm_filter::predictor::Predictor;
@@ -143,6 +144,17 @@ pub struct EstimatorReport {
     pub stats: FilterStats,
     /// The final health counters.
     pub health: isfm_proto::Health,
+}
+
+impl std::fmt::Display for EstimatorReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} states published; {}",
+            self.states_published,
+            self.health.summary()
+        )
+    }
 }
 
 /// Why the estimator failed.
@@ -688,13 +700,18 @@ pub async fn run(
     let v = config.vehicle.clone();
     // Subscribers first, then health: a first health message means the
     // estimator is listening.
-    let mut imu = TypedSubscriber::<ImuSample>::new(session, topics::imu(&v), &counters)
+    let imu = TypedSubscriber::<ImuSample>::new(session, topics::imu(&v), &counters)
         .await?
         .validated();
-    let mut features =
+    let features =
         TypedSubscriber::<FeatureFrame>::new(session, topics::features_all(&v), &counters)
             .await?
             .validated();
+    let idle = config.reorder_window.max(Duration::from_millis(20));
+    let events = Events::new(shutdown)
+        .input(imu, |e| Input::Imu(e.payload))
+        .input(features, |e| Input::Frame(e.payload))
+        .every(idle);
     let predictor = Arc::new(Mutex::new(Predictor::new(config.filter.imu)));
     let _fast = if config.fast_state {
         Some(fast_state(session, &v, predictor.clone()).await?)
@@ -727,7 +744,7 @@ pub async fn run(
         session,
         &v,
         &counters,
-        receive(&mut worker, &mut imu, &mut features, shutdown),
+        receive(&mut worker, events),
         |r| match r {
             Ok(()) => "stopped".to_owned(),
             Err(e) => format!("failed: {e}"),
@@ -782,72 +799,29 @@ async fn fast_state(
     Ok(sub)
 }
 
-/// What the receive loop woke up for.
-enum Event {
-    Stop,
-    Imu(Option<isfm_proto::Envelope<ImuSample>>),
-    Frame(Option<isfm_proto::Envelope<FeatureFrame>>),
-    Tick,
-}
-
-/// The receive loop.
-async fn receive(
-    worker: &mut Worker,
-    imu: &mut TypedSubscriber<ImuSample>,
-    features: &mut TypedSubscriber<FeatureFrame>,
-    mut shutdown: Shutdown,
-) -> Result<(), EstimatorError> {
+/// The receive loop: every input into the reorderer and on to the filter
+/// as soon as it may go.
+async fn receive(worker: &mut Worker, mut events: Events<Input>) -> Result<(), EstimatorError> {
     // When the inputs stop (a paced source at its end, or killed), what
     // waits for a frame that will not come must still be used: after a
-    // window of wall time without input, everything is released.
+    // window of wall time without input, everything is released (the
+    // event stream ticks at that period).
     let idle = worker.config.reorder_window.max(Duration::from_millis(20));
-    let mut tick = tokio::time::interval(idle);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut last_input = Instant::now();
-    // The stamps last received on each stream. The stream that is behind
-    // is read first, so that the two queues are drained merged by time:
-    // reading them in turn (or one always first) lets one run ahead of the
-    // other by up to a whole queue when the filter is the bottleneck (flat
-    // out), and the reorderer would then count the other one's inputs late.
-    let (mut imu_ns, mut frame_ns) = (i64::MIN, i64::MIN);
-    loop {
-        let event = if imu_ns <= frame_ns {
-            tokio::select! {
-                biased;
-                _ = shutdown.wait() => Event::Stop,
-                m = imu.recv() => Event::Imu(m),
-                m = features.recv() => Event::Frame(m),
-                _ = tick.tick() => Event::Tick,
-            }
-        } else {
-            tokio::select! {
-                biased;
-                _ = shutdown.wait() => Event::Stop,
-                m = features.recv() => Event::Frame(m),
-                m = imu.recv() => Event::Imu(m),
-                _ = tick.tick() => Event::Tick,
-            }
-        };
+    while let Some(event) = events.next().await {
         match event {
-            Event::Stop | Event::Imu(None) | Event::Frame(None) => break,
-            Event::Imu(Some(env)) => {
-                imu_ns = env.payload.stamp_ns;
-                worker.take(Input::Imu(env.payload));
+            Event::Input(input) => {
+                worker.take(input);
                 last_input = Instant::now();
-            }
-            Event::Frame(Some(env)) => {
-                frame_ns = env.payload.stamp_ns;
-                worker.take(Input::Frame(env.payload));
-                last_input = Instant::now();
+                worker.drain(false).await?;
             }
             Event::Tick => {
                 if last_input.elapsed() >= idle && !worker.reorder.is_empty() {
                     worker.drain(true).await?;
                 }
-                continue;
             }
+            Event::Stop => break,
         }
-        worker.drain(false).await?;
     }
     worker.drain(true).await?;
     // The end of the input (not a pause, which only drains): a warm-up
@@ -954,13 +928,8 @@ impl EstimatorArgs {
 /// `isfm estimator`: estimates until ctrl-c.
 pub fn run_cli(args: EstimatorArgs) -> anyhow::Result<()> {
     let config = args.config()?;
-    isfm_bus::with_session(&args.zenoh, |session| async move {
-        let report = run(&session, config, Shutdown::ctrl_c())
-            .await
-            .context("estimator")?;
-        tracing::info!(states = report.states_published, dropped = ?report.health.dropped,
-            invalid = ?report.health.invalid, "estimator done");
-        Ok(())
+    isfm_bus::run_cli(&args.zenoh, SERVICE, |session, shutdown| async move {
+        run(&session, config, shutdown).await
     })
 }
 

@@ -77,6 +77,22 @@ pub struct IngestReport {
     pub interrupted: bool,
 }
 
+impl std::fmt::Display for IngestReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} samples published{}; {}",
+            self.published,
+            if self.interrupted {
+                " (interrupted)"
+            } else {
+                ""
+            },
+            self.health.summary()
+        )
+    }
+}
+
 /// Why ingest failed.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]

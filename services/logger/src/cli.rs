@@ -2,7 +2,7 @@
 
 use crate::{LoggerConfig, ReplayConfig};
 use anyhow::Context;
-use isfm_bus::{Pacing, Shutdown, ZenohArgs};
+use isfm_bus::{PacingArgs, ZenohArgs};
 use isfm_proto::{MessageKind, VehicleId};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -28,12 +28,9 @@ pub struct ReplayArgs {
     /// The recording.
     #[arg(value_name = "FILE.mcap")]
     pub input: PathBuf,
-    /// Replay at the recorded timing times this factor (1 = as recorded).
-    #[arg(long, default_value_t = 1.0, conflicts_with = "flat_out")]
-    pub rate: f64,
-    /// Replay as fast as the bus takes the messages.
-    #[arg(long)]
-    pub flat_out: bool,
+    /// How fast to replay.
+    #[command(flatten)]
+    pub pacing: PacingArgs,
     /// Only these message kinds, comma-separated: imu, image, features,
     /// state, calibration, groundtruth, health, metrics (default: all).
     #[arg(long, value_delimiter = ',', value_parser = parse_kind, value_name = "KIND,…")]
@@ -41,10 +38,6 @@ pub struct ReplayArgs {
     /// Publish onto this vehicle's topics instead of the recorded ones.
     #[arg(long, value_name = "ID")]
     pub as_vehicle: Option<VehicleId>,
-    /// Wait up to this many seconds for a subscriber before the first
-    /// message (0: start at once).
-    #[arg(long, default_value_t = 0.0, value_name = "S")]
-    pub wait_for_subscriber: f64,
     /// How to reach the bus.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -81,14 +74,6 @@ fn seconds(flag: &str, s: f64) -> anyhow::Result<Duration> {
     Duration::try_from_secs_f64(s).with_context(|| format!("{flag} {s} is not a duration"))
 }
 
-fn optional_seconds(flag: &str, s: f64) -> anyhow::Result<Option<Duration>> {
-    Ok(if s == 0.0 {
-        None
-    } else {
-        Some(seconds(flag, s)?)
-    })
-}
-
 /// `isfm logger`: records until ctrl-c or SIGTERM.
 pub fn run_cli(args: LoggerArgs) -> anyhow::Result<()> {
     let config = LoggerConfig {
@@ -96,12 +81,9 @@ pub fn run_cli(args: LoggerArgs) -> anyhow::Result<()> {
         output: args.output.clone(),
         flush_every: seconds("--flush-every", args.flush_every)?,
     };
-    isfm_bus::with_session(&args.zenoh, |session| async move {
-        let report = crate::run(&session, config, Shutdown::ctrl_c())
-            .await
-            .with_context(|| format!("recording to {}", args.output.display()))?;
-        tracing::info!(written = report.written, invalid = ?report.health.invalid, "logger done");
-        Ok(())
+    let what = format!("recording to {}", args.output.display());
+    isfm_bus::run_cli(&args.zenoh, &what, |session, shutdown| async move {
+        crate::run(&session, config, shutdown).await
     })
 }
 
@@ -109,22 +91,14 @@ pub fn run_cli(args: LoggerArgs) -> anyhow::Result<()> {
 pub fn replay_cli(args: ReplayArgs) -> anyhow::Result<()> {
     let config = ReplayConfig {
         input: args.input.clone(),
-        pacing: Pacing::new(args.rate, args.flat_out).map_err(anyhow::Error::msg)?,
+        pacing: args.pacing.pacing()?,
         kinds: (!args.only.is_empty()).then(|| args.only.clone()),
         vehicle: args.as_vehicle.clone(),
-        wait_for_subscriber: optional_seconds("--wait-for-subscriber", args.wait_for_subscriber)?,
+        wait_for_subscriber: args.pacing.wait_for_subscriber()?,
     };
-    isfm_bus::with_session(&args.zenoh, |session| async move {
-        let report = crate::replay(&session, config, Shutdown::ctrl_c())
-            .await
-            .with_context(|| format!("replaying {}", args.input.display()))?;
-        tracing::info!(
-            published = report.published,
-            skipped = report.skipped,
-            interrupted = report.interrupted,
-            "replay done"
-        );
-        Ok(())
+    let what = format!("replaying {}", args.input.display());
+    isfm_bus::run_cli(&args.zenoh, &what, |session, shutdown| async move {
+        crate::replay(&session, config, shutdown).await
     })
 }
 

@@ -20,7 +20,7 @@ pub use cli::{export_cli, replay_cli, run_cli, ExportArgs, LoggerArgs, ReplayArg
 pub use mcap_file::{read, RecordedMessage, Recording, RecordingWriter};
 pub use replay::{replay, ReplayConfig, ReplayReport};
 
-use isfm_bus::{HealthCounters, Shutdown};
+use isfm_bus::{Event, Events, HealthCounters, Shutdown};
 use isfm_proto::{DecodeError, Header, Message, MessageKind, VehicleId};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
@@ -100,6 +100,17 @@ pub struct LoggerReport {
     pub health: isfm_proto::Health,
 }
 
+impl std::fmt::Display for LoggerReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} messages written; {}",
+            self.written,
+            self.health.summary()
+        )
+    }
+}
+
 /// Fully decodes `bytes` as the message type `kind` names, returning its
 /// header: a recording holds only messages its readers can decode.
 pub fn check_payload(kind: MessageKind, bytes: &[u8]) -> Result<Header, DecodeError> {
@@ -135,7 +146,7 @@ fn unix_ns() -> u64 {
 pub async fn run(
     session: &isfm_bus::Session,
     config: LoggerConfig,
-    mut shutdown: Shutdown,
+    shutdown: Shutdown,
 ) -> Result<LoggerReport, LoggerError> {
     let counters = HealthCounters::new(SERVICE);
     let key = isfm_proto::topics::vehicle_all(&config.vehicle);
@@ -151,30 +162,29 @@ pub async fn run(
     tracing::info!(key, file = %config.output.display(), "recording");
     counters.set_status(format!("recording to {}", config.output.display()));
 
-    let mut tick = tokio::time::interval(config.flush_every);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut events = Events::new(shutdown)
+        .raw(subscriber, |sample| sample)
+        // Flush on a timer too, so a quiet bus does not leave the last
+        // messages in memory.
+        .every(config.flush_every);
     let recording = async {
-        loop {
-            tokio::select! {
-                sample = subscriber.recv_async() => {
-                    let Ok(sample) = sample else { break };
-                    record(&mut writer, &counters, &sample)?;
-                }
-                // Flush on a timer too, so a quiet bus does not leave the
-                // last messages in memory.
-                _ = tick.tick() => writer.flush()?,
-                _ = shutdown.wait() => {
+        while let Some(event) = events.next().await {
+            match event {
+                Event::Input(sample) => record(&mut writer, &counters, &sample)?,
+                Event::Tick => writer.flush()?,
+                Event::Stop => {
                     // What was received before the signal is recorded: a
                     // flat-out source can be thousands of messages ahead
                     // of the file. What arrives after it is not, so that
                     // a busy bus cannot keep the logger from stopping.
-                    let backlog = subscriber.handler().len();
-                    for _ in 0..backlog {
-                        let Ok(Some(sample)) = subscriber.try_recv() else { break };
-                        record(&mut writer, &counters, &sample)?;
+                    let backlog = events.backlog();
+                    for sample in &backlog {
+                        record(&mut writer, &counters, sample)?;
                     }
-                    tracing::info!(backlog, "recorded the backlog before stopping");
-                    break;
+                    tracing::info!(
+                        backlog = backlog.len(),
+                        "recorded the backlog before stopping"
+                    );
                 }
             }
         }

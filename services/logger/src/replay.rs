@@ -40,6 +40,25 @@ pub struct ReplayReport {
     pub interrupted: bool,
 }
 
+impl std::fmt::Display for ReplayReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} messages published, {} skipped{}{}",
+            self.published,
+            self.skipped,
+            if self.interrupted {
+                " (interrupted)"
+            } else {
+                ""
+            },
+            self.damage
+                .as_ref()
+                .map_or(String::new(), |d| format!("; the file is damaged: {d}"))
+        )
+    }
+}
+
 /// The key `topic` has on `vehicle`.
 fn retarget(topic: &Topic, vehicle: &VehicleId) -> Option<String> {
     Some(match topic.kind {

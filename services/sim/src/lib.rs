@@ -37,6 +37,7 @@
 pub mod cli;
 pub mod imu;
 pub mod jet;
+pub mod kinematics;
 pub mod motion;
 pub mod service;
 pub mod spline;

@@ -9,25 +9,9 @@
 //! map. The pitch stays far from ±90°, so there is no gimbal lock.
 
 use crate::jet::{ramped_distance, sines, smoothstep7, Jet};
+pub use crate::kinematics::Kinematics;
 use crate::spline::Se3Spline;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
-
-/// The true state of the body at one instant.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Kinematics {
-    /// Position of the IMU in the world, m.
-    pub position: Vector3<f64>,
-    /// Velocity, world frame, m/s.
-    pub velocity: Vector3<f64>,
-    /// Acceleration, world frame, m/s² (gravity not included).
-    pub acceleration: Vector3<f64>,
-    /// Jerk, world frame, m/s³.
-    pub jerk: Vector3<f64>,
-    /// `world_from_body` rotation.
-    pub rotation: UnitQuaternion<f64>,
-    /// Angular velocity of the body, body frame, rad/s.
-    pub angular_velocity_body: Vector3<f64>,
-}
 
 /// Circle scenario (the paper's Fig. 1): radius of the IMU's path, m.
 pub const CIRCLE_RADIUS_M: f64 = 10.0;

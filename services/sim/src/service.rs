@@ -17,7 +17,7 @@
 
 use crate::SimOutput;
 use isfm_bus::{
-    HealthCounters, Pacer, Pacing, Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs,
+    HealthCounters, Pacer, Pacing, PacingArgs, Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs,
 };
 use isfm_proto::{topics, FeatureFrame, GroundTruth, ImuSample, VehicleId};
 use std::collections::BTreeMap;
@@ -315,12 +315,9 @@ pub struct PublishArgs {
     /// instead of, or as well as, writing it with --out.
     #[arg(long)]
     pub publish: bool,
-    /// With --publish: at simulated time × this factor (1 = real time).
-    #[arg(long, default_value_t = 1.0, conflicts_with = "flat_out")]
-    pub rate: f64,
-    /// With --publish: as fast as the subscribers take it (nothing lost).
-    #[arg(long)]
-    pub flat_out: bool,
+    /// With --publish: how fast.
+    #[command(flatten)]
+    pub pacing: PacingArgs,
     /// With --publish: only these streams (repeatable; default all).
     #[arg(long, value_enum, value_name = "STREAM")]
     pub only: Vec<Stream>,
@@ -328,10 +325,6 @@ pub struct PublishArgs {
     /// features-only source next to another IMU source).
     #[arg(long)]
     pub follow_imu: bool,
-    /// With --publish: wait up to this many seconds for a subscriber on
-    /// every stream before the first message (0: start at once).
-    #[arg(long, default_value_t = 0.0, value_name = "S")]
-    pub wait_for_subscriber: f64,
     /// How to reach the bus.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -340,17 +333,11 @@ pub struct PublishArgs {
 impl PublishArgs {
     /// The service configuration these arguments describe.
     pub fn config(&self) -> anyhow::Result<PublishConfig> {
-        let wait = match self.wait_for_subscriber {
-            0.0 => None,
-            s => Some(Duration::try_from_secs_f64(s).map_err(|_| {
-                anyhow::anyhow!("--wait-for-subscriber {s} is not a number of seconds")
-            })?),
-        };
         Ok(PublishConfig {
             vehicle: self.zenoh.vehicle.clone(),
-            pacing: Pacing::new(self.rate, self.flat_out).map_err(anyhow::Error::msg)?,
+            pacing: self.pacing.pacing()?,
             streams: self.only.clone(),
-            wait_for_subscriber: wait,
+            wait_for_subscriber: self.pacing.wait_for_subscriber()?,
             follow_imu: self.follow_imu,
             progress: None,
         })

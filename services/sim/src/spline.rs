@@ -19,7 +19,7 @@
 //! global rotation vectors would ring there), and a quaternion sign flip in
 //! the file does nothing (only relative rotations `R_iᵀ R_{i+1}` are used).
 
-use crate::motion::Kinematics;
+use crate::kinematics::Kinematics;
 use anyhow::{bail, Context, Result};
 use isfm_dataset::tum::{self, StampedPose};
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};

@@ -35,7 +35,8 @@ use crate::offline::{gray_view, make_tracker, read_gray};
 use crate::{CsvReplay, GrayImage, ImageInput, KltConfig, TrackError, Tracker};
 use anyhow::Context as _;
 use isfm_bus::{
-    HealthCounters, Pacer, Pacing, Shutdown, TypedPublisher, TypedSubscriber, ZenohArgs,
+    Event, Events, HealthCounters, Pacer, Pacing, PacingArgs, Shutdown, TypedPublisher,
+    TypedSubscriber, ZenohArgs,
 };
 use isfm_dataset::Dataset;
 use isfm_proto::{topics, CameraImage, CameraIntrinsics, FeatureFrame, VehicleId};
@@ -115,6 +116,22 @@ pub struct TrackerReport {
     pub health: isfm_proto::Health,
     /// Whether the run stopped on shutdown before the source's end.
     pub interrupted: bool,
+}
+
+impl std::fmt::Display for TrackerReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} frames published{}; {}",
+            self.published,
+            if self.interrupted {
+                " (interrupted)"
+            } else {
+                ""
+            },
+            self.health.summary()
+        )
+    }
 }
 
 /// Why the tracker service failed (bad images are not failures: they are
@@ -398,21 +415,20 @@ async fn feed_dataset(
 /// Forwards bus images into the queue until shutdown or the session
 /// closes; always `true` (a live source has no end of its own).
 async fn feed_bus(
-    mut images: TypedSubscriber<CameraImage>,
+    images: TypedSubscriber<CameraImage>,
     queue: mpsc::Sender<Job>,
     camera: u8,
     needs_images: bool,
     counters: &HealthCounters,
-    mut shutdown: Shutdown,
+    shutdown: Shutdown,
 ) -> bool {
     let mut last_ns: Option<i64> = None;
+    let mut events = Events::new(shutdown).input(images, |e| e.payload);
     loop {
-        let image = tokio::select! {
-            m = images.recv() => match m {
-                Some(m) => m.payload,
-                None => return true,
-            },
-            _ = shutdown.wait() => return true,
+        let image = match events.next().await {
+            Some(Event::Input(image)) => image,
+            Some(Event::Tick) => continue,
+            Some(Event::Stop) | None => return true,
         };
         let count = |invalid: bool, cause: &'static str| {
             let first = if invalid {
@@ -558,16 +574,9 @@ pub struct TrackerServiceArgs {
     /// The KLT tracker's options (a replay ignores them).
     #[command(flatten)]
     pub klt: KltArgs,
-    /// Play the dataset at its timing times this factor (1 = real time).
-    #[arg(long, default_value_t = 1.0, conflicts_with = "flat_out")]
-    pub rate: f64,
-    /// Play the dataset as fast as the tracker goes.
-    #[arg(long)]
-    pub flat_out: bool,
-    /// Wait up to this many seconds for a subscriber to the features
-    /// before the first frame (0: start at once).
-    #[arg(long, default_value_t = 0.0, value_name = "S")]
-    pub wait_for_subscriber: f64,
+    /// How fast to play a dataset.
+    #[command(flatten)]
+    pub pacing: PacingArgs,
     /// How to reach the bus.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -609,14 +618,8 @@ impl TrackerServiceArgs {
             dataset: self.dataset.clone(),
             from_bus: self.from_bus,
             tracker,
-            pacing: Pacing::new(self.rate, self.flat_out).map_err(anyhow::Error::msg)?,
-            wait_for_subscriber: match self.wait_for_subscriber {
-                0.0 => None,
-                s => Some(
-                    Duration::try_from_secs_f64(s)
-                        .with_context(|| format!("--wait-for-subscriber {s} is not a duration"))?,
-                ),
-            },
+            pacing: self.pacing.pacing()?,
+            wait_for_subscriber: self.pacing.wait_for_subscriber()?,
         })
     }
 }
@@ -624,12 +627,7 @@ impl TrackerServiceArgs {
 /// `isfm tracker`: tracks until the dataset's end or ctrl-c.
 pub fn run_cli(args: TrackerServiceArgs) -> anyhow::Result<()> {
     let config = args.config()?;
-    isfm_bus::with_session(&args.zenoh, |session| async move {
-        let report = run(&session, config, Shutdown::ctrl_c())
-            .await
-            .context("tracker")?;
-        tracing::info!(published = report.published, invalid = ?report.health.invalid,
-            dropped = ?report.health.dropped, interrupted = report.interrupted, "tracker done");
-        Ok(())
+    isfm_bus::run_cli(&args.zenoh, SERVICE, |session, shutdown| async move {
+        run(&session, config, shutdown).await
     })
 }

@@ -249,13 +249,7 @@ impl ValidatorArgs {
 /// ctrl-c.
 pub fn run_validator(args: ValidatorArgs) -> anyhow::Result<()> {
     let config = args.config()?;
-    isfm_bus::with_session(&args.zenoh, |session| async move {
-        let report = crate::service::run(&session, config, isfm_bus::Shutdown::ctrl_c())
-            .await
-            .context("validator")?;
-        let m = &report.metrics;
-        tracing::info!(pairs = m.pairs, ate_rmse_m = ?m.ate_rmse_m, nees_pos = ?m.nees_pos,
-            nees_rot = ?m.nees_rot, "validator done");
-        Ok(())
+    isfm_bus::run_cli(&args.zenoh, "validator", |session, shutdown| async move {
+        crate::service::run(&session, config, shutdown).await
     })
 }

@@ -8,7 +8,7 @@
 //! last time on shutdown.
 
 use crate::running::{RunningConfig, RunningMetrics};
-use isfm_bus::{HealthCounters, Shutdown, TypedPublisher, TypedSubscriber};
+use isfm_bus::{Event, Events, HealthCounters, Shutdown, TypedPublisher, TypedSubscriber};
 use isfm_proto::{GroundTruth, Metrics, StateEstimate, VehicleId};
 use std::time::Duration;
 
@@ -35,6 +35,22 @@ pub struct ValidatorReport {
     pub counters: crate::running::RunningCounters,
     /// The final health counters.
     pub health: isfm_proto::Health,
+}
+
+impl std::fmt::Display for ValidatorReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let m = &self.metrics;
+        let or_none = |x: Option<f64>| x.map_or("-".to_owned(), |v| format!("{v:.4}"));
+        write!(
+            f,
+            "{} pairs, ATE {} m, NEES position {} rotation {}; {}",
+            m.pairs,
+            or_none(m.ate_rmse_m),
+            or_none(m.nees_pos),
+            or_none(m.nees_rot),
+            self.health.summary()
+        )
+    }
 }
 
 /// Why the validator failed.
@@ -72,17 +88,23 @@ pub async fn run(
     })
 }
 
+/// What the validator compares.
+enum Input {
+    State(StateEstimate),
+    Truth(GroundTruth),
+}
+
 async fn compare(
     session: &isfm_bus::Session,
     config: &ValidatorConfig,
     counters: &HealthCounters,
-    mut shutdown: Shutdown,
+    shutdown: Shutdown,
 ) -> Result<RunningMetrics, ValidatorError> {
     let v = &config.vehicle;
-    let mut states =
+    let states =
         TypedSubscriber::<StateEstimate>::new(session, isfm_proto::topics::state(v), counters)
             .await?;
-    let mut truth =
+    let truth =
         TypedSubscriber::<GroundTruth>::new(session, isfm_proto::topics::groundtruth(v), counters)
             .await?
             .validated();
@@ -90,28 +112,24 @@ async fn compare(
         .await?
         .with_counters(counters);
     let mut running = RunningMetrics::new(config.running.clone());
-    let mut tick = tokio::time::interval(config.period);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut events = Events::new(shutdown)
+        .input(states, |e| Input::State(e.payload))
+        .input(truth, |e| Input::Truth(e.payload))
+        .every(config.period);
     let mut published_pairs = 0;
     counters.set_status("comparing");
-    loop {
-        tokio::select! {
-            s = states.recv() => match s {
-                Some(env) => running.push_state(&env.payload),
-                None => break,
-            },
-            g = truth.recv() => match g {
-                Some(env) => running.push_ground_truth(&env.payload),
-                None => break,
-            },
-            _ = tick.tick() => {
+    while let Some(event) = events.next().await {
+        match event {
+            Event::Input(Input::State(s)) => running.push_state(&s),
+            Event::Input(Input::Truth(g)) => running.push_ground_truth(&g),
+            Event::Tick => {
                 let pairs = running.counters().pairs;
                 if pairs > published_pairs {
                     published_pairs = pairs;
                     publisher.put(&running.metrics()).await?;
                 }
             }
-            _ = shutdown.wait() => break,
+            Event::Stop => break,
         }
     }
     if running.counters().pairs > 0 {

@@ -1,8 +1,8 @@
 //! Feature management: what becomes a point in the state and what leaves
 //! it.
 //!
-//! - [`tracks`]: every track's history (age, last position, what the
-//!   pose clones saw), and the check that it did not jump to a
+//! - [`track`], [`tracking`]: every track's history (age, last position,
+//!   what the pose clones saw), and the check that it did not jump to a
 //!   neighbouring point;
 //! - [`triangulation`]: the depth a track's rays give, and whether it is
 //!   precise enough to enter with;
@@ -14,7 +14,8 @@
 pub mod anchors;
 pub mod gauge;
 pub mod points;
-pub mod tracks;
+pub mod track;
+pub mod tracking;
 pub mod triangulation;
 
 use crate::filter::Filter;

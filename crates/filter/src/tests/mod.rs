@@ -13,7 +13,7 @@ pub(crate) use fixtures::*;
 #[allow(dead_code)]
 pub(crate) mod fixtures {
     pub(crate) use crate::config::{CameraPrior, FilterConfig};
-    pub(crate) use crate::features::tracks::Track;
+    pub(crate) use crate::features::track::Track;
     pub(crate) use crate::filter::Filter;
     pub(crate) use crate::model::{point_world, predict_imu};
     pub(crate) use crate::propagation::Transition;

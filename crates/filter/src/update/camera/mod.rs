@@ -18,22 +18,10 @@ pub mod observation;
 
 use crate::filter::Filter;
 use crate::numeric::splitmix;
+use crate::stats::CameraUpdateReport;
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix2, Vector2};
 use observation::{Linearised, Obs};
 use std::collections::HashMap;
-
-/// What one camera update did, for innovation plots.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct CameraUpdateReport {
-    /// Observations of points in the state.
-    pub observed: usize,
-    /// Used in the update.
-    pub inliers: usize,
-    /// RMS innovation of the inliers before the update, px.
-    pub rms_innovation_px: f64,
-    /// Mean innovation of the inliers before the update, px (x, y).
-    pub mean_innovation_px: [f64; 2],
-}
 
 impl Filter {
     /// Updates the state with camera `k`'s observations `seen` (track id →

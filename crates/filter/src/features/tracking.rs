@@ -2,6 +2,7 @@
 //! first seen along and what each pose clone saw of it; and the check
 //! that a track did not let go of its point and catch a neighbour.
 
+use crate::features::track::{FrameTracks, Track};
 use crate::filter::Filter;
 use isfm_proto::FeatureFrame;
 use nalgebra::{Vector2, Vector3};
@@ -17,53 +18,6 @@ pub(crate) const JUMP_SIGMAS: f64 = 12.0;
 /// it, 640 clean tracks a minute were restarted on `udel_gore`, 8 on
 /// `generic`; with it, 13 and none, and a jump is still tens of pixels).
 pub(crate) const JUMP_FLOW_FRACTION: f64 = 0.5;
-
-/// What the filter remembers of a track.
-#[derive(Clone, Debug, Default)]
-pub(crate) struct Track {
-    pub(crate) frames: u32,
-    pub(crate) last_pixel: [f64; 2],
-    /// Normalised coordinates at the camera's previous frame.
-    pub(crate) last_z: Option<Vector2<f64>>,
-    /// The move from the frame before that to the previous one, the
-    /// camera's rotation taken out (see `Filter::find_jumps`).
-    pub(crate) last_flow: Option<Vector2<f64>>,
-    /// What the track saw at each pose clone still in the state (clone id,
-    /// normalised coordinates), oldest first: with the current ray, a
-    /// triangulation of the depth of a new point.
-    pub(crate) at_clones: Vec<(u64, Vector2<f64>)>,
-    /// Where the camera was (estimated) when the track began, and the ray
-    /// it saw, in the world: not information (the pose is taken as exact)
-    /// but a check that a static point explains the whole track, from its
-    /// first frame, before a clone may have seen it.
-    pub(crate) first_ray: Option<(Vector3<f64>, Vector3<f64>)>,
-}
-
-/// A frame's tracks after the bookkeeping: what each one sees, and which
-/// jumped.
-pub(crate) struct FrameTracks {
-    /// Every track of the frame: track id → normalised coordinates.
-    pub(crate) seen: HashMap<u64, [f64; 2]>,
-    /// The tracks that jumped (see [`Filter::find_jumps`]), started over.
-    pub(crate) jumped: HashSet<u64>,
-}
-
-impl FrameTracks {
-    /// The observations an update may use: those of the tracks that did
-    /// not jump.
-    pub(crate) fn usable(&self) -> std::borrow::Cow<'_, HashMap<u64, [f64; 2]>> {
-        if self.jumped.is_empty() {
-            return std::borrow::Cow::Borrowed(&self.seen);
-        }
-        std::borrow::Cow::Owned(
-            self.seen
-                .iter()
-                .filter(|(id, _)| !self.jumped.contains(id))
-                .map(|(id, z)| (*id, *z))
-                .collect(),
-        )
-    }
-}
 
 impl Filter {
     /// Each track of camera `k`'s frame one frame older: its age and last
