@@ -2,8 +2,6 @@
 
 use anyhow::bail;
 use isfm_dataset::CalibPrior;
-use isfm_filter::config::{FilterConfig, PointOptions};
-use isfm_filter::startup::HandEyeOptions;
 use isfm_offline::input::load_dataset;
 use isfm_offline::outputs;
 use isfm_offline::run::{run, GravityStart, RunOptions};
@@ -70,22 +68,16 @@ pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
             }
         }
     }
-    let opts = RunOptions {
+    let mut opts = RunOptions {
         cams: args.cams.clone(),
         calib_prior: args.calib_prior.clone(),
         seed: args.seed,
         no_vision: args.no_vision,
         gravity: args.gravity,
-        startup: HandEyeOptions::default(),
-        filter: FilterConfig {
-            points: PointOptions {
-                max_points: args.max_points,
-                ..PointOptions::default()
-            },
-            ..FilterConfig::default()
-        },
         progress: true,
+        ..RunOptions::default()
     };
+    opts.filter.points.max_points = args.max_points;
     let result = run(&input, &opts)?;
     outputs::write_all(&args.out, &result)?;
     println!("{}", serde_json::to_string_pretty(&result.summary)?);

@@ -8,8 +8,8 @@ use crate::state::layout::{CLONE, POS, TH};
 use crate::state::PoseClone;
 
 impl Filter {
-    /// Every `clone_interval_s`, a copy of the body pose joins the state
-    /// (the oldest beyond `clone_window` leaves). Returns the id of the
+    /// Every `clones.interval_s`, a copy of the body pose joins the state
+    /// (the oldest beyond `clones.window` leaves). Returns the id of the
     /// clone taken at this instant, if any (a second camera's frame of the
     /// same instant shares it). Needs a flushed filter.
     pub(crate) fn maybe_clone(&mut self) -> Option<u64> {

@@ -31,24 +31,24 @@
 //! | [`runner`] | feeding recorded streams in time order |
 #![deny(missing_docs)]
 
-mod clones;
+pub mod clones;
 pub mod config;
 mod dense;
-mod features;
+pub mod features;
 pub mod filter;
 pub mod model;
 mod numeric;
-mod output;
+pub mod output;
 pub mod predictor;
-mod propagation;
+pub mod propagation;
 pub mod roughness;
 pub mod runner;
 pub mod so3;
 pub mod startup;
-mod state;
+pub mod state;
 pub mod stats;
 pub mod stillness;
-mod update;
+pub mod update;
 
 #[cfg(test)]
 mod tests;

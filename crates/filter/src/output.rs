@@ -8,7 +8,7 @@ use nalgebra::{DMatrix, Isometry3, Matrix3, Translation3, Vector3};
 
 impl Filter {
     /// The current estimate, with the covariance of its non-point blocks in
-    /// the order of [`isfm_proto::cov_index`].
+    /// the order of [`isfm_proto::state::cov_index`].
     pub fn estimate(&self) -> StateEstimate {
         let mut blocks = vec![TH, POS, VEL, OMEGA, GRAV, BG, BA];
         for k in 0..self.state.mounts.len() {

@@ -9,11 +9,12 @@
 //!
 //! - too stiff, the accelerometer readings the model cannot follow are
 //!   explained by turning the body, the only other state that reading sees
-//!   (`Rᵀ(α − γ)`); on the recorded `tum_corridor1` motion the
-//!   inertial-only filter was 8° off in rotation after 5 s with a σ of
-//!   0.35°;
-//! - too loose, the model stops smoothing the accelerometer, and on the
-//!   smooth 10-minute `circle` the position NEES went from 4.5 to 7.7.
+//!   (`Rᵀ(α − γ)`): on recorded hand-held motion the inertial-only
+//!   attitude drifts by degrees while its σ claims a fraction of one;
+//! - too loose, the model stops smoothing the accelerometer, and a long
+//!   smooth run grows over-confident in its position.
+//!
+//! (The figures are in `docs/experiments.md`.)
 //!
 //! So the density is measured. For an integrated random walk of density
 //! `q` sampled every `h`, the second difference `αₖ₊₁ − 2αₖ + αₖ₋₁` has
@@ -49,11 +50,8 @@ impl JerkDensity {
     /// the accelerometer's white noise has density `accel_noise_density`
     /// (m/s²/√Hz) at `rate_hz`. Starts at the ceiling, and the running
     /// mean decays from there: until the readings have shown how smooth
-    /// the motion is, the model assumes the worst. (On the recorded
-    /// `tum_corridor1` start, the inertial-only rotation NEES over 10 s
-    /// was 44 starting at the floor, 33 holding the ceiling for one
-    /// window, 15 this way, which takes the density down to the floor
-    /// within three seconds of smooth motion.)
+    /// the motion is, the model assumes the worst, and smooth motion takes
+    /// the density down to the floor within a few seconds.
     pub fn new(
         floor: f64,
         ceiling: f64,

@@ -5,8 +5,6 @@ use crate::input::RunInput;
 use crate::run::{run, GravityStart, RunOptions, Summary};
 use anyhow::Context;
 use isfm_dataset::CalibPrior;
-use isfm_filter::config::{FilterConfig, PointOptions};
-use isfm_filter::startup::HandEyeOptions;
 use isfm_sim::{simulate, Scenario, SimConfig};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -90,22 +88,15 @@ pub fn trial(args: &MonteCarloOptions, seed: u64) -> anyhow::Result<Summary> {
     sc.dropouts = args.dropout.clone();
     let sim = simulate(&sc).with_context(|| format!("simulating seed {seed}"))?;
     let input = RunInput::from_sim(sim);
-    let opts = RunOptions {
+    let mut opts = RunOptions {
         cams: input.camera_indices(),
         calib_prior: args.calib_prior.clone(),
         seed,
         no_vision: args.no_vision,
         gravity: args.gravity,
-        startup: HandEyeOptions::default(),
-        filter: FilterConfig {
-            points: PointOptions {
-                max_points: args.max_points,
-                ..PointOptions::default()
-            },
-            ..FilterConfig::default()
-        },
-        progress: false,
+        ..RunOptions::default()
     };
+    opts.filter.points.max_points = args.max_points;
     Ok(run(&input, &opts)?.summary)
 }
 

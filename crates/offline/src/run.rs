@@ -62,6 +62,23 @@ pub struct RunOptions {
     pub progress: bool,
 }
 
+impl Default for RunOptions {
+    /// Camera 0 from the truth, gravity from the accelerometer, the
+    /// filter's defaults, seed 0, no progress bar.
+    fn default() -> Self {
+        RunOptions {
+            cams: vec![0],
+            calib_prior: CalibPrior::Truth,
+            seed: 0,
+            no_vision: false,
+            gravity: GravityStart::Accel,
+            startup: HandEyeOptions::default(),
+            filter: FilterConfig::default(),
+            progress: false,
+        }
+    }
+}
+
 /// The figures of a run (`summary.json`). Error fields are present only
 /// where ground truth or a reference exists.
 #[derive(Clone, Debug, Default, Serialize)]

@@ -5,8 +5,7 @@
 //! has the least ∫|a|²: recorded trajectories are estimates with
 //! millimetre noise at 20 Hz, and a local scheme (a quintic per interval
 //! with differenced end derivatives) turns that noise into overshooting
-//! accelerations (on `udel_gore.txt` the peak drops from 12 to 9 m/s² with
-//! the cubic; wider difference stencils made it worse, 22 m/s²).
+//! accelerations (see `docs/experiments.md`).
 //!
 //! Orientation: on each interval `R(t) = R_i · exp(φ(t))` with `φ` a
 //! quintic in the tangent space at `R_i`: `φ(t_i) = 0`,

@@ -1,7 +1,25 @@
-//! Anchors: a point is held relative to the body pose of a moment that
-//! saw it — a pose clone while that clone is in the state, numbers once
-//! it has left. When its clone leaves, the point changes anchor, and its
-//! covariance goes through the change of variables.
+//! Anchors: a point is held as its projection and log-depth in a camera
+//! that saw it: the body pose of that moment composed with the *current*
+//! mounting estimate, so that a point moves with the mounting instead of
+//! pinning it (from an unmoved camera the mounting is then unobservable at
+//! every linearisation point, as it is physically).
+//!
+//! For a point that enters at the depth prior, that body pose is a pose
+//! clone in the state where it can be (the newest one that saw the
+//! track): relative to a state, a point's parameters carry none of the
+//! body's error, so no rigid motion of the world moves them whatever
+//! their depth does, and an update cannot read absolute position or yaw
+//! out of a point whose depth it is still learning (a fixed anchor did
+//! exactly that after a dropout, when every point was new). When the clone
+//! leaves the window, a point whose depth is known is anchored at the
+//! clone's estimate, held as numbers, and its Jacobians are first-estimate
+//! ones from then on ([`crate::model::first_estimate_blocks`]); one whose
+//! depth is still unknown moves to the newest clone instead. Either way
+//! its covariance is carried through the change of variables. A point
+//! triangulated from a clone, its depth known from the start, starts with
+//! a numeric anchor (the body now), first-estimate Jacobians and the
+//! correlation with the pose that its initialisation's Jacobian gives
+//! (anchored at its clone instead, the long `circle` drifted further).
 
 use crate::filter::Filter;
 use crate::numeric::numeric_jacobian;
@@ -22,12 +40,13 @@ impl Filter {
     ///   frozen at a depth still to be learnt (wrong by the factor the
     ///   depth later moves: `circle`'s far points drift) or left live (they
     ///   then read the body's absolute pose out of the point's parameters,
-    ///   which carry none: `still`, whose depths never converge, had a
-    ///   position NEES of 10). Relative to a clone that is a state, neither
-    ///   happens.
+    ///   which carry none: a standstill, where no depth ever converges,
+    ///   made the position over-confident). Relative to a clone that is a
+    ///   state, neither happens.
     ///
     /// Either way the parameters take a change of variables `q' = g(q, c,
-    /// …)`, and the covariance its linearisation ([`crate::state::Covariance::change_variables`]).
+    /// …)`, and the covariance its linearisation
+    /// ([`crate::state::Covariance::change_variables`]).
     /// Needs a flushed filter.
     pub(crate) fn reanchor(&mut self, ci: usize) {
         let id = self.state.clones[ci].id;

@@ -4,7 +4,7 @@
 //! static point explains it. How:
 //!
 //! - **triangulated** from the oldest pose clone that saw it, when that
-//!   gives its depth to `first_estimate_log_depth_sigma`: anchored at the
+//!   gives its depth to `points.first_estimate_log_depth_sigma`: anchored at the
 //!   body now (numbers), with first-estimate Jacobians and the
 //!   correlation with the poses that its initialisation's Jacobian gives;
 //! - **waiting** for a clone when none has seen it (or none long enough
@@ -12,7 +12,7 @@
 //!   numbers would let the updates read absolute position out of it;
 //! - **at the depth prior**, anchored at the newest clone that saw it: its
 //!   parameters then carry none of the body's error, whatever its depth
-//!   does. Without clones (`clone_window: 0`) it enters at the body now.
+//!   does. Without clones (`clones.window: 0`) it enters at the body now.
 //!
 //! A track whose rays do not meet at a static point in front of both
 //! cameras is refused.
@@ -142,11 +142,10 @@ impl Filter {
                 // for). Entered now, it would be anchored at the body's
                 // estimate held as numbers, with Jacobians at the current
                 // estimate until its depth is known, and in a fast turn
-                // such points read absolute position out of the updates:
-                // on the whole `tum_corridor1` file the position σ fell
-                // from 46 to 16 mm in six frames of a 2.5 rad/s turn, the
-                // error staying at 60 mm (position NEES 151 over the run;
-                // waiting for the clone, at most 0.5 s away, 6.5).
+                // such points read absolute position out of the updates
+                // (the position σ collapsed within a few frames of a fast
+                // turn while the error stayed; a clone is at most one
+                // clone interval away).
                 self.stats.candidates_deferred += 1;
                 continue;
             } else {

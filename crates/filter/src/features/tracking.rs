@@ -15,8 +15,8 @@ use std::collections::{HashMap, HashSet};
 pub(crate) const JUMP_SIGMAS: f64 = 12.0;
 /// …plus this fraction of its move before: the parallax of a close point
 /// in fast motion changes by many σ from one frame to the next (without
-/// it, 640 clean tracks a minute were restarted on `udel_gore`, 8 on
-/// `generic`; with it, 13 and none, and a jump is still tens of pixels).
+/// it, hand-held motion restarted hundreds of clean tracks a minute),
+/// while a jump is still tens of pixels.
 pub(crate) const JUMP_FLOW_FRACTION: f64 = 0.5;
 
 impl Filter {

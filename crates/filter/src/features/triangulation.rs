@@ -153,13 +153,11 @@ impl Filter {
     /// filter freezes at their first estimate. A looser one is no better
     /// than the depth prior, and worse for the filter: a track is tried at
     /// every frame and taken the first time its parallax clears the bar,
-    /// so (we think) its measured parallax is most often one the noise has
-    /// pushed up: the point comes in nearer than it is, sure of it, and
+    /// so its measured parallax is most often one the noise has pushed up
+    /// (our reading of the recorded trajectories' over-confidence before
+    /// this bar): the point comes in nearer than it is, sure of it, and
     /// with every other such point tells the filter the scene is smaller
-    /// than it is. Taken from 8 σ of parallax on (log-depth σ up to
-    /// about 0.18), such points held the position NEES of the two recorded
-    /// trajectories at 19 and 12 (20 seeds of 60 s); with this bar it is
-    /// 4.7 and 7.8.
+    /// than it is.
     pub(crate) fn precise_triangulation(&self, t: &TriangulatedPoint) -> bool {
         self.log_depth_sigma(t) <= self.cfg.points.first_estimate_log_depth_sigma
     }

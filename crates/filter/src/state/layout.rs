@@ -20,7 +20,7 @@
 //!
 //! The first [`CORE`] are the core (what the IMU moves and measures); the
 //! rest are passive. The offsets of the passive blocks depend on how many
-//! cameras and clones there are: [`super::State`] computes them.
+//! cameras and clones there are: the state computes them.
 
 /// Body rotation error δθ (right perturbation, body frame).
 pub const TH: usize = 0;

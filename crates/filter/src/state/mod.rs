@@ -64,12 +64,10 @@ impl Mount {
     /// The covariance in normalised coordinates of a feature measured at
     /// `z`: `σ²·(JᵀJ)⁻¹` for the pixels' Jacobian `J = K·∂distort/∂z`.
     /// The tracker's noise is isotropic in the raw image; through a
-    /// EuRoC lens a pixel near the corners spans about twice the
-    /// normalised distance of one at the centre, and with one σ for the
-    /// whole image those features counted as twice as precise as they
-    /// are. On 20 seeds, the position NEES of `generic` with
-    /// `perturbed:10,0.2` went from 3.35 to 2.56, with 20 % outliers from
-    /// 5.26 to 3.45, of `circle` from 4.01 to 3.03.
+    /// wide-angle lens a pixel near the corners spans up to about twice
+    /// the normalised distance of one at the centre, and with one σ for
+    /// the whole image those features would count as more precise than
+    /// they are.
     pub(crate) fn noise_at(&self, z: &Vector2<f64>) -> Matrix2<f64> {
         let (_, jd) = self.intrinsics.distortion.distort_with_jacobian([z.x, z.y]);
         let (fx, fy) = (self.intrinsics.fx, self.intrinsics.fy);

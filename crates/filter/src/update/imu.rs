@@ -46,10 +46,10 @@ impl Filter {
         // It is linearised afresh at every sample, along the current
         // direction of γ̂; each application with a near-zero variance
         // therefore also pins γ across that direction a little, and as γ̂
-        // turns, 200 times a second, the filter grew sure of a gravity
-        // direction it had not measured (0.4° off with σ 0.03° on some
-        // seeds). A per-sample σ of `gravity_norm_sigma_m_s2` still holds
-        // the norm to under a mm/s² within a second.
+        // turns, at every sample, the filter grew sure of a gravity
+        // direction it had not measured. A per-sample σ of
+        // `gravity.norm_sigma_m_s2` still holds the norm to under a mm/s²
+        // within a second.
         let gn = self.state.gravity.norm().max(1e-9);
         h.fixed_view_mut::<1, 3>(6, GRAV)
             .copy_from(&(self.state.gravity.transpose() / gn));

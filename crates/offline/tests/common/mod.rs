@@ -24,12 +24,9 @@ pub fn known(input: &RunInput, filter: FilterConfig) -> RunOptions {
     RunOptions {
         cams: input.camera_indices(),
         calib_prior: CalibPrior::Truth,
-        seed: 0,
-        no_vision: false,
         gravity: GravityStart::Truth,
-        startup: Default::default(),
         filter,
-        progress: false,
+        ..RunOptions::default()
     }
 }
 

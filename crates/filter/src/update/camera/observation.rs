@@ -155,10 +155,10 @@ impl Filter {
             // projection depends on the baseline times the inverse depth:
             // near zero estimated baseline, and while both are uncertain,
             // the linearisation finds depth information that is not there
-            // (at a start from rest, with the velocity known to 1 m/s,
-            // a few frames took 45 points' log-depth σ from 1 to 0.3, at
-            // the default depth half the true one, and the filter then
-            // halved the speed it measured). Expanding to second order in
+            // (at a start from rest, with the velocity known to about
+            // 1 m/s, a few frames made the points' depths look known at
+            // the prior's value, and the filter then measured the speed
+            // by that wrong scale). Expanding to second order in
             // the log-depth adds, for the rows a, b of this observation,
             // `σ²_ρ·mₐᵀPm_b + (mₐᵀP·ρ)(m_bᵀP·ρ) + ½h″ₐh″_bσ⁴_ρ` to `S`
             // (mₐ the mixed derivatives of row a by ρ and the other
