@@ -13,7 +13,7 @@ use std::process::ExitCode;
 ///
 /// Every service is a subcommand and a separate process; they talk over
 /// Zenoh topics `isfm/{vehicle}/…`. Every bus subcommand takes the same
-/// session flags (--config, --mode, --connect, --listen,
+/// session flags (--zenoh-config, --mode, --connect, --listen,
 /// --no-multicast-scouting, --vehicle). Log verbosity comes from RUST_LOG
 /// (default `info`).
 #[derive(Debug, Parser)]
@@ -142,4 +142,19 @@ fn init_tracing() {
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// clap checks a command's definition (unique argument ids, valid
+    /// defaults) only when that command is parsed; this checks every
+    /// subcommand at once, so that two flattened argument sets that clash
+    /// fail here and not in a service at start-up.
+    #[test]
+    fn every_subcommand_is_well_formed() {
+        Cli::command().debug_assert();
+    }
 }

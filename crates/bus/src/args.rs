@@ -1,9 +1,10 @@
 //! The command-line arguments every service shares to reach the bus, and
 //! their translation into a [`zenoh::Config`].
 //!
-//! The argument names follow the Zenoh examples (`--config`, `--mode`,
-//! `--connect`, `--listen`, `--no-multicast-scouting`, `--cfg KEY:VALUE`) so
-//! that whoever knows `z_pub` knows these. A config file is read first; the
+//! The argument names follow the Zenoh examples (`--mode`, `--connect`,
+//! `--listen`, `--no-multicast-scouting`, `--cfg KEY:VALUE`) so that whoever
+//! knows `z_pub` knows these; the Zenoh file is `--zenoh-config`, because
+//! `--config` is isfm's own configuration file on every command. A config file is read first; the
 //! flags then override its keys, so one file per site plus a few flags per
 //! process is enough.
 
@@ -50,7 +51,7 @@ pub struct ZenohArgs {
     /// A Zenoh configuration file (JSON5, see `deploy/*.json5`); the flags
     /// below override its keys.
     #[arg(long, value_name = "FILE", env = "ISFM_ZENOH_CONFIG")]
-    pub config: Option<PathBuf>,
+    pub zenoh_config: Option<PathBuf>,
     /// The session's mode; the file's (or Zenoh's default, peer) when absent.
     #[arg(long, value_enum)]
     pub mode: Option<Mode>,
@@ -104,7 +105,7 @@ impl ZenohArgs {
     /// Builds the Zenoh configuration: the file (or Zenoh's defaults), then
     /// each flag on top. Every error names the file or key at fault.
     pub fn to_config(&self) -> Result<zenoh::Config, BusError> {
-        let mut config = match &self.config {
+        let mut config = match &self.zenoh_config {
             Some(path) => zenoh::Config::from_file(path).map_err(|e| BusError::ConfigFile {
                 path: path.clone(),
                 reason: e.to_string(),
@@ -217,7 +218,7 @@ mod tests {
         assert!(err.contains("connect/endpoints"), "{err}");
 
         let missing = ZenohArgs {
-            config: Some("/nonexistent/zenoh.json5".into()),
+            zenoh_config: Some("/nonexistent/zenoh.json5".into()),
             ..ZenohArgs::default()
         };
         let err = missing.to_config().unwrap_err().to_string();

@@ -1,6 +1,6 @@
 //! # isfm-bus: how every isfm service reaches the bus
 //!
-//! - [`ZenohArgs`]: the shared command-line arguments (`--config`,
+//! - [`ZenohArgs`]: the shared command-line arguments (`--zenoh-config`,
 //!   `--mode`, `--connect`, `--listen`, `--no-multicast-scouting`,
 //!   `--vehicle`, …) and their translation into a [`zenoh::Config`];
 //!   [`open`] turns them into a session. No service calls `zenoh::open`

@@ -22,7 +22,7 @@ impl RouterArgs {
     pub fn router_args(&self) -> ZenohArgs {
         let mut z = self.zenoh.clone();
         z.mode = Some(Mode::Router);
-        if z.listen.is_empty() && z.config.is_none() {
+        if z.listen.is_empty() && z.zenoh_config.is_none() {
             z.listen.push(DEFAULT_ROUTER_LISTEN.to_owned());
         }
         z

@@ -182,7 +182,7 @@ async fn deploy_configs_parse_and_open() {
     let router = within(
         "router",
         isfm_bus::open(&ZenohArgs {
-            config: Some(deploy("router.json5")),
+            zenoh_config: Some(deploy("router.json5")),
             listen: vec![ep.clone()],
             no_multicast_scouting: true,
             ..ZenohArgs::default()
@@ -193,7 +193,7 @@ async fn deploy_configs_parse_and_open() {
     let client = within(
         "client",
         isfm_bus::open(&ZenohArgs {
-            config: Some(deploy("client.json5")),
+            zenoh_config: Some(deploy("client.json5")),
             connect: vec![ep.clone()],
             ..ZenohArgs::default()
         }),
@@ -203,7 +203,7 @@ async fn deploy_configs_parse_and_open() {
     let peer = within(
         "peer",
         isfm_bus::open(&ZenohArgs {
-            config: Some(deploy("peer.json5")),
+            zenoh_config: Some(deploy("peer.json5")),
             listen: vec![free_endpoint().unwrap()],
             connect: vec![ep],
             no_multicast_scouting: true,
@@ -334,7 +334,7 @@ async fn tls_configs_link_with_the_right_ca_only() {
     let router = within(
         "tls router",
         isfm_bus::open(&ZenohArgs {
-            config: Some(deploy("router-tls.json5")),
+            zenoh_config: Some(deploy("router-tls.json5")),
             listen: vec![format!("tls/127.0.0.1:{port}")],
             cfg: vec![
                 format!("transport/link/tls/listen_certificate:{}", p("router.pem")),
@@ -350,7 +350,7 @@ async fn tls_configs_link_with_the_right_ca_only() {
     .await
     .unwrap();
     let client_args = |ca: String| ZenohArgs {
-        config: Some(deploy("client-tls.json5")),
+        zenoh_config: Some(deploy("client-tls.json5")),
         connect: vec![format!("tls/localhost:{port}")],
         cfg: vec![
             format!("transport/link/tls/root_ca_certificate:{ca}"),
