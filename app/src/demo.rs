@@ -39,7 +39,8 @@ use std::time::{Duration, Instant};
 #[derive(Clone, Debug, clap::Args)]
 pub struct DemoArgs {
     /// Output folder (created): trajectory.tum, groundtruth.tum,
-    /// calibration.yaml, recording.mcap, summary.txt and the PNG plots.
+    /// calibration.yaml, config.toml, recording.mcap, summary.txt and the
+    /// PNG plots.
     #[arg(long, value_name = "DIR", default_value = "isfm-demo")]
     pub out: PathBuf,
     /// Simulated motion.
@@ -62,6 +63,9 @@ pub struct DemoArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// The filter's configuration (--config FILE, --imu FILE).
+    #[command(flatten)]
+    pub settings: isfm_estimator::ConfigArgs,
 }
 
 /// The vehicle name on the demo's (private, loopback) bus.
@@ -125,6 +129,7 @@ pub struct Summary {
 /// `isfm demo`.
 pub fn run_cli(args: DemoArgs) -> anyhow::Result<()> {
     let started = Instant::now();
+    let settings = args.settings.settings()?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let sim_config = SimConfig::new(args.scenario.clone(), args.duration, args.seed);
@@ -139,19 +144,25 @@ pub fn run_cli(args: DemoArgs) -> anyhow::Result<()> {
         .map(|(n, c)| (u8::try_from(n).unwrap_or(u8::MAX), c.clone()))
         .collect();
     let priors = isfm_estimator::camera_priors(&sensors, &args.calib_prior, args.seed)?;
-    let filter = filter_config(&sim, args.seed);
+    let filter = filter_config(&sim, args.seed, &settings);
     let inertial_priors = priors.clone();
     let vehicle = VehicleId::new(VEHICLE).context("vehicle name")?;
     let mut config = EstimatorConfig::new(vehicle, filter, priors);
     config.intrinsics = sensors.iter().map(|(n, s)| (*n, s.intrinsics)).collect();
     config.state_decimation = args.state_decimation;
+    config.startup = settings.startup.clone();
+    settings.write_effective(&args.out, &config.filter, &[])?;
 
     let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
     let live = rt.block_on(run_bus(&sim, config, &args))?;
 
     // The baseline: the same filter, prior and tuning on the same IMU
     // samples, with no frames.
-    let inertial = inertial_only(&sim, filter_config(&sim, args.seed), inertial_priors);
+    let inertial = inertial_only(
+        &sim,
+        filter_config(&sim, args.seed, &settings),
+        inertial_priors,
+    );
 
     // The estimator's world is the IMU frame at its first sample.
     let gt0 = first_gt
@@ -223,14 +234,18 @@ pub fn run_cli(args: DemoArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The filter's tuning for the simulated IMU: its noise densities and rate
-/// (the simulator publishes them as a real IMU's `sensor.yaml` would).
-fn filter_config(sim: &SimOutput, seed: u64) -> FilterConfig {
-    FilterConfig {
-        imu: sim.noise,
+/// The filter's tuning: the configuration's, with the simulated IMU's
+/// noise densities and rate (the simulator gives them as a real IMU's
+/// `sensor.yaml` would) unless the configuration gave the IMU's.
+fn filter_config(sim: &SimOutput, seed: u64, settings: &isfm_estimator::Settings) -> FilterConfig {
+    let mut f = FilterConfig {
         seed,
-        ..FilterConfig::default()
+        ..settings.filter.clone()
+    };
+    if !settings.imu_given {
+        f.imu = sim.noise;
     }
+    f
 }
 
 /// The pose after every IMU sample of a filter that sees no camera.

@@ -3,8 +3,12 @@
 
 use anyhow::Context;
 use isfm_dataset::CalibPrior;
-use isfm_offline::montecarlo::{sweep, MonteCarloOptions};
+use isfm_estimator::ConfigArgs;
+use isfm_offline::montecarlo::{
+    run_sweep, standard_sweep, sweep, MonteCarloOptions, MonteCarloReport,
+};
 use isfm_offline::run::GravityStart;
+use isfm_sim::cli::SimKnobs;
 use std::path::PathBuf;
 
 /// `isfm montecarlo` arguments.
@@ -28,12 +32,10 @@ pub struct MonteCarloArgs {
     /// Simulated time per run, s.
     #[arg(long, default_value_t = 60.0)]
     pub duration: f64,
-    /// Fraction of gross outlier tracks.
-    #[arg(long, default_value_t = 0.0)]
-    pub outliers: f64,
-    /// A vision dropout: START,LEN in seconds (repeatable).
-    #[arg(long, value_parser = parse_dropout)]
-    pub dropout: Vec<(f64, f64)>,
+    /// The simulated rig: rates, noise, features, outliers, dropouts,
+    /// start, time offset (as `isfm sim` takes them).
+    #[command(flatten)]
+    pub rig: SimKnobs,
     /// Where the camera-IMU calibration starts: truth | perturbed:DEG,M.
     #[arg(long, default_value = "truth")]
     pub calib_prior: CalibPrior,
@@ -43,9 +45,12 @@ pub struct MonteCarloArgs {
     /// Inertial only.
     #[arg(long)]
     pub no_vision: bool,
-    /// Points in the state.
-    #[arg(long, default_value_t = 45)]
-    pub max_points: usize,
+    /// Points in the state [default: the configuration's, 45].
+    #[arg(long)]
+    pub max_points: Option<usize>,
+    /// The filter's configuration.
+    #[command(flatten)]
+    pub config: ConfigArgs,
     /// A run counts as converged when its final calibration error is below
     /// ROT_DEG,TRANS_M.
     #[arg(long, default_value = "0.5,0.02", value_parser = parse_pair)]
@@ -53,6 +58,15 @@ pub struct MonteCarloArgs {
     /// Write every run's summary and the statistics here as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Sweep one factor at a time around these options: camera rate 10 /
+    /// 20 / 30 Hz, IMU rate 100 / 200 / 400 / 800 Hz, pixel noise 0.3 /
+    /// 1.0 / 1.5 px, and a start --sweep-start seconds into the motion;
+    /// prints one table of ATE and NEES per cell.
+    #[arg(long)]
+    pub sweep: bool,
+    /// With --sweep: how far into the motion its "in motion" cell starts, s.
+    #[arg(long, value_name = "S", default_value_t = 20.0)]
+    pub sweep_start: f64,
 }
 
 fn parse_pair(s: &str) -> Result<(f64, f64), String> {
@@ -73,17 +87,12 @@ fn parse_pair(s: &str) -> Result<(f64, f64), String> {
     Ok((a, b))
 }
 
-fn parse_dropout(s: &str) -> Result<(f64, f64), String> {
-    let (a, b) = parse_pair(s)?;
-    if a < 0.0 || b <= 0.0 {
-        return Err(format!("{s:?}: need START ≥ 0 and LEN > 0"));
-    }
-    Ok((a, b))
-}
-
 /// `isfm montecarlo`.
 pub fn run_cli(args: MonteCarloArgs) -> anyhow::Result<()> {
-    let report = sweep(&args.options())?;
+    if args.sweep {
+        return sweep_cli(&args);
+    }
+    let report = sweep(&args.options()?)?;
     println!(
         "{} runs of {} ({} s each), calibration prior {:?}, gravity {:?}{}",
         report.seeds.len(),
@@ -148,21 +157,73 @@ pub fn run_cli(args: MonteCarloArgs) -> anyhow::Result<()> {
 
 impl MonteCarloArgs {
     /// The sweep these arguments describe.
-    pub fn options(&self) -> MonteCarloOptions {
-        MonteCarloOptions {
+    pub fn options(&self) -> anyhow::Result<MonteCarloOptions> {
+        let settings = self.config.settings()?;
+        let mut filter = settings.filter;
+        if let Some(n) = self.max_points {
+            filter.points.max_points = n;
+        }
+        Ok(MonteCarloOptions {
             scenario: self.scenario.clone(),
             trajectory: self.trajectory.clone(),
             trials: self.trials,
             first_seed: self.first_seed,
             jobs: self.jobs,
             duration: self.duration,
-            outliers: self.outliers,
-            dropout: self.dropout.clone(),
+            rig: self.rig.clone(),
             calib_prior: self.calib_prior.clone(),
             gravity: self.gravity,
             no_vision: self.no_vision,
-            max_points: self.max_points,
+            filter,
+            startup: settings.startup,
+            keep_imu_noise: settings.imu_given,
             converged: self.converged,
-        }
+        })
     }
+}
+
+/// `isfm montecarlo --sweep`: one table, a row per cell.
+fn sweep_cli(args: &MonteCarloArgs) -> anyhow::Result<()> {
+    let cells = standard_sweep(&args.options()?, args.sweep_start);
+    let results = run_sweep(&cells)?;
+    let base = &cells[0].options;
+    println!(
+        "sweep of {} around: camera {} Hz, IMU {} Hz, pixel noise {} px, {} features, {} runs of {} s per cell, prior {}",
+        base.trajectory
+            .as_ref()
+            .map_or(base.scenario.clone(), |p| p.display().to_string()),
+        base.rig.camera_rate,
+        base.rig.imu_rate,
+        base.rig.pixel_sigma,
+        base.rig.max_features,
+        base.trials,
+        base.duration,
+        base.calib_prior
+    );
+    println!(
+        "{:<22} {:>10} {:>10} {:>9} {:>9} {:>10} {:>8}",
+        "cell", "ATE med m", "ATE max m", "NEES pos", "NEES rot", "pixel σ px", "failed"
+    );
+    let get = |r: &MonteCarloReport, f: &str, median: bool| {
+        r.field(f)
+            .map_or(f64::NAN, |s| if median { s.median } else { s.mean })
+    };
+    for r in &results {
+        let rep = &r.report;
+        println!(
+            "{:<22} {:>10.4} {:>10.4} {:>9.2} {:>9.2} {:>10.2} {:>8}",
+            r.name,
+            get(rep, "ate_rmse_m", true),
+            rep.field("ate_rmse_m").map_or(f64::NAN, |s| s.max),
+            get(rep, "nees_pos", false),
+            get(rep, "nees_rot", false),
+            get(rep, "pixel_sigma_px", true),
+            rep.failures.len()
+        );
+    }
+    if let Some(p) = &args.json {
+        std::fs::write(p, serde_json::to_string_pretty(&results)? + "\n")
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
 }

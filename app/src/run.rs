@@ -2,6 +2,7 @@
 
 use anyhow::bail;
 use isfm_dataset::CalibPrior;
+use isfm_estimator::ConfigArgs;
 use isfm_offline::input::load_dataset;
 use isfm_offline::outputs;
 use isfm_offline::run::{run, GravityStart, RunOptions};
@@ -31,9 +32,12 @@ pub struct RunArgs {
     /// How gravity starts.
     #[arg(long, default_value = "accel", value_name = "accel|truth")]
     pub gravity: GravityStart,
-    /// Points carried in the state.
-    #[arg(long, default_value_t = 45)]
-    pub max_points: usize,
+    /// Points carried in the state [default: the configuration's, 45].
+    #[arg(long)]
+    pub max_points: Option<usize>,
+    /// The filter's configuration.
+    #[command(flatten)]
+    pub config: ConfigArgs,
     /// Use the whole IMU file even where no camera frame is: by default the
     /// IMU is cut to the span of the frames (±0.1 s), since a dataset's IMU
     /// often runs far longer than its images (EuRoC's micro set: 145 s of
@@ -42,14 +46,15 @@ pub struct RunArgs {
     #[arg(long)]
     pub all_imu: bool,
     /// Output folder (trajectory.tum, calibration.yaml, states.csv,
-    /// summary.json; groundtruth.tum and consistency.csv where there is
-    /// ground truth).
+    /// summary.json, config.toml; groundtruth.tum and consistency.csv
+    /// where there is ground truth).
     #[arg(long)]
     pub out: PathBuf,
 }
 
 /// `isfm run`.
 pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
+    let settings = args.config.settings()?;
     let mut input = load_dataset(&args.dataset, &args.cams, !args.no_vision)?;
     if !args.all_imu {
         if let (Some(a), Some(b)) = (input.frames.first(), input.frames.last()) {
@@ -75,11 +80,16 @@ pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
         no_vision: args.no_vision,
         gravity: args.gravity,
         progress: true,
-        ..RunOptions::default()
+        filter: settings.filter.clone(),
+        startup: settings.startup.clone(),
+        keep_imu_noise: settings.imu_given,
     };
-    opts.filter.points.max_points = args.max_points;
+    if let Some(n) = args.max_points {
+        opts.filter.points.max_points = n;
+    }
     let result = run(&input, &opts)?;
     outputs::write_all(&args.out, &result)?;
+    settings.write_effective(&args.out, &result.config, &[])?;
     println!("{}", serde_json::to_string_pretty(&result.summary)?);
     Ok(())
 }

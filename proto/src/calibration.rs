@@ -34,6 +34,11 @@ pub struct CalibrationEstimate {
     pub gravity_world_m_s2: [f64; 3],
     /// 1-σ of gravity, per axis, m/s².
     pub gravity_sigma_m_s2: [f64; 3],
+    /// The camera-IMU time offset, s: an image stamped `t` was taken at
+    /// IMU time `t + time_offset_s`.
+    pub time_offset_s: f64,
+    /// 1σ of the time offset, s.
+    pub time_offset_sigma_s: f64,
     /// The convergence flags of the state at the same instant.
     pub flags: StatusFlags,
 }
@@ -77,6 +82,8 @@ impl CalibrationEstimate {
             cameras,
             gravity_world_m_s2: est.gravity_world_m_s2,
             gravity_sigma_m_s2: cov.sigma3(cov_index::GRAVITY),
+            time_offset_s: est.time_offset_s,
+            time_offset_sigma_s: est.time_offset_sigma_s,
             flags: est.flags,
         }
     }

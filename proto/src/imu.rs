@@ -30,7 +30,8 @@ impl crate::Message for ImuSample {
 /// bias moves by σ = random_walk · √(1/f) between samples. Not on the bus:
 /// a description of the sensor, shared by the files that carry it and the
 /// filter that uses it.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ImuNoise {
     /// Gyroscope white noise, rad/s/√Hz.
     pub gyro_noise_density: f64,

@@ -64,7 +64,9 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 /// History (bump on any change to a message's fields or their order, and
 /// update the golden bytes in `tests/wire_format.rs` in the same commit):
 /// - 1: first version.
-pub const SCHEMA_VERSION: u16 = 1;
+/// - 2: the camera-IMU time offset and its σ in `StateEstimate` and
+///   `CalibrationEstimate` (after `cameras` and after `gravity_sigma_m_s2`).
+pub const SCHEMA_VERSION: u16 = 2;
 
 /// The largest encoded message accepted, in bytes. Big enough for an
 /// uncompressed 1920×1200 RGB image; small enough that a corrupt length

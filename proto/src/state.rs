@@ -202,6 +202,11 @@ pub struct StateEstimate {
     pub accel_bias_m_s2: [f64; 3],
     /// The estimated mounting of each camera.
     pub cameras: Vec<CameraExtrinsics>,
+    /// The camera-IMU time offset, s: an image stamped `t` was taken at
+    /// IMU time `t + time_offset_s` (one for the rig).
+    pub time_offset_s: f64,
+    /// 1σ of the time offset, s.
+    pub time_offset_sigma_s: f64,
     /// Joint covariance of the blocks above, in the order of [`cov_index`].
     pub covariance: Covariance,
     /// Points in the filter's state.

@@ -75,6 +75,8 @@ proptest! {
             gyro_bias_rad_s: vs[4],
             accel_bias_m_s2: vs[5],
             cameras: cams.into_iter().map(|(c, p)| CameraExtrinsics { camera: c, body_from_camera: p }).collect(),
+            time_offset_s: 0.0,
+            time_offset_sigma_s: 0.0,
             covariance: Covariance { dim: (cov.len() as f64).sqrt() as u32, data: cov },
             num_points: n,
             flags: StatusFlags(flags),
@@ -102,6 +104,8 @@ proptest! {
             }],
             gravity_world_m_s2: s,
             gravity_sigma_m_s2: t,
+            time_offset_s: 0.0,
+            time_offset_sigma_s: 0.0,
             flags: StatusFlags(3),
         });
     }

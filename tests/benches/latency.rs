@@ -198,6 +198,8 @@ fn echo_state() -> StateEstimate {
             camera: 0,
             body_from_camera: isfm_proto::Pose::IDENTITY,
         }],
+        time_offset_s: 0.0,
+        time_offset_sigma_s: 0.0,
         covariance: isfm_proto::Covariance {
             dim: dim as u32,
             data: (0..dim * dim).map(|i| 1e-3 + i as f64 * 1e-9).collect(),

@@ -5,6 +5,9 @@
 //!   `features.csv`, `sensor.yaml`, ground truth). The simulator writes this
 //!   layout, so one reader serves real and simulated data.
 //! - [`yaml`]: EuRoC `sensor.yaml` files and Kalibr camchains.
+//! - [`calibration`]: calibration files of every tool (EuRoC, Kalibr,
+//!   OpenVINS, isfm's own), in and out.
+//! - [`config`]: the configuration file (`--config FILE`, TOML).
 //! - [`prior`]: where the camera-IMU calibration starts (`--calib-prior`).
 //! - [`tum`]: TUM trajectories (`t tx ty tz qx qy qz qw`, seconds).
 //!
@@ -14,6 +17,8 @@
 //! file or an unusable calibration is an [`Error`] naming the path.
 #![deny(missing_docs)]
 
+pub mod calibration;
+pub mod config;
 pub mod euroc;
 pub mod prior;
 pub mod tum;
@@ -22,6 +27,7 @@ pub mod yaml;
 mod error;
 mod rows;
 
+pub use config::ConfigFile;
 pub use error::{Error, Result};
 pub use euroc::Dataset;
 pub use prior::{CalibPrior, MountPrior};

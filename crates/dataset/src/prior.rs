@@ -24,7 +24,8 @@ pub enum CalibPrior {
         /// Translation error, metres.
         m: f64,
     },
-    /// An EuRoC camera `sensor.yaml` (its `T_BS`), σ 2° and 5 cm.
+    /// A calibration file (a EuRoC `sensor.yaml`, a Kalibr or OpenVINS
+    /// camchain, or isfm's own `calibration.yaml`), σ 2° and 5 cm.
     File(PathBuf),
     /// Nothing known: the camera axes along the IMU's and at its origin
     /// (σ 30°, 0.1 m). Too far for the filter's linearisation by itself:
@@ -100,6 +101,19 @@ fn random_direction(seed: u64) -> Vector3<f64> {
     }
 }
 
+impl CalibPrior {
+    /// The camera-IMU time offset the prior's file gives, s, if any (a
+    /// Kalibr camchain's `timeshift_cam_imu`, isfm's own).
+    pub fn time_offset_s(&self, camera: u8) -> Result<Option<f64>> {
+        match self {
+            CalibPrior::File(path) => {
+                Ok(crate::calibration::read_camera(path, camera, 0.0)?.time_offset_s)
+            }
+            _ => Ok(None),
+        }
+    }
+}
+
 /// Where one camera's mounting starts, and how well it is known.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MountPrior {
@@ -135,8 +149,8 @@ impl CalibPrior {
                 )
             }
             CalibPrior::File(path) => {
-                let s = crate::yaml::read_camera_sensor(path)?;
-                (s.body_from_camera, 2f64.to_radians(), 0.05)
+                let c = crate::calibration::read_camera(path, camera, reference.rate_hz)?;
+                (c.sensor.body_from_camera, 2f64.to_radians(), 0.05)
             }
         };
         if !body_from_camera

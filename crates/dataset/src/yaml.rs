@@ -51,7 +51,7 @@ fn number(v: &Value, key: &str, path: &Path) -> Result<f64> {
         .ok_or_else(|| Error::invalid(path, format!("`{key}` is not a finite number")))
 }
 
-fn numbers(v: &Value, key: &str, path: &Path) -> Result<Vec<f64>> {
+pub(crate) fn numbers_of(v: &Value, key: &str, path: &Path) -> Result<Vec<f64>> {
     let seq = field(v, key, path)?
         .as_sequence()
         .ok_or_else(|| Error::invalid(path, format!("`{key}` is not a list")))?;
@@ -105,7 +105,7 @@ pub fn rigid_from_rows(m: &[f64], path: &Path, what: &str) -> Result<Isometry3<f
     ))
 }
 
-fn intrinsics(
+pub(crate) fn camera_from_yaml_value(
     v: &Value,
     path: &Path,
     model_key: &str,
@@ -118,7 +118,7 @@ fn intrinsics(
             format!("camera_model {camera_model:?} is not supported (only pinhole)"),
         ));
     }
-    let k = numbers(v, "intrinsics", path)?;
+    let k = numbers_of(v, "intrinsics", path)?;
     if k.len() != 4 {
         return Err(Error::invalid(
             path,
@@ -128,12 +128,12 @@ fn intrinsics(
     if k[0] <= 0.0 || k[1] <= 0.0 {
         return Err(Error::invalid(path, "focal lengths must be positive"));
     }
-    let res = numbers(v, "resolution", path)?;
+    let res = numbers_of(v, "resolution", path)?;
     if res.len() != 2 || res[0] < 1.0 || res[1] < 1.0 {
         return Err(Error::invalid(path, "resolution must be [width, height]"));
     }
     let model = field(v, model_key, path)?.as_str().unwrap_or("");
-    let d = numbers(v, coeff_key, path)?;
+    let d = numbers_of(v, coeff_key, path)?;
     let need = |n: usize| -> Result<()> {
         if d.len() < n {
             Err(Error::invalid(
@@ -192,11 +192,16 @@ fn intrinsics(
 pub fn read_camera_sensor(path: &Path) -> Result<CameraSensor> {
     let v = parse_yaml(path)?;
     let t = field(&v, "T_BS", path)?;
-    let data = numbers(t, "data", path)?;
+    let data = numbers_of(t, "data", path)?;
     let body_from_camera = rigid_from_rows(&data, path, "T_BS")?;
     let rate_hz = number(&v, "rate_hz", path)?;
     Ok(CameraSensor {
-        intrinsics: intrinsics(&v, path, "distortion_model", "distortion_coefficients")?,
+        intrinsics: camera_from_yaml_value(
+            &v,
+            path,
+            "distortion_model",
+            "distortion_coefficients",
+        )?,
         body_from_camera,
         rate_hz,
     })
@@ -240,10 +245,10 @@ pub fn read_kalibr_camchain(path: &Path, rate_hz: f64) -> Result<Vec<CameraSenso
         let Some(cam) = v.get(format!("cam{i}")) else {
             break;
         };
-        let m = numbers(cam, "T_cam_imu", path)?;
+        let m = numbers_of(cam, "T_cam_imu", path)?;
         let camera_from_body = rigid_from_rows(&m, path, &format!("cam{i}.T_cam_imu"))?;
         out.push(CameraSensor {
-            intrinsics: intrinsics(cam, path, "distortion_model", "distortion_coeffs")?,
+            intrinsics: camera_from_yaml_value(cam, path, "distortion_model", "distortion_coeffs")?,
             body_from_camera: camera_from_body.inverse(),
             rate_hz,
         });

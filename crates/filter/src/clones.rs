@@ -6,6 +6,7 @@
 use crate::filter::Filter;
 use crate::state::layout::{CLONE, POS, TH};
 use crate::state::PoseClone;
+use nalgebra::DMatrix;
 
 impl Filter {
     /// Every `clones.interval_s`, a copy of the body pose joins the state
@@ -36,11 +37,20 @@ impl Filter {
                 t.at_clones.retain(|(id, _)| *id != gone);
             }
         }
-        // The new clone's error is the pose's: its rows and columns are
-        // copies of (δθ, δp), inserted before the points.
+        // The new clone's error is the pose's at the image's time: the
+        // pose's now, moved by the body's motion over the time offset's
+        // error (`ω·δt`, `v·δt`); its rows and columns go before the
+        // points.
         let at = self.state.point_base();
-        let pose = [TH, TH + 1, TH + 2, POS, POS + 1, POS + 2];
-        self.state.cov.augment_copy(at, &pose);
+        let td = self.state.time_offset_index();
+        let cols = [TH, TH + 1, TH + 2, POS, POS + 1, POS + 2, td];
+        let mut a = DMatrix::zeros(CLONE, cols.len());
+        a.view_mut((0, 0), (CLONE, CLONE)).fill_with_identity();
+        for d in 0..3 {
+            a[(d, CLONE)] = self.state.omega[d];
+            a[(3 + d, CLONE)] = self.state.v[d];
+        }
+        self.state.cov.augment_linear(at, &cols, &a);
         let id = self.state.next_clone_id;
         self.state.next_clone_id += 1;
         self.state.clones.push(PoseClone {
@@ -73,15 +83,26 @@ mod tests {
                 f.state.clones.len(),
                 (step as usize).min(f.cfg.clones.window)
             );
-            assert_eq!(f.dim(), CORE + 6 + 6 * f.state.clones.len());
+            assert_eq!(f.dim(), CORE + 6 + 1 + 6 * f.state.clones.len());
         }
-        // A clone copies the pose's error: same variance, full correlation.
+        // A clone is the pose at the image's time: the pose's error moved
+        // by the time offset's, `δc = δpose + (ω, v)·δt`.
         let j = f.state.clone_base() + 6 * (f.state.clones.len() - 1);
+        let td = f.state.time_offset_index();
+        let rate = [f.state.omega, f.state.v];
         for d in 0..6 {
             let src = [TH, TH + 1, TH + 2, POS, POS + 1, POS + 2][d];
-            assert_eq!(f.state.cov.get(j + d, j + d), f.state.cov.get(src, src));
-            assert_eq!(f.state.cov.get(j + d, src), f.state.cov.get(src, src));
+            let w = rate[d / 3][d % 3];
+            for x in [src, td, VEL, BG] {
+                let want = f.state.cov.get(src, x) + w * f.state.cov.get(td, x);
+                let got = f.state.cov.get(j + d, x);
+                assert!(
+                    (got - want).abs() <= 1e-12 * want.abs().max(1e-12),
+                    "{got} {want}"
+                );
+            }
         }
+        assert!(f.state.cov.is_symmetric());
         f.stamp_ns += dt / 2;
         assert_eq!(f.maybe_clone(), None, "not due yet");
     }

@@ -6,6 +6,7 @@
 use isfm_proto::camera::CameraIntrinsics;
 pub use isfm_proto::ImuNoise;
 use nalgebra::{Isometry3, Vector3};
+use serde::{Deserialize, Serialize};
 
 /// The prior on one camera's mounting (`body_from_camera`, EuRoC's `T_BS`).
 #[derive(Clone, Debug)]
@@ -48,7 +49,8 @@ impl CameraPrior {
 }
 
 /// How the gravity state starts.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum GravityPrior {
     /// From the first accelerometer readings, assuming the vehicle does not
     /// accelerate much at the start; `sigma` per axis, m/s².
@@ -67,7 +69,8 @@ pub enum GravityPrior {
 
 /// Every tuning of the filter, with defaults for an EuRoC-class IMU and a
 /// 752×480 camera.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct FilterConfig {
     /// The IMU's noise model and rate (its white noise sets the IMU
     /// update's noise, its bias random walks the biases' process noise).
@@ -78,6 +81,8 @@ pub struct FilterConfig {
     pub gravity: GravityOptions,
     /// The cameras' mountings as states.
     pub mounting: MountingOptions,
+    /// The camera-IMU time offset as a state.
+    pub time_offset: TimeOffsetOptions,
     /// The uncertainty of the motion and biases at the start.
     pub initial: InitialUncertainty,
     /// The camera update: pixel noise and the robust gates.
@@ -90,13 +95,16 @@ pub struct FilterConfig {
     pub stillness: StillnessOptions,
     /// When the status flags say a quantity is not to be trusted yet.
     pub health: HealthOptions,
+    /// The noise the filter learns from its innovations.
+    pub adapt: crate::adaptation::AdaptationOptions,
     /// Seed of the RANSAC's sampling.
     pub seed: u64,
 }
 
 /// The random walks of the paper's motion model: the angular
 /// acceleration and the translational jerk are Brownian motions.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct MotionModel {
     /// Density of the random walk of the angular acceleration `w`
     /// (paper §4: `w(t+1) = w(t) + n_w`), rad/s³/√Hz. Large: the gyro at
@@ -128,7 +136,8 @@ impl Default for MotionModel {
 }
 
 /// Gravity as a state (paper §3.3).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct GravityOptions {
     /// How gravity starts.
     pub prior: GravityPrior,
@@ -153,7 +162,8 @@ impl Default for GravityOptions {
 }
 
 /// Each camera's mounting on the IMU, a state (paper §3.2).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct MountingOptions {
     /// Random walk of each camera's mounting rotation, rad/√s (the paper's
     /// `Ω_cb(t+1) = Ω_cb(t) + n`): it keeps a linearisation error made
@@ -173,10 +183,47 @@ impl Default for MountingOptions {
     }
 }
 
-/// The uncertainty of the motion and biases at the first IMU sample
-/// (the pose is `R(0) = I, T(0) = 0` exactly, by definition of the world).
-#[derive(Clone, Debug, PartialEq)]
+/// The camera-IMU time offset (one for the rig), beyond the paper: the
+/// cameras' and the IMU's clocks seldom agree to the millisecond, and at
+/// 1 rad/s every 10 ms of disagreement is a 0.6° error of every image's
+/// pose. An image stamped `t` is taken at IMU time `t + offset` (Kalibr's
+/// `timeshift_cam_imu`, OpenVINS's `calib_camimu_dt`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TimeOffsetOptions {
+    /// Estimate it; if not, it stays where it starts, its uncertainty
+    /// (`sigma_s`) still counted in every image's innovation.
+    pub estimate: bool,
+    /// Where it starts, s.
+    pub initial_s: f64,
+    /// 1σ of the start, s.
+    pub sigma_s: f64,
+}
+
+impl Default for TimeOffsetOptions {
+    fn default() -> Self {
+        TimeOffsetOptions {
+            estimate: true,
+            initial_s: 0.0,
+            sigma_s: 0.02,
+        }
+    }
+}
+
+/// The motion and biases at the first IMU sample, and how uncertain they
+/// are (the pose is `R(0) = I, T(0) = 0` exactly, by definition of the
+/// world). A start from another estimator's state (or the truth) sets the
+/// values; the defaults are a start from rest, biases unknown.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct InitialUncertainty {
+    /// The initial velocity in the world (the IMU frame at the first
+    /// sample), m/s.
+    pub velocity_m_s: [f64; 3],
+    /// The initial gyro bias, rad/s.
+    pub gyro_bias_rad_s: [f64; 3],
+    /// The initial accelerometer bias, m/s².
+    pub accel_bias_m_s2: [f64; 3],
     /// 1σ of the initial velocity, m/s, per axis.
     pub velocity_sigma_m_s: f64,
     /// 1σ of the initial acceleration, m/s², per axis.
@@ -190,6 +237,9 @@ pub struct InitialUncertainty {
 impl Default for InitialUncertainty {
     fn default() -> Self {
         InitialUncertainty {
+            velocity_m_s: [0.0; 3],
+            gyro_bias_rad_s: [0.0; 3],
+            accel_bias_m_s2: [0.0; 3],
             velocity_sigma_m_s: 1.0,
             accel_sigma_m_s2: 1.0,
             gyro_bias_sigma_rad_s: 0.02,
@@ -199,7 +249,8 @@ impl Default for InitialUncertainty {
 }
 
 /// The camera update ([`crate::update::camera`]).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct CameraOptions {
     /// Pixel noise of the tracker, 1σ, px.
     pub pixel_sigma_px: f64,
@@ -254,7 +305,8 @@ impl Default for CameraOptions {
 }
 
 /// The points in the state ([`crate::features::points`]).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct PointOptions {
     /// Points carried in the state.
     pub max_points: usize,
@@ -290,7 +342,8 @@ impl Default for PointOptions {
 }
 
 /// The pose clones ([`crate::clones`]).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct CloneOptions {
     /// How often a copy of the body pose joins the state, s: new points
     /// are triangulated from these clones.
@@ -311,7 +364,8 @@ impl Default for CloneOptions {
 
 /// The standstill detector ([`crate::stillness`]) and its zero-velocity
 /// update.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct StillnessOptions {
     /// Zero-velocity updates while the images and the IMU agree that the
     /// body stands still.
@@ -323,9 +377,18 @@ pub struct StillnessOptions {
     /// and a creep across the view is seen within the window from a few
     /// cm/s.
     pub zero_velocity_sigma_m_s: f64,
+    /// 1σ of the angular rate measured as zero at a standstill, rad/s,
+    /// per axis (with the zero-velocity update): it is what makes the
+    /// gyro's bias observable at rest. Loose enough for a platform that
+    /// hums (a drone on the ground, its rotors idle): held tighter than
+    /// the vibration's rate, it fights the gyro.
+    pub zero_rate_sigma_rad_s: f64,
     /// How long both stillness tests must pass before the first
     /// zero-velocity update, s.
     pub window_s: f64,
+    /// Without images for this long, s, the IMU's test alone decides
+    /// (inertial-only runs; at the frames' pace of 20 Hz).
+    pub imu_only_after_s: f64,
     /// Tracks the image stillness test needs.
     pub min_tracks: usize,
     /// How far above their white noise the IMU readings may spread at a
@@ -341,7 +404,9 @@ impl Default for StillnessOptions {
         StillnessOptions {
             zero_velocity_updates: true,
             zero_velocity_sigma_m_s: 0.005,
+            zero_rate_sigma_rad_s: 0.01,
             window_s: 0.5,
+            imu_only_after_s: 1.0,
             min_tracks: 10,
             imu_noise_factor: 60.0,
         }
@@ -350,10 +415,16 @@ impl Default for StillnessOptions {
 
 /// When the status flags of the state say a quantity is not to be trusted
 /// yet: its 1σ above a threshold, vision silent, the scale unexcited.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct HealthOptions {
     /// Vision counts as lost after this long without a camera update, s.
     pub vision_lost_after_s: f64,
+    /// When frames with tracks keep coming and none has updated the state
+    /// for this long, s, the visual part starts over (every point
+    /// dropped, the velocity's uncertainty back to its initial one),
+    /// keeping the calibration, gravity and the biases (0: never).
+    pub visual_restart_after_s: f64,
     /// Calibration rotation counts as converged below this 1σ, rad.
     pub converged_rotation_sigma_rad: f64,
     /// Calibration translation, m.
@@ -380,6 +451,7 @@ impl Default for HealthOptions {
     fn default() -> Self {
         HealthOptions {
             vision_lost_after_s: 0.5,
+            visual_restart_after_s: 1.0,
             converged_rotation_sigma_rad: 0.3_f64.to_radians(),
             converged_translation_sigma_m: 0.02,
             converged_gravity_sigma_rad: 0.3_f64.to_radians(),

@@ -7,6 +7,7 @@
 //! zero initial covariance. The error-state layout is
 //! [`crate::state::layout`]'s.
 
+use crate::adaptation::ImuScale;
 use crate::config::{CameraPrior, FilterConfig, GravityPrior};
 use crate::features::track::Track;
 use crate::roughness::JerkDensity;
@@ -19,6 +20,14 @@ use crate::stillness::{Stillness, StillnessConfig};
 use isfm_proto::{FeatureFrame, ImuSample};
 use nalgebra::{DMatrix, Vector2, Vector3};
 use std::collections::HashMap;
+
+/// The pace of the IMU-only stillness test: a frame's, at 20 Hz, ns.
+const IMU_ONLY_TICK_NS: i64 = 50_000_000;
+
+/// How much earlier than the filter's time a frame's image may have been
+/// taken and still be used (as of the filter's time), ns: the time offset
+/// moves by less between the frame being put in order and used.
+const FRAME_LATE_TOLERANCE_NS: i64 = 10_000_000;
 
 /// The paper's filter. Feed it IMU samples and feature frames in time
 /// order; read [`Filter::estimate`] at any time.
@@ -33,6 +42,14 @@ pub struct Filter {
     pub(crate) stamp_ns: i64,
     /// The nominal state and its covariance.
     pub(crate) state: State,
+    /// The first IMU sample's stamp, ns.
+    pub(crate) start_ns: i64,
+    /// The last frame of the first camera (the stillness test's images).
+    pub(crate) last_frame_ns: Option<i64>,
+    /// The last tick of the IMU-only stillness test.
+    pub(crate) last_imu_tick_ns: Option<i64>,
+    /// When the visual part last started over.
+    pub(crate) last_restart_ns: Option<i64>,
     /// When the mountings' random walk was last applied.
     pub(crate) last_mount_walk_ns: Option<i64>,
     /// Every live track, by (camera, track id).
@@ -60,6 +77,9 @@ pub struct Filter {
     pub(crate) jerk_density: JerkDensity,
     /// Whether the body stands still, from the first camera and the IMU.
     pub(crate) stillness: Stillness,
+    /// The learnt scales on the gyro's and the accelerometer's
+    /// white-noise variance (see [`crate::adaptation`]).
+    pub(crate) imu_scale: [ImuScale; 2],
 }
 
 impl Filter {
@@ -124,6 +144,10 @@ impl Filter {
                 mounts,
                 ..State::default()
             },
+            start_ns: 0,
+            last_frame_ns: None,
+            last_imu_tick_ns: None,
+            last_restart_ns: None,
             last_mount_walk_ns: None,
             tracks: HashMap::new(),
             last_vision_ns: None,
@@ -137,7 +161,40 @@ impl Filter {
             accel_energy: 0.0,
             jerk_density,
             stillness,
+            imu_scale: Default::default(),
         }
+    }
+
+    /// The camera-IMU time offset the filter estimates, ns: an image
+    /// stamped `t` was taken at IMU time `t` plus this.
+    pub fn time_offset_ns(&self) -> i64 {
+        (self.state.time_offset_s * 1e9).round() as i64
+    }
+
+    /// The IMU time at which `frame`'s image was taken, as the filter
+    /// estimates it: the time it must be put in order at with the IMU
+    /// (see [`crate::runner::replay`]).
+    pub fn frame_time_ns(&self, frame: &FeatureFrame) -> i64 {
+        frame.stamp_ns.saturating_add(self.time_offset_ns())
+    }
+
+    /// Camera `camera`'s pixel noise as the filter has learnt it (or was
+    /// given it), 1σ, px.
+    pub fn pixel_sigma_px(&self, camera: u8) -> Option<f64> {
+        self.state
+            .mounts
+            .iter()
+            .find(|m| m.camera == camera)
+            .map(|m| m.pixel_sigma_px)
+    }
+
+    /// The learnt scales on the gyro's and the accelerometer's
+    /// white-noise σ (1 when not learnt).
+    pub fn imu_noise_scale(&self) -> [f64; 2] {
+        [
+            self.imu_scale[0].variance_scale().sqrt(),
+            self.imu_scale[1].variance_scale().sqrt(),
+        ]
     }
 
     /// The configuration it runs with.
@@ -208,11 +265,15 @@ impl Filter {
             } => (gravity_world_m_s2, sigma_m_s2),
         };
         self.state.gravity = gravity;
-        self.state.omega = Vector3::from(s.gyro_rad_s);
-        // The accelerometer gives α − γ; with γ as above α starts at what
-        // is left over.
-        self.state.acc = self.state.gravity + a;
-        let n = CORE + 6 * self.state.mounts.len();
+        let init = &cfg.initial;
+        self.state.v = Vector3::from(init.velocity_m_s);
+        self.state.bg = Vector3::from(init.gyro_bias_rad_s);
+        self.state.ba = Vector3::from(init.accel_bias_m_s2);
+        self.state.omega = Vector3::from(s.gyro_rad_s) - self.state.bg;
+        // The accelerometer gives α − γ (plus its bias); with γ as above α
+        // starts at what is left over.
+        self.state.acc = self.state.gravity + a - self.state.ba;
+        let n = CORE + MOUNT * self.state.mounts.len() + TIME_OFFSET;
         let mut cov = DMatrix::zeros(n, n);
         let mut set = |i: usize, sigma: f64| {
             for d in 0..3 {
@@ -229,10 +290,15 @@ impl Filter {
         set(BG, cfg.initial.gyro_bias_sigma_rad_s);
         set(BA, cfg.initial.accel_bias_sigma_m_s2);
         for (k, prior) in self.priors.iter().enumerate() {
-            set(CORE + 6 * k, prior.rotation_sigma_rad);
-            set(CORE + 6 * k + 3, prior.translation_sigma_m);
+            set(CORE + MOUNT * k, prior.rotation_sigma_rad);
+            set(CORE + MOUNT * k + 3, prior.translation_sigma_m);
         }
+        let td = CORE + MOUNT * self.priors.len();
+        cov[(td, td)] = cfg.time_offset.sigma_s.powi(2);
+        self.state.time_offset_s = cfg.time_offset.initial_s;
+        self.state.time_offset_free = cfg.time_offset.estimate;
         self.state.cov = Covariance::new(cov);
+        self.start_ns = s.stamp_ns;
         self.stamp_ns = s.stamp_ns;
         self.initialized = true;
     }
@@ -268,30 +334,39 @@ impl Filter {
         self.imu_update(s);
         self.stillness
             .imu(&Vector3::from(s.gyro_rad_s), &Vector3::from(s.accel_m_s2));
+        self.detect_stillness_without_images(s.stamp_ns);
         self.track_excitation(dt);
         self.stats.imu_updates += 1;
         true
     }
 
     /// Uses one frame of features. Frames must come in time order with the
-    /// IMU; a frame older than the filter's time, or with a non-finite
-    /// coordinate, is refused and counted.
+    /// IMU at the time their images were taken, [`Filter::frame_time_ns`]
+    /// (the stamp plus the camera-IMU time offset, as
+    /// [`crate::runner::replay`] orders them); a frame older than the
+    /// filter's time, or with a non-finite coordinate, is refused and
+    /// counted.
     pub fn process_frame(&mut self, frame: &FeatureFrame) -> bool {
         let Some(k) = self.accept_frame(frame) else {
             return false;
         };
-        self.predict_to(frame.stamp_ns);
+        // The image was taken at the IMU's time `stamp + offset`; a frame
+        // that comes a little after the filter has passed that time (the
+        // offset moved since it was put in order) is taken as of now.
+        let at_ns = self.frame_time_ns(frame).max(self.stamp_ns);
+        self.predict_to(at_ns);
         self.detect_stillness(k, frame);
         self.state.flush();
         self.pause();
-        self.mount_random_walk(frame.stamp_ns);
+        self.mount_random_walk(at_ns);
+        self.restart_vision_if_stuck(frame, at_ns);
         self.release_lever_arms();
         let clone_id = self.maybe_clone();
         let tracks = self.update_tracks(k, frame, clone_id);
         self.fail_jumped_points(k, &tracks.jumped);
         let report = self.camera_update(k, &tracks.usable());
         self.pause();
-        self.record_camera_update(k, frame.stamp_ns, report);
+        self.record_camera_update(k, at_ns, report);
         self.manage_points(k, &tracks.seen);
         self.pause();
         debug_assert!(
@@ -317,7 +392,9 @@ impl Filter {
             self.stats.unknown_camera += 1;
             return None;
         };
-        if frame.stamp_ns < self.stamp_ns {
+        // A frame put in order with the offset of a moment ago may come
+        // up to a few milliseconds late; older than that, it is refused.
+        if self.frame_time_ns(frame) < self.stamp_ns - FRAME_LATE_TOLERANCE_NS {
             self.stats.late_inputs += 1;
             return None;
         }
@@ -339,6 +416,7 @@ impl Filter {
         if k != 0 {
             return;
         }
+        self.last_frame_ns = Some(frame.stamp_ns);
         let feats: Vec<(u64, Vector2<f64>)> = frame
             .features
             .iter()
@@ -348,6 +426,84 @@ impl Filter {
             .stillness
             .frame(frame.stamp_ns, &feats, self.state.mounts[0].sigma_n());
         if still && self.cfg.stillness.zero_velocity_updates {
+            self.zero_velocity_update();
+        }
+    }
+
+    /// Frames with tracks keep coming, yet none has updated the state for
+    /// `health.visual_restart_after_s`: the state has drifted beyond what
+    /// the updates accept (a long dropout, a tracker that slid), and every
+    /// point refused makes way for one entered from the drifted state. The
+    /// visual part starts over: every point and track goes, and the
+    /// velocity, which the IMU alone lets drift, is as uncertain as at the
+    /// start; the calibration, gravity and the biases stay.
+    fn restart_vision_if_stuck(&mut self, frame: &FeatureFrame, at_ns: i64) {
+        let after = self.cfg.health.visual_restart_after_s;
+        if after <= 0.0 || frame.features.len() < self.cfg.stillness.min_tracks {
+            return;
+        }
+        let since = self
+            .last_vision_ns
+            .into_iter()
+            .chain(self.last_restart_ns)
+            .max()
+            .unwrap_or(self.start_ns);
+        // Before any vision at all the points are still entering: give
+        // them longer.
+        let wait = if self.last_vision_ns.is_some() {
+            after
+        } else {
+            3.0 * after
+        };
+        if (at_ns - since) as f64 * 1e-9 < wait {
+            return;
+        }
+        let all: Vec<usize> = (0..self.state.points.len()).collect();
+        if !all.is_empty() {
+            self.remove_points(&all);
+        }
+        self.tracks.clear();
+        for m in &mut self.state.mounts {
+            m.last_rotation = None;
+        }
+        let q = self.cfg.initial.velocity_sigma_m_s.powi(2);
+        for d in 0..3 {
+            self.state.cov.widen_core(VEL + d, q);
+        }
+        self.last_restart_ns = Some(at_ns);
+        self.stats.visual_restarts += 1;
+    }
+
+    /// Sensor time without a camera update so far (gaps longer than
+    /// `health.vision_lost_after_s`, the start and a gap still open
+    /// included), s.
+    pub fn blind_s(&self) -> f64 {
+        let since = self.last_vision_ns.unwrap_or(self.start_ns);
+        let open = (self.stamp_ns - since) as f64 * 1e-9;
+        self.stats.blind_s
+            + if open > self.cfg.health.vision_lost_after_s {
+                open
+            } else {
+                0.0
+            }
+    }
+
+    /// Without images for a while (an inertial-only run), the IMU's
+    /// stillness test alone, at the frames' pace.
+    fn detect_stillness_without_images(&mut self, stamp_ns: i64) {
+        let o = &self.cfg.stillness;
+        let since_frame = self.last_frame_ns.unwrap_or(self.start_ns);
+        if (stamp_ns - since_frame) as f64 * 1e-9 < o.imu_only_after_s {
+            return;
+        }
+        if self
+            .last_imu_tick_ns
+            .is_some_and(|t| stamp_ns - t < IMU_ONLY_TICK_NS)
+        {
+            return;
+        }
+        self.last_imu_tick_ns = Some(stamp_ns);
+        if self.stillness.imu_only(stamp_ns) && o.zero_velocity_updates {
             self.zero_velocity_update();
         }
     }
@@ -370,6 +526,15 @@ impl Filter {
     fn record_camera_update(&mut self, k: usize, stamp_ns: i64, report: CameraUpdateReport) {
         if report.inliers > 0 {
             self.stats.camera_updates += 1;
+            let since = self.last_vision_ns.unwrap_or(self.start_ns);
+            let gap = (stamp_ns - since) as f64 * 1e-9;
+            if gap > self.cfg.health.vision_lost_after_s {
+                if self.last_vision_ns.is_some() {
+                    self.stats.vision_gaps += 1;
+                }
+                self.stats.blind_s += gap;
+                self.stats.longest_blind_s = self.stats.longest_blind_s.max(gap);
+            }
             self.last_vision_ns = Some(stamp_ns);
         }
         self.last_camera = report;

@@ -31,6 +31,7 @@
 //! | [`runner`] | feeding recorded streams in time order |
 #![deny(missing_docs)]
 
+pub mod adaptation;
 pub mod clones;
 pub mod config;
 mod dense;

@@ -46,6 +46,13 @@ impl Filter {
             gyro_bias_rad_s: self.state.bg.into(),
             accel_bias_m_s2: self.state.ba.into(),
             cameras,
+            time_offset_s: self.state.time_offset_s,
+            time_offset_sigma_s: if self.initialized {
+                let td = self.state.time_offset_index();
+                self.state.cov.now(td, td).max(0.0).sqrt()
+            } else {
+                self.cfg.time_offset.sigma_s
+            },
             covariance: Covariance {
                 dim: dim as u32,
                 data,

@@ -277,6 +277,8 @@ mod tests {
             gyro_bias_rad_s: [0.0; 3],
             accel_bias_m_s2: [0.0; 3],
             cameras: vec![],
+            time_offset_s: 0.0,
+            time_offset_sigma_s: 0.0,
             covariance: isfm_proto::Covariance {
                 dim: dim as u32,
                 data: DMatrix::<f64>::identity(dim, dim)

@@ -86,7 +86,10 @@ pub fn merged<'a>(
 }
 
 /// Feeds `imu` and `frames` (each in time order) to `filter` merged by
-/// time stamp ([`merged`]), calling `observe` after every step.
+/// time, calling `observe` after every step. A frame goes in at the IMU
+/// time its image was taken as the filter estimates it then (its stamp
+/// plus the filter's camera-IMU time offset, [`Filter::frame_time_ns`]),
+/// after an IMU sample of the same time.
 pub fn replay(
     filter: &mut Filter,
     imu: &[ImuSample],
@@ -94,21 +97,26 @@ pub fn replay(
     mut observe: impl FnMut(&Filter, Step),
 ) -> Timing {
     let mut timing = Timing::default();
-    for next in merged(imu, frames) {
+    let (mut i, mut j) = (0, 0);
+    while i < imu.len() || j < frames.len() {
+        let take_imu = match (imu.get(i), frames.get(j)) {
+            (Some(a), Some(b)) => a.stamp_ns <= filter.frame_time_ns(b),
+            (Some(_), None) => true,
+            _ => false,
+        };
         let t0 = Instant::now();
-        match next {
-            Merged::Imu(index, s) => {
-                let accepted = filter.process_imu(s);
-                timing.imu += t0.elapsed();
-                timing.imu_steps += 1;
-                observe(filter, Step::Imu { index, accepted });
-            }
-            Merged::Frame(index, f) => {
-                let accepted = filter.process_frame(f);
-                timing.camera += t0.elapsed();
-                timing.camera_steps += 1;
-                observe(filter, Step::Frame { index, accepted });
-            }
+        if take_imu {
+            let accepted = filter.process_imu(&imu[i]);
+            timing.imu += t0.elapsed();
+            timing.imu_steps += 1;
+            observe(filter, Step::Imu { index: i, accepted });
+            i += 1;
+        } else {
+            let accepted = filter.process_frame(&frames[j]);
+            timing.camera += t0.elapsed();
+            timing.camera_steps += 1;
+            observe(filter, Step::Frame { index: j, accepted });
+            j += 1;
         }
     }
     timing

@@ -52,6 +52,18 @@ pub struct FilterStats {
     /// Updates skipped because the innovation covariance was not positive
     /// definite (numerical trouble, should stay zero).
     pub singular_updates: u64,
+    /// Times vision came back after it was lost (a gap of more than
+    /// `health.vision_lost_after_s` without a camera update).
+    pub vision_gaps: u64,
+    /// Sensor time without a camera update in those gaps (the start
+    /// included), s.
+    pub blind_s: f64,
+    /// The longest such gap, s.
+    pub longest_blind_s: f64,
+    /// Times the visual part was started over (every point dropped, the
+    /// velocity's uncertainty widened) because frames with tracks kept
+    /// coming while no update took them.
+    pub visual_restarts: u64,
 }
 
 /// What one camera update did, for innovation plots.
@@ -65,4 +77,6 @@ pub struct CameraUpdateReport {
     pub rms_innovation_px: f64,
     /// Mean innovation of the inliers before the update, px (x, y).
     pub mean_innovation_px: [f64; 2],
+    /// The camera's pixel noise the update assumed, 1σ, px.
+    pub pixel_sigma_px: f64,
 }

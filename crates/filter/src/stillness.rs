@@ -229,6 +229,28 @@ impl Stillness {
         Some((stamp_ns - t0) as f64 * 1e-9 >= self.cfg.min_window_s)
     }
 
+    /// A tick of the IMU alone, for when no images come (an inertial-only
+    /// run): the IMU test, at the frames' pace, without the image test.
+    /// Weaker (constant velocity passes it), so the caller uses it only
+    /// where there is nothing else. Returns whether the body is still now.
+    pub fn imu_only(&mut self, stamp_ns: i64) -> bool {
+        let still = self.reference_ns.and_then(|t0| {
+            let f2 = self.cfg.imu_noise_factor.powi(2);
+            let quiet = self.gyro.variance() <= f2 * self.cfg.gyro_sigma.powi(2)
+                && self.accel.variance() <= f2 * self.cfg.accel_sigma.powi(2)
+                && self.gyro.change() <= CHI2_3_999
+                && self.accel.change() <= CHI2_3_999;
+            quiet.then(|| (stamp_ns - t0) as f64 * 1e-9 >= self.cfg.min_window_s)
+        });
+        self.gyro.next_frame();
+        self.accel.next_frame();
+        if still.is_none() {
+            self.restart(stamp_ns, &[]);
+        }
+        self.still = still.unwrap_or(false);
+        self.still
+    }
+
     fn restart(&mut self, stamp_ns: i64, features: &[(u64, Vector2<f64>)]) {
         self.reference_ns = Some(stamp_ns);
         self.reference = features.iter().copied().collect();

@@ -28,6 +28,8 @@ pub struct RunInput {
     pub noise: Option<ImuNoise>,
     /// True points and the track → point map (simulation only).
     pub points: Option<TruePoints>,
+    /// The true camera-IMU time offset, s, where it is known (simulation).
+    pub time_offset_s: Option<f64>,
 }
 
 impl RunInput {
@@ -46,6 +48,7 @@ impl RunInput {
                 .collect(),
             noise: Some(sim.noise),
             points: Some((sim.points, sim.track_points)),
+            time_offset_s: Some(sim.config.time_offset_s),
         }
     }
 
@@ -133,5 +136,6 @@ pub fn load_dataset(dir: &std::path::Path, cams: &[u8], vision: bool) -> anyhow:
         cameras,
         noise: ds.imu_noise,
         points,
+        time_offset_s: None,
     })
 }

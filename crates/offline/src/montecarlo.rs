@@ -5,6 +5,9 @@ use crate::input::RunInput;
 use crate::run::{run, GravityStart, RunOptions, Summary};
 use anyhow::Context;
 use isfm_dataset::CalibPrior;
+use isfm_filter::startup::HandEyeOptions;
+use isfm_filter::FilterConfig;
+use isfm_sim::cli::SimKnobs;
 use isfm_sim::{simulate, Scenario, SimConfig};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -27,18 +30,22 @@ pub struct MonteCarloOptions {
     pub jobs: usize,
     /// Simulated time per run, s.
     pub duration: f64,
-    /// Fraction of gross outlier tracks.
-    pub outliers: f64,
-    /// Vision dropouts: (start, length) in seconds.
-    pub dropout: Vec<(f64, f64)>,
+    /// The simulated rig (rates, noise, features, outliers, dropouts,
+    /// start, time offset).
+    pub rig: SimKnobs,
     /// Where the camera-IMU calibration starts.
     pub calib_prior: CalibPrior,
     /// How gravity starts.
     pub gravity: GravityStart,
     /// Inertial only.
     pub no_vision: bool,
-    /// Points in the state.
-    pub max_points: usize,
+    /// The filter's tuning (each run's seed and gravity start set from the
+    /// rest; the simulation's IMU noise unless `keep_imu_noise`).
+    pub filter: FilterConfig,
+    /// The hand-eye start-up.
+    pub startup: HandEyeOptions,
+    /// Keep `filter`'s IMU noise rather than take the simulation's.
+    pub keep_imu_noise: bool,
     /// A run counts as converged when its final calibration error is below
     /// (degrees, metres).
     pub converged: (f64, f64),
@@ -75,6 +82,8 @@ pub struct MonteCarloReport {
     /// Fraction of runs whose final calibration error is within
     /// `--converged`.
     pub converged_fraction: f64,
+    /// The filter's tuning the runs started from.
+    pub filter: FilterConfig,
 }
 
 /// Runs one seed.
@@ -83,20 +92,22 @@ pub fn trial(args: &MonteCarloOptions, seed: u64) -> anyhow::Result<Summary> {
         Some(p) => Scenario::Trajectory(p.clone()),
         None => args.scenario.parse().map_err(anyhow::Error::msg)?,
     };
-    let mut sc = SimConfig::new(scenario, args.duration, seed);
-    sc.outlier_fraction = args.outliers;
-    sc.dropouts = args.dropout.clone();
+    let sc = args
+        .rig
+        .apply(SimConfig::new(scenario, args.duration, seed))?;
     let sim = simulate(&sc).with_context(|| format!("simulating seed {seed}"))?;
     let input = RunInput::from_sim(sim);
-    let mut opts = RunOptions {
+    let opts = RunOptions {
         cams: input.camera_indices(),
         calib_prior: args.calib_prior.clone(),
         seed,
         no_vision: args.no_vision,
         gravity: args.gravity,
-        ..RunOptions::default()
+        filter: args.filter.clone(),
+        startup: args.startup.clone(),
+        keep_imu_noise: args.keep_imu_noise,
+        progress: false,
     };
-    opts.filter.points.max_points = args.max_points;
     Ok(run(&input, &opts)?.summary)
 }
 
@@ -157,6 +168,7 @@ pub fn sweep(args: &MonteCarloOptions) -> anyhow::Result<MonteCarloReport> {
             .map_or(args.scenario.clone(), |p| p.display().to_string()),
         seeds,
         converged_fraction: converged as f64 / ok.len().max(1) as f64,
+        filter: args.filter.clone(),
         runs,
         failures,
         stats,
@@ -209,4 +221,69 @@ fn statistics(runs: &[Option<Summary>]) -> Vec<FieldStats> {
         });
     }
     out
+}
+
+/// One cell of a sweep: which factor it varies, and its options.
+#[derive(Clone, Debug)]
+pub struct SweepCell {
+    /// What the cell changes from the base, e.g. `camera 10 Hz`.
+    pub name: String,
+    /// The cell's options.
+    pub options: MonteCarloOptions,
+}
+
+/// The standard sweep around `base`, one factor at a time: the camera
+/// rate (10, 20, 30 Hz), the IMU rate (100, 200, 400, 800 Hz), the pixel
+/// noise (0.3, 0.7, 1.0, 1.5 px) and the start (at rest, or `start_s`
+/// into the motion). The base cell keeps `base` as it is.
+pub fn standard_sweep(base: &MonteCarloOptions, start_s: f64) -> Vec<SweepCell> {
+    let mut cells = vec![SweepCell {
+        name: "base".to_owned(),
+        options: base.clone(),
+    }];
+    let mut vary = |name: String, f: &dyn Fn(&mut SimKnobs)| {
+        let mut options = base.clone();
+        f(&mut options.rig);
+        cells.push(SweepCell { name, options });
+    };
+    for hz in [10.0, 30.0] {
+        vary(format!("camera {hz} Hz"), &|r| r.camera_rate = hz);
+    }
+    for hz in [100.0, 400.0, 800.0] {
+        vary(format!("IMU {hz} Hz"), &|r| r.imu_rate = hz);
+    }
+    for px in [0.3, 1.0, 1.5] {
+        vary(format!("pixel noise {px} px"), &|r| r.pixel_sigma = px);
+    }
+    vary(format!("start {start_s} s in"), &|r| r.start = start_s);
+    cells
+}
+
+/// A sweep's cell with its report.
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepResult {
+    /// The cell.
+    pub name: String,
+    /// Its Monte Carlo.
+    pub report: MonteCarloReport,
+}
+
+impl MonteCarloReport {
+    /// The statistics of one summary field, if any run has it.
+    pub fn field(&self, name: &str) -> Option<&FieldStats> {
+        self.stats.iter().find(|s| s.field == name)
+    }
+}
+
+/// Runs every cell.
+pub fn run_sweep(cells: &[SweepCell]) -> anyhow::Result<Vec<SweepResult>> {
+    cells
+        .iter()
+        .map(|c| {
+            Ok(SweepResult {
+                name: c.name.clone(),
+                report: sweep(&c.options).with_context(|| format!("sweep cell {}", c.name))?,
+            })
+        })
+        .collect()
 }

@@ -4,7 +4,8 @@
 
 use super::run::{ConsistencySample, RunResult};
 use anyhow::Context;
-use isfm_dataset::yaml::{camera_sensor_yaml, CameraSensor};
+use isfm_dataset::calibration::{camchain_yaml, CamchainEntry};
+use isfm_dataset::yaml::CameraSensor;
 use isfm_proto::{CalibrationEstimate, StateEstimate, StatusFlags};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -29,51 +30,40 @@ pub fn write_all(dir: &Path, result: &RunResult) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The estimated calibration: per camera an EuRoC `sensor.yaml` block
-/// (`T_BS`, camera to body) with its 1σ, and gravity in the filter's world.
+/// The estimated calibration as a Kalibr `camchain-imucam.yaml` (what
+/// Kalibr, OpenVINS and `isfm run --calib-prior file:` read): per camera
+/// its intrinsics, `T_cam_imu` and `timeshift_cam_imu`, with isfm's 1σ of
+/// each beside, then gravity in the filter's world.
 pub fn calibration_yaml(est: &StateEstimate, cameras: &[(u8, CameraSensor)]) -> String {
-    let mut s = String::from("%YAML:1.0\n# isfm estimated calibration. T_BS maps camera (sensor) to body (IMU) coordinates, as in EuRoC.\n");
     let cal = CalibrationEstimate::from_state(est, &[]);
-    for e in &cal.cameras {
-        let Some(iso) = e.body_from_camera.to_nalgebra() else {
-            continue;
-        };
-        let Some((_, reference)) = cameras.iter().find(|(c, _)| *c == e.camera) else {
-            continue;
-        };
-        let sensor = CameraSensor {
-            body_from_camera: iso,
-            ..reference.clone()
-        };
-        let body = camera_sensor_yaml(&sensor, &format!("cam{} estimated by isfm", e.camera));
-        let _ = writeln!(s, "cam{}:", e.camera);
-        for line in body.lines().filter(|l| !l.starts_with('%')) {
-            let _ = writeln!(s, "  {line}");
-        }
-        let (r, t) = (e.rotation_sigma_rad, e.translation_sigma_m);
-        let _ = writeln!(
-            s,
-            "  rotation_sigma_deg: [{:.6}, {:.6}, {:.6}]\n  translation_sigma_m: [{:.6}, {:.6}, {:.6}]",
-            r[0].to_degrees(),
-            r[1].to_degrees(),
-            r[2].to_degrees(),
-            t[0],
-            t[1],
-            t[2]
-        );
-    }
+    let entries: Vec<CamchainEntry> = cal
+        .cameras
+        .iter()
+        .filter_map(|e| {
+            let iso = e.body_from_camera.to_nalgebra()?;
+            let (_, reference) = cameras.iter().find(|(c, _)| *c == e.camera)?;
+            Some(CamchainEntry {
+                camera: e.camera,
+                sensor: CameraSensor {
+                    body_from_camera: iso,
+                    ..reference.clone()
+                },
+                time_offset_s: cal.time_offset_s,
+                rotation_sigma_rad: e.rotation_sigma_rad,
+                translation_sigma_m: e.translation_sigma_m,
+                time_offset_sigma_s: cal.time_offset_sigma_s,
+            })
+        })
+        .collect();
     let (g, gs) = (cal.gravity_world_m_s2, cal.gravity_sigma_m_s2);
-    let _ = writeln!(
-        s,
-        "gravity_world_m_s2: [{:.9}, {:.9}, {:.9}]  # world = the IMU frame at the first sample\ngravity_sigma_m_s2: [{:.6}, {:.6}, {:.6}]",
-        g[0],
-        g[1],
-        g[2],
-        gs[0],
-        gs[1],
-        gs[2]
+    let extra = format!(
+        "# gravity in the filter's world (the IMU frame at the first sample)
+         isfm_gravity_world_m_s2: [{:.9}, {:.9}, {:.9}]
+         isfm_gravity_sigma_m_s2: [{:.6}, {:.6}, {:.6}]
+",
+        g[0], g[1], g[2], gs[0], gs[1], gs[2]
     );
-    s
+    camchain_yaml(&entries, "isfm estimated calibration", &extra)
 }
 
 fn write_calibration(

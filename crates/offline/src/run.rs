@@ -58,6 +58,9 @@ pub struct RunOptions {
     /// The filter's tuning (its seed, the IMU noise of the input and the
     /// gravity start are set from the rest of the options).
     pub filter: FilterConfig,
+    /// Keep `filter`'s IMU noise rather than take the input's (the user
+    /// gave it).
+    pub keep_imu_noise: bool,
     /// Draw a progress bar.
     pub progress: bool,
 }
@@ -74,6 +77,7 @@ impl Default for RunOptions {
             gravity: GravityStart::Accel,
             startup: HandEyeOptions::default(),
             filter: FilterConfig::default(),
+            keep_imu_noise: false,
             progress: false,
         }
     }
@@ -113,6 +117,21 @@ pub struct Summary {
     /// Camera-IMU translation error at the end, m (worst camera).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calib_trans_err_m: Option<f64>,
+    /// The camera-IMU time offset at the end, s (an image stamped `t` was
+    /// taken at IMU time `t` plus this).
+    pub time_offset_s: f64,
+    /// Its 1σ, s.
+    pub time_offset_sigma_s: f64,
+    /// Its error against the truth, s (simulation).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub time_offset_err_s: Option<f64>,
+    /// The pixel noise the filter ended with (learnt, or as given), 1σ,
+    /// px, worst camera.
+    pub pixel_sigma_px: f64,
+    /// The scale it learnt on the gyro's white noise σ (1: as given).
+    pub gyro_noise_scale: f64,
+    /// The scale it learnt on the accelerometer's white noise σ.
+    pub accel_noise_scale: f64,
     /// Gravity direction error at the end, degrees.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gravity_dir_err_deg: Option<f64>,
@@ -133,6 +152,18 @@ pub struct Summary {
     pub mean_imu_update_us: f64,
     /// Data time over filter time.
     pub realtime_factor: f64,
+    /// Sensor time without a camera update (gaps longer than the filter's
+    /// `vision_lost_after_s`, the start included), s.
+    pub blind_s: f64,
+    /// Times vision came back after a gap.
+    pub vision_gaps: u64,
+    /// The longest gap without a camera update, s.
+    pub longest_blind_s: f64,
+    /// Times the visual part started over (see the filter's
+    /// `visual_restart_after_s`).
+    pub visual_restarts: u64,
+    /// Length of the estimated path, m.
+    pub path_length_m: f64,
     /// Reference points handed over.
     pub reference_handovers: u64,
     /// Frames at which the body was found standing still and its velocity
@@ -166,6 +197,9 @@ pub struct RunResult {
     pub last: StateEstimate,
     /// What the filter did and refused, over the run.
     pub stats: FilterStats,
+    /// The filter's configuration as it ran (the options' with the
+    /// input's IMU noise and the gravity start).
+    pub config: FilterConfig,
     /// The cameras used, with their reference calibration.
     pub cameras: Vec<(u8, CameraSensor)>,
     /// The pose error against ground truth and its σ at 20 Hz (empty
@@ -235,7 +269,7 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
         seed: opts.seed,
         ..opts.filter.clone()
     };
-    if let Some(n) = input.noise {
+    if let Some(n) = input.noise.filter(|_| !opts.keep_imu_noise) {
         cfg.imu = n;
     }
     if opts.gravity == GravityStart::Truth {
@@ -308,6 +342,10 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
                     }
                 }
                 priors = startup.priors().to_vec();
+                if let Some(t) = HandEyeStartup::time_offset_s(&found) {
+                    tracing::info!(time_offset_ms = t * 1e3, "hand-eye time offset");
+                    cfg.time_offset.initial_s = t;
+                }
             }
             _ => tracing::warn!(
                 "hand-eye: too little rotation for the start-up; the filter starts from the prior"
@@ -451,6 +489,11 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         mean_update_ms: timing.mean_camera_ms(),
         mean_imu_update_us: timing.mean_imu_us(),
         realtime_factor: duration_s / filter_time.as_secs_f64().max(1e-9),
+        blind_s: filter.blind_s(),
+        vision_gaps: filter.stats().vision_gaps,
+        longest_blind_s: filter.stats().longest_blind_s,
+        visual_restarts: filter.stats().visual_restarts,
+        path_length_m: path_len(&trajectory),
         reference_handovers: filter.stats().reference_handovers,
         zero_velocity_updates: filter.stats().zero_velocity_updates,
         tracks_restarted: filter.stats().tracks_restarted,
@@ -492,6 +535,14 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         summary.calib_trans_err_start_m = Some(t);
     }
     summary.handeye_rot_err_deg = handeye_err;
+    summary.pixel_sigma_px = cameras
+        .iter()
+        .filter_map(|(c, _)| filter.pixel_sigma_px(*c))
+        .fold(0.0, f64::max);
+    [summary.gyro_noise_scale, summary.accel_noise_scale] = filter.imu_noise_scale();
+    summary.time_offset_s = last.time_offset_s;
+    summary.time_offset_sigma_s = last.time_offset_sigma_s;
+    summary.time_offset_err_s = input.time_offset_s.map(|t| (last.time_offset_s - t).abs());
     if let Some((r, t)) = calib_err(&last) {
         summary.calib_rot_err_deg = Some(r);
         summary.calib_trans_err_m = Some(t);
@@ -523,6 +574,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         groundtruth: gt_traj,
         last,
         stats: filter.stats().clone(),
+        config: filter.config().clone(),
         cameras,
         consistency,
     })

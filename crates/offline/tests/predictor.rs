@@ -27,7 +27,7 @@ fn a_prediction_a_frame_ahead_agrees_with_the_filter() {
     let mut frames = sim.frames.iter().peekable();
     let (mut checked, mut worst_m, mut worst_sigmas, mut sum_sq) = (0, 0.0f64, 0.0f64, 0.0);
     for (k, s) in sim.imu.iter().enumerate() {
-        while let Some(f) = frames.next_if(|f| f.stamp_ns < s.stamp_ns) {
+        while let Some(f) = frames.next_if(|f| filter.frame_time_ns(f) < s.stamp_ns) {
             filter.process_frame(f);
         }
         let predicted = pr.on_imu(s);

@@ -68,6 +68,8 @@ pub fn state() -> StateEstimate {
             camera: 0,
             body_from_camera: Pose::IDENTITY,
         }],
+        time_offset_s: 0.0125,
+        time_offset_sigma_s: 0.001,
         covariance: Covariance {
             dim: 2,
             data: vec![1.0, 0.5, 0.5, 2.0],
@@ -102,6 +104,8 @@ pub fn calibration() -> CalibrationEstimate {
         }],
         gravity_world_m_s2: [0.1, -0.2, -9.8],
         gravity_sigma_m_s2: [0.01, 0.01, 0.001],
+        time_offset_s: 0.0125,
+        time_offset_sigma_s: 0.001,
         flags: StatusFlags::CALIB_TRANSLATION_UNCONVERGED,
     }
 }

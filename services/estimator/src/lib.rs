@@ -8,5 +8,7 @@
 
 mod priors;
 pub mod service;
+pub mod settings;
 
 pub use priors::camera_priors;
+pub use settings::{ConfigArgs, Settings};

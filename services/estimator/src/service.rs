@@ -44,8 +44,8 @@ use isfm_filter::predictor::Predictor;
 use isfm_filter::startup::{HandEyeOptions, HandEyeStartup, StartupStep};
 use isfm_filter::{CameraPrior, Filter, FilterConfig, FilterStats};
 use isfm_proto::{
-    topics, CalibrationEstimate, CameraIntrinsics, FeatureFrame, ImuNoise, ImuSample,
-    StateEstimate, VehicleId,
+    topics, CalibrationEstimate, CameraIntrinsics, FeatureFrame, ImuSample, StateEstimate,
+    VehicleId,
 };
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap};
@@ -305,14 +305,24 @@ pub enum Refused {
 ///   lost: the IMU goes on alone).
 ///
 /// Anything older than what was released is refused as late.
+///
+/// A frame's instant is its stamp plus the camera-IMU time offset
+/// ([`Reorderer::set_frame_offset`]): the IMU time its image was taken.
+/// The offset is applied when the frame is released, not when it comes
+/// in, so that frames held while the filter's estimate of the offset moves
+/// still go to the filter in the order it takes them.
 pub struct Reorderer {
     window_ns: i64,
-    heap: BinaryHeap<Reverse<Held>>,
+    imu: BinaryHeap<Reverse<Held>>,
+    /// Keyed by their raw stamps (the offset moves all frames alike).
+    frames: BinaryHeap<Reverse<Held>>,
+    frame_offset_ns: i64,
     arrivals: u64,
     newest_ns: i64,
     imu_watermark_ns: i64,
+    /// Each camera's clock, in raw stamps.
     cameras: BTreeMap<u8, CameraClock>,
-    /// (stamp, rank) of the last input released.
+    /// (instant, rank) of the last input released.
     released: Option<(i64, u8)>,
 }
 
@@ -321,7 +331,9 @@ impl Reorderer {
     pub fn new(window: Duration) -> Reorderer {
         Reorderer {
             window_ns: i64::try_from(window.as_nanos()).unwrap_or(i64::MAX),
-            heap: BinaryHeap::new(),
+            imu: BinaryHeap::new(),
+            frames: BinaryHeap::new(),
+            frame_offset_ns: 0,
             arrivals: 0,
             newest_ns: i64::MIN,
             imu_watermark_ns: i64::MIN,
@@ -332,23 +344,38 @@ impl Reorderer {
 
     /// Inputs waiting.
     pub fn len(&self) -> usize {
-        self.heap.len()
+        self.imu.len() + self.frames.len()
     }
 
     /// Whether nothing waits.
     pub fn is_empty(&self) -> bool {
-        self.heap.is_empty()
+        self.imu.is_empty() && self.frames.is_empty()
     }
 
-    /// The stamp of the last input released, if any.
+    /// The instant of the last input released, if any.
     pub fn released_ns(&self) -> Option<i64> {
         self.released.map(|(t, _)| t)
+    }
+
+    /// The camera-IMU time offset frames are released by from now on, ns
+    /// (an image stamped `t` was taken at IMU time `t` plus this).
+    pub fn set_frame_offset(&mut self, offset_ns: i64) {
+        self.frame_offset_ns = offset_ns;
+    }
+
+    /// The instant an input is put in order at.
+    fn instant(&self, input: &Input) -> i64 {
+        match input {
+            Input::Imu(s) => s.stamp_ns,
+            Input::Frame(f) => f.stamp_ns.saturating_add(self.frame_offset_ns),
+        }
     }
 
     /// Takes an input in; refuses it (and hands it back) if it is older
     /// than what was released.
     pub fn push(&mut self, input: Input) -> Result<(), (Refused, Input)> {
-        let (t, rank) = (input.stamp_ns(), input.rank());
+        let rank = input.rank();
+        let t = self.instant(&input);
         if let Some((rt, rr)) = self.released {
             // Equal stamps: an IMU sample after a frame (or a second IMU
             // sample) at the same instant is as late as an older one.
@@ -358,48 +385,88 @@ impl Reorderer {
             }
         }
         self.newest_ns = self.newest_ns.max(t);
-        match &input {
-            Input::Imu(_) => self.imu_watermark_ns = self.imu_watermark_ns.max(t),
+        self.arrivals += 1;
+        let stamp = input.stamp_ns();
+        let held = Reverse(Held {
+            key: (stamp, rank, self.arrivals),
+            input,
+        });
+        match &held.0.input {
+            Input::Imu(_) => {
+                self.imu_watermark_ns = self.imu_watermark_ns.max(t);
+                self.imu.push(held);
+            }
             Input::Frame(f) => {
                 self.cameras
                     .entry(f.camera)
-                    .or_insert_with(|| CameraClock::new(t))
-                    .frame(t);
+                    .or_insert_with(|| CameraClock::new(stamp))
+                    .frame(stamp);
+                self.frames.push(held);
             }
         }
-        self.arrivals += 1;
-        self.heap.push(Reverse(Held {
-            key: (t, rank, self.arrivals),
-            input,
-        }));
         Ok(())
     }
 
-    /// Whether a camera that is delivering may still send a frame stamped
-    /// before `t`: its next frame is expected one interval after the last,
-    /// give or take its jitter. Samples before that go at once, so that
-    /// only the IMU samples at or after a frame's instant wait for it.
+    /// Whether a camera that is delivering may still send a frame at an
+    /// instant before `t`: its next frame is expected one interval after
+    /// the last, give or take its jitter. Samples before that go at once,
+    /// so that only the IMU samples at or after a frame's instant wait for
+    /// it.
     fn frame_due_before(&self, t: i64) -> bool {
+        let offset = self.frame_offset_ns as f64;
         self.cameras.values().any(|c| {
             let Some(interval) = c.interval_ns else {
                 return false;
             };
-            let silent_too_long =
-                (self.newest_ns - c.last_ns) as f64 > interval + self.window_ns as f64;
-            let expected_early = c.last_ns as f64 + interval - c.margin_ns(interval);
+            let silent_too_long = (self.newest_ns as f64 - (c.last_ns as f64 + offset))
+                > interval + self.window_ns as f64;
+            let expected_early = c.last_ns as f64 + offset + interval - c.margin_ns(interval);
             !silent_too_long && expected_early < t as f64
         })
     }
 
+    /// Which queue holds the next input in time order, and its instant:
+    /// `true` for the IMU. At equal instants the IMU sample goes first.
+    fn head(&self) -> Option<(bool, i64)> {
+        let imu = self.imu.peek().map(|h| h.0.key.0);
+        let frame = self
+            .frames
+            .peek()
+            .map(|h| h.0.key.0.saturating_add(self.frame_offset_ns));
+        match (imu, frame) {
+            (Some(a), Some(b)) if a <= b => Some((true, a)),
+            (Some(a), None) => Some((true, a)),
+            (_, Some(b)) => Some((false, b)),
+            (None, None) => None,
+        }
+    }
+
+    /// Takes back an input released earlier that the caller could not
+    /// use yet (what the hand-eye warm-up held), without the lateness
+    /// check: it goes out again in time order with what waits.
+    pub fn push_back(&mut self, input: Input) {
+        let rank = input.rank();
+        let stamp = input.stamp_ns();
+        self.arrivals += 1;
+        let held = Reverse(Held {
+            key: (stamp, rank, self.arrivals),
+            input,
+        });
+        match &held.0.input {
+            Input::Imu(_) => self.imu.push(held),
+            Input::Frame(_) => self.frames.push(held),
+        }
+    }
+
     /// The next input that may go to the filter, if any.
     pub fn pop_ready(&mut self) -> Option<Input> {
-        let head = &self.heap.peek()?.0;
-        let t = head.key.0;
+        let (is_imu, t) = self.head()?;
         let waited_enough = self.newest_ns.saturating_sub(t) >= self.window_ns;
         let ready = waited_enough
-            || match &head.input {
-                Input::Frame(_) => self.imu_watermark_ns >= t,
-                Input::Imu(_) => !self.frame_due_before(t),
+            || if is_imu {
+                !self.frame_due_before(t)
+            } else {
+                self.imu_watermark_ns >= t
             };
         if ready {
             self.pop()
@@ -410,8 +477,13 @@ impl Reorderer {
 
     /// The oldest input, ready or not (end of stream, shutdown).
     pub fn pop(&mut self) -> Option<Input> {
-        let Reverse(held) = self.heap.pop()?;
-        self.released = Some((held.key.0, held.key.1));
+        let (is_imu, t) = self.head()?;
+        let Reverse(held) = if is_imu {
+            self.imu.pop()?
+        } else {
+            self.frames.pop()?
+        };
+        self.released = Some((t, held.key.1));
         Some(held.input)
     }
 }
@@ -481,6 +553,7 @@ impl Worker {
     fn take(&mut self, input: Input) {
         let stamp = input.stamp_ns();
         let is_imu = matches!(input, Input::Imu(_));
+        self.reorder.set_frame_offset(self.filter.time_offset_ns());
         match self.reorder.push(input) {
             Ok(()) => {}
             Err((Refused::Late { behind_ns }, input)) => {
@@ -516,6 +589,8 @@ impl Worker {
     /// Feeds every input that is ready.
     async fn drain(&mut self, everything: bool) -> Result<(), EstimatorError> {
         loop {
+            // The filter's offset of now: the last frame's update moved it.
+            self.reorder.set_frame_offset(self.filter.time_offset_ns());
             let next = if everything {
                 self.reorder.pop()
             } else {
@@ -554,6 +629,10 @@ impl Worker {
                     );
                 }
                 self.config.cameras = w.startup.priors().to_vec();
+                if let Some(t) = HandEyeStartup::time_offset_s(&found) {
+                    tracing::info!(time_offset_ms = t * 1e3, "hand-eye time offset");
+                    self.config.filter.time_offset.initial_s = t;
+                }
                 self.end_warmup(true).await
             }
             StartupStep::GaveUp => {
@@ -568,7 +647,7 @@ impl Worker {
     }
 
     /// Ends the warm-up: a fresh filter (with the hand-eye rotation when
-    /// `found`) takes everything held, in order.
+    /// `found`) takes everything held, in order, as the drain goes on.
     async fn end_warmup(&mut self, found: bool) -> Result<(), EstimatorError> {
         let Some(w) = self.warmup.take() else {
             return Ok(());
@@ -583,9 +662,12 @@ impl Worker {
         } else {
             "no hand-eye rotation; from the prior"
         });
+        // The inputs held go back to the reorderer, which releases them
+        // (they are old: at once) in the order the new filter takes them:
+        // each frame at the IMU time of its image, by the filter's offset
+        // of the moment it is released, which moves as the catch-up goes.
         for input in w.held {
-            self.feed(input).await?;
-            tokio::task::yield_now().await;
+            self.reorder.push_back(input);
         }
         Ok(())
     }
@@ -826,7 +908,8 @@ async fn receive(worker: &mut Worker, mut events: Events<Input>) -> Result<(), E
     worker.drain(true).await?;
     // The end of the input (not a pause, which only drains): a warm-up
     // that has not found the rotation yet goes on with the prior it has.
-    worker.end_warmup(false).await
+    worker.end_warmup(false).await?;
+    worker.drain(true).await
 }
 
 /// Arguments of `isfm estimator`.
@@ -837,14 +920,15 @@ pub struct EstimatorArgs {
     /// `imu0/sensor.yaml` (when present) the IMU noise.
     #[arg(long, value_name = "DIR", conflicts_with = "calib")]
     pub dataset: Option<PathBuf>,
-    /// An EuRoC camera `sensor.yaml` (intrinsics, T_BS) instead of
-    /// --dataset; repeat for cameras 1, 2, … in order.
+    /// A calibration file instead of --dataset: a EuRoC camera
+    /// `sensor.yaml`, a Kalibr or OpenVINS camchain (all its cameras), or
+    /// isfm's own `calibration.yaml`; repeat for more cameras, in order.
     #[arg(long, value_name = "FILE")]
     pub calib: Vec<PathBuf>,
     /// Where the camera-IMU calibration starts, relative to the reference:
     /// truth (held nearly fixed), identity (no idea of the mounting),
     /// perturbed:DEG,M (rotated DEG degrees and moved M metres, seeded), or
-    /// file:PATH (another sensor.yaml's T_BS). A rotation prior wider than
+    /// file:PATH (another calibration file). A rotation prior wider than
     /// 5° starts with a hand-eye warm-up: nothing is published until the
     /// gyro against the frames' visual rotations gives the mounting
     /// rotation (about 8 s of turning), then the filter catches up from the
@@ -856,16 +940,20 @@ pub struct EstimatorArgs {
     pub seed: u64,
     /// How long, in sensor time, an input may wait for older ones of the
     /// other stream before it is used; older inputs are then dropped as
-    /// late.
-    #[arg(long, default_value_t = 100.0, value_name = "MS")]
-    pub reorder_window_ms: f64,
-    /// Publish the state after every N-th IMU sample (1: at IMU rate).
-    #[arg(long, default_value_t = 1, value_name = "N",
-          value_parser = clap::value_parser!(u32).range(1..))]
-    pub state_decimation: u32,
-    /// The IMU's rate, Hz (sets the filter's discrete measurement noise).
-    #[arg(long, default_value_t = 200.0, value_name = "HZ")]
-    pub imu_rate: f64,
+    /// late [default: the configuration's, 100].
+    #[arg(long, value_name = "MS")]
+    pub reorder_window_ms: Option<f64>,
+    /// Publish the state after every N-th IMU sample (1: at IMU rate)
+    /// [default: the configuration's, 1].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub state_decimation: Option<u32>,
+    /// The IMU's rate, Hz (sets the filter's discrete measurement noise)
+    /// [default: the IMU noise file's, else 200].
+    #[arg(long, value_name = "HZ")]
+    pub imu_rate: Option<f64>,
+    /// The filter's configuration (--config FILE, --imu FILE).
+    #[command(flatten)]
+    pub settings: crate::ConfigArgs,
     /// Do not publish `state/fast` (the IMU-rate prediction sent as each
     /// sample arrives): a recording then holds only what a replay
     /// reproduces.
@@ -876,9 +964,45 @@ pub struct EstimatorArgs {
     pub zenoh: ZenohArgs,
 }
 
+/// The estimator service's own options (the `[estimator]` section of a
+/// configuration file).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServiceOptions {
+    /// How long, in sensor time, an input may wait for older ones of the
+    /// other stream before it is used, ms.
+    pub reorder_window_ms: f64,
+    /// Publish the state after every N-th IMU sample (1: at IMU rate).
+    pub state_decimation: u32,
+    /// Publish `state/fast`.
+    pub fast_state: bool,
+    /// Sensor time between two calibration messages, s.
+    pub calibration_period_s: f64,
+}
+
+impl Default for ServiceOptions {
+    fn default() -> Self {
+        ServiceOptions {
+            reorder_window_ms: 100.0,
+            state_decimation: 1,
+            fast_state: true,
+            calibration_period_s: 1.0,
+        }
+    }
+}
+
 impl EstimatorArgs {
     /// The service configuration these arguments describe.
     pub fn config(&self) -> anyhow::Result<EstimatorConfig> {
+        let settings = self.settings.settings()?;
+        let mut service: ServiceOptions = settings.file.section("estimator")?;
+        if let Some(ms) = self.reorder_window_ms {
+            service.reorder_window_ms = ms;
+        }
+        if let Some(n) = self.state_decimation {
+            service.state_decimation = n;
+        }
+        service.fast_state &= !self.no_fast_state;
         let (sensors, noise) = match &self.dataset {
             Some(dir) => {
                 let d = isfm_dataset::euroc::Dataset::open(dir)
@@ -887,11 +1011,13 @@ impl EstimatorArgs {
             }
             None => {
                 let mut cams = Vec::new();
-                for (n, path) in self.calib.iter().enumerate() {
-                    let n = u8::try_from(n).context("too many --calib files")?;
-                    let s = isfm_dataset::yaml::read_camera_sensor(path)
+                for path in &self.calib {
+                    let read = isfm_dataset::calibration::read_cameras(path, 0.0)
                         .with_context(|| format!("reading the calibration {}", path.display()))?;
-                    cams.push((n, s));
+                    for c in read {
+                        let n = u8::try_from(cams.len()).context("too many cameras")?;
+                        cams.push((n, c.sensor));
+                    }
                 }
                 (cams, None)
             }
@@ -900,27 +1026,35 @@ impl EstimatorArgs {
             tracing::warn!("no camera calibration (--dataset or --calib): inertial only");
         }
         let cameras = crate::camera_priors(&sensors, &self.calib_prior, self.seed)?;
-        anyhow::ensure!(
-            self.imu_rate.is_finite() && self.imu_rate > 0.0,
-            "--imu-rate {} must be a positive number",
-            self.imu_rate
-        );
-        // The dataset's noise densities, at the rate the samples come.
-        let filter = FilterConfig {
+        let mut filter = FilterConfig {
             seed: self.seed,
-            imu: ImuNoise {
-                rate_hz: self.imu_rate,
-                ..noise.unwrap_or_default()
-            },
-            ..FilterConfig::default()
+            ..settings.filter.clone()
         };
-        let window = Duration::try_from_secs_f64(self.reorder_window_ms * 1e-3)
-            .with_context(|| format!("--reorder-window-ms {}", self.reorder_window_ms))?;
+        if let Some(n) = noise.filter(|_| !settings.imu_given) {
+            filter.imu = n;
+        }
+        if let Some(hz) = self.imu_rate {
+            anyhow::ensure!(
+                hz.is_finite() && hz > 0.0,
+                "--imu-rate {hz} must be a positive number"
+            );
+            filter.imu.rate_hz = hz;
+        }
+        let window = Duration::try_from_secs_f64(service.reorder_window_ms * 1e-3)
+            .with_context(|| format!("reorder window {} ms", service.reorder_window_ms))?;
+        let period = Duration::try_from_secs_f64(service.calibration_period_s)
+            .with_context(|| format!("calibration period {} s", service.calibration_period_s))?;
+        anyhow::ensure!(
+            service.state_decimation >= 1,
+            "state_decimation must be 1 or more"
+        );
         let mut config = EstimatorConfig::new(self.zenoh.vehicle.clone(), filter, cameras);
         config.intrinsics = sensors.iter().map(|(n, s)| (*n, s.intrinsics)).collect();
         config.reorder_window = window;
-        config.state_decimation = self.state_decimation;
-        config.fast_state = !self.no_fast_state;
+        config.state_decimation = service.state_decimation;
+        config.fast_state = service.fast_state;
+        config.calibration_period = period;
+        config.startup = settings.startup;
         Ok(config)
     }
 }
@@ -994,6 +1128,38 @@ mod tests {
         // Older than what was used: late.
         assert!(matches!(r.push(frame(99)), Err((Refused::Late { .. }, _))));
         assert!(matches!(r.push(imu(100)), Err((Refused::Late { .. }, _))));
+    }
+
+    #[test]
+    fn frames_go_at_the_offset_of_their_release() {
+        let mut r = Reorderer::new(Duration::from_millis(100));
+        r.push(imu(0)).unwrap();
+        r.push(frame(0)).unwrap();
+        assert_eq!(drain(&mut r), vec![(0, true), (0, false)]);
+        // A frame stamped 50 comes in while the offset is zero…
+        r.push(frame(50)).unwrap();
+        for t in [40, 45, 50, 55, 60] {
+            r.push(imu(t)).unwrap();
+        }
+        // …and the filter's offset then moves to −8 ms: the frame's image
+        // was taken at IMU time 42, so it goes after the sample at 40 and
+        // before the one at 45, none of which is refused.
+        r.set_frame_offset(-8_000_000);
+        let out: Vec<(i64, bool)> = std::iter::from_fn(|| r.pop_ready())
+            .map(|i| (i.stamp_ns() / 1_000_000, matches!(i, Input::Imu(_))))
+            .collect();
+        assert_eq!(
+            out,
+            vec![
+                (40, true),
+                (50, false),
+                (45, true),
+                (50, true),
+                (55, true),
+                (60, true)
+            ]
+        );
+        assert!(r.push(imu(61)).is_ok());
     }
 
     #[test]

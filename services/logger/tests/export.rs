@@ -18,6 +18,8 @@ fn state(i: i64) -> StateEstimate {
         gyro_bias_rad_s: [0.0; 3],
         accel_bias_m_s2: [0.0; 3],
         cameras: vec![],
+        time_offset_s: 0.0,
+        time_offset_sigma_s: 0.0,
         covariance: Covariance::default(),
         num_points: 0,
         flags: StatusFlags::empty(),

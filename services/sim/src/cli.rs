@@ -28,6 +28,21 @@ pub struct SimArgs {
     /// Output folder (required unless --publish).
     #[arg(long, value_name = "DIR", required_unless_present = "publish")]
     pub out: Option<PathBuf>,
+    /// The rig, its noise and what it sees.
+    #[command(flatten)]
+    pub rig: SimKnobs,
+    /// Do not draw a progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Publishing on the bus (--publish and its options).
+    #[command(flatten)]
+    pub bus: crate::service::PublishArgs,
+}
+
+/// Everything about the simulated rig but the motion: shared by `isfm
+/// sim` and `isfm montecarlo`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct SimKnobs {
     /// Fraction of tracks that are gross outliers, 0 to 1.
     #[arg(long, value_name = "F", default_value_t = 0.0)]
     pub outliers: f64,
@@ -59,15 +74,74 @@ pub struct SimArgs {
     /// Most features per image.
     #[arg(long, value_name = "N", default_value_t = 150)]
     pub max_features: usize,
-    /// Do not draw a progress bar.
-    #[arg(long)]
-    pub quiet: bool,
-    /// Publishing on the bus (--publish and its options).
-    #[command(flatten)]
-    pub bus: crate::service::PublishArgs,
+    /// Start this many seconds into the motion (a trajectory file: into
+    /// the file), so that the run begins in motion rather than at rest.
+    #[arg(long, value_name = "S", default_value_t = 0.0)]
+    pub start: f64,
+    /// The cameras' clock behind the IMU's, ms: an image taken at IMU time
+    /// t is stamped t − MS (Kalibr's timeshift_cam_imu).
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub time_offset: f64,
 }
 
-fn parse_dropout(s: &str) -> std::result::Result<(f64, f64), String> {
+impl Default for SimKnobs {
+    fn default() -> Self {
+        SimKnobs {
+            outliers: 0.0,
+            dropout: Vec::new(),
+            pixel_sigma: 0.5,
+            noiseless: false,
+            no_bias: false,
+            imu_rate: 200.0,
+            camera_rate: 20.0,
+            stereo: false,
+            camera: Vec::new(),
+            max_features: 150,
+            start: 0.0,
+            time_offset: 0.0,
+        }
+    }
+}
+
+impl SimKnobs {
+    /// Applies these to a scenario's configuration.
+    pub fn apply(&self, mut c: SimConfig) -> Result<SimConfig> {
+        if !self.camera.is_empty() {
+            c.cameras = self
+                .camera
+                .iter()
+                .map(|p| {
+                    isfm_dataset::yaml::read_camera_sensor(p)
+                        .with_context(|| format!("camera {}", p.display()))
+                })
+                .collect::<Result<_>>()?;
+        }
+        if self.stereo {
+            c = c.with_stereo();
+        }
+        if self.no_bias {
+            c = c.without_bias();
+        }
+        c.outlier_fraction = self.outliers;
+        c.dropouts = self.dropout.clone();
+        c.pixel_sigma_px = self.pixel_sigma;
+        c.noiseless = self.noiseless;
+        c.imu_rate_hz = self.imu_rate;
+        c.camera_rate_hz = self.camera_rate;
+        c.max_features = self.max_features;
+        c.start_s = self.start;
+        c.time_offset_s = self.time_offset * 1e-3;
+        Ok(c)
+    }
+}
+
+/// A `START,LEN` pair of seconds.
+pub fn parse_dropout(s: &str) -> std::result::Result<(f64, f64), String> {
     let (a, b) = s
         .split_once(',')
         .ok_or_else(|| format!("{s:?}: expected START,LEN in seconds"))?;
@@ -85,7 +159,7 @@ fn parse_dropout(s: &str) -> std::result::Result<(f64, f64), String> {
 pub fn config_from_args(args: &SimArgs) -> Result<SimConfig> {
     let (scenario, duration) = match &args.trajectory {
         Some(path) => {
-            let span = crate::spline::Se3Spline::from_tum(path)?.duration_s();
+            let span = crate::spline::Se3Spline::from_tum(path)?.duration_s() - args.rig.start;
             let d = args.duration.unwrap_or(span);
             if d > span + 1e-9 {
                 bail!(
@@ -97,31 +171,8 @@ pub fn config_from_args(args: &SimArgs) -> Result<SimConfig> {
         }
         None => (args.scenario.clone(), args.duration.unwrap_or(60.0)),
     };
-    let mut c = SimConfig::new(scenario, duration, args.seed);
-    if !args.camera.is_empty() {
-        c.cameras = args
-            .camera
-            .iter()
-            .map(|p| {
-                isfm_dataset::yaml::read_camera_sensor(p)
-                    .with_context(|| format!("camera {}", p.display()))
-            })
-            .collect::<Result<_>>()?;
-    }
-    if args.stereo {
-        c = c.with_stereo();
-    }
-    if args.no_bias {
-        c = c.without_bias();
-    }
-    c.outlier_fraction = args.outliers;
-    c.dropouts = args.dropout.clone();
-    c.pixel_sigma_px = args.pixel_sigma;
-    c.noiseless = args.noiseless;
-    c.imu_rate_hz = args.imu_rate;
-    c.camera_rate_hz = args.camera_rate;
-    c.max_features = args.max_features;
-    Ok(c)
+    args.rig
+        .apply(SimConfig::new(scenario, duration, args.seed))
 }
 
 /// Runs `isfm sim`.

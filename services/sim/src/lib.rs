@@ -227,8 +227,16 @@ pub struct SimConfig {
     /// perfect readings); outlier tracks stay if asked for.
     pub noiseless: bool,
     /// Stamp of the first sample, ns (default: 0, or a trajectory file's
-    /// first stamp so that its ground truth lines up with the file).
+    /// stamp at `start_s` so that its ground truth lines up with the file).
     pub start_stamp_ns: Option<i64>,
+    /// How far into the motion the run starts, s (default 0): above the
+    /// standstill at its start, the run begins in motion, as a user's
+    /// recording seldom starts at rest.
+    pub start_s: f64,
+    /// The cameras' clock behind the IMU's, s (default 0): an image taken
+    /// at IMU time `t` is stamped `t − time_offset_s` (so that
+    /// `t_imu = t_cam + time_offset_s`, Kalibr's `timeshift_cam_imu`).
+    pub time_offset_s: f64,
 }
 
 /// EuRoC MAV cam0's `T_BS` (V1_01 calibration), the default mounting of
@@ -363,6 +371,8 @@ impl SimConfig {
             points,
             noiseless: false,
             start_stamp_ns: None,
+            start_s: 0.0,
+            time_offset_s: 0.0,
         }
     }
 
@@ -534,7 +544,7 @@ pub fn simulate_with_progress(
 ) -> Result<SimOutput> {
     validate(config)?;
     let motion = motion(config)?;
-    if let Some(max) = motion.max_duration_s() {
+    if let Some(max) = motion.max_duration_s().map(|d| d - config.start_s) {
         if config.duration_s > max + 1e-9 {
             bail!(
                 "{}: the trajectory lasts {max:.3} s, {:.3} s asked for",
@@ -544,9 +554,17 @@ pub fn simulate_with_progress(
         }
     }
     let start_stamp_ns = config.start_stamp_ns.unwrap_or(match &motion {
-        Motion::Spline(s) => s.start_stamp_ns(),
-        Motion::Analytic { .. } => 0,
+        Motion::Spline(s) => s.start_stamp_ns() + (config.start_s * 1e9).round() as i64,
+        _ => 0,
     });
+    let motion = if config.start_s > 0.0 {
+        Motion::Late {
+            motion: Box::new(motion),
+            start_s: config.start_s,
+        }
+    } else {
+        motion
+    };
     let mut noise = config.noise;
     noise.rate_hz = config.imu_rate_hz;
     let active_noise = if config.noiseless {
@@ -615,6 +633,18 @@ fn validate(c: &SimConfig) -> Result<()> {
     }
     if !positive(c.imu_rate_hz) || !positive(c.camera_rate_hz) {
         bail!("IMU and camera rates must be positive");
+    }
+    if !(c.start_s.is_finite() && c.start_s >= 0.0) {
+        bail!(
+            "the start must be a non-negative number of seconds, not {}",
+            c.start_s
+        );
+    }
+    if !(c.time_offset_s.is_finite() && c.time_offset_s.abs() < 1.0) {
+        bail!(
+            "the camera-IMU time offset must be under a second, not {} s",
+            c.time_offset_s
+        );
     }
     if !(0.0..=1.0).contains(&c.outlier_fraction) {
         bail!(

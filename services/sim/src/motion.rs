@@ -70,6 +70,14 @@ pub enum Motion {
     },
     /// A spline through a recorded trajectory (time 0 = its first pose).
     Spline(Box<Se3Spline>),
+    /// Another motion joined `start_s` into it: the run starts where that
+    /// motion is at `start_s` (in motion, for a trajectory file).
+    Late {
+        /// The motion.
+        motion: Box<Motion>,
+        /// How far into it the run starts, s.
+        start_s: f64,
+    },
 }
 
 /// Body angular velocity of `Rz(yaw)·Ry(pitch)·Rx(roll)` from the Euler
@@ -89,6 +97,7 @@ impl Motion {
     pub fn eval(&self, t: f64) -> Kinematics {
         match self {
             Motion::Spline(s) => s.eval(t),
+            Motion::Late { motion, start_s } => motion.eval(t + start_s),
             Motion::Analytic { kind, base } => {
                 let zero = Jet::constant(0.0);
                 let (pos, euler) = match kind {
@@ -151,6 +160,7 @@ impl Motion {
     pub fn max_duration_s(&self) -> Option<f64> {
         match self {
             Motion::Spline(s) => Some(s.duration_s()),
+            Motion::Late { motion, start_s } => motion.max_duration_s().map(|d| d - start_s),
             Motion::Analytic { .. } => None,
         }
     }

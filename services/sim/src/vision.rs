@@ -214,7 +214,8 @@ pub(crate) fn synthesize(
     for k in 0..frame_count {
         let rel = crate::imu::stamp_ns(k, cfg.camera_rate_hz);
         let t = rel as f64 * 1e-9;
-        let stamp_ns = start_stamp_ns + rel;
+        // Taken at IMU time t, stamped by a clock `time_offset_s` behind.
+        let stamp_ns = start_stamp_ns + rel - (cfg.time_offset_s * 1e9).round() as i64;
         let world_from_body = pose_at(t);
         let dropout = cfg.dropouts.iter().any(|&(s, len)| t >= s && t < s + len);
         for (ci, cam) in cams.iter_mut().enumerate() {

@@ -20,6 +20,7 @@
 use crate::features::triangulation::{triangulate, TriangulatedPoint, Triangulation};
 use crate::filter::Filter;
 use crate::numeric::numeric_jacobian;
+use crate::state::layout::{PoseMountDx, CLONE, POSE_MOUNT};
 use crate::state::Point;
 use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
 use std::collections::HashMap;
@@ -65,7 +66,7 @@ impl Filter {
         let depth = self
             .typical_depth(k)
             .unwrap_or(self.cfg.points.default_depth_m);
-        let world_from_camera = self.state.world_from_camera(k, &[0.0; 12]);
+        let world_from_camera = self.state.world_from_camera(k, &[0.0; POSE_MOUNT]);
         let mut added = 0;
         while added < room && !cands.is_empty() {
             let (best, _) = cands
@@ -103,7 +104,9 @@ impl Filter {
                 });
             let tri = match at_clone {
                 Some((ci, zc)) => {
-                    let c = self.state.world_from_clone_camera(k, ci, &[0.0; 18]);
+                    let c = self
+                        .state
+                        .world_from_clone_camera(k, ci, &[0.0; POSE_MOUNT + CLONE]);
                     let ray = c.rotation * Vector3::new(zc.x, zc.y, 1.0).normalize();
                     let first = (c.translation.vector, ray);
                     triangulate(first, &world_from_camera, z, sn)
@@ -206,9 +209,9 @@ impl Filter {
         depth: f64,
         log_depth_sigma: f64,
     ) {
-        let anchor_inv = self.state.world_from_body(&[0.0; 12]).inverse();
+        let anchor_inv = self.state.world_from_body(&[0.0; POSE_MOUNT]).inverse();
         let xc = depth * Vector3::new(z.x, z.y, 1.0);
-        let params = |dx: &[f64; 12]| -> Vector3<f64> {
+        let params = |dx: &PoseMountDx| -> Vector3<f64> {
             let anchor_camera_inv = self.state.body_from_camera(k, dx).inverse() * anchor_inv;
             let xa = anchor_camera_inv
                 * (self.state.world_from_camera(k, dx) * nalgebra::Point3::from(xc));
@@ -285,7 +288,7 @@ impl Filter {
         self.state.points.push(Point {
             track_id,
             camera: self.state.mounts[k].camera,
-            world_from_anchor_body: self.state.world_from_body(&[0.0; 12]),
+            world_from_anchor_body: self.state.world_from_body(&[0.0; POSE_MOUNT]),
             anchor_clone,
             y0,
             rho,

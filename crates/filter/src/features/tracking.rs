@@ -4,6 +4,7 @@
 
 use crate::features::track::{FrameTracks, Track};
 use crate::filter::Filter;
+use crate::state::layout::POSE_MOUNT;
 use isfm_proto::FeatureFrame;
 use nalgebra::{Vector2, Vector3};
 use std::collections::{HashMap, HashSet};
@@ -18,6 +19,11 @@ pub(crate) const JUMP_SIGMAS: f64 = 12.0;
 /// it, hand-held motion restarted hundreds of clean tracks a minute),
 /// while a jump is still tens of pixels.
 pub(crate) const JUMP_FLOW_FRACTION: f64 = 0.5;
+/// …and never less than this many pixels: what a static point's flow
+/// changes by between frames in fast motion does not shrink with the
+/// pixel noise, and with the noise learnt down to a third of a pixel the
+/// σ-bound alone restarted clean tracks of close points.
+pub(crate) const JUMP_MIN_PX: f64 = 8.0;
 
 impl Filter {
     /// Each track of camera `k`'s frame one frame older: its age and last
@@ -32,7 +38,7 @@ impl Filter {
     ) -> FrameTracks {
         let cam = frame.camera;
         let mut seen: HashMap<u64, [f64; 2]> = HashMap::with_capacity(frame.features.len());
-        let world_from_camera = self.state.world_from_camera(k, &[0.0; 12]);
+        let world_from_camera = self.state.world_from_camera(k, &[0.0; POSE_MOUNT]);
         let flows = self.find_jumps(k, frame);
         if let Some(prev) = self.state.mounts[k].last_rotation {
             self.state.mounts[k].last_turn_rad = (self.state.r.inverse() * prev).angle();
@@ -119,7 +125,9 @@ impl Filter {
             .fold(0.0, f64::max)
             .sqrt();
         let derotation = 3.0 * mount_sigma * (turn.angle() + self.state.mounts[k].last_turn_rad);
-        let bound = JUMP_SIGMAS * self.state.mounts[k].sigma_n() + derotation;
+        let m = &self.state.mounts[k];
+        let floor = JUMP_MIN_PX / m.intrinsics.fx.max(1.0);
+        let bound = (JUMP_SIGMAS * m.sigma_n()).max(floor) + derotation;
         frame
             .features
             .iter()

@@ -4,6 +4,7 @@
 
 use crate::filter::Filter;
 use crate::numeric::numeric_jacobian;
+use crate::state::layout::{CLONE, POSE_MOUNT};
 use nalgebra::{Isometry3, Matrix3, Matrix4, SMatrix, Vector2, Vector3};
 
 /// Nearer than this, a triangulated point is taken for a track that slid.
@@ -14,7 +15,7 @@ pub(crate) const MIN_TRIANGULATED_DEPTH_M: f64 = 0.2;
 pub(crate) struct TriangulatedPoint {
     pub(crate) rho: f64,
     pub(crate) cols: Vec<usize>,
-    pub(crate) jx: SMatrix<f64, 3, 18>,
+    pub(crate) jx: SMatrix<f64, 3, { POSE_MOUNT + CLONE }>,
     pub(crate) noise: Matrix3<f64>,
 }
 
@@ -95,18 +96,19 @@ impl Filter {
         zc: Vector2<f64>,
         depth: f64,
     ) -> Option<TriangulatedPoint> {
-        // dx: pose and mounting (12), clone (6), then the noise of the
-        // current and of the clone's observation (2 + 2).
-        let anchor_inv = self.state.world_from_body(&[0.0; 12]).inverse();
-        let params = |dx: &[f64; 22]| -> Vector3<f64> {
-            let mut pm = [0.0; 12];
-            pm.copy_from_slice(&dx[..12]);
-            let mut pc = [0.0; 18];
-            pc.copy_from_slice(&dx[..18]);
+        // dx: pose, mounting and time offset (13), clone (6), then the
+        // noise of the current and of the clone's observation (2 + 2).
+        const X: usize = POSE_MOUNT + CLONE;
+        let anchor_inv = self.state.world_from_body(&[0.0; POSE_MOUNT]).inverse();
+        let params = |dx: &[f64; X + 4]| -> Vector3<f64> {
+            let mut pm = [0.0; POSE_MOUNT];
+            pm.copy_from_slice(&dx[..POSE_MOUNT]);
+            let mut pc = [0.0; X];
+            pc.copy_from_slice(&dx[..X]);
             let now = self.state.world_from_camera(k, &pm);
             let then = self.state.world_from_clone_camera(k, ci, &pc);
-            let d2 = now.rotation * Vector3::new(z.x + dx[18], z.y + dx[19], 1.0);
-            let d1 = then.rotation * Vector3::new(zc.x + dx[20], zc.y + dx[21], 1.0);
+            let d2 = now.rotation * Vector3::new(z.x + dx[X], z.y + dx[X + 1], 1.0);
+            let d1 = then.rotation * Vector3::new(zc.x + dx[X + 2], zc.y + dx[X + 3], 1.0);
             let w = then.translation.vector - now.translation.vector;
             // Closest point of the current ray to the clone's ray.
             let (a, b, c) = (d1.dot(&d1), d1.dot(&d2), d2.dot(&d2));
@@ -122,9 +124,9 @@ impl Filter {
             Vector3::new(xa.x / xa.z, xa.y / xa.z, xa.z.ln())
         };
         let j = numeric_jacobian(&params);
-        let base = params(&[0.0; 22]);
-        let jx: SMatrix<f64, 3, 18> = j.fixed_columns::<18>(0).into_owned();
-        let jn: SMatrix<f64, 3, 4> = j.fixed_columns::<4>(18).into_owned();
+        let base = params(&[0.0; X + 4]);
+        let jx: SMatrix<f64, 3, X> = j.fixed_columns::<X>(0).into_owned();
+        let jn: SMatrix<f64, 3, 4> = j.fixed_columns::<4>(X).into_owned();
         let mut obs_noise: Matrix4<f64> = Matrix4::zeros();
         obs_noise
             .fixed_view_mut::<2, 2>(0, 0)
@@ -133,9 +135,9 @@ impl Filter {
             .fixed_view_mut::<2, 2>(2, 2)
             .copy_from(&self.state.mounts[k].noise_at(&zc));
         let noise: Matrix3<f64> = jn * obs_noise * jn.transpose();
-        let cb = self.state.clone_base() + 6 * ci;
+        let cb = self.state.clone_base() + CLONE * ci;
         let mut cols = self.state.pose_mount_columns(k).to_vec();
-        cols.extend(cb..cb + 6);
+        cols.extend(cb..cb + CLONE);
         let rho = base.z;
         if !rho.is_finite() {
             return None;
@@ -203,14 +205,16 @@ mod tests {
         assert!(f.precise_triangulation(&t));
         // The same point seen again from a tenth of that baseline: the
         // pixel noise alone makes it too loose.
-        let now = f.state.world_from_camera(0, &[0.0; 12]);
-        let then = f.state.world_from_clone_camera(0, 0, &[0.0; 18]);
+        let now = f.state.world_from_camera(0, &[0.0; POSE_MOUNT]);
+        let then = f
+            .state
+            .world_from_clone_camera(0, 0, &[0.0; POSE_MOUNT + CLONE]);
         let xw = then * nalgebra::Point3::new(zc.x * 3.0, zc.y * 3.0, 3.0);
         let near = Isometry3::from_parts(
             Translation3::from(then.translation.vector.lerp(&now.translation.vector, 0.1)),
             now.rotation,
         );
-        let body_from_camera = f.state.body_from_camera(0, &[0.0; 12]);
+        let body_from_camera = f.state.body_from_camera(0, &[0.0; POSE_MOUNT]);
         let body = near * body_from_camera.inverse();
         f.state.p = body.translation.vector;
         f.state.r = body.rotation;
@@ -224,7 +228,7 @@ mod tests {
         );
         assert!(!f.precise_triangulation(&t));
         // And its depth is still where the rays meet.
-        let xa = f.state.world_from_body(&[0.0; 12]).inverse() * xw;
+        let xa = f.state.world_from_body(&[0.0; POSE_MOUNT]).inverse() * xw;
         let xa = body_from_camera.inverse() * xa;
         assert!(
             (t.rho - xa.z.ln()).abs() < 1e-6,

@@ -31,6 +31,9 @@ pub struct HandEye {
     /// about the axis maps the axes alike), and is left as the prior had
     /// it. `None` when the axes spread enough to fix all three.
     pub unresolved_axis: Option<Vector3<f64>>,
+    /// The camera-IMU time offset the fit found best, s (an image stamped
+    /// `t` was taken at IMU time `t` plus this).
+    pub time_offset_s: f64,
 }
 
 impl HandEye {
@@ -228,34 +231,107 @@ fn wahba(
     Some((turn * prior, Some(a_b)))
 }
 
+/// How [`estimate`] pairs frames and searches the time offset.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairOptions {
+    /// Frames the two frames of a pair are apart.
+    pub gap: usize,
+    /// A pair starts every this many frames.
+    pub stride: usize,
+    /// A pair counts when the body turns by at least this, rad.
+    pub min_angle_rad: f64,
+    /// The ray noise (pixel noise over the focal length), for the
+    /// essential matrices' inlier threshold.
+    pub sigma_n: f64,
+    /// The camera-IMU time offset is searched within ± this, s (0: taken
+    /// as zero).
+    pub time_offset_range_s: f64,
+}
+
+/// One frame pair: its stamps and the camera's turn between them.
+struct CameraTurn {
+    from_ns: i64,
+    to_ns: i64,
+    axis_c: Vector3<f64>,
+}
+
+/// A mounting fitted to the turns at one time offset.
+struct Fit {
+    offset_s: f64,
+    rotation: UnitQuaternion<f64>,
+    unresolved_axis: Option<Vector3<f64>>,
+    /// RMS misfit of the axes, rad.
+    residual_rad: f64,
+    pairs: usize,
+}
+
+/// The mounting fitted to the turns with the IMU read `offset_s` later
+/// than the images' stamps.
+fn fit(
+    imu: &[ImuSample],
+    turns: &[CameraTurn],
+    offset_s: f64,
+    min_angle_rad: f64,
+    prior: &UnitQuaternion<f64>,
+) -> Option<Fit> {
+    let off = (offset_s * 1e9).round() as i64;
+    let axes: Vec<(Vector3<f64>, Vector3<f64>)> = turns
+        .iter()
+        .filter_map(|t| {
+            let rb = body_rotation(imu, t.from_ns + off, t.to_ns + off);
+            (rb.angle() >= min_angle_rad).then(|| (rb.scaled_axis(), t.axis_c))
+        })
+        .collect();
+    if axes.len() < 3 {
+        return None;
+    }
+    let (q, unresolved) = wahba(&axes, prior)?;
+    let residual = (axes
+        .iter()
+        .map(|(ab, ac)| {
+            let m = q * ac;
+            ab.cross(&m).norm().atan2(ab.dot(&m)).powi(2)
+        })
+        .sum::<f64>()
+        / axes.len() as f64)
+        .sqrt();
+    Some(Fit {
+        offset_s,
+        rotation: q,
+        unresolved_axis: unresolved,
+        residual_rad: residual,
+        pairs: axes.len(),
+    })
+}
+
 /// Estimates the mounting rotation of camera `camera` from the IMU and its
-/// frames between `start_ns` and `end_ns`: frame pairs `gap` frames apart,
-/// every `stride` frames, turning by at least `min_angle_rad`.
-#[allow(clippy::too_many_arguments)]
+/// frames between `start_ns` and `end_ns` (frame pairs as `opts` say),
+/// and the camera-IMU time offset with it: the offset whose IMU turns the
+/// camera's turns fit best.
 pub fn estimate(
     imu: &[ImuSample],
     frames: &[FeatureFrame],
     camera: u8,
     start_ns: i64,
     end_ns: i64,
-    gap: usize,
-    stride: usize,
-    min_angle_rad: f64,
-    sigma_n: f64,
+    opts: &PairOptions,
     prior: &UnitQuaternion<f64>,
 ) -> Option<HandEye> {
     let cam: Vec<&FeatureFrame> = frames
         .iter()
         .filter(|f| f.camera == camera && f.stamp_ns >= start_ns && f.stamp_ns <= end_ns)
         .collect();
-    let mut axes: Vec<(Vector3<f64>, Vector3<f64>)> = Vec::new();
+    let mut turns = Vec::new();
     let mut i = 0;
-    while i + gap < cam.len() {
-        let (fa, fb) = (cam[i], cam[i + gap]);
-        i += stride.max(1);
+    while i + opts.gap < cam.len() {
+        let (fa, fb) = (cam[i], cam[i + opts.gap]);
+        i += opts.stride.max(1);
+        // The gyro's turn, at the offset's start, says whether the pair
+        // turned enough to be worth an essential matrix, and which of its
+        // rotations is the turn.
         let rb = body_rotation(imu, fa.stamp_ns, fb.stamp_ns);
         let angle = rb.angle();
-        if angle < min_angle_rad {
+        if angle < 0.5 * opts.min_angle_rad {
             continue;
         }
         let by_id: HashMap<u64, [f64; 2]> = fa
@@ -276,35 +352,50 @@ pub fn estimate(
             })
             .collect();
         let Some((rc, inliers)) =
-            relative_rotation(&pairs, angle, 3.0 * sigma_n, fa.stamp_ns as u64)
+            relative_rotation(&pairs, angle, 3.0 * opts.sigma_n, fa.stamp_ns as u64)
         else {
             continue;
         };
         if inliers < 12 {
             continue;
         }
-        let rc = UnitQuaternion::from_matrix(&rc);
-        // Axes scaled by the angle: larger turns weigh more.
-        axes.push((rb.scaled_axis(), rc.scaled_axis()));
+        turns.push(CameraTurn {
+            from_ns: fa.stamp_ns,
+            to_ns: fb.stamp_ns,
+            axis_c: UnitQuaternion::from_matrix(&rc).scaled_axis(),
+        });
     }
-    if axes.len() < 3 {
-        return None;
+    // The offset: a coarse grid, then a finer one round its best.
+    let mut best: Option<Fit> = None;
+    let consider = |offset: f64, best: &mut Option<Fit>| {
+        if let Some(f) = fit(imu, &turns, offset, opts.min_angle_rad, prior) {
+            if best
+                .as_ref()
+                .is_none_or(|b| f.residual_rad < b.residual_rad)
+            {
+                *best = Some(f);
+            }
+        }
+    };
+    let range = opts.time_offset_range_s.max(0.0);
+    let coarse = 0.005;
+    let steps = (range / coarse).round() as i64;
+    for k in -steps..=steps {
+        consider(k as f64 * coarse, &mut best);
     }
-    let (q, unresolved_axis) = wahba(&axes, prior)?;
-    let residual = (axes
-        .iter()
-        .map(|(ab, ac)| {
-            let m = q * ac;
-            ab.cross(&m).norm().atan2(ab.dot(&m)).powi(2)
-        })
-        .sum::<f64>()
-        / axes.len() as f64)
-        .sqrt();
+    if range > 0.0 {
+        let centre = best.as_ref().map_or(0.0, |b| b.offset_s);
+        for k in -5..=5 {
+            consider(centre + k as f64 * 0.001, &mut best);
+        }
+    }
+    let best = best?;
     Some(HandEye {
-        body_from_camera: q,
-        pairs: axes.len(),
-        residual_rad: residual,
-        unresolved_axis,
+        body_from_camera: best.rotation,
+        pairs: best.pairs,
+        residual_rad: best.residual_rad,
+        unresolved_axis: best.unresolved_axis,
+        time_offset_s: best.offset_s,
     })
 }
 

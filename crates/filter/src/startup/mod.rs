@@ -19,7 +19,8 @@ use handeye::HandEye;
 use isfm_proto::{FeatureFrame, ImuSample};
 
 /// How the hand-eye start-up works.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct HandEyeOptions {
     /// A camera whose rotation prior σ is wider than this, rad, starts
     /// with hand-eye calibration.
@@ -38,6 +39,14 @@ pub struct HandEyeOptions {
     /// Sensor time after the first input after which the start-up gives
     /// up and the filter starts from the prior, s.
     pub give_up_s: f64,
+    /// An estimate whose axes fit worse than this (RMS, rad) is refused,
+    /// and the start-up tries again later: a bad rotation accepted is
+    /// worse than a start a few seconds late.
+    pub max_residual_rad: f64,
+    /// The camera-IMU time offset is searched within ± this, s, with the
+    /// rotation (0: taken as zero); the filter starts its own estimate
+    /// there.
+    pub time_offset_range_s: f64,
 }
 
 impl Default for HandEyeOptions {
@@ -50,6 +59,8 @@ impl Default for HandEyeOptions {
             window_s: 8.0,
             retry_s: 4.0,
             give_up_s: 30.0,
+            max_residual_rad: 5f64.to_radians(),
+            time_offset_range_s: 0.1,
         }
     }
 }
@@ -88,6 +99,7 @@ pub struct HandEyeStartup {
     first_frame_ns: Option<i64>,
     next_try_ns: i64,
     done: bool,
+    refused: u32,
 }
 
 /// Nanoseconds of a span in seconds (saturating).
@@ -120,6 +132,7 @@ impl HandEyeStartup {
             first_frame_ns: None,
             next_try_ns: i64::MAX,
             done: false,
+            refused: 0,
         })
     }
 
@@ -127,6 +140,20 @@ impl HandEyeStartup {
     /// with them after.
     pub fn priors(&self) -> &[CameraPrior] {
         &self.priors
+    }
+
+    /// Estimates refused so far for fitting worse than
+    /// [`HandEyeOptions::max_residual_rad`].
+    pub fn refused(&self) -> u32 {
+        self.refused
+    }
+
+    /// The camera-IMU time offset the estimates found (their mean), s,
+    /// once found.
+    pub fn time_offset_s(found: &[HandEyeFound]) -> Option<f64> {
+        (!found.is_empty()).then(|| {
+            found.iter().map(|f| f.estimate.time_offset_s).sum::<f64>() / found.len() as f64
+        })
     }
 
     /// The next IMU sample, in time order with the frames.
@@ -179,19 +206,26 @@ impl HandEyeStartup {
             if p.rotation_sigma_rad <= o.above_rad {
                 continue;
             }
-            let sigma_n = self.pixel_sigma_px / p.intrinsics.fx.max(1.0);
+            let pairs = handeye::PairOptions {
+                gap: o.pair_gap_frames,
+                stride: o.pair_stride_frames,
+                min_angle_rad: o.min_turn_rad,
+                sigma_n: self.pixel_sigma_px / p.intrinsics.fx.max(1.0),
+                time_offset_range_s: o.time_offset_range_s,
+            };
             let estimate = handeye::estimate(
                 &self.imu,
                 &self.frames,
                 p.camera,
                 from_ns,
                 to_ns,
-                o.pair_gap_frames,
-                o.pair_stride_frames,
-                o.min_turn_rad,
-                sigma_n,
+                &pairs,
                 &p.body_from_camera.rotation,
             )?;
+            if estimate.residual_rad > o.max_residual_rad {
+                self.refused += 1;
+                return None;
+            }
             found.push((k, estimate));
         }
         for (k, he) in &found {

@@ -173,6 +173,9 @@ impl Covariance {
         apply_rows(&mut self.phi);
         self.pending += 1;
         noise(&mut self.core);
+        // F·(F·P)ᵀ is symmetric only up to rounding; the flush copies the
+        // core into the full covariance, which must be exactly symmetric.
+        self.core = (self.core + self.core.transpose()) * 0.5;
     }
 
     /// A Kalman update by measurements of core states only, in the
@@ -187,13 +190,14 @@ impl Covariance {
         h: &SMatrix<f64, M, CORE>,
         r: &SVector<f64, M>,
         noise: &SVector<f64, M>,
-    ) -> Option<SVector<f64, CORE>> {
+    ) -> Option<(SVector<f64, CORE>, SMatrix<f64, M, M>)> {
         // P_cc is symmetric: P_cc·Hᵀ = (H·P_cc)ᵀ.
         let pht: SMatrix<f64, CORE, M> = sparse_rows_times(h, &self.core).transpose();
         let mut s: SMatrix<f64, M, M> = h * pht;
         for d in 0..M {
             s[(d, d)] += noise[d];
         }
+        let s_out = s;
         let chol = s.cholesky()?;
         let g: SMatrix<f64, M, CORE> = sparse_rows_times(h, &self.phi);
         let sinv_r = chol.solve(r);
@@ -204,7 +208,7 @@ impl Covariance {
         self.phi -= k * g;
         self.core -= k * pht.transpose();
         self.core = (self.core + self.core.transpose()) * 0.5;
-        Some(k * r)
+        Some((k * r, s_out))
     }
 
     /// Applies the pending IMU updates to the passive blocks, so that the
@@ -301,6 +305,15 @@ impl Covariance {
         }
     }
 
+    /// Adds `q` to the variance of core state `i` (its uncertainty
+    /// widened: what is known of it is no longer trusted). Needs a flushed
+    /// covariance.
+    pub fn widen_core(&mut self, i: usize, q: f64) {
+        debug_assert!(i < CORE && self.pending == 0);
+        self.core[(i, i)] += q;
+        self.full[(i, i)] += q;
+    }
+
     /// Adds `q` to the variance of passive state `i` (a random walk of a
     /// state nothing measures between frames). Needs a flushed covariance.
     pub fn add_variance(&mut self, i: usize, q: f64) {
@@ -310,20 +323,48 @@ impl Covariance {
 
     // --- Augmentation, marginalisation, change of variables ----------
 
-    /// Inserts, before index `at`, states whose errors are copies of the
-    /// states `of` (a pose clone): their rows and columns are copies.
-    /// Needs a flushed covariance.
-    pub fn augment_copy(&mut self, at: usize, of: &[usize]) {
+    /// Inserts, before index `at`, states whose errors are `a · δx[cols]`
+    /// (a pose clone: the pose's error, moved by the time offset's). Needs
+    /// a flushed covariance.
+    pub fn augment_linear(&mut self, at: usize, cols: &[usize], a: &DMatrix<f64>) {
         debug_assert_eq!(self.pending, 0);
+        debug_assert_eq!(a.ncols(), cols.len());
         let n = self.dim();
-        let k = of.len();
-        let from = |i: usize| match i {
-            i if i < at => i,
-            i if i < at + k => of[i - at],
-            i => i - k,
-        };
+        let k = a.nrows();
+        // B = A·P[cols, :], the new states' covariance with every old one.
+        let mut b = DMatrix::zeros(k, n);
+        for (c, &i) in cols.iter().enumerate() {
+            for r in 0..k {
+                let w = a[(r, c)];
+                if w != 0.0 {
+                    for (col, x) in self.full.column(i).iter().enumerate() {
+                        b[(r, col)] += w * x;
+                    }
+                }
+            }
+        }
+        let mut bb = DMatrix::zeros(k, k);
+        for r in 0..k {
+            for q in 0..k {
+                bb[(r, q)] = cols
+                    .iter()
+                    .enumerate()
+                    .map(|(c, &i)| b[(r, i)] * a[(q, c)])
+                    .sum::<f64>();
+            }
+        }
+        // Exactly symmetric, as every operation keeps the covariance.
+        let bb = (&bb + bb.transpose()) * 0.5;
         let old = &self.full;
-        self.full = DMatrix::from_fn(n + k, n + k, |i, j| old[(from(i), from(j))]);
+        self.full = DMatrix::from_fn(n + k, n + k, |i, j| match (i, j) {
+            (i, j) if i < at && j < at => old[(i, j)],
+            (i, j) if i >= at + k && j >= at + k => old[(i - k, j - k)],
+            (i, j) if i < at && j >= at + k => old[(i, j - k)],
+            (i, j) if i >= at + k && j < at => old[(i - k, j)],
+            (i, j) if i >= at && i < at + k && j >= at && j < at + k => bb[(i - at, j - at)],
+            (i, j) if i >= at && i < at + k => b[(i - at, if j < at { j } else { j - k })],
+            (i, j) => b[(j - at, if i < at { i } else { i - k })],
+        });
     }
 
     /// Appends three states (a point's parameters) whose error is

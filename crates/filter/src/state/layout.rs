@@ -1,6 +1,6 @@
 //! Which error-state index is which state.
 //!
-//! `n = 30 + 6·cameras + 6·clones + 3·points`:
+//! `n = 30 + 6·cameras + 1 + 6·clones + 3·points`:
 //!
 //! | index | state | model |
 //! | --- | --- | --- |
@@ -15,8 +15,9 @@
 //! | 24 | gyro bias | random walk |
 //! | 27 | accelerometer bias | random walk |
 //! | 30 + 6k | camera k mounting: δφ (right perturbation), T_bc | constant (random walk) |
-//! | 30 + 6K + 6c | pose clone c: δθ, T | constant |
-//! | 30 + 6K + 6C + 3i | point i: y0 (2), log-depth ρ | constant |
+//! | 30 + 6K | the camera-IMU time offset t_d, s | constant |
+//! | 31 + 6K + 6c | pose clone c: δθ, T | constant |
+//! | 31 + 6K + 6C + 3i | point i: y0 (2), log-depth ρ | constant |
 //!
 //! The first [`CORE`] are the core (what the IMU moves and measures); the
 //! rest are passive. The offsets of the passive blocks depend on how many
@@ -46,7 +47,20 @@ pub const BA: usize = 27;
 pub const CORE: usize = 30;
 /// Error states per camera mounting: δφ, then the translation.
 pub const MOUNT: usize = 6;
+/// Error states of the time offset (one for the rig).
+pub const TIME_OFFSET: usize = 1;
 /// Error states per pose clone: δθ, then the position.
 pub const CLONE: usize = 6;
 /// Error states per point: y0 (2), then the log-depth.
 pub const POINT: usize = 3;
+
+/// The states a point's observation depends on besides the point: the
+/// body pose (6), the camera's mounting (6) and the time offset (1).
+pub const POSE_MOUNT: usize = 13;
+
+/// A perturbation of the pose, a mounting and the time offset, in the
+/// order of [`POSE_MOUNT`]'s states.
+pub type PoseMountDx = [f64; POSE_MOUNT];
+
+/// [`PoseMountDx`] and a clone's pose (6) after it.
+pub type CloneDx = [f64; POSE_MOUNT + CLONE];

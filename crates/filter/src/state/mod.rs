@@ -155,6 +155,12 @@ pub(crate) struct State {
     pub(crate) next_clone_id: u64,
     /// The points, in the order of the error state.
     pub(crate) points: Vec<Point>,
+    /// The camera-IMU time offset, s: an image stamped `t` was taken at
+    /// IMU time `t + time_offset_s` (one for the rig).
+    pub(crate) time_offset_s: f64,
+    /// Whether the time offset is estimated; if not it is a Schmidt
+    /// consider state, its uncertainty kept in every innovation.
+    pub(crate) time_offset_free: bool,
     /// The error-state covariance.
     pub(crate) cov: Covariance,
 }
@@ -177,10 +183,15 @@ impl State {
     pub(crate) fn mount_index(&self, k: usize) -> usize {
         CORE + MOUNT * k
     }
-    /// The error-state indices of the body pose (δθ, p) and camera `k`'s
-    /// mounting (δφ, p_bc): what a point's observation depends on besides
-    /// the point.
-    pub(crate) fn pose_mount_columns(&self, k: usize) -> [usize; 12] {
+    /// The error-state index of the time offset.
+    pub(crate) fn time_offset_index(&self) -> usize {
+        CORE + MOUNT * self.mounts.len()
+    }
+    /// The error-state indices of the body pose (δθ, p), camera `k`'s
+    /// mounting (δφ, p_bc) and the time offset: what a point's
+    /// observation depends on besides the point ([`PoseMountDx`] is a
+    /// perturbation of them).
+    pub(crate) fn pose_mount_columns(&self, k: usize) -> [usize; POSE_MOUNT] {
         let mi = self.mount_index(k);
         [
             TH,
@@ -195,16 +206,17 @@ impl State {
             mi + 3,
             mi + 4,
             mi + 5,
+            self.time_offset_index(),
         ]
     }
     pub(crate) fn clone_base(&self) -> usize {
-        CORE + MOUNT * self.mounts.len()
+        self.time_offset_index() + TIME_OFFSET
     }
     pub(crate) fn point_base(&self) -> usize {
         self.clone_base() + CLONE * self.clones.len()
     }
     /// Indices of the consider states (reference points' `y0`, mounting
-    /// translations not yet released).
+    /// translations not yet released, a time offset not estimated).
     pub(crate) fn consider_indices(&self) -> Vec<usize> {
         let base = self.point_base();
         let mut out = Vec::new();
@@ -213,6 +225,9 @@ impl State {
                 let mi = self.mount_index(k);
                 out.extend(mi + 3..mi + 6);
             }
+        }
+        if !self.time_offset_free {
+            out.push(self.time_offset_index());
         }
         for (i, pt) in self.points.iter().enumerate() {
             if pt.reference {
@@ -247,7 +262,9 @@ impl State {
             m.r_bc = renorm(m.r_bc * exp(&v3(i)));
             m.p_bc += v3(i + 3);
         }
-        let cb = MOUNT * self.mounts.len();
+        let td = MOUNT * self.mounts.len();
+        self.time_offset_s += dx[td];
+        let cb = td + TIME_OFFSET;
         for (i, c) in self.clones.iter_mut().enumerate() {
             let j = cb + CLONE * i;
             c.r = renorm(c.r * exp(&v3(j)));
@@ -288,33 +305,40 @@ impl State {
         let (anchor, _) = self.anchor_of(pt);
         Some(point_world(&anchor, &m.r_bc, &m.p_bc, &pt.y0, pt.rho))
     }
-    pub(crate) fn world_from_camera(&self, k: usize, dx: &[f64; 12]) -> Isometry3<f64> {
+    pub(crate) fn world_from_camera(&self, k: usize, dx: &PoseMountDx) -> Isometry3<f64> {
         self.world_from_body(dx) * self.body_from_camera(k, dx)
     }
-    /// The body pose moved by `dx[0..6]` (δθ, δp).
-    pub(crate) fn world_from_body(&self, dx: &[f64; 12]) -> Isometry3<f64> {
+    /// The body pose at the image's time moved by `dx` (δθ, δp, and the
+    /// time offset's error `dx[12]`: the body moves on by `ω·δt` and
+    /// `v·δt` in it).
+    pub(crate) fn world_from_body(&self, dx: &PoseMountDx) -> Isometry3<f64> {
         let v = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
-        Isometry3::from_parts(Translation3::from(self.p + v(3)), self.r * exp(&v(0)))
+        let dt = dx[POSE_MOUNT - 1];
+        Isometry3::from_parts(
+            Translation3::from(self.p + v(3) + self.v * dt),
+            self.r * exp(&(v(0) + self.omega * dt)),
+        )
     }
     /// Camera `k`'s mounting moved by `dx[6..12]` (δφ, δp_bc).
-    pub(crate) fn body_from_camera(&self, k: usize, dx: &[f64; 12]) -> Isometry3<f64> {
+    pub(crate) fn body_from_camera(&self, k: usize, dx: &PoseMountDx) -> Isometry3<f64> {
         let v = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
         let m = &self.mounts[k];
         Isometry3::from_parts(Translation3::from(m.p_bc + v(9)), m.r_bc * exp(&v(6)))
     }
-    /// Clone `ci`'s body pose moved by `dx[12..18]` (δθ, δp), composed with
+    /// Clone `ci`'s body pose moved by `dx[13..19]` (δθ, δp), composed with
     /// camera `k`'s mounting moved by `dx[6..12]`.
     pub(crate) fn world_from_clone_camera(
         &self,
         k: usize,
         ci: usize,
-        dx: &[f64; 18],
+        dx: &CloneDx,
     ) -> Isometry3<f64> {
         let v = |i: usize| Vector3::new(dx[i], dx[i + 1], dx[i + 2]);
         let c = &self.clones[ci];
-        let body = Isometry3::from_parts(Translation3::from(c.p + v(15)), c.r * exp(&v(12)));
-        let mut m = [0.0; 12];
-        m.copy_from_slice(&dx[..12]);
+        let at = POSE_MOUNT;
+        let body = Isometry3::from_parts(Translation3::from(c.p + v(at + 3)), c.r * exp(&v(at)));
+        let mut m = [0.0; POSE_MOUNT];
+        m.copy_from_slice(&dx[..POSE_MOUNT]);
         body * self.body_from_camera(k, &m)
     }
     /// The current mounting of camera `k`, pending corrections included.

@@ -119,13 +119,14 @@ pub(crate) mod fixtures {
         f.state.acc = world.rotation * f.state.acc;
         f.state.jerk = world.rotation * f.state.jerk;
         f.maybe_clone().expect("a first clone");
-        let xw = f.state.world_from_camera(0, &[0.0; 12]) * nalgebra::Point3::new(0.4, -0.3, 3.0);
-        let then = f.state.world_from_camera(0, &[0.0; 12]).inverse() * xw;
+        let xw = f.state.world_from_camera(0, &[0.0; POSE_MOUNT])
+            * nalgebra::Point3::new(0.4, -0.3, 3.0);
+        let then = f.state.world_from_camera(0, &[0.0; POSE_MOUNT]).inverse() * xw;
         f.predict_to(400_000_000);
         f.state.flush();
         f.state.r *= exp(&Vector3::new(0.05, -0.02, 0.03));
         f.state.p += world.rotation * Vector3::new(0.6, -0.3, 0.1);
-        let now = f.state.world_from_camera(0, &[0.0; 12]).inverse() * xw;
+        let now = f.state.world_from_camera(0, &[0.0; POSE_MOUNT]).inverse() * xw;
         let z = Vector2::new(now.x / now.z, now.y / now.z);
         let zc = Vector2::new(then.x / then.z, then.y / then.z);
         (f, z, zc, xw.coords)

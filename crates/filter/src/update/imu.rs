@@ -54,11 +54,39 @@ impl Filter {
         h.fixed_view_mut::<1, 3>(6, GRAV)
             .copy_from(&(self.state.gravity.transpose() / gn));
         r[6] = self.cfg.gravity.norm_m_s2 - gn;
-        let sg = self.cfg.imu.gyro_noise_density.powi(2) * self.cfg.imu.rate_hz;
-        let sa = self.cfg.imu.accel_noise_density.powi(2) * self.cfg.imu.rate_hz;
+        let sg = self.cfg.imu.gyro_noise_density.powi(2)
+            * self.cfg.imu.rate_hz
+            * self.imu_scale[0].variance_scale();
+        let sa = self.cfg.imu.accel_noise_density.powi(2)
+            * self.cfg.imu.rate_hz
+            * self.imu_scale[1].variance_scale();
         let sn = self.cfg.gravity.norm_sigma_m_s2.powi(2);
         let noise = SVector::<f64, 7>::from([sg, sg, sg, sa, sa, sa, sn]);
-        self.core_update(&h, &r, &noise);
+        let Some(s) = self.core_update(&h, &r, &noise) else {
+            return;
+        };
+        if self.cfg.adapt.imu_noise {
+            self.learn_imu_noise(&r, &s, [sg, sa]);
+        }
+    }
+
+    /// The IMU noise's scales from this sample's innovation `r` and its
+    /// covariance `s` (gyro rows 0–2, accelerometer 3–5; `r_var` each's
+    /// noise variance), see [`crate::adaptation`].
+    fn learn_imu_noise(&mut self, r: &SVector<f64, 7>, s: &SMatrix<f64, 7, 7>, r_var: [f64; 2]) {
+        let a = &self.cfg.adapt;
+        let batch = (a.imu_window_s * self.cfg.imu.rate_hz / 10.0).max(1.0) as usize;
+        let gain = 0.1;
+        for (part, at) in [(0, 0), (1, 3)] {
+            let block: Matrix3<f64> = s.fixed_view::<3, 3>(at, at).into_owned();
+            let Some(inv) = block.try_inverse() else {
+                continue;
+            };
+            let rp = r.fixed_rows::<3>(at).into_owned();
+            let nu = (rp.transpose() * inv * rp)[(0, 0)];
+            let share = 3.0 * r_var[part] / block.trace().max(1e-300);
+            self.imu_scale[part].push(nu, share, batch, gain, a.imu_scale_max);
+        }
     }
 }
 

@@ -22,21 +22,22 @@ use nalgebra::{SMatrix, SVector};
 impl Filter {
     /// A Kalman update by measurements of core states only, in the
     /// compressed form ([`crate::state::Covariance::core_update`]).
-    /// `false`, and counted, when the innovation covariance is singular.
+    /// Returns the innovation covariance it used; `None`, and counted, when
+    /// that is singular.
     pub(crate) fn core_update<const M: usize>(
         &mut self,
         h: &SMatrix<f64, M, CORE>,
         r: &SVector<f64, M>,
         noise: &SVector<f64, M>,
-    ) -> bool {
+    ) -> Option<SMatrix<f64, M, M>> {
         match self.state.cov.core_update(h, r, noise) {
-            Some(dc) => {
+            Some((dc, s)) => {
                 self.state.inject_core(dc.as_slice());
-                true
+                Some(s)
             }
             None => {
                 self.stats.singular_updates += 1;
-                false
+                None
             }
         }
     }

@@ -38,6 +38,8 @@ pub fn state(
         gyro_bias_rad_s: [0.0; 3],
         accel_bias_m_s2: [0.0; 3],
         cameras,
+        time_offset_s: 0.0,
+        time_offset_sigma_s: 0.0,
         covariance,
         num_points: 0,
         flags: StatusFlags::empty(),

@@ -52,6 +52,14 @@ impl Filter {
         // other observation, and then the update its `S`, without another
         // pass over `P·Hᵀ`.
         let all = self.linearise(obs);
+        // At a standstill the same patches are tracked from the same
+        // viewpoint, and their errors repeat from frame to frame instead
+        // of being white: the innovations would say the noise is smaller
+        // than it is, so the noise is learnt in motion only.
+        if self.cfg.adapt.pixel_noise && !self.stillness.is_still() {
+            self.learn_pixel_noise(k, &all);
+        }
+        report.pixel_sigma_px = self.state.mounts[k].pixel_sigma_px;
         let obs = all.obs.clone();
         let obs = &obs;
         let s_all = &all.s;
@@ -73,8 +81,10 @@ impl Filter {
             .filter(|&i| chi2_of(&all, i) < 4.0 * self.cfg.camera.chi2_gate)
             .collect();
         // The threshold is in raw pixels: in normalised coordinates it is
-        // the residual's Mahalanobis distance under the pixel noise.
-        let thr2 = (self.cfg.camera.ransac_threshold_px / self.cfg.camera.pixel_sigma_px).powi(2);
+        // the residual's Mahalanobis distance under the pixel noise (the
+        // learnt one, which `noise` holds).
+        let thr2 =
+            (self.cfg.camera.ransac_threshold_px / self.state.mounts[k].pixel_sigma_px).powi(2);
         let noise_inv: Vec<Matrix2<f64>> = obs
             .iter()
             .map(|o| o.noise.try_inverse().unwrap_or_else(Matrix2::zeros))
@@ -207,6 +217,31 @@ impl Filter {
             report.mean_innovation_px = [mean.x * f, mean.y * f];
         }
         report
+    }
+
+    /// Camera `k`'s pixel noise from this frame's innovations, before any
+    /// gate (see [`crate::adaptation`]); used from the next frame on.
+    fn learn_pixel_noise(&mut self, k: usize, all: &Linearised) {
+        let samples: Vec<(f64, f64)> = all
+            .obs
+            .iter()
+            .enumerate()
+            .filter_map(|(i, o)| {
+                let s = all.s.fixed_view::<2, 2>(2 * i, 2 * i).into_owned();
+                let inv = s.try_inverse()?;
+                let nu = (o.r.transpose() * inv * o.r)[(0, 0)];
+                Some((nu, o.noise.trace() / s.trace().max(1e-300)))
+            })
+            .collect();
+        let a = &self.cfg.adapt;
+        let Some(step) = crate::adaptation::pixel_step(&samples, 1.0 / a.pixel_frames.max(1.0))
+        else {
+            return;
+        };
+        let m = &mut self.state.mounts[k];
+        let sigma = (m.pixel_sigma_px * (0.5 * step).exp())
+            .clamp(a.pixel_sigma_min_px, a.pixel_sigma_max_px);
+        m.pixel_sigma_px = sigma;
     }
 
     /// An iterated EKF update by a set of observations, linearised first

@@ -10,14 +10,16 @@ use crate::so3::exp;
 use crate::state::layout::*;
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix2, Translation3, Vector2, Vector3};
 
-/// An observation of a point in the state, linearised.
-/// Columns of one observation's Jacobian (see [`Obs`]).
-pub(crate) const OBS_COLS: usize = 21;
-/// Of those, the ones used without an anchor clone: pose, mounting, point.
-pub(crate) const OBS_COLS_NO_CLONE: usize = 15;
+/// Columns of one observation's Jacobian (see [`Obs`]): the pose, the
+/// mounting and the time offset ([`POSE_MOUNT`]), the point (3) and its
+/// anchor clone's pose (6).
+pub(crate) const OBS_COLS: usize = POSE_MOUNT + 3 + CLONE;
+/// Of those, the ones used without an anchor clone.
+pub(crate) const OBS_COLS_NO_CLONE: usize = POSE_MOUNT + 3;
 /// The point's log-depth among them.
-pub(crate) const OBS_RHO: usize = 14;
+pub(crate) const OBS_RHO: usize = POSE_MOUNT + 2;
 
+/// An observation of a point in the state, linearised.
 #[derive(Clone)]
 pub(crate) struct Obs {
     /// The point's index.
@@ -63,21 +65,32 @@ impl Linearised {
 }
 
 /// The two Jacobian rows of an observation on its [`OBS_COLS`] columns;
-/// the anchor clone's six are zero without one.
-pub(crate) fn obs_rows(pred: &PointPrediction, with_clone: bool) -> [[f64; OBS_COLS]; 2] {
+/// the anchor clone's six are zero without one. The time offset's column
+/// is the pose's moved by the body's motion: an error `δt` in the offset
+/// is a pose seen `ω·δt` turned and `v·δt` moved (`omega` in the body,
+/// `velocity` in the world).
+pub(crate) fn obs_rows(
+    pred: &PointPrediction,
+    with_clone: bool,
+    omega: &Vector3<f64>,
+    velocity: &Vector3<f64>,
+) -> [[f64; OBS_COLS]; 2] {
     let mut h = [[0.0; OBS_COLS]; 2];
+    let by_time = pred.by_theta * omega + pred.by_position * velocity;
+    let (pt, an) = (POSE_MOUNT, POSE_MOUNT + 3);
     for (row, hr) in h.iter_mut().enumerate() {
         for c in 0..3 {
             hr[c] = pred.by_theta[(row, c)];
             hr[3 + c] = pred.by_position[(row, c)];
             hr[6 + c] = pred.by_mount_rotation[(row, c)];
             hr[9 + c] = pred.by_mount_translation[(row, c)];
-            hr[12 + c] = pred.by_point[(row, c)];
+            hr[pt + c] = pred.by_point[(row, c)];
             if with_clone {
-                hr[15 + c] = pred.by_anchor_theta[(row, c)];
-                hr[18 + c] = pred.by_anchor_position[(row, c)];
+                hr[an + c] = pred.by_anchor_theta[(row, c)];
+                hr[an + 3 + c] = pred.by_anchor_position[(row, c)];
             }
         }
+        hr[POSE_MOUNT - 1] = by_time[row];
     }
     h
 }
@@ -100,7 +113,9 @@ impl Filter {
         let j = base + 3 * i;
         // Where the observation is linearised: the estimate, or an iterate.
         let (mut anchor, anchor_clone) = self.state.anchor_of(pt);
-        let ab = anchor_clone.map(|ci| self.state.clone_base() + 6 * ci);
+        let ab = anchor_clone.map(|ci| self.state.clone_base() + CLONE * ci);
+        let td = self.state.time_offset_index();
+        let (omega, vel) = (self.state.omega, self.state.v);
         let (r, p, r_bc, p_bc, y0, rho) = match dx {
             None => (self.state.r, self.state.p, m.r_bc, m.p_bc, pt.y0, pt.rho),
             Some(d) => {
@@ -112,8 +127,8 @@ impl Filter {
                     );
                 }
                 (
-                    self.state.r * exp(&v3(TH)),
-                    self.state.p + v3(POS),
+                    self.state.r * exp(&(v3(TH) + omega * d[td])),
+                    self.state.p + v3(POS) + vel * d[td],
                     m.r_bc * exp(&v3(mi)),
                     m.p_bc + v3(mi + 3),
                     pt.y0 + Vector2::new(d[j], d[j + 1]),
@@ -135,15 +150,15 @@ impl Filter {
             );
         }
         let mut cols = [0; OBS_COLS];
-        cols[..12].copy_from_slice(&self.state.pose_mount_columns(k));
-        cols[12..15].copy_from_slice(&[j, j + 1, j + 2]);
+        cols[..POSE_MOUNT].copy_from_slice(&self.state.pose_mount_columns(k));
+        cols[POSE_MOUNT..POSE_MOUNT + 3].copy_from_slice(&[j, j + 1, j + 2]);
         // A fixed anchor leaves the last six columns at zero (any index).
         if let Some(a) = ab {
-            for (c, col) in cols[15..].iter_mut().enumerate() {
+            for (c, col) in cols[POSE_MOUNT + 3..].iter_mut().enumerate() {
                 *col = a + c;
             }
         }
-        let h = obs_rows(&pred, ab.is_some());
+        let h = obs_rows(&pred, ab.is_some(), &omega, &vel);
         let mut innovation = z - pred.h;
         let mut extra = Matrix2::zeros();
         let var_rho = self.state.cov.get(j + 2, j + 2);
@@ -167,8 +182,8 @@ impl Filter {
             const EPS: f64 = 1e-3;
             let at = |rho: f64| predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, rho);
             if let (Some(up), Some(down)) = (at(rho + EPS), at(rho - EPS)) {
-                let hu = obs_rows(&up, ab.is_some());
-                let hd = obs_rows(&down, ab.is_some());
+                let hu = obs_rows(&up, ab.is_some(), &omega, &vel);
+                let hd = obs_rows(&down, ab.is_some(), &omega, &vel);
                 let used = if ab.is_some() {
                     OBS_COLS
                 } else {
@@ -228,9 +243,9 @@ impl Filter {
         let Some(first) = obs.first() else {
             return out;
         };
-        let shared = &first.cols[..12];
-        debug_assert!(obs.iter().all(|o| o.cols[..12] == *shared));
-        let h_shared = DMatrix::from_fn(12, m, |c, a| obs[a / 2].h[a % 2][c]);
+        let shared = &first.cols[..POSE_MOUNT];
+        debug_assert!(obs.iter().all(|o| o.cols[..POSE_MOUNT] == *shared));
+        let h_shared = DMatrix::from_fn(POSE_MOUNT, m, |c, a| obs[a / 2].h[a % 2][c]);
         out.gemm(
             1.0,
             &self.state.cov.full().select_columns(shared),
@@ -242,7 +257,10 @@ impl Filter {
         for (j, o) in obs.iter().enumerate() {
             for row in 0..2 {
                 let d = &mut dst[(2 * j + row) * n..(2 * j + row + 1) * n];
-                for (&c, &h) in o.cols[12..].iter().zip(o.h[row][12..].iter()) {
+                for (&c, &h) in o.cols[POSE_MOUNT..]
+                    .iter()
+                    .zip(o.h[row][POSE_MOUNT..].iter())
+                {
                     if h != 0.0 {
                         // Column c of the symmetric P is its row c.
                         for (x, p) in d.iter_mut().zip(&cov[c * n..(c + 1) * n]) {
@@ -332,6 +350,11 @@ mod tests {
         // on the log-depth's row and column. Here that Hessian comes from
         // second differences of the prediction itself.
         let mut f = moving_filter();
+        // The time offset held exact: its column's large variance (tens of
+        // ms at a fast turn) would make the finite differences, not the
+        // terms, the limit of this test (its column is checked below).
+        let td = f.state.time_offset_index();
+        f.state.cov.full_mut()[(td, td)] = 0.0;
         let z = Vector2::new(0.1, -0.05);
         f.add_point(0, 7, z, 4.0, 0.6);
         f.state.flush();
@@ -398,5 +421,38 @@ mod tests {
         let h = SMatrix::<f64, 2, OBS_COLS_NO_CLONE>::from_fn(|a, c| second.h[a][c]);
         let first = h * p * h.transpose();
         assert!(second.extra.trace() > 0.2 * first.trace());
+    }
+
+    #[test]
+    fn the_time_offset_column_matches_finite_differences() {
+        // An image taken δt later than the filter thinks sees the body
+        // turned by ω·δt and moved by v·δt.
+        let mut f = moving_filter();
+        // First order only: the second-order terms shift the prediction.
+        f.cfg.camera.depth_second_order = false;
+        f.add_point(0, 7, Vector2::new(0.1, -0.05), 4.0, 0.6);
+        f.state.flush();
+        f.state.p += Vector3::new(0.03, -0.01, 0.02);
+        let z = Vector2::new(0.1, -0.05);
+        let o = f.observe(0, 0, z, None).expect("in front");
+        let td = f.state.time_offset_index();
+        assert_eq!(o.cols[POSE_MOUNT - 1], td);
+        let n = f.dim();
+        let h = 1e-6;
+        let at = |e: f64| {
+            let mut dx = DVector::zeros(n);
+            dx[td] = e;
+            z - f.observe(0, 0, z, Some(&dx)).expect("in front").r
+        };
+        let fd = (at(h) - at(-h)) / (2.0 * h);
+        for row in 0..2 {
+            let got = o.h[row][POSE_MOUNT - 1];
+            assert!(
+                (got - fd[row]).abs() < 1e-6 * fd[row].abs().max(1.0),
+                "row {row}: {got} against {}",
+                fd[row]
+            );
+        }
+        assert!(fd.norm() > 1e-3, "the body moves, so the offset shows");
     }
 }
