@@ -257,7 +257,7 @@ fn inertial_only(
     let mut filter = isfm_filter::Filter::new(config, priors);
     let mut out = Vec::with_capacity(sim.imu.len());
     replay(&mut filter, &sim.imu, &[], |f, step| {
-        if let Step::Imu { accepted: true, .. } = step {
+        if let (Step::Imu { accepted: true, .. }, true) = (step, f.is_initialized()) {
             let e = f.estimate();
             if let Some(p) = e.world_from_body.to_nalgebra() {
                 out.push(StampedPose {

@@ -2,7 +2,9 @@
 //! follows the ground truth, nothing is lost flat out, and the estimator
 //! rides out the death of its feature source.
 
-use crate::util::{start_estimator, test_session, vehicle, within, write_dataset, Service};
+use crate::util::{
+    start_estimator, test_session, vehicle, within, write_dataset, Service, WARM_UP,
+};
 use isfm_bus::{HealthCounters, TypedSubscriber};
 use isfm_proto::state::cov_index;
 use isfm_proto::{topics, GroundTruth, StateEstimate, StatusFlags};
@@ -77,7 +79,7 @@ async fn simulated_run_through_the_estimator_follows_ground_truth() {
     // 8 s at 200 Hz, both ends included.
     const SAMPLES: usize = 8 * 200 + 1;
     within("every state and ground truth", async {
-        while gt.len() < SAMPLES || est.len() < SAMPLES {
+        while gt.len() < SAMPLES || est.len() < SAMPLES - WARM_UP {
             tokio::select! {
                 s = states.recv() => est.push(s.expect("session open").payload),
                 g = truth.recv() => {
@@ -89,7 +91,7 @@ async fn simulated_run_through_the_estimator_follows_ground_truth() {
     })
     .await;
     assert!(sim.wait().await.success());
-    assert_eq!(est.len(), SAMPLES, "states lost or duplicated");
+    assert_eq!(est.len(), SAMPLES - WARM_UP, "states lost or duplicated");
     assert!(
         est.windows(2).all(|w| w[0].stamp_ns < w[1].stamp_ns),
         "states out of order"
@@ -143,7 +145,7 @@ async fn the_fast_state_runs_ahead_of_the_filter_and_agrees_with_it() {
     let mut predicted: Vec<StateEstimate> = Vec::new();
     let last_ns = 4_000_000_000;
     within("every filtered state", async {
-        while filtered.len() < SAMPLES {
+        while filtered.len() < SAMPLES - WARM_UP {
             tokio::select! {
                 s = states.recv() => {
                     let s = s.expect("session open").payload;
@@ -163,7 +165,7 @@ async fn the_fast_state_runs_ahead_of_the_filter_and_agrees_with_it() {
     // Paced at real time nothing is dropped; the first sample has no
     // filtered state to start from.
     assert!(
-        predicted.len() >= SAMPLES - 1,
+        predicted.len() >= SAMPLES - WARM_UP - 1,
         "{} fast states of {SAMPLES}",
         predicted.len()
     );
@@ -316,7 +318,7 @@ async fn estimator_service_calibrates_from_an_identity_prior() {
     const SAMPLES: usize = 20 * 200 + 1;
     let mut est: Vec<StateEstimate> = Vec::with_capacity(SAMPLES);
     within("every state", async {
-        while est.len() < SAMPLES {
+        while est.len() < SAMPLES - WARM_UP {
             est.push(states.recv().await.expect("session open").payload);
         }
     })
@@ -411,7 +413,7 @@ async fn a_pause_in_the_input_does_not_end_the_hand_eye_warm_up() {
     for fr in f {
         frames.put(fr).await.unwrap();
     }
-    let samples = sim.imu.len();
+    let samples = sim.imu.len() - WARM_UP;
     let mut est: Vec<StateEstimate> = Vec::with_capacity(samples);
     within("every state", async {
         while est.len() < samples {

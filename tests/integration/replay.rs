@@ -19,11 +19,14 @@ const SAMPLES: usize = 6 * 200 + 1;
 /// 6 s of one 20 Hz camera, both ends included.
 const FRAMES: u64 = 6 * 20 + 1;
 
-/// Collects `SAMPLES` states of `v`.
+/// The states of a run: one per IMU sample after the warm-up.
+const STATES: usize = SAMPLES - crate::util::WARM_UP;
+
+/// Collects `STATES` states of `v`.
 async fn all_states(states: &mut TypedSubscriber<StateEstimate>, what: &str) -> Vec<StateEstimate> {
-    let mut out = Vec::with_capacity(SAMPLES);
+    let mut out = Vec::with_capacity(STATES);
     within(what, async {
-        while out.len() < SAMPLES {
+        while out.len() < STATES {
             out.push(states.recv().await.expect("session open").payload);
         }
     })
@@ -84,9 +87,9 @@ async fn replaying_a_recording_into_a_fresh_estimator_reproduces_its_states() {
     let live = all_states(&mut states1, "the original run's states").await;
     assert!(sim.wait().await.success());
     assert_nothing_dropped(&session, &v1).await;
-    // IMU, ground truth and state at every sample, and the frames: once
+    // IMU and ground truth at every sample, the states, and the frames: once
     // the logger has written that many, the states are all on disk.
-    let expected = 3 * SAMPLES as u64 + FRAMES;
+    let expected = 2 * SAMPLES as u64 + STATES as u64 + FRAMES;
     health_until(&mut logger_health, "the logger to write the run", |h| {
         h.published >= expected
     })
@@ -106,7 +109,7 @@ async fn replaying_a_recording_into_a_fresh_estimator_reproduces_its_states() {
                 .payload
         })
         .collect();
-    assert_eq!(recorded.len(), SAMPLES, "the recording lacks states");
+    assert_eq!(recorded.len(), STATES, "the recording lacks states");
     assert_eq!(recorded, live, "the recording is not what was published");
 
     // The replay, into a fresh estimator listening as another vehicle.

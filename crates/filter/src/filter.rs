@@ -38,6 +38,9 @@ pub struct Filter {
     /// [`Filter::set_pause`]).
     pause: Option<fn()>,
     pub(crate) initialized: bool,
+    /// The IMU samples before the start, while gravity's initial window
+    /// fills ([`crate::config::GravityOptions::initial_window_s`]).
+    startup_imu: Vec<ImuSample>,
     /// The filter's time, ns.
     pub(crate) stamp_ns: i64,
     /// The nominal state and its covariance.
@@ -139,6 +142,7 @@ impl Filter {
             cfg,
             pause: None,
             initialized: false,
+            startup_imu: Vec::new(),
             stamp_ns: 0,
             state: State {
                 mounts,
@@ -245,19 +249,20 @@ impl Filter {
 
     /// Starts the filter at its first IMU sample: R(0) = I, T(0) = 0 held
     /// with zero covariance, gravity from the accelerometer (or known).
-    fn initialize(&mut self, s: &ImuSample) {
+    fn initialize(&mut self, s: &ImuSample, mean_force: Option<(Vector3<f64>, f64)>) {
         let cfg = &self.cfg;
         let a = Vector3::from(s.accel_m_s2);
         let (gravity, g_sigma) = match cfg.gravity.prior {
             GravityPrior::FromAccelerometer { sigma_m_s2 } => {
                 // At rest the accelerometer reads −Rᵀγ with R = I.
-                let n = a.norm();
+                let (f, spread) = mean_force.unwrap_or((a, 0.0));
+                let n = f.norm();
                 let g = if n > 1.0 {
-                    -a * (cfg.gravity.norm_m_s2 / n)
+                    -f * (cfg.gravity.norm_m_s2 / n)
                 } else {
                     Vector3::new(0.0, 0.0, -cfg.gravity.norm_m_s2)
                 };
-                (g, sigma_m_s2)
+                (g, sigma_m_s2.max(spread))
             }
             GravityPrior::Known {
                 gravity_world_m_s2,
@@ -303,6 +308,35 @@ impl Filter {
         self.initialized = true;
     }
 
+    /// Takes a sample before the start: the filter starts at the first
+    /// sample once gravity's initial window has filled (at once without
+    /// one), then goes through the samples held. `false` for a sample not
+    /// after the last held.
+    fn start(&mut self, s: &ImuSample) -> bool {
+        if self
+            .startup_imu
+            .last()
+            .is_some_and(|l| s.stamp_ns <= l.stamp_ns)
+        {
+            self.stats.late_inputs += 1;
+            return false;
+        }
+        self.startup_imu.push(*s);
+        let window_ns = (self.cfg.gravity.initial_window_s.max(0.0) * 1e9) as i64;
+        let first = self.startup_imu[0];
+        if s.stamp_ns - first.stamp_ns < window_ns {
+            return true;
+        }
+        let held = std::mem::take(&mut self.startup_imu);
+        let mean_force = (held.len() > 1).then(|| mean_specific_force(&held));
+        self.initialize(&first, mean_force);
+        self.stats.imu_updates += 1;
+        for h in &held[1..] {
+            self.process_imu(h);
+        }
+        true
+    }
+
     /// Uses one IMU sample. Returns `false` (and counts it) when the sample
     /// is refused: non-finite, or not after the filter's time.
     pub fn process_imu(&mut self, s: &ImuSample) -> bool {
@@ -316,9 +350,7 @@ impl Filter {
             return false;
         }
         if !self.initialized {
-            self.initialize(s);
-            self.stats.imu_updates += 1;
-            return true;
+            return self.start(s);
         }
         if s.stamp_ns <= self.stamp_ns {
             self.stats.late_inputs += 1;
@@ -551,4 +583,33 @@ impl Filter {
         let w = ewma(self.cfg.health.scale_window_s);
         self.accel_energy += w * (self.accel_lowpass.norm_squared() - self.accel_energy);
     }
+}
+
+/// The mean of the accelerometer's readings and its 1σ, m/s²: no smaller
+/// than their RMS spread about it, nor than what the body's turn over the
+/// window (by the gyro) can move a reading. The readings are not turned
+/// into the first sample's frame by the gyro: at rest its bias (EuRoC's
+/// reaches 0.08 rad/s) would tilt them by more than they turn.
+fn mean_specific_force(samples: &[ImuSample]) -> (Vector3<f64>, f64) {
+    let n = samples.len() as f64;
+    let mean = samples
+        .iter()
+        .map(|s| Vector3::from(s.accel_m_s2))
+        .sum::<Vector3<f64>>()
+        / n;
+    let spread = (samples
+        .iter()
+        .map(|s| (Vector3::from(s.accel_m_s2) - mean).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    let turn = samples
+        .windows(2)
+        .map(|w| {
+            let dt = (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9;
+            0.5 * (Vector3::from(w[0].gyro_rad_s) + Vector3::from(w[1].gyro_rad_s)) * dt
+        })
+        .sum::<Vector3<f64>>()
+        .norm();
+    (mean, spread.max(mean.norm() * turn))
 }

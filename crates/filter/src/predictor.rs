@@ -233,7 +233,6 @@ fn propagate(
 mod tests {
     use super::*;
     use crate::filter::Filter;
-    use crate::FilterConfig;
 
     fn noise() -> ImuNoise {
         ImuNoise {
@@ -355,7 +354,7 @@ mod tests {
             accel_m_s2: [0.0, 0.0, 9.81],
         };
         assert!(pr.on_imu(&s(5)).is_none());
-        let mut filter = Filter::new(FilterConfig::default(), vec![]);
+        let mut filter = Filter::new(crate::tests::fixtures::started_at_once(), vec![]);
         for ms in [0, 5, 10] {
             assert!(filter.process_imu(&s(ms)));
         }

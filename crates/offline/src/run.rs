@@ -413,7 +413,9 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         let Step::Imu { index, accepted } = step else {
             return;
         };
-        if !accepted {
+        // Before the filter starts (gravity's initial window) there is no
+        // state to record.
+        if !accepted || !f.is_initialized() {
             return;
         }
         let stamp = imu[index].stamp_ns;

@@ -697,6 +697,11 @@ impl Worker {
                     self.count_refusal(&before);
                     return Ok(());
                 }
+                // Held for gravity's initial window: no state yet.
+                if !self.filter.is_initialized() {
+                    self.counters.stamp(s.stamp_ns);
+                    return Ok(());
+                }
                 if let Some(tx) = &self.config.diagnostics {
                     let _ = tx.send(Diagnostic::Imu {
                         stamp_ns: s.stamp_ns,

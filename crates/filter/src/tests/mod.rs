@@ -27,9 +27,17 @@ pub(crate) mod fixtures {
     };
     pub(crate) use std::collections::HashMap;
 
+    /// The defaults, the filter started at its first sample (no gravity
+    /// window): these tests set the state by hand right after it.
+    pub(crate) fn started_at_once() -> FilterConfig {
+        let mut c = FilterConfig::default();
+        c.gravity.initial_window_s = 0.0;
+        c
+    }
+
     pub(crate) fn moving_filter() -> Filter {
         let mut f = Filter::new(
-            FilterConfig::default(),
+            started_at_once(),
             vec![CameraPrior {
                 camera: 0,
                 body_from_camera: Isometry3::from_parts(

@@ -97,7 +97,7 @@ mod tests {
 
     #[test]
     fn gravity_norm_is_held() {
-        let mut f = Filter::new(FilterConfig::default(), vec![]);
+        let mut f = Filter::new(crate::tests::fixtures::started_at_once(), vec![]);
         let rest = ImuSample {
             stamp_ns: 0,
             gyro_rad_s: [0.0; 3],
