@@ -162,10 +162,11 @@ async fn the_fast_state_runs_ahead_of_the_filter_and_agrees_with_it() {
     })
     .await;
     assert!(sim.wait().await.success());
-    // Paced at real time nothing is dropped; the first sample has no
-    // filtered state to start from.
+    // Paced at real time nothing is dropped; the samples before the
+    // filter's start have no filtered state to start from, nor the few
+    // that come while the filter catches up through its window.
     assert!(
-        predicted.len() >= SAMPLES - WARM_UP - 1,
+        predicted.len() >= SAMPLES - WARM_UP - 10,
         "{} fast states of {SAMPLES}",
         predicted.len()
     );

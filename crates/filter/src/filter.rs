@@ -41,6 +41,8 @@ pub struct Filter {
     /// The IMU samples before the start, while gravity's initial window
     /// fills ([`crate::config::GravityOptions::initial_window_s`]).
     startup_imu: Vec<ImuSample>,
+    /// The frames that came meanwhile, used once the filter starts.
+    startup_frames: Vec<FeatureFrame>,
     /// The filter's time, ns.
     pub(crate) stamp_ns: i64,
     /// The nominal state and its covariance.
@@ -143,6 +145,7 @@ impl Filter {
             pause: None,
             initialized: false,
             startup_imu: Vec::new(),
+            startup_frames: Vec::new(),
             stamp_ns: 0,
             state: State {
                 mounts,
@@ -328,11 +331,25 @@ impl Filter {
             return true;
         }
         let held = std::mem::take(&mut self.startup_imu);
+        let frames = std::mem::take(&mut self.startup_frames);
         let mean_force = (held.len() > 1).then(|| mean_specific_force(&held));
         self.initialize(&first, mean_force);
         self.stats.imu_updates += 1;
-        for h in &held[1..] {
-            self.process_imu(h);
+        // What was held, in the order `runner::replay` gives.
+        let (mut i, mut j) = (1, 0);
+        while i < held.len() || j < frames.len() {
+            let imu_first = match (held.get(i), frames.get(j)) {
+                (Some(a), Some(b)) => a.stamp_ns <= self.frame_time_ns(b),
+                (Some(_), None) => true,
+                _ => false,
+            };
+            if imu_first {
+                self.process_imu(&held[i]);
+                i += 1;
+            } else {
+                self.process_frame(&frames[j]);
+                j += 1;
+            }
         }
         true
     }
@@ -379,6 +396,11 @@ impl Filter {
     /// filter's time, or with a non-finite coordinate, is refused and
     /// counted.
     pub fn process_frame(&mut self, frame: &FeatureFrame) -> bool {
+        // During gravity's initial window it waits for the start.
+        if !self.initialized && !self.startup_imu.is_empty() {
+            self.startup_frames.push(frame.clone());
+            return true;
+        }
         let Some(k) = self.accept_frame(frame) else {
             return false;
         };
@@ -412,6 +434,7 @@ impl Filter {
     /// why not otherwise.
     fn accept_frame(&mut self, frame: &FeatureFrame) -> Option<usize> {
         if !self.initialized {
+            // Before the first IMU sample there is no time to put it at.
             self.stats.late_inputs += 1;
             return None;
         }

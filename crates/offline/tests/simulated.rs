@@ -131,15 +131,13 @@ fn constant_velocity_flags_the_scale_unobserved() {
 }
 
 /// Zero-velocity updates are made while the rig stands still, and only
-/// then: in what is left of `generic`'s 1 s standstill once the filter has
-/// started (after gravity's 0.5 s window) and the stillness test's own
-/// 0.5 s have passed, until the motion starts (smoothly, from rest); all
-/// through `still`; never at `cruise`'s constant velocity, which the IMU
-/// alone cannot tell from rest.
+/// then: from half a second into `generic`'s 1 s standstill until the
+/// motion starts (smoothly, from rest), all through `still`, and never at
+/// `cruise`'s constant velocity, which the IMU alone cannot tell from rest.
 #[test]
 fn zero_velocity_updates_only_while_standing_still() {
     for (scenario, lo, hi) in [
-        (Scenario::Generic, 1, 6),
+        (Scenario::Generic, 8, 13),
         (Scenario::Still, 70, 91),
         (Scenario::Cruise, 0, 0),
     ] {
@@ -193,11 +191,6 @@ fn the_accelerometer_on_recorded_motion_does_not_turn_the_attitude() {
         fig(vi.summary.nees_pos, "NEES"),
         fig(vi.summary.nees_rot, "NEES"),
     );
-    // Started in motion, gravity comes from a window's mean acceleration,
-    // off by what the body accelerated on average; the rotation is then
-    // over-confident for a while (10 on this seed, 5 to 6 from the first
-    // reading alone, which on other starts is tens of degrees off and
-    // diverges: docs/experiments.md). The bound catches a regression.
-    assert!(rot < 12.0, "{rot}");
+    assert!(rot < 6.0, "{rot}");
     assert!(pos < 10.0, "{pos}");
 }

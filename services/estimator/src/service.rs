@@ -1222,8 +1222,12 @@ mod tests {
 
     #[test]
     fn calibration_sigmas_come_from_the_covariance() {
+        // Started at its first sample (no gravity window), so that one
+        // sample gives a state.
+        let mut cfg = FilterConfig::default();
+        cfg.gravity.initial_window_s = 0.0;
         let mut f = Filter::new(
-            FilterConfig::default(),
+            cfg,
             vec![CameraPrior {
                 camera: 3,
                 body_from_camera: nalgebra::Isometry3::identity(),
