@@ -33,6 +33,7 @@
 
 use crate::{GrayImage, ImageInput, Result, TrackError, Tracker};
 use isfm_proto::{CameraIntrinsics, Feature, FeatureFrame};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use opencv::core::{self, Mat, Point2f, Rect, Size, TermCriteria, Vector};
 use opencv::prelude::*;
 use opencv::{calib3d, imgproc, video};
@@ -104,6 +105,79 @@ pub struct KltConfig {
     /// is 95 % compensated at once and fully absorbed in about a second at
     /// 20 Hz, so a slow change of the scene cannot push the gain far.
     pub gain_follow: f64,
+    /// Contrast equalisation of each image before tracking and detection.
+    /// See [`Equalize`].
+    pub equalize: Equalize,
+    /// CLAHE's clip limit (OpenCV units: multiples of a flat histogram's
+    /// bin height) when [`KltConfig::equalize`] is [`Equalize::Clahe`].
+    /// Default 2: higher limits amplify the sensor noise of blank walls
+    /// into corners that do not last.
+    pub clahe_clip_limit: f64,
+    /// CLAHE's tiles per image side. Default 8, as OpenVINS.
+    pub clahe_tiles: i32,
+    /// Images wider than this, pixels, are tracked at half size (halved
+    /// again until they fit); 0 tracks every image at full size. Detection
+    /// distances, windows and borders are then in pixels of the reduced
+    /// image, while the output stays in full-size pixels. Default 800: a
+    /// 1280×720 frame is tracked at 640×360, a 752×480 one at full size.
+    pub max_width_px: u32,
+    /// The geometric check after the forward–backward one. See
+    /// [`GeometricCheck`].
+    pub geometric_check: GeometricCheck,
+    /// How new corners are chosen. See [`Detection`].
+    pub detection: Detection,
+    /// Start new tracks only once the live ones fall below this fraction of
+    /// [`KltConfig::target_features`] (1 = top up every frame). Default 1.
+    pub detect_below_fraction: f64,
+    /// With a rotation prediction ([`KltTracker::predict_body_rotation`]):
+    /// drop a track that ends farther than this from where the rotation
+    /// put it, pixels of the tracked image; 0 = no such check.
+    /// Translation moves near points off the prediction, so this is a
+    /// gross-error check only. Default 0.
+    pub rotation_check_px: f64,
+}
+
+/// How new corners are chosen (both keep [`KltConfig::min_distance_px`]
+/// from every live track and from each other).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Detection {
+    /// `goodFeaturesToTrack` in each under-filled grid cell, its quality
+    /// level relative to the cell's own strongest corner: a threshold that
+    /// adapts to each cell's texture, so every cell gets its share, but on
+    /// a blank wall that share is sensor noise that LK cannot follow.
+    Cells,
+    /// One ranking over the whole image, the quality level relative to the
+    /// image's strongest corner (so the threshold follows the frame's
+    /// overall texture, not each cell's): the strongest corners fill each
+    /// under-filled cell's share first, then the remaining room goes to
+    /// the strongest corners left anywhere. Blank cells stay empty instead
+    /// of filling with noise, and the count still reaches the target where
+    /// the texture is.
+    Ranked,
+}
+
+/// Contrast equalisation before tracking.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Equalize {
+    /// The image as it is (with [`KltConfig::compensate_gain`]).
+    None,
+    /// Contrast-limited adaptive histogram equalisation, as OpenVINS: it
+    /// lifts the texture of dark and washed-out regions so both the corner
+    /// detector and LK see it; gain compensation is then not needed, since
+    /// every tile is renormalised anyway.
+    Clahe,
+}
+
+/// Which tracks the two-view geometry rejects.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GeometricCheck {
+    /// No geometric check: the forward–backward check only.
+    None,
+    /// RANSAC on the fundamental matrix only.
+    Fundamental,
+    /// RANSAC on the fundamental matrix and, when the motion looks
+    /// degenerate (see the module docs), a homography too.
+    FundamentalAndHomography,
 }
 
 impl Default for KltConfig {
@@ -129,6 +203,14 @@ impl Default for KltConfig {
             empty_cell_backoff_frames: 5,
             compensate_gain: true,
             gain_follow: 0.05,
+            equalize: Equalize::None,
+            clahe_clip_limit: 2.0,
+            clahe_tiles: 8,
+            max_width_px: 0,
+            geometric_check: GeometricCheck::FundamentalAndHomography,
+            detection: Detection::Cells,
+            detect_below_fraction: 1.0,
+            rotation_check_px: 0.0,
         }
     }
 }
@@ -180,7 +262,35 @@ impl KltConfig {
         if !(0.0..=1.0).contains(&self.degenerate_ratio) {
             return bad("degenerate_ratio must be in [0, 1]");
         }
+        if !(self.clahe_clip_limit.is_finite() && self.clahe_clip_limit > 0.0) {
+            return bad("clahe_clip_limit must be positive");
+        }
+        if !(1..=64).contains(&self.clahe_tiles) {
+            return bad("clahe_tiles must be 1..=64");
+        }
+        if self.max_width_px != 0 && self.max_width_px < 64 {
+            return bad("max_width_px must be 0 or at least 64");
+        }
+        if !(self.detect_below_fraction > 0.0 && self.detect_below_fraction <= 1.0) {
+            return bad("detect_below_fraction must be in (0, 1]");
+        }
+        if !(self.rotation_check_px.is_finite() && self.rotation_check_px >= 0.0) {
+            return bad("rotation_check_px must be non-negative");
+        }
         Ok(())
+    }
+
+    /// The factor (a power of two) images of `width` pixels are reduced by
+    /// before tracking (see [`KltConfig::max_width_px`]).
+    pub fn reduction_for(&self, width: u32) -> u32 {
+        let mut f = 1;
+        if self.max_width_px == 0 {
+            return f;
+        }
+        while width / f > self.max_width_px && f < 8 {
+            f *= 2;
+        }
+        f
     }
 }
 
@@ -250,6 +360,9 @@ pub struct KltStats {
     pub merged: u64,
     /// Frames where the homography check was applied (degenerate motion).
     pub degenerate_frames: u64,
+    /// Tracks that ended too far from the rotation's prediction
+    /// ([`KltConfig::rotation_check_px`]).
+    pub lost_rotation: u64,
 }
 
 /// One live track.
@@ -289,6 +402,22 @@ pub struct KltTracker {
     /// The border (and user mask) part of `detect_mask`, built once.
     static_mask: Vec<u8>,
     stats: KltStats,
+    /// Images are tracked at 1/`factor` of the calibrated size.
+    factor: u32,
+    /// Size of the tracked (reduced) image, pixels.
+    work_width: u32,
+    work_height: u32,
+    /// Reused buffer for the reduced image.
+    reduced: Mat,
+    /// Reused buffer for the equalised image.
+    equalized: Mat,
+    clahe: Option<core::Ptr<imgproc::CLAHE>>,
+    /// The camera's mounting rotation, IMU from camera; needed to turn a
+    /// gyro rotation into a prediction.
+    body_from_camera: Option<UnitQuaternion<f64>>,
+    /// Camera-now-from-camera-before rotation for the next frame, if the
+    /// gyro gave one.
+    pending_rotation: Option<Matrix3<f64>>,
 }
 
 impl KltTracker {
@@ -301,7 +430,23 @@ impl KltTracker {
             ));
         }
         let cells = (config.grid_cols * config.grid_rows) as usize;
+        let factor = config.reduction_for(intrinsics.width);
+        let clahe = match config.equalize {
+            Equalize::Clahe => Some(imgproc::create_clahe(
+                config.clahe_clip_limit,
+                Size::new(config.clahe_tiles, config.clahe_tiles),
+            )?),
+            Equalize::None => None,
+        };
         let mut t = KltTracker {
+            factor,
+            work_width: intrinsics.width.div_ceil(factor),
+            work_height: intrinsics.height.div_ceil(factor),
+            reduced: Mat::default(),
+            equalized: Mat::default(),
+            clahe,
+            body_from_camera: None,
+            pending_rotation: None,
             camera,
             intrinsics,
             config,
@@ -336,6 +481,74 @@ impl KltTracker {
         Ok(self)
     }
 
+    /// Sets the camera's mounting rotation (IMU from camera, EuRoC's
+    /// `T_BS` rotation), which [`KltTracker::predict_body_rotation`] needs.
+    pub fn with_body_from_camera(mut self, body_from_camera: UnitQuaternion<f64>) -> KltTracker {
+        self.body_from_camera = Some(body_from_camera);
+        self
+    }
+
+    /// Predicts the next frame's feature positions from the IMU's rotation
+    /// since the last frame: `before_from_now` takes vectors in the IMU
+    /// frame at the next image to the IMU frame at the last one (the
+    /// product of the gyro's increments between the two stamps). LK then
+    /// starts from where the rotation moves each feature, at infinite
+    /// depth, instead of from where it was: fast turns move features by
+    /// more than the pyramid can follow, and blur makes the coarse levels
+    /// unreliable. Applies to the next [`Tracker::track`] only; ignored
+    /// without [`KltTracker::with_body_from_camera`].
+    pub fn predict_body_rotation(&mut self, before_from_now: UnitQuaternion<f64>) {
+        if let Some(bc) = self.body_from_camera {
+            let c_before_from_c_now = bc.inverse() * before_from_now * bc;
+            self.pending_rotation = Some(
+                c_before_from_c_now
+                    .inverse()
+                    .to_rotation_matrix()
+                    .into_inner(),
+            );
+        }
+    }
+
+    /// The factor images are reduced by before tracking (1: full size).
+    pub fn reduction(&self) -> u32 {
+        self.factor
+    }
+
+    /// A pixel of the tracked image in pixels of the full image: the
+    /// centre of the block of full pixels it was averaged from.
+    pub(crate) fn to_full(&self, p: Point2f) -> [f64; 2] {
+        let f = self.factor as f64;
+        let o = (f - 1.0) * 0.5;
+        [p.x as f64 * f + o, p.y as f64 * f + o]
+    }
+
+    pub(crate) fn from_full(&self, q: [f64; 2]) -> Point2f {
+        let f = self.factor as f64;
+        let o = (f - 1.0) * 0.5;
+        Point2f::new(((q[0] - o) / f) as f32, ((q[1] - o) / f) as f32)
+    }
+
+    /// The live tracks after the last frame: id, normalised coordinates,
+    /// pixel of the tracked image.
+    pub(crate) fn live(&self) -> Vec<(u64, [f64; 2], Point2f)> {
+        self.tracks
+            .iter()
+            .zip(self.points.iter())
+            .map(|(t, p)| (t.id, t.normalized, p))
+            .collect()
+    }
+
+    /// The last frame's pyramid (empty before the first).
+    pub(crate) fn last_pyramid(&self) -> &Vector<Mat> {
+        &self.prev_pyramid
+    }
+
+    /// Hands a pyramid made by [`KltTracker::prepare`] back, so its buffers
+    /// serve the next one.
+    pub(crate) fn recycle_pyramid(&mut self, pyramid: Vector<Mat>) {
+        self.spare_pyramid = pyramid;
+    }
+
     /// The camera this tracker serves.
     pub fn camera(&self) -> u8 {
         self.camera
@@ -362,28 +575,31 @@ impl KltTracker {
     }
 
     fn build_static_mask(&mut self) {
-        let (w, h) = (
-            self.intrinsics.width as usize,
-            self.intrinsics.height as usize,
-        );
+        let (w, h) = (self.work_width as usize, self.work_height as usize);
         let b = self.config.border_px as usize;
         let mut m = vec![0u8; w * h];
         for y in b.min(h)..h.saturating_sub(b) {
             for x in b.min(w)..w.saturating_sub(b) {
-                let allowed = self.mask.as_ref().is_none_or(|mk| mk.data[y * w + x] != 0);
+                let allowed = self.mask.as_ref().is_none_or(|mk| {
+                    let q = self.to_full(Point2f::new(x as f32, y as f32));
+                    mk.allows(q[0] as f32, q[1] as f32)
+                });
                 m[y * w + x] = if allowed { 255 } else { 0 };
             }
         }
         self.static_mask = m;
     }
 
-    fn inside(&self, p: Point2f) -> bool {
+    pub(crate) fn inside(&self, p: Point2f) -> bool {
         let b = self.config.border_px as f32;
         p.x >= b
             && p.y >= b
-            && p.x <= self.intrinsics.width as f32 - 1.0 - b
-            && p.y <= self.intrinsics.height as f32 - 1.0 - b
-            && self.mask.as_ref().is_none_or(|m| m.allows(p.x, p.y))
+            && p.x <= self.work_width as f32 - 1.0 - b
+            && p.y <= self.work_height as f32 - 1.0 - b
+            && self.mask.as_ref().is_none_or(|m| {
+                let q = self.to_full(p);
+                m.allows(q[0] as f32, q[1] as f32)
+            })
     }
 
     fn ideal_pixel(&self, n: [f64; 2]) -> Point2f {
@@ -400,14 +616,18 @@ impl KltTracker {
     }
 
     /// Pyramidal LK of `points` from one pyramid to the other, from zero
-    /// flow: the new points and their status (0 = lost).
-    fn lucas_kanade(
+    /// flow or from `initial`: the new points and their status (0 = lost).
+    pub(crate) fn lucas_kanade(
         &self,
         from: &Vector<Mat>,
         to: &Vector<Mat>,
         points: &Vector<Point2f>,
+        initial: Option<&Vector<Point2f>>,
     ) -> Result<(Vector<Point2f>, Vector<u8>)> {
-        let mut next = Vector::<Point2f>::new();
+        let (mut next, flags) = match initial {
+            Some(i) => (i.clone(), video::OPTFLOW_USE_INITIAL_FLOW),
+            None => (Vector::<Point2f>::new(), 0),
+        };
         let mut status = Vector::<u8>::new();
         let mut err = Vector::<f32>::new();
         video::calc_optical_flow_pyr_lk(
@@ -420,7 +640,7 @@ impl KltTracker {
             Size::new(self.config.window_px, self.config.window_px),
             self.config.pyramid_levels,
             self.criteria()?,
-            0,
+            flags,
             self.config.min_eigen_threshold,
         )?;
         Ok((next, status))
@@ -429,11 +649,33 @@ impl KltTracker {
     /// Stages 2–5: moves the live tracks from the previous pyramid into
     /// `pyramid`, keeping the survivors.
     fn flow(&mut self, pyramid: &Vector<Mat>) -> Result<()> {
-        let (next, status) = self.lucas_kanade(&self.prev_pyramid, pyramid, &self.points)?;
-        // Backward from where the points landed, starting with zero flow:
-        // seeding it with the original points would bias the check towards
-        // passing.
-        let (back, back_status) = self.lucas_kanade(pyramid, &self.prev_pyramid, &next)?;
+        let predicted = match self.pending_rotation.take() {
+            Some(r) => Some(self.rotate_points(&r)?),
+            None => None,
+        };
+        let (next, status) = self.lucas_kanade(
+            &self.prev_pyramid,
+            pyramid,
+            &self.points,
+            predicted.as_ref(),
+        )?;
+        // Backward from where the points landed, starting with zero flow
+        // (or the prediction's inverse): seeding it with the original
+        // points would bias the check towards passing.
+        let back_seed = match &predicted {
+            Some(pred) => {
+                let mut seed = Vector::<Point2f>::with_capacity(next.len());
+                for i in 0..next.len() {
+                    let (p0, p1, q) = (self.points.get(i)?, next.get(i)?, pred.get(i)?);
+                    seed.push(Point2f::new(p1.x - (q.x - p0.x), p1.y - (q.y - p0.y)));
+                }
+                Some(seed)
+            }
+            None => None,
+        };
+        let (back, back_status) =
+            self.lucas_kanade(pyramid, &self.prev_pyramid, &next, back_seed.as_ref())?;
+        let rot2 = (self.config.rotation_check_px * self.config.rotation_check_px) as f32;
 
         let fb2 = (self.config.fb_threshold_px * self.config.fb_threshold_px) as f32;
         let mut kept: Vec<(Track, Point2f, [f64; 2])> = Vec::with_capacity(self.tracks.len());
@@ -452,14 +694,19 @@ impl KltTracker {
                 self.stats.lost_forward_backward += 1;
                 continue;
             }
+            if let (Some(pred), true) = (&predicted, rot2 > 0.0) {
+                let q = pred.get(i)?;
+                let (ex, ey) = (p1.x - q.x, p1.y - q.y);
+                if ex * ex + ey * ey > rot2 {
+                    self.stats.lost_rotation += 1;
+                    continue;
+                }
+            }
             if !self.inside(p1) {
                 self.stats.lost_border_mask += 1;
                 continue;
             }
-            let Some(n) = self
-                .intrinsics
-                .pixel_to_normalized([p1.x as f64, p1.y as f64])
-            else {
+            let Some(n) = self.intrinsics.pixel_to_normalized(self.to_full(p1)) else {
                 self.stats.lost_undistort += 1;
                 continue;
             };
@@ -482,12 +729,38 @@ impl KltTracker {
         Ok(())
     }
 
+    /// Where the rotation `r` (camera now from camera before) moves each
+    /// live track, at infinite depth, in pixels of the tracked image. A
+    /// point the rotation takes behind the camera keeps its position.
+    fn rotate_points(&self, r: &Matrix3<f64>) -> Result<Vector<Point2f>> {
+        let mut out = Vector::<Point2f>::with_capacity(self.tracks.len());
+        for (i, t) in self.tracks.iter().enumerate() {
+            let p0 = self.points.get(i)?;
+            let ray = r * Vector3::new(t.normalized[0], t.normalized[1], 1.0);
+            let q = if ray.z > 1e-6 {
+                let px = self
+                    .intrinsics
+                    .normalized_to_pixel([ray.x / ray.z, ray.y / ray.z]);
+                let q = self.from_full(px);
+                if q.x.is_finite() && q.y.is_finite() {
+                    q
+                } else {
+                    p0
+                }
+            } else {
+                p0
+            };
+            out.push(q);
+        }
+        Ok(out)
+    }
+
     /// Stage 5: which of the `kept` (track, new pixel, new normalised)
     /// triples are consistent with one two-view geometry.
     fn epipolar_inliers(&mut self, kept: &[(Track, Point2f, [f64; 2])]) -> Result<Vec<bool>> {
         // Eight points is the minimum for a fundamental matrix; with fewer
         // there is nothing to test against.
-        if kept.len() < 8 {
+        if kept.len() < 8 || self.config.geometric_check == GeometricCheck::None {
             return Ok(vec![true; kept.len()]);
         }
         let mut src = Vector::<Point2f>::with_capacity(kept.len());
@@ -506,6 +779,13 @@ impl KltTracker {
             1000,
             &mut f_mask,
         )?;
+        if self.config.geometric_check == GeometricCheck::Fundamental {
+            return Ok(if !f.empty() && f_mask.len() == kept.len() {
+                f_mask.iter().map(|a| a != 0).collect()
+            } else {
+                vec![true; kept.len()]
+            });
+        }
         let mut h_mask = Vector::<u8>::new();
         let h = calib3d::find_homography_ext(
             &src,
@@ -585,14 +865,14 @@ impl KltTracker {
     }
 
     fn cell_of(&self, p: Point2f) -> usize {
-        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        let (w, h) = (self.work_width, self.work_height);
         let cx = ((p.x.max(0.0) as u32 * self.config.grid_cols) / w).min(self.config.grid_cols - 1);
         let cy = ((p.y.max(0.0) as u32 * self.config.grid_rows) / h).min(self.config.grid_rows - 1);
         (cy * self.config.grid_cols + cx) as usize
     }
 
     fn cell_rect(&self, cell: usize) -> Rect {
-        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        let (w, h) = (self.work_width, self.work_height);
         let (cols, rows) = (self.config.grid_cols, self.config.grid_rows);
         let (cx, cy) = (cell as u32 % cols, cell as u32 / cols);
         let (x0, x1) = (cx * w / cols, (cx + 1) * w / cols);
@@ -603,7 +883,7 @@ impl KltTracker {
     /// Clears a disc of radius `min_distance_px` round `p` in the
     /// detection mask, so no new feature starts next to an existing one.
     fn block_disc(&mut self, p: Point2f) {
-        let (w, h) = (self.intrinsics.width as i64, self.intrinsics.height as i64);
+        let (w, h) = (self.work_width as i64, self.work_height as i64);
         let r = self.config.min_distance_px;
         let ri = r.ceil() as i64;
         let (cx, cy) = (p.x.round() as i64, p.y.round() as i64);
@@ -620,9 +900,11 @@ impl KltTracker {
     }
 
     /// Stage 6b: detects new features in under-populated cells.
-    fn detect(&mut self, image: &impl MatTraitConst) -> Result<()> {
+    fn detect(&mut self, image: &Mat) -> Result<()> {
         let target = self.config.target_features;
-        if self.tracks.len() >= target {
+        if self.tracks.len() >= target
+            || (self.tracks.len() as f64) >= self.config.detect_below_fraction * target as f64
+        {
             return Ok(());
         }
         let frame = self.stats.frames;
@@ -636,6 +918,9 @@ impl KltTracker {
             .filter(|&c| counts[c] < quota && self.cell_retry_at[c] <= frame)
             .map(|c| (c, quota - counts[c]))
             .collect();
+        if self.config.detection == Detection::Ranked {
+            return self.detect_ranked(image, &counts, quota);
+        }
         if wanted.is_empty() {
             return Ok(());
         }
@@ -659,7 +944,7 @@ impl KltTracker {
                 self.block_disc(p);
             }
         }
-        let (w, h) = (self.intrinsics.width as i32, self.intrinsics.height as i32);
+        let (w, h) = (self.work_width as i32, self.work_height as i32);
         let mut corners = Vector::<Point2f>::new();
         for (cell, n) in wanted {
             let room = target.saturating_sub(self.tracks.len());
@@ -690,10 +975,7 @@ impl KltTracker {
             }
             for c in corners.iter() {
                 let p = Point2f::new(c.x + rect.x as f32, c.y + rect.y as f32);
-                let Some(n) = self
-                    .intrinsics
-                    .pixel_to_normalized([p.x as f64, p.y as f64])
-                else {
+                let Some(n) = self.intrinsics.pixel_to_normalized(self.to_full(p)) else {
                     continue;
                 };
                 self.tracks.push(Track {
@@ -707,6 +989,73 @@ impl KltTracker {
                 // Later cells must keep their distance from these too.
                 self.block_disc(p);
             }
+        }
+        Ok(())
+    }
+
+    /// Stage 6b with [`Detection::Ranked`]: one `goodFeaturesToTrack` over
+    /// the whole image, then the cells' shares, then the rest.
+    fn detect_ranked(&mut self, image: &Mat, counts: &[usize], quota: usize) -> Result<()> {
+        let target = self.config.target_features;
+        let room = target.saturating_sub(self.tracks.len());
+        self.detect_mask.clone_from(&self.static_mask);
+        for i in 0..self.points.len() {
+            let p = self.points.get(i)?;
+            self.block_disc(p);
+        }
+        let (w, h) = (self.work_width as i32, self.work_height as i32);
+        let mut corners = Vector::<Point2f>::new();
+        {
+            let mask = Mat::new_rows_cols_with_data(h, w, &self.detect_mask)?;
+            // More candidates than room, so each cell's share can be
+            // picked from them before the strongest elsewhere.
+            imgproc::good_features_to_track(
+                image,
+                &mut corners,
+                (room * 3) as i32,
+                self.config.quality_level,
+                self.config.min_distance_px,
+                &mask,
+                self.config.block_size,
+                false,
+                0.04,
+            )?;
+        }
+        // `goodFeaturesToTrack` returns the strongest first.
+        let mut taken = vec![false; corners.len()];
+        let mut counts = counts.to_vec();
+        let mut chosen = Vec::with_capacity(room);
+        for (i, c) in corners.iter().enumerate() {
+            if chosen.len() == room {
+                break;
+            }
+            let cell = self.cell_of(c);
+            if counts[cell] < quota {
+                counts[cell] += 1;
+                taken[i] = true;
+                chosen.push(c);
+            }
+        }
+        for (i, c) in corners.iter().enumerate() {
+            if chosen.len() == room {
+                break;
+            }
+            if !taken[i] {
+                chosen.push(c);
+            }
+        }
+        for p in chosen {
+            let Some(n) = self.intrinsics.pixel_to_normalized(self.to_full(p)) else {
+                continue;
+            };
+            self.tracks.push(Track {
+                id: self.next_id,
+                age: 0,
+                normalized: n,
+            });
+            self.next_id += 1;
+            self.points.push(p);
+            self.stats.detected += 1;
         }
         Ok(())
     }
@@ -740,6 +1089,60 @@ impl KltTracker {
         Ok(gain)
     }
 
+    /// Reduction, equalisation or gain, and the pyramid of one checked
+    /// image; level 0 is the image as tracked.
+    pub(crate) fn prepare(&mut self, image: GrayImage<'_>) -> Result<Vector<Mat>> {
+        let mat =
+            Mat::new_rows_cols_with_data(image.height as i32, image.width as i32, image.data)?;
+        let mut pyramid = std::mem::replace(&mut self.spare_pyramid, Vector::new());
+        if image.width != self.work_width {
+            let mut reduced = std::mem::take(&mut self.reduced);
+            let built = imgproc::resize(
+                &mat,
+                &mut reduced,
+                Size::new(self.work_width as i32, self.work_height as i32),
+                0.0,
+                0.0,
+                imgproc::INTER_AREA,
+            )
+            .map_err(TrackError::from)
+            .and_then(|_| self.equalize_and_build(&reduced, &mut pyramid));
+            self.reduced = reduced;
+            built?;
+        } else {
+            self.equalize_and_build(&mat, &mut pyramid)?;
+        }
+        Ok(pyramid)
+    }
+
+    fn equalize_and_build(
+        &mut self,
+        work: &(impl core::ToInputArray + MatTraitConst),
+        pyramid: &mut Vector<Mat>,
+    ) -> Result<()> {
+        if let Some(clahe) = self.clahe.as_mut() {
+            let mut equalized = std::mem::take(&mut self.equalized);
+            let built = clahe
+                .apply(work, &mut equalized)
+                .map_err(TrackError::from)
+                .and_then(|_| self.build_pyramid(&equalized, pyramid));
+            self.equalized = equalized;
+            return built;
+        }
+        let gain = self.gain(work)?;
+        if gain != 1.0 {
+            let mut scaled = std::mem::take(&mut self.scaled);
+            let built = work
+                .convert_to(&mut scaled, core::CV_8U, gain, 0.0)
+                .map_err(TrackError::from)
+                .and_then(|_| self.build_pyramid(&scaled, pyramid));
+            self.scaled = scaled;
+            built
+        } else {
+            self.build_pyramid(work, pyramid)
+        }
+    }
+
     fn build_pyramid(
         &self,
         image: &impl core::ToInputArray,
@@ -761,7 +1164,7 @@ impl KltTracker {
         Ok(())
     }
 
-    fn check_image<'a>(&self, input: &ImageInput<'a>) -> Result<GrayImage<'a>> {
+    pub(crate) fn check_image<'a>(&self, input: &ImageInput<'a>) -> Result<GrayImage<'a>> {
         if input.camera != self.camera {
             return Err(TrackError::WrongCamera {
                 expected: self.camera,
@@ -770,7 +1173,11 @@ impl KltTracker {
         }
         let image = input.image.ok_or(TrackError::NoImage)?;
         let k = &self.intrinsics;
-        if image.width != k.width || image.height != k.height {
+        // A source that can decode straight at the reduced size (JPEG's
+        // DCT scaling) may hand that over instead.
+        let reduced =
+            self.factor > 1 && image.width == self.work_width && image.height == self.work_height;
+        if (image.width != k.width || image.height != k.height) && !reduced {
             return Err(TrackError::ImageSize {
                 width: k.width,
                 height: k.height,
@@ -778,7 +1185,7 @@ impl KltTracker {
                 got_height: image.height,
             });
         }
-        let expected = k.width as usize * k.height as usize;
+        let expected = image.width as usize * image.height as usize;
         if image.data.len() != expected {
             return Err(TrackError::ImageData {
                 expected,
@@ -792,21 +1199,18 @@ impl KltTracker {
 impl Tracker for KltTracker {
     fn track(&mut self, input: &ImageInput<'_>) -> Result<FeatureFrame> {
         let image = self.check_image(input)?;
-        let mat =
-            Mat::new_rows_cols_with_data(image.height as i32, image.width as i32, image.data)?;
-        let gain = self.gain(&mat)?;
-        let mut pyramid = std::mem::replace(&mut self.spare_pyramid, Vector::new());
-        if gain != 1.0 {
-            mat.convert_to(&mut self.scaled, core::CV_8U, gain, 0.0)?;
-            self.build_pyramid(&self.scaled, &mut pyramid)?;
-        } else {
-            self.build_pyramid(&mat, &mut pyramid)?;
-        }
+        let pyramid = self.prepare(image)?;
         if !self.tracks.is_empty() && !self.prev_pyramid.is_empty() {
             self.flow(&pyramid)?;
+        } else {
+            self.pending_rotation = None;
         }
         self.merge_close_tracks()?;
-        self.detect(&mat)?;
+        // Level 0 of the pyramid is the image as tracked (reduced,
+        // equalised or gain-compensated): corners are found where LK will
+        // look for them.
+        let level0 = pyramid.get(0)?;
+        self.detect(&level0)?;
         self.spare_pyramid = std::mem::replace(&mut self.prev_pyramid, pyramid);
         self.stats.frames += 1;
 
@@ -815,7 +1219,7 @@ impl Tracker for KltTracker {
             let p = self.points.get(i)?;
             features.push(Feature {
                 track_id: t.id,
-                pixel: [p.x as f64, p.y as f64],
+                pixel: self.to_full(p),
                 normalized: t.normalized,
             });
         }
@@ -833,6 +1237,7 @@ impl Tracker for KltTracker {
         // Its buffers serve the next pyramid.
         self.spare_pyramid = std::mem::replace(&mut self.prev_pyramid, Vector::new());
         self.reference_mean = None;
+        self.pending_rotation = None;
         self.cell_retry_at.iter_mut().for_each(|c| *c = 0);
     }
 }

@@ -8,6 +8,10 @@
 //! - [`KltTracker`]: OpenCV pyramidal Lucas–Kanade with grid-bucketed
 //!   detection, a forward–backward check and RANSAC on the epipolar
 //!   geometry (see [`klt`] for the pipeline and why each stage is there).
+//! - [`stereo::StereoKltTracker`]: camera 0 tracked by a [`KltTracker`],
+//!   its features matched into camera 1 under the same ids.
+//! - [`reference::ReferenceTracker`]: the plain OpenCV pipeline the KLT
+//!   tracker is compared with ([`eval`] holds the measures).
 //! - [`CsvReplay`]: a pre-tracked `features.csv` played back through the
 //!   same trait.
 //!
@@ -18,12 +22,15 @@
 #![deny(missing_docs)]
 
 pub mod cli;
+pub mod eval;
 pub mod klt;
 pub mod offline;
+pub mod reference;
 pub mod replay;
 pub mod service;
+pub mod stereo;
 
-pub use klt::{KltConfig, KltStats, KltTracker, Mask};
+pub use klt::{Detection, Equalize, GeometricCheck, KltConfig, KltStats, KltTracker, Mask};
 pub use offline::{track_dataset, track_images, Progress, TrackSummary, Tracked};
 pub use replay::CsvReplay;
 

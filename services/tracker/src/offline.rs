@@ -9,7 +9,8 @@ use crate::Tracker as _;
 use crate::{GrayImage, ImageInput, KltConfig, KltStats, KltTracker, Mask, Result, TrackError};
 use isfm_dataset::euroc::ImageEntry;
 use isfm_dataset::Dataset;
-use isfm_proto::{CameraIntrinsics, FeatureFrame};
+use isfm_proto::{CameraIntrinsics, FeatureFrame, ImuSample};
+use nalgebra::{UnitQuaternion, Vector3};
 use opencv::core::{Mat, Scalar, CV_8UC1};
 use opencv::prelude::*;
 use std::path::Path;
@@ -192,6 +193,119 @@ pub fn decode_gray(path: &Path) -> std::result::Result<(u32, u32, Vec<u8>), Stri
         }
     };
     Ok((w, h, pixels))
+}
+
+/// Decodes an image file to 8-bit grey at 1/`factor` of its size
+/// (`factor` 1, 2, 4 or 8; width and height rounded up), as
+/// [`decode_gray`] does at full size. A JPEG is decoded straight at the
+/// reduced size (DCT scaling), which costs a fraction of a full decode and
+/// gives the block average a tracker working at that size would compute
+/// anyway; other formats are decoded whole and averaged over
+/// `factor × factor` blocks.
+pub fn decode_gray_scaled(
+    path: &Path,
+    factor: u32,
+) -> std::result::Result<(u32, u32, Vec<u8>), String> {
+    use image::codecs::jpeg::JpegDecoder;
+    use image::ImageDecoder as _;
+    if !matches!(factor, 1 | 2 | 4 | 8) {
+        return Err(format!("reduction factor {factor} is not 1, 2, 4 or 8"));
+    }
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    let is_jpeg = bytes.starts_with(&[0xff, 0xd8, 0xff]);
+    if is_jpeg {
+        let mut dec = JpegDecoder::new(std::io::Cursor::new(&bytes))
+            .map_err(|e| format!("not a decodable image: {e}"))?;
+        let (w, h) = dec.dimensions();
+        if factor > 1 {
+            let (rw, rh) = (w.div_ceil(factor), h.div_ceil(factor));
+            let (Ok(rw16), Ok(rh16)) = (u16::try_from(rw), u16::try_from(rh)) else {
+                return Err("too large".into());
+            };
+            dec.scale(rw16, rh16)
+                .map_err(|e| format!("not a decodable image: {e}"))?;
+        }
+        if dec.color_type() == image::ColorType::L8 {
+            let (w, h) = dec.dimensions();
+            let mut px = vec![0u8; w as usize * h as usize];
+            dec.read_image(&mut px)
+                .map_err(|e| format!("not a decodable image: {e}"))?;
+            return Ok((w, h, px));
+        }
+    }
+    let (w, h, px) = decode_gray(path)?;
+    if factor == 1 {
+        return Ok((w, h, px));
+    }
+    let (rw, rh) = (w.div_ceil(factor), h.div_ceil(factor));
+    let mut out = vec![0u8; rw as usize * rh as usize];
+    for y in 0..rh {
+        for x in 0..rw {
+            let (mut sum, mut n) = (0u32, 0u32);
+            for yy in y * factor..((y + 1) * factor).min(h) {
+                for xx in x * factor..((x + 1) * factor).min(w) {
+                    sum += u32::from(px[(yy * w + xx) as usize]);
+                    n += 1;
+                }
+            }
+            out[(y * rw + x) as usize] = ((sum + n / 2) / n.max(1)) as u8;
+        }
+    }
+    Ok((rw, rh, out))
+}
+
+/// The body's rotation between two instants from the gyro: the product of
+/// the increments `Exp(ω dt)` of the samples between them, each sample's
+/// rate held until the next one. Samples must be in time order (as the
+/// dataset reader gives them); lookups must come in time order too, since
+/// the search resumes where the last one ended.
+pub struct GyroIntegrator<'a> {
+    samples: &'a [ImuSample],
+    cursor: usize,
+}
+
+impl<'a> GyroIntegrator<'a> {
+    /// Integrates over `samples` (time order).
+    pub fn new(samples: &'a [ImuSample]) -> GyroIntegrator<'a> {
+        GyroIntegrator { samples, cursor: 0 }
+    }
+
+    /// `before_from_now`: vectors in the body frame at `t1_ns` to the body
+    /// frame at `t0_ns` (what [`crate::KltTracker::predict_body_rotation`]
+    /// takes). `None` unless the samples cover `[t0_ns, t1_ns]`, or when
+    /// `t1_ns < t0_ns`.
+    pub fn body_rotation(&mut self, t0_ns: i64, t1_ns: i64) -> Option<UnitQuaternion<f64>> {
+        let s = self.samples;
+        if t1_ns < t0_ns || s.is_empty() || s[0].stamp_ns > t0_ns {
+            return None;
+        }
+        if s.last().is_none_or(|l| l.stamp_ns < t1_ns) {
+            return None;
+        }
+        // The last sample at or before t0.
+        while self.cursor + 1 < s.len() && s[self.cursor + 1].stamp_ns <= t0_ns {
+            self.cursor += 1;
+        }
+        while self.cursor > 0 && s[self.cursor].stamp_ns > t0_ns {
+            self.cursor -= 1;
+        }
+        let mut q = UnitQuaternion::identity();
+        let mut i = self.cursor;
+        let mut t = t0_ns;
+        while t < t1_ns && i < s.len() {
+            let end = s.get(i + 1).map_or(t1_ns, |n| n.stamp_ns.min(t1_ns));
+            if end > t {
+                let w = Vector3::from(s[i].gyro_rad_s);
+                if w.iter().all(|v| v.is_finite()) {
+                    let dt = (end - t) as f64 * 1e-9;
+                    q *= UnitQuaternion::from_scaled_axis(w * dt);
+                }
+                t = end;
+            }
+            i += 1;
+        }
+        Some(q)
+    }
 }
 
 /// Borrows a grey `Mat`'s pixels; `None` unless it is continuous 8-bit

@@ -1,0 +1,534 @@
+//! Side by side: the isfm KLT tracker (its defaults, the configuration
+//! before issue 23, and each remedy on its own) against the plain OpenCV
+//! reference pipeline (`isfm_tracker::reference`), on the same frames of
+//! both real datasets. Prints one table: features per frame, median
+//! frame-to-frame survival, mean track length, drift after the camera's
+//! own motion (micro set only: the MAV stands still), and the CPU time
+//! per frame of decoding and of tracking on one OpenCV thread; then the
+//! stereo matches of the micro set.
+//!
+//! ```sh
+//! cargo run --release -p isfm-tracker --example compare [-- --only NAME]
+//! ```
+//!
+//! Data from `ISFM_DATA` (default `../shared/data` beside the repository);
+//! a dataset that is absent is skipped with a message.
+
+use isfm_dataset::Dataset;
+use isfm_proto::{FeatureFrame, ImuSample};
+use isfm_tracker::eval::{self, TrackQuality};
+use isfm_tracker::offline::{decode_gray_scaled, GyroIntegrator};
+use isfm_tracker::reference::{ReferenceConfig, ReferenceTracker};
+use isfm_tracker::stereo::{stereo_quality, StereoKltTracker};
+use isfm_tracker::{GrayImage, ImageInput, KltConfig, KltTracker, Tracker};
+use std::path::PathBuf;
+use std::time::Duration;
+
+fn data_dir() -> PathBuf {
+    match std::env::var_os("ISFM_DATA") {
+        Some(d) => PathBuf::from(d),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"),
+    }
+}
+
+#[repr(C)]
+struct Timespec {
+    tv_sec: i64,
+    tv_nsec: i64,
+}
+
+extern "C" {
+    fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+}
+
+/// CPU time of this process (`CLOCK_PROCESS_CPUTIME_ID`): the cost on one
+/// core without the waits of a machine shared with other jobs. The process,
+/// not the thread: the JPEG decoder hands its work to a thread of its own.
+fn cpu_time() -> Duration {
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec of the C layout (64-bit
+    // Linux), and clock_gettime writes nothing else.
+    let rc = unsafe { clock_gettime(2, &mut ts) };
+    if rc == 0 {
+        Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+    } else {
+        Duration::ZERO
+    }
+}
+
+/// One image, decoded at full size and at the tracker's working size.
+struct Image {
+    stamp_ns: i64,
+    full: (u32, u32, Vec<u8>),
+    /// Decoded straight at 1/`factor` (JPEG DCT scaling) when the tracker
+    /// works below full size; else a copy of `full`'s shape.
+    reduced: Option<(u32, u32, Vec<u8>)>,
+}
+
+struct Sequence {
+    name: &'static str,
+    dataset: Dataset,
+    images: Vec<Image>,
+    imu: Vec<ImuSample>,
+    decode_full_ms: f64,
+    decode_reduced_ms: f64,
+    still: bool,
+}
+
+fn load(name: &'static str, still: bool, cam: u8) -> Option<Sequence> {
+    let dir = data_dir().join(name);
+    let Ok(dataset) = Dataset::open(&dir) else {
+        eprintln!("SKIPPED {name}: no data at {}", dir.display());
+        return None;
+    };
+    let k = dataset.camera(cam)?.intrinsics;
+    // Decoded at half size too when the image is wide enough that some
+    // variant tracks it reduced.
+    let factor = KltConfig {
+        max_width_px: 800,
+        ..KltConfig::default()
+    }
+    .reduction_for(k.width);
+    let listing = dataset.read_images(cam).ok()?;
+    let (mut full_ms, mut red_ms) = (Vec::new(), Vec::new());
+    let mut images = Vec::new();
+    for e in &listing.rows {
+        let t0 = cpu_time();
+        let Ok(full) = decode_gray_scaled(&e.path, 1) else {
+            eprintln!("{}: not decodable, left out", e.path.display());
+            continue;
+        };
+        let t1 = cpu_time();
+        full_ms.push((t1 - t0).as_secs_f64() * 1e3);
+        let reduced = if factor > 1 {
+            let t2 = cpu_time();
+            let r = decode_gray_scaled(&e.path, factor).ok();
+            red_ms.push((cpu_time() - t2).as_secs_f64() * 1e3);
+            r
+        } else {
+            None
+        };
+        images.push(Image {
+            stamp_ns: e.stamp_ns,
+            full,
+            reduced,
+        });
+    }
+    let imu = dataset.read_imu().map(|l| l.rows).unwrap_or_default();
+    let decode_full_ms = eval::median(&mut full_ms);
+    let decode_reduced_ms = if red_ms.is_empty() {
+        decode_full_ms
+    } else {
+        eval::median(&mut red_ms)
+    };
+    Some(Sequence {
+        name,
+        dataset,
+        images,
+        imu,
+        decode_full_ms,
+        decode_reduced_ms,
+        still,
+    })
+}
+
+/// A configuration to compare.
+struct Variant {
+    name: &'static str,
+    /// `None`: the OpenCV reference.
+    config: Option<KltConfig>,
+    imu: bool,
+}
+
+/// The tracker's defaults before issue 23, spelled out so the comparison
+/// keeps meaning as the defaults move.
+fn before() -> KltConfig {
+    KltConfig {
+        equalize: isfm_tracker::Equalize::None,
+        detection: isfm_tracker::Detection::Cells,
+        max_width_px: 0,
+        fb_threshold_px: 0.5,
+        ransac_threshold_px: 1.0,
+        geometric_check: isfm_tracker::GeometricCheck::FundamentalAndHomography,
+        detect_below_fraction: 1.0,
+        ..KltConfig::default()
+    }
+}
+
+fn sweep() -> Vec<Variant> {
+    let b = before();
+    let v = |name, config: KltConfig, imu| Variant {
+        name,
+        config: Some(config),
+        imu,
+    };
+    let base = KltConfig {
+        max_width_px: 800,
+        detection: isfm_tracker::Detection::Ranked,
+        fb_threshold_px: 1.0,
+        ransac_threshold_px: 2.0,
+        geometric_check: isfm_tracker::GeometricCheck::Fundamental,
+        window_px: 21,
+        ..b.clone()
+    };
+    vec![
+        v("R", base.clone(), false),
+        v("R imu", base.clone(), true),
+        v(
+            "R imu fb1.5",
+            KltConfig {
+                fb_threshold_px: 1.5,
+                ..base.clone()
+            },
+            true,
+        ),
+        v(
+            "R imu F3",
+            KltConfig {
+                ransac_threshold_px: 3.0,
+                ..base.clone()
+            },
+            true,
+        ),
+        v(
+            "R imu noF",
+            KltConfig {
+                geometric_check: isfm_tracker::GeometricCheck::None,
+                ..base.clone()
+            },
+            true,
+        ),
+        v(
+            "R imu clahe",
+            KltConfig {
+                equalize: isfm_tracker::Equalize::Clahe,
+                ..base.clone()
+            },
+            true,
+        ),
+        v(
+            "R imu q0.005",
+            KltConfig {
+                quality_level: 0.005,
+                ..base.clone()
+            },
+            true,
+        ),
+        v(
+            "R imu below0.8",
+            KltConfig {
+                detect_below_fraction: 0.8,
+                ..base.clone()
+            },
+            true,
+        ),
+        v(
+            "R imu w15",
+            KltConfig {
+                window_px: 15,
+                ..base.clone()
+            },
+            true,
+        ),
+    ]
+}
+
+fn variants() -> Vec<Variant> {
+    if std::env::var_os("COMPARE_SWEEP").is_some() {
+        return sweep();
+    }
+    let b = before();
+    let v = |name, config: KltConfig, imu| Variant {
+        name,
+        config: Some(config),
+        imu,
+    };
+    vec![
+        Variant {
+            name: "opencv reference",
+            config: None,
+            imu: false,
+        },
+        v("before (issue 23)", b.clone(), false),
+        v(
+            "+ clahe",
+            KltConfig {
+                equalize: isfm_tracker::Equalize::Clahe,
+                ..b.clone()
+            },
+            false,
+        ),
+        v(
+            "+ ranked corners",
+            KltConfig {
+                detection: isfm_tracker::Detection::Ranked,
+                ..b.clone()
+            },
+            false,
+        ),
+        v("+ imu-aided", b.clone(), true),
+        v(
+            "+ fb 1.0 px",
+            KltConfig {
+                fb_threshold_px: 1.0,
+                ..b.clone()
+            },
+            false,
+        ),
+        v(
+            "+ ransac 2 px",
+            KltConfig {
+                ransac_threshold_px: 2.0,
+                ..b.clone()
+            },
+            false,
+        ),
+        v(
+            "+ no geometric check",
+            KltConfig {
+                geometric_check: isfm_tracker::GeometricCheck::None,
+                ..b.clone()
+            },
+            false,
+        ),
+        v(
+            "+ detect below 90 %",
+            KltConfig {
+                detect_below_fraction: 0.9,
+                ..b.clone()
+            },
+            false,
+        ),
+        v(
+            "+ half size > 800 px",
+            KltConfig {
+                max_width_px: 800,
+                ..b.clone()
+            },
+            false,
+        ),
+        v("defaults", KltConfig::default(), false),
+        v("defaults + imu", KltConfig::default(), true),
+    ]
+}
+
+struct Row {
+    seq: &'static str,
+    variant: &'static str,
+    q: TrackQuality,
+    drift: f64,
+    decode_ms: f64,
+    track_ms: f64,
+}
+
+enum Subject {
+    Klt(Box<KltTracker>),
+    Reference(Box<ReferenceTracker>),
+}
+
+fn run(seq: &Sequence, variant: &Variant) -> Option<Row> {
+    let sensor = seq.dataset.camera(0)?;
+    let k = sensor.intrinsics;
+    let (mut subject, reduced) = match &variant.config {
+        Some(c) => {
+            let t = KltTracker::new(0, k, c.clone())
+                .ok()?
+                .with_body_from_camera(sensor.body_from_camera.rotation);
+            (Subject::Klt(Box::new(t)), c.reduction_for(k.width) > 1)
+        }
+        None => (
+            Subject::Reference(Box::new(ReferenceTracker::new(
+                0,
+                k,
+                ReferenceConfig::default(),
+            ))),
+            false,
+        ),
+    };
+    let mut gyro = GyroIntegrator::new(&seq.imu);
+    let mut frames: Vec<FeatureFrame> = Vec::with_capacity(seq.images.len());
+    let mut ms = Vec::with_capacity(seq.images.len());
+    let mut prev_stamp: Option<i64> = None;
+    for im in &seq.images {
+        let (w, h, px) = match (&im.reduced, reduced) {
+            (Some(r), true) => r,
+            _ => &im.full,
+        };
+        let input = ImageInput {
+            stamp_ns: im.stamp_ns,
+            camera: 0,
+            image: Some(GrayImage {
+                width: *w,
+                height: *h,
+                data: px,
+            }),
+        };
+        let t0 = cpu_time();
+        let out = match &mut subject {
+            Subject::Klt(t) => {
+                if let (true, Some(p)) = (variant.imu, prev_stamp) {
+                    if let Some(r) = gyro.body_rotation(p, im.stamp_ns) {
+                        t.predict_body_rotation(r);
+                    }
+                }
+                t.track(&input)
+            }
+            Subject::Reference(t) => t.track(&input),
+        };
+        ms.push((cpu_time() - t0).as_secs_f64() * 1e3);
+        prev_stamp = Some(im.stamp_ns);
+        match out {
+            Ok(f) => frames.push(f),
+            Err(e) => eprintln!("{} / {}: frame not tracked: {e}", seq.name, variant.name),
+        }
+    }
+    if let (Subject::Klt(t), true) = (&subject, std::env::var_os("COMPARE_STATS").is_some()) {
+        eprintln!("{} / {}: {:?}", seq.name, variant.name, t.stats());
+    }
+    let drift = if seq.still {
+        eval::rms(&eval::drift_after_image_motion(&frames))
+    } else {
+        f64::NAN
+    };
+    Some(Row {
+        seq: seq.name,
+        variant: variant.name,
+        q: eval::track_quality(&frames),
+        drift,
+        decode_ms: if reduced {
+            seq.decode_reduced_ms
+        } else {
+            seq.decode_full_ms
+        },
+        track_ms: eval::median(&mut ms),
+    })
+}
+
+fn main() {
+    if let Err(e) = opencv::core::set_num_threads(1) {
+        eprintln!("could not limit OpenCV to one thread: {e}");
+    }
+    let only: Option<String> = std::env::args().skip_while(|a| a != "--only").nth(1);
+    let want =
+        |name: &str| std::env::var("COMPARE_DATASET").map_or(true, |d| name.contains(d.as_str()));
+    let seqs: Vec<Sequence> = [
+        ("realsense-handheld-40s", false),
+        ("euroc-v101-micro", true),
+    ]
+    .into_iter()
+    .filter(|(n, _)| want(n))
+    .filter_map(|(n, still)| load(n, still, 0))
+    .collect();
+    let mut rows = Vec::new();
+    for seq in &seqs {
+        for v in variants() {
+            if only.as_deref().is_some_and(|o| !v.name.contains(o)) {
+                continue;
+            }
+            if let Some(r) = run(seq, &v) {
+                rows.push(r);
+            }
+        }
+    }
+    println!(
+        "| dataset | tracker | features/frame (min) | median survival | mean track length | drift after turn, px RMS | decode ms | track ms | total ms |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    for r in &rows {
+        println!(
+            "| {} | {} | {:.0} ({}) | {:.3} | {:.1} | {} | {:.2} | {:.2} | {:.2} |",
+            r.seq,
+            r.variant,
+            r.q.mean_features,
+            r.q.min_features,
+            r.q.median_survival,
+            r.q.mean_track_length,
+            if r.drift.is_nan() {
+                "–".to_owned()
+            } else {
+                format!("{:.3}", r.drift)
+            },
+            r.decode_ms,
+            r.track_ms,
+            r.decode_ms + r.track_ms,
+        );
+    }
+    stereo(&seqs);
+}
+
+/// Stereo on the micro set: cam0's features matched into cam1.
+fn stereo(seqs: &[Sequence]) {
+    let Some(seq) = seqs.iter().find(|s| s.name == "euroc-v101-micro") else {
+        return;
+    };
+    let (Some(c0), Some(c1)) = (seq.dataset.camera(0), seq.dataset.camera(1)) else {
+        return;
+    };
+    let Ok(listing) = seq.dataset.read_images(1) else {
+        eprintln!("no cam1 listing: stereo skipped");
+        return;
+    };
+    let mut tracker = match StereoKltTracker::new(c0, c1, KltConfig::default()) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("stereo tracker: {e}");
+            return;
+        }
+    };
+    let mut pairs = Vec::new();
+    let mut ms = Vec::new();
+    for (im0, e1) in seq.images.iter().zip(&listing.rows) {
+        let Ok((w, h, px1)) = decode_gray_scaled(&e1.path, 1) else {
+            continue;
+        };
+        let (w0, h0, px0) = &im0.full;
+        let inputs = [
+            ImageInput {
+                stamp_ns: im0.stamp_ns,
+                camera: 0,
+                image: Some(GrayImage {
+                    width: *w0,
+                    height: *h0,
+                    data: px0,
+                }),
+            },
+            ImageInput {
+                stamp_ns: e1.stamp_ns,
+                camera: 1,
+                image: Some(GrayImage {
+                    width: w,
+                    height: h,
+                    data: &px1,
+                }),
+            },
+        ];
+        let t0 = cpu_time();
+        match tracker.track_synchronized(&inputs) {
+            Ok(mut f) if f.len() == 2 => {
+                ms.push((cpu_time() - t0).as_secs_f64() * 1e3);
+                let f1 = f.pop();
+                let f0 = f.pop();
+                if let (Some(a), Some(b)) = (f0, f1) {
+                    pairs.push((a, b));
+                }
+            }
+            Ok(_) => {}
+            Err(e) => eprintln!("stereo frame: {e}"),
+        }
+    }
+    let s = stereo_quality(&pairs, c0, c1);
+    println!();
+    println!("| stereo (micro set) | matched/frame (min) | median epipolar error, px | cam1 survival | track ms (both cameras) |");
+    println!("| --- | --- | --- | --- | --- |");
+    println!(
+        "| defaults | {:.0} ({}) | {:.3} | {:.3} | {:.2} |",
+        s.mean_matched,
+        s.min_matched,
+        s.median_epipolar_px,
+        s.cam1_survival,
+        eval::median(&mut ms)
+    );
+}
