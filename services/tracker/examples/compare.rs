@@ -150,6 +150,7 @@ fn before() -> KltConfig {
         equalize: isfm_tracker::Equalize::None,
         detection: isfm_tracker::Detection::Cells,
         max_width_px: 0,
+        window_px: 15,
         fb_threshold_px: 0.5,
         ransac_threshold_px: 1.0,
         geometric_check: isfm_tracker::GeometricCheck::FundamentalAndHomography,
@@ -174,65 +175,14 @@ fn sweep() -> Vec<Variant> {
         window_px: 21,
         ..b.clone()
     };
+    let d = KltConfig { max_iterations: 10, detect_below_fraction: 0.9, ..KltConfig::default() };
+    let _ = (base, b);
     vec![
-        v("R", base.clone(), false),
-        v("R imu", base.clone(), true),
-        v(
-            "R imu fb1.5",
-            KltConfig {
-                fb_threshold_px: 1.5,
-                ..base.clone()
-            },
-            true,
-        ),
-        v(
-            "R imu F3",
-            KltConfig {
-                ransac_threshold_px: 3.0,
-                ..base.clone()
-            },
-            true,
-        ),
-        v(
-            "R imu noF",
-            KltConfig {
-                geometric_check: isfm_tracker::GeometricCheck::None,
-                ..base.clone()
-            },
-            true,
-        ),
-        v(
-            "R imu clahe",
-            KltConfig {
-                equalize: isfm_tracker::Equalize::Clahe,
-                ..base.clone()
-            },
-            true,
-        ),
-        v(
-            "R imu q0.005",
-            KltConfig {
-                quality_level: 0.005,
-                ..base.clone()
-            },
-            true,
-        ),
-        v(
-            "R imu below0.8",
-            KltConfig {
-                detect_below_fraction: 0.8,
-                ..base.clone()
-            },
-            true,
-        ),
-        v(
-            "R imu w15",
-            KltConfig {
-                window_px: 15,
-                ..base.clone()
-            },
-            true,
-        ),
+        v("L3", d.clone(), true),
+        v("L3 noimu", d.clone(), false),
+        v("L2", KltConfig { pyramid_levels: 2, ..d.clone() }, true),
+        v("L2 noimu", KltConfig { pyramid_levels: 2, ..d.clone() }, false),
+        v("L2 it5", KltConfig { pyramid_levels: 2, max_iterations: 5, ..d.clone() }, true),
     ]
 }
 
@@ -388,6 +338,35 @@ fn run(seq: &Sequence, variant: &Variant) -> Option<Row> {
     if let (Subject::Klt(t), true) = (&subject, std::env::var_os("COMPARE_STATS").is_some()) {
         eprintln!("{} / {}: {:?}", seq.name, variant.name, t.stats());
     }
+    if std::env::var_os("COMPARE_STATS").is_some() {
+        let mut len: std::collections::HashMap<u64, usize> = Default::default();
+        for f in frames.iter().flat_map(|f| f.features.iter()) {
+            *len.entry(f.track_id).or_default() += 1;
+        }
+        let n = len.len() as f64;
+        let one = len.values().filter(|&&l| l == 1).count() as f64 / n;
+        let three = len.values().filter(|&&l| l <= 3).count() as f64 / n;
+        let mut surv: Vec<f64> = frames
+            .windows(2)
+            .map(|w| {
+                let nx: std::collections::HashSet<u64> =
+                    w[1].features.iter().map(|f| f.track_id).collect();
+                w[0].features.iter().filter(|f| nx.contains(&f.track_id)).count() as f64
+                    / w[0].features.len().max(1) as f64
+            })
+            .collect();
+        surv.sort_by(f64::total_cmp);
+        let pct = |p: f64| surv[((surv.len() - 1) as f64 * p) as usize];
+        eprintln!(
+            "{} / {}: len1 {one:.2} len<=3 {three:.2}; survival p10 {:.2} p25 {:.2} p50 {:.2} mean {:.3}",
+            seq.name,
+            variant.name,
+            pct(0.1),
+            pct(0.25),
+            pct(0.5),
+            surv.iter().sum::<f64>() / surv.len() as f64
+        );
+    }
     let drift = if seq.still {
         eval::rms(&eval::drift_after_image_motion(&frames))
     } else {
@@ -519,6 +498,7 @@ fn stereo(seqs: &[Sequence]) {
             Err(e) => eprintln!("stereo frame: {e}"),
         }
     }
+    eprintln!("stereo: {:?}", tracker.stats());
     let s = stereo_quality(&pairs, c0, c1);
     println!();
     println!("| stereo (micro set) | matched/frame (min) | median epipolar error, px | cam1 survival | track ms (both cameras) |");

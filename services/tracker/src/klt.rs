@@ -77,6 +77,10 @@ pub struct KltConfig {
     /// Forward–backward error above which a track is dropped, pixels.
     /// Default 0.5.
     pub fb_threshold_px: f64,
+    /// Raise the forward–backward threshold of a frame to this multiple of
+    /// its median forward–backward error, when that is larger than
+    /// [`KltConfig::fb_threshold_px`]; 0 = a fixed threshold. Default 0.
+    pub fb_relative: f64,
     /// Distance to the epipolar line above which a track is an outlier,
     /// ideal pixels. Default 1.0.
     pub ransac_threshold_px: f64,
@@ -189,13 +193,14 @@ impl Default for KltConfig {
             min_distance_px: 20.0,
             quality_level: 0.01,
             block_size: 3,
-            window_px: 15,
+            window_px: 21,
             pyramid_levels: 3,
             max_iterations: 30,
             epsilon_px: 0.01,
             min_eigen_threshold: 1e-4,
-            fb_threshold_px: 0.5,
-            ransac_threshold_px: 1.0,
+            fb_threshold_px: 1.5,
+            fb_relative: 0.0,
+            ransac_threshold_px: 4.0,
             homography_threshold_px: 2.0,
             degenerate_ratio: 0.9,
             ransac_confidence: 0.99,
@@ -206,10 +211,10 @@ impl Default for KltConfig {
             equalize: Equalize::None,
             clahe_clip_limit: 2.0,
             clahe_tiles: 8,
-            max_width_px: 0,
-            geometric_check: GeometricCheck::FundamentalAndHomography,
-            detection: Detection::Cells,
-            detect_below_fraction: 1.0,
+            max_width_px: 800,
+            geometric_check: GeometricCheck::Fundamental,
+            detection: Detection::Ranked,
+            detect_below_fraction: 0.9,
             rotation_check_px: 0.0,
         }
     }
@@ -273,6 +278,9 @@ impl KltConfig {
         }
         if !(self.detect_below_fraction > 0.0 && self.detect_below_fraction <= 1.0) {
             return bad("detect_below_fraction must be in (0, 1]");
+        }
+        if !(self.fb_relative.is_finite() && self.fb_relative >= 0.0) {
+            return bad("fb_relative must be non-negative");
         }
         if !(self.rotation_check_px.is_finite() && self.rotation_check_px >= 0.0) {
             return bad("rotation_check_px must be non-negative");
@@ -395,6 +403,10 @@ pub struct KltTracker {
     /// Mean brightness the previous pyramid was scaled to; `None` before
     /// the first frame.
     reference_mean: Option<f64>,
+    /// A brightness to scale every image to, instead of following its own
+    /// history: the second camera of a stereo pair is matched to the
+    /// first's brightness.
+    brightness_target: Option<f64>,
     /// Reused buffer for the gain-compensated image.
     scaled: Mat,
     /// Reused buffer: 255 where a new feature may be detected.
@@ -447,6 +459,7 @@ impl KltTracker {
             clahe,
             body_from_camera: None,
             pending_rotation: None,
+            brightness_target: None,
             camera,
             intrinsics,
             config,
@@ -536,6 +549,18 @@ impl KltTracker {
             .zip(self.points.iter())
             .map(|(t, p)| (t.id, t.normalized, p))
             .collect()
+    }
+
+    /// The mean brightness the last image was scaled to before tracking
+    /// (`None` before the first, or without gain compensation).
+    pub(crate) fn brightness(&self) -> Option<f64> {
+        self.reference_mean
+    }
+
+    /// Scales the next images to this mean brightness (see
+    /// `brightness_target`).
+    pub(crate) fn set_brightness_target(&mut self, target: Option<f64>) {
+        self.brightness_target = target;
     }
 
     /// The last frame's pyramid (empty before the first).
@@ -677,7 +702,7 @@ impl KltTracker {
             self.lucas_kanade(pyramid, &self.prev_pyramid, &next, back_seed.as_ref())?;
         let rot2 = (self.config.rotation_check_px * self.config.rotation_check_px) as f32;
 
-        let fb2 = (self.config.fb_threshold_px * self.config.fb_threshold_px) as f32;
+        let fb2 = self.fb_threshold_squared(&next, &back, &status, &back_status)?;
         let mut kept: Vec<(Track, Point2f, [f64; 2])> = Vec::with_capacity(self.tracks.len());
         for (i, track) in self.tracks.iter().enumerate() {
             let (p0, p1, pb) = (self.points.get(i)?, next.get(i)?, back.get(i)?);
@@ -727,6 +752,42 @@ impl KltTracker {
             self.points.push(p1);
         }
         Ok(())
+    }
+
+    /// The squared forward–backward threshold of this frame: the fixed
+    /// one, raised to [`KltConfig::fb_relative`] times the frame's median
+    /// forward–backward error when that is larger. Blur and noise raise
+    /// every track's error together, while a failed track's stands out
+    /// from the rest of its frame.
+    fn fb_threshold_squared(
+        &self,
+        next: &Vector<Point2f>,
+        back: &Vector<Point2f>,
+        status: &Vector<u8>,
+        back_status: &Vector<u8>,
+    ) -> Result<f32> {
+        let fixed = self.config.fb_threshold_px as f32;
+        if self.config.fb_relative <= 0.0 {
+            return Ok(fixed * fixed);
+        }
+        let mut errors = Vec::with_capacity(next.len());
+        for i in 0..next.len() {
+            if status.get(i)? == 0 || back_status.get(i)? == 0 {
+                continue;
+            }
+            let (p0, pb) = (self.points.get(i)?, back.get(i)?);
+            let e = (pb.x - p0.x).hypot(pb.y - p0.y);
+            if e.is_finite() {
+                errors.push(e as f64);
+            }
+        }
+        let m = crate::eval::median(&mut errors);
+        let t = if m.is_finite() {
+            fixed.max((self.config.fb_relative * m) as f32)
+        } else {
+            fixed
+        };
+        Ok(t * t)
     }
 
     /// Where the rotation `r` (camera now from camera before) moves each
@@ -1067,8 +1128,11 @@ impl KltTracker {
             return Ok(1.0);
         }
         let mean = core::mean(image, &core::no_array())?[0];
-        let reference = match self.reference_mean {
-            Some(r) if !self.tracks.is_empty() => r + self.config.gain_follow * (mean - r),
+        let reference = match (self.brightness_target, self.reference_mean) {
+            (Some(t), _) => t,
+            (None, Some(r)) if !self.tracks.is_empty() => {
+                r + self.config.gain_follow * (mean - r)
+            }
             // Nothing to track against: start from this image as it is.
             _ => mean,
         };

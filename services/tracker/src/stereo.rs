@@ -167,6 +167,19 @@ impl StereoKltTracker {
         let mut from = Vector::<Point2f>::with_capacity(live.len());
         let mut guess = Vector::<Point2f>::with_capacity(live.len());
         let mut offsets = Vec::with_capacity(live.len());
+        // A new track starts from the median disparity of the last frame's
+        // matches: most of a scene is at a typical depth, and the
+        // infinite-depth guess can be further off than LK reaches.
+        let typical = {
+            let mut dx: Vec<f64> = self.disparity.values().map(|d| d.x as f64).collect();
+            let mut dy: Vec<f64> = self.disparity.values().map(|d| d.y as f64).collect();
+            let (mx, my) = (median(&mut dx), median(&mut dy));
+            if mx.is_finite() && my.is_finite() {
+                Point2f::new(mx as f32, my as f32)
+            } else {
+                Point2f::default()
+            }
+        };
         for (id, n0, p0) in &live {
             let ray = self.rotation * Vector3::new(n0[0], n0[1], 1.0);
             let at_infinity = if ray.z > 1e-6 {
@@ -175,7 +188,7 @@ impl StereoKltTracker {
             } else {
                 *p0
             };
-            let d = self.disparity.get(id).copied().unwrap_or_default();
+            let d = self.disparity.get(id).copied().unwrap_or(typical);
             from.push(*p0);
             guess.push(Point2f::new(at_infinity.x + d.x, at_infinity.y + d.y));
             offsets.push(at_infinity);
@@ -262,6 +275,9 @@ impl Tracker for StereoKltTracker {
         // image leaves camera 0's tracks as they were.
         let right_image = self.right.check_image(i1)?;
         let left = self.left.track(i0)?;
+        // LK across the pair assumes one brightness, and the two cameras'
+        // exposures differ.
+        self.right.set_brightness_target(self.left.brightness());
         let pyramid = self.right.prepare(right_image)?;
         let right = self.match_right(i1.stamp_ns, &pyramid)?;
         self.right.recycle_pyramid(pyramid);
