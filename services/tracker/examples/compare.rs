@@ -11,6 +11,11 @@
 //! cargo run --release -p isfm-tracker --example compare [-- --only NAME]
 //! ```
 //!
+//! `--only NAME` runs the variants whose name contains NAME;
+//! `COMPARE_DATASET=micro` (or `handheld`) runs one dataset;
+//! `COMPARE_STATS=1` prints each tracker's counters and the spread of its
+//! survival.
+//!
 //! Data from `ISFM_DATA` (default `../shared/data` beside the repository);
 //! a dataset that is absent is skipped with a message.
 
@@ -20,7 +25,9 @@ use isfm_tracker::eval::{self, TrackQuality};
 use isfm_tracker::offline::{decode_gray_scaled, GyroIntegrator};
 use isfm_tracker::reference::{ReferenceConfig, ReferenceTracker};
 use isfm_tracker::stereo::{stereo_quality, StereoKltTracker};
-use isfm_tracker::{GrayImage, ImageInput, KltConfig, KltTracker, Tracker};
+use isfm_tracker::{
+    Detection, Equalize, GeometricCheck, GrayImage, ImageInput, KltConfig, KltTracker, Tracker,
+};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -147,50 +154,23 @@ struct Variant {
 /// keeps meaning as the defaults move.
 fn before() -> KltConfig {
     KltConfig {
-        equalize: isfm_tracker::Equalize::None,
-        detection: isfm_tracker::Detection::Cells,
+        equalize: Equalize::None,
+        detection: Detection::Cells,
         max_width_px: 0,
         window_px: 15,
+        pyramid_levels: 3,
+        max_iterations: 30,
         fb_threshold_px: 0.5,
         ransac_threshold_px: 1.0,
-        geometric_check: isfm_tracker::GeometricCheck::FundamentalAndHomography,
+        geometric_check: GeometricCheck::FundamentalAndHomography,
         detect_below_fraction: 1.0,
         ..KltConfig::default()
     }
 }
 
-fn sweep() -> Vec<Variant> {
-    let b = before();
-    let v = |name, config: KltConfig, imu| Variant {
-        name,
-        config: Some(config),
-        imu,
-    };
-    let base = KltConfig {
-        max_width_px: 800,
-        detection: isfm_tracker::Detection::Ranked,
-        fb_threshold_px: 1.0,
-        ransac_threshold_px: 2.0,
-        geometric_check: isfm_tracker::GeometricCheck::Fundamental,
-        window_px: 21,
-        ..b.clone()
-    };
-    let d = KltConfig { max_iterations: 10, detect_below_fraction: 0.9, ..KltConfig::default() };
-    let _ = (base, b);
-    vec![
-        v("L3", d.clone(), true),
-        v("L3 noimu", d.clone(), false),
-        v("L2", KltConfig { pyramid_levels: 2, ..d.clone() }, true),
-        v("L2 noimu", KltConfig { pyramid_levels: 2, ..d.clone() }, false),
-        v("L2 it5", KltConfig { pyramid_levels: 2, max_iterations: 5, ..d.clone() }, true),
-    ]
-}
-
 fn variants() -> Vec<Variant> {
-    if std::env::var_os("COMPARE_SWEEP").is_some() {
-        return sweep();
-    }
     let b = before();
+    let d = KltConfig::default();
     let v = |name, config: KltConfig, imu| Variant {
         name,
         config: Some(config),
@@ -204,65 +184,213 @@ fn variants() -> Vec<Variant> {
         },
         v("before (issue 23)", b.clone(), false),
         v(
-            "+ clahe",
+            "before + clahe",
             KltConfig {
-                equalize: isfm_tracker::Equalize::Clahe,
+                equalize: Equalize::Clahe,
                 ..b.clone()
             },
             false,
         ),
         v(
-            "+ ranked corners",
+            "before + ranked corners",
             KltConfig {
-                detection: isfm_tracker::Detection::Ranked,
+                detection: Detection::Ranked,
                 ..b.clone()
             },
             false,
         ),
-        v("+ imu-aided", b.clone(), true),
+        v("before + imu-aided", b.clone(), true),
         v(
-            "+ fb 1.0 px",
+            "before + fb 1.5 px",
             KltConfig {
-                fb_threshold_px: 1.0,
-                ..b.clone()
-            },
-            false,
-        ),
-        v(
-            "+ ransac 2 px",
-            KltConfig {
-                ransac_threshold_px: 2.0,
+                fb_threshold_px: 1.5,
                 ..b.clone()
             },
             false,
         ),
         v(
-            "+ no geometric check",
+            "before + fundamental only, 4 px",
             KltConfig {
-                geometric_check: isfm_tracker::GeometricCheck::None,
+                geometric_check: GeometricCheck::Fundamental,
+                ransac_threshold_px: 4.0,
                 ..b.clone()
             },
             false,
         ),
         v(
-            "+ detect below 90 %",
+            "before + no geometric check",
             KltConfig {
-                detect_below_fraction: 0.9,
+                geometric_check: GeometricCheck::None,
                 ..b.clone()
             },
             false,
         ),
         v(
-            "+ half size > 800 px",
+            "before + half size > 800 px",
             KltConfig {
                 max_width_px: 800,
                 ..b.clone()
             },
             false,
         ),
-        v("defaults", KltConfig::default(), false),
-        v("defaults + imu", KltConfig::default(), true),
+        v(
+            "before + window 21",
+            KltConfig {
+                window_px: 21,
+                ..b.clone()
+            },
+            false,
+        ),
+        v(
+            "before + 10 iterations",
+            KltConfig {
+                max_iterations: 10,
+                ..b.clone()
+            },
+            false,
+        ),
+        v(
+            "before + detect below 90 %",
+            KltConfig {
+                detect_below_fraction: 0.9,
+                ..b.clone()
+            },
+            false,
+        ),
+        v("defaults (no gyro)", d.clone(), false),
+        v(
+            "defaults + imu, full size",
+            KltConfig {
+                max_width_px: 0,
+                ..d.clone()
+            },
+            true,
+        ),
+        v("defaults + imu-aided", d.clone(), true),
+        v(
+            "defaults + imu, fb 1 px, ransac 2 px",
+            KltConfig {
+                fb_threshold_px: 1.0,
+                ransac_threshold_px: 2.0,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu, fundamental only",
+            KltConfig {
+                geometric_check: GeometricCheck::Fundamental,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu + rotation check 10 px",
+            KltConfig {
+                rotation_check_px: 10.0,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu + clahe",
+            KltConfig {
+                equalize: Equalize::Clahe,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu + 30 iterations",
+            KltConfig {
+                max_iterations: 30,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu + fb 3 px, no geometric check",
+            KltConfig {
+                fb_threshold_px: 3.0,
+                geometric_check: GeometricCheck::None,
+                ..d.clone()
+            },
+            true,
+        ),
     ]
+}
+
+/// How far tracks are from one two-view geometry over a gap of `gap`
+/// frames: per pair of frames `gap` apart, a fundamental matrix fitted by
+/// least median of squares (robust to half the tracks being wrong) on the
+/// tracks both share, and each track's distance from its epipolar line,
+/// ideal pixels of the full image. Returns the share of distances above
+/// 2 px and their 90th percentile: a stand-in for the tracks' accuracy
+/// where there is no ground truth (wrong tracks are what a check must
+/// catch; more surviving tracks are only better if this stays low).
+fn epipolar_consistency(frames: &[FeatureFrame], fx: f64, gap: usize) -> (f64, f64) {
+    use opencv::core::{Point2f, Vector};
+    use opencv::prelude::*;
+    let mut all = Vec::new();
+    let mut k = 0;
+    while k + gap < frames.len() {
+        let later: std::collections::HashMap<u64, [f64; 2]> = frames[k + gap]
+            .features
+            .iter()
+            .map(|f| (f.track_id, f.normalized))
+            .collect();
+        let (mut a, mut b) = (Vector::<Point2f>::new(), Vector::<Point2f>::new());
+        for f in &frames[k].features {
+            if let Some(n) = later.get(&f.track_id) {
+                a.push(Point2f::new(
+                    (fx * f.normalized[0]) as f32,
+                    (fx * f.normalized[1]) as f32,
+                ));
+                b.push(Point2f::new((fx * n[0]) as f32, (fx * n[1]) as f32));
+            }
+        }
+        k += gap;
+        if a.len() < 15 {
+            continue;
+        }
+        let mut mask = Vector::<u8>::new();
+        let Ok(f) = opencv::calib3d::find_fundamental_mat(
+            &a,
+            &b,
+            opencv::calib3d::FM_LMEDS,
+            1.0,
+            0.99,
+            1000,
+            &mut mask,
+        ) else {
+            continue;
+        };
+        if f.rows() != 3 || f.cols() != 3 {
+            continue;
+        }
+        let m = |r: i32, c: i32| *f.at_2d::<f64>(r, c).unwrap_or(&f64::NAN);
+        for i in 0..a.len() {
+            let (Ok(p), Ok(q)) = (a.get(i), b.get(i)) else {
+                continue;
+            };
+            let (x, y) = (p.x as f64, p.y as f64);
+            let l = [
+                m(0, 0) * x + m(0, 1) * y + m(0, 2),
+                m(1, 0) * x + m(1, 1) * y + m(1, 2),
+                m(2, 0) * x + m(2, 1) * y + m(2, 2),
+            ];
+            let d = (l[0] * q.x as f64 + l[1] * q.y as f64 + l[2]).abs() / l[0].hypot(l[1]);
+            if d.is_finite() {
+                all.push(d);
+            }
+        }
+    }
+    if all.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let over = all.iter().filter(|&&d| d > 2.0).count() as f64 / all.len() as f64;
+    all.sort_by(f64::total_cmp);
+    (over, all[(all.len() - 1) * 9 / 10])
 }
 
 struct Row {
@@ -270,6 +398,9 @@ struct Row {
     variant: &'static str,
     q: TrackQuality,
     drift: f64,
+    /// Share of tracks more than 2 px off the two-view geometry 5 frames
+    /// later, and the 90th percentile of that distance.
+    consistency: (f64, f64),
     decode_ms: f64,
     track_ms: f64,
 }
@@ -351,7 +482,10 @@ fn run(seq: &Sequence, variant: &Variant) -> Option<Row> {
             .map(|w| {
                 let nx: std::collections::HashSet<u64> =
                     w[1].features.iter().map(|f| f.track_id).collect();
-                w[0].features.iter().filter(|f| nx.contains(&f.track_id)).count() as f64
+                w[0].features
+                    .iter()
+                    .filter(|f| nx.contains(&f.track_id))
+                    .count() as f64
                     / w[0].features.len().max(1) as f64
             })
             .collect();
@@ -377,6 +511,7 @@ fn run(seq: &Sequence, variant: &Variant) -> Option<Row> {
         variant: variant.name,
         q: eval::track_quality(&frames),
         drift,
+        consistency: epipolar_consistency(&frames, k.fx, 5),
         decode_ms: if reduced {
             seq.decode_reduced_ms
         } else {
@@ -413,12 +548,12 @@ fn main() {
         }
     }
     println!(
-        "| dataset | tracker | features/frame (min) | median survival | mean track length | drift after turn, px RMS | decode ms | track ms | total ms |"
+        "| dataset | tracker | features/frame (min) | median survival | mean track length | drift after turn, px RMS | off geometry > 2 px (p90, px) | decode ms | track ms | total ms |"
     );
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for r in &rows {
         println!(
-            "| {} | {} | {:.0} ({}) | {:.3} | {:.1} | {} | {:.2} | {:.2} | {:.2} |",
+            "| {} | {} | {:.0} ({}) | {:.3} | {:.1} | {} | {:.3} ({:.2}) | {:.2} | {:.2} | {:.2} |",
             r.seq,
             r.variant,
             r.q.mean_features,
@@ -430,6 +565,8 @@ fn main() {
             } else {
                 format!("{:.3}", r.drift)
             },
+            r.consistency.0,
+            r.consistency.1,
             r.decode_ms,
             r.track_ms,
             r.decode_ms + r.track_ms,

@@ -2,7 +2,7 @@
 //! binary only flattens [`TrackArgs`] into its subcommand and calls
 //! [`run_cli`].
 
-use crate::offline::{make_tracker, track_images};
+use crate::offline::{make_tracker, read_gyro, track_images_with_gyro};
 use crate::{KltConfig, Progress};
 use anyhow::{bail, Context as _};
 use isfm_dataset::{euroc, yaml, Dataset};
@@ -42,6 +42,10 @@ pub struct KltArgs {
     /// Features to keep alive per frame.
     #[arg(long, value_name = "N", default_value_t = KltConfig::default().target_features)]
     pub features: usize,
+    /// Do not predict features from the gyro (`imu0`) between frames
+    /// (`isfm track`; the bus service takes no IMU).
+    #[arg(long)]
+    pub no_gyro: bool,
 }
 
 impl KltArgs {
@@ -62,13 +66,27 @@ pub fn run_cli(args: TrackArgs) -> anyhow::Result<()> {
         .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
     let cam = args.cam;
     let intrinsics = camera_intrinsics(Some(&dataset), args.klt.camchain.as_deref(), cam)?;
-    let tracker = make_tracker(
+    let mut tracker = make_tracker(
         cam,
         intrinsics,
         &args.klt.config(),
         args.klt.mask.as_deref(),
     )
     .context("setting up the tracker")?;
+    // The gyro's prediction needs the camera's mounting and the IMU.
+    let mount = match args.klt.camchain.as_deref() {
+        Some(path) => yaml::read_kalibr_camchain(path, 20.0)
+            .ok()
+            .and_then(|c| c.get(cam as usize).map(|s| s.body_from_camera.rotation)),
+        None => dataset.camera(cam).map(|s| s.body_from_camera.rotation),
+    };
+    let imu = match (args.klt.no_gyro, mount) {
+        (false, Some(m)) => {
+            tracker = tracker.with_body_from_camera(m);
+            read_gyro(&dataset)
+        }
+        _ => Vec::new(),
+    };
     let listing = dataset
         .read_images(cam)
         .with_context(|| format!("listing the images of cam{cam}"))?;
@@ -77,7 +95,7 @@ pub fn run_cli(args: TrackArgs) -> anyhow::Result<()> {
             tracing::info!(done = p.done, total = p.total, "tracking");
         }
     };
-    let mut tracked = track_images(&listing.rows, tracker, &mut progress)?;
+    let mut tracked = track_images_with_gyro(&listing.rows, tracker, &imu, &mut progress)?;
     tracked.summary.listing_rejected = listing.rejected.len();
     let s = &tracked.summary;
     if s.tracked == 0 {

@@ -1,5 +1,10 @@
 //! The OpenCV KLT tracker.
 //!
+//! Before stage 1 the image may be reduced ([`KltConfig::max_width_px`]),
+//! equalised ([`KltConfig::equalize`]) or gain-compensated; before stage 2
+//! a gyro rotation, when given ([`KltTracker::predict_body_rotation`]),
+//! moves each track's starting point to where the rotation puts it.
+//!
 //! Each frame goes through these stages, in this order:
 //!
 //! 1. **Pyramid**: one image pyramid with Scharr derivatives per frame
@@ -15,9 +20,11 @@
 //! 4. **Border, mask and lens**: points near the image border or in a
 //!    masked pixel are dropped, the rest undistorted with the camera model
 //!    from `isfm-proto` (radial-tangential or equidistant).
-//! 5. **Epipolar RANSAC**: a fundamental matrix between the undistorted
-//!    points of the two frames (in ideal pinhole pixels, so the threshold is
-//!    in pixels), and a homography beside it. Between two frames of a camera
+//! 5. **Epipolar RANSAC** ([`KltConfig::geometric_check`]): a fundamental
+//!    matrix between the undistorted points of the two frames (in ideal
+//!    pinhole pixels, so the threshold is in pixels), and, with
+//!    [`GeometricCheck::FundamentalAndHomography`], a homography beside
+//!    it. Between two frames of a camera
 //!    that only rotates, or stands still, every point fits a whole family of
 //!    fundamental matrices, and RANSAC would pick the one that also admits
 //!    a group of consistently wrong tracks. When the homography explains
@@ -25,11 +32,13 @@
 //!    treated as degenerate and a point must fit both.
 //! 6. **Bucketing and detection**: tracks closer than half the minimum
 //!    distance to an older track are merged into it (dropped), then, while
-//!    fewer than [`KltConfig::target_features`] live, `goodFeaturesToTrack`
-//!    runs in the grid cells that hold fewer than their share, away from
-//!    existing tracks, so features stay spread over the image. A cell that
-//!    yields nothing is left alone for a few frames (sky, a blank wall),
-//!    which keeps detection off the per-frame cost.
+//!    fewer than [`KltConfig::detect_below_fraction`] of
+//!    [`KltConfig::target_features`] live, new corners are found away from
+//!    existing tracks, the grid cells that hold fewer than their share
+//!    served first, so features stay spread over the image
+//!    ([`Detection`]). With [`Detection::Cells`], a cell that yields
+//!    nothing is left alone for a few frames (sky, a blank wall), which
+//!    keeps detection off the per-frame cost.
 
 use crate::{GrayImage, ImageInput, Result, TrackError, Tracker};
 use isfm_proto::{CameraIntrinsics, Feature, FeatureFrame};
@@ -39,8 +48,10 @@ use opencv::prelude::*;
 use opencv::{calib3d, imgproc, video};
 use std::path::Path;
 
-/// Tuning of the [`KltTracker`]. The defaults suit 752×480 images at
-/// 20 Hz (EuRoC); each field says what it trades.
+/// Tuning of the [`KltTracker`]. The defaults suit both EuRoC's 752×480
+/// images at 20 Hz and a handheld 1280×720 camera at 17–25 Hz (the choice
+/// is measured in `docs/experiments.md`, issue 23); each field says what
+/// it trades.
 #[derive(Clone, Debug, PartialEq)]
 pub struct KltConfig {
     /// Features to keep alive per frame. Default 200: enough that the
@@ -52,37 +63,48 @@ pub struct KltConfig {
     /// Rows of the detection grid. Default 6 (cells of 94×80 px on
     /// 752×480).
     pub grid_rows: u32,
-    /// Minimum distance between features, pixels. Default 20: at 200
-    /// features over 752×480 the mean spacing is about 40 px.
+    /// Minimum distance between features, pixels of the tracked image.
+    /// Default 20: at 200 features over 752×480 the mean spacing is about
+    /// 40 px.
     pub min_distance_px: f64,
     /// `goodFeaturesToTrack` quality level, relative to the strongest corner
-    /// of the cell. Default 0.01.
+    /// of the cell ([`Detection::Cells`]) or of the image
+    /// ([`Detection::Ranked`]). Default 0.01.
     pub quality_level: f64,
     /// Corner detector block size, pixels. Default 3.
     pub block_size: i32,
-    /// Lucas–Kanade window side, pixels (odd). Default 15: against 21
-    /// (OpenCV's default) it cuts the flow's cost by about a quarter, and
-    /// on the EuRoC frames the drift goes from 0.12 to 0.16 px RMS.
+    /// Lucas–Kanade window side, pixels of the tracked image (odd).
+    /// Default 21 (OpenCV's): a smaller window costs less, but on blurred,
+    /// weakly textured images holds too little texture to lock on
+    /// (`docs/experiments.md`, issue 23).
     pub window_px: i32,
-    /// Pyramid levels above the full image. Default 3: with a 15 px window
-    /// this follows about 55 px of motion between frames.
+    /// Pyramid levels above the tracked image. Default 2: with a 21 px
+    /// window this follows about 40 px of motion in the tracked image
+    /// (80 px of a 1280-wide frame tracked at half size), and a gyro
+    /// prediction takes out the rotation's share before the search.
     pub pyramid_levels: i32,
-    /// LK iterations per level. Default 30.
+    /// LK iterations per level. Default 10: a window that has not
+    /// converged by then is on blur or an edge, where further iterations
+    /// wander rather than converge.
     pub max_iterations: i32,
     /// LK stops when an update is smaller than this, pixels. Default 0.01.
     pub epsilon_px: f64,
     /// LK's minimum eigenvalue of the window's gradient matrix (OpenCV's
     /// normalised units); weaker windows are lost. Default 1e-4.
     pub min_eigen_threshold: f64,
-    /// Forward–backward error above which a track is dropped, pixels.
-    /// Default 0.5.
+    /// Forward–backward error above which a track is dropped, pixels of
+    /// the tracked image. Default 1.5: handheld blur spreads the errors of
+    /// good tracks beyond a pixel, while a lost track's error is usually
+    /// several.
     pub fb_threshold_px: f64,
     /// Raise the forward–backward threshold of a frame to this multiple of
     /// its median forward–backward error, when that is larger than
     /// [`KltConfig::fb_threshold_px`]; 0 = a fixed threshold. Default 0.
     pub fb_relative: f64,
     /// Distance to the epipolar line above which a track is an outlier,
-    /// ideal pixels. Default 1.0.
+    /// ideal pixels of the full image. Default 4: a handheld camera's
+    /// rolling shutter and the blur bend good tracks off a single two-view
+    /// geometry by pixels; the check is kept for gross errors.
     pub ransac_threshold_px: f64,
     /// Homography transfer error above which a track is an outlier when the
     /// motion is degenerate (see the module docs), ideal pixels.
@@ -110,7 +132,10 @@ pub struct KltConfig {
     /// 20 Hz, so a slow change of the scene cannot push the gain far.
     pub gain_follow: f64,
     /// Contrast equalisation of each image before tracking and detection.
-    /// See [`Equalize`].
+    /// See [`Equalize`]. Default [`Equalize::None`]: CLAHE shortened the
+    /// handheld recording's tracks (it lifts the sensor noise of blank
+    /// walls into corners) and the gain compensation covers exposure
+    /// steps.
     pub equalize: Equalize,
     /// CLAHE's clip limit (OpenCV units: multiples of a flat histogram's
     /// bin height) when [`KltConfig::equalize`] is [`Equalize::Clahe`].
@@ -123,15 +148,22 @@ pub struct KltConfig {
     /// again until they fit); 0 tracks every image at full size. Detection
     /// distances, windows and borders are then in pixels of the reduced
     /// image, while the output stays in full-size pixels. Default 800: a
-    /// 1280×720 frame is tracked at 640×360, a 752×480 one at full size.
+    /// 1280×720 frame is tracked at 640×360 (blur spans half as many
+    /// pixels, the work is a quarter), a 752×480 one at full size.
     pub max_width_px: u32,
     /// The geometric check after the forward–backward one. See
-    /// [`GeometricCheck`].
+    /// [`GeometricCheck`]. Default
+    /// [`GeometricCheck::FundamentalAndHomography`]: when the camera only
+    /// turns, a fundamental matrix admits any motion along the epipolar
+    /// lines, and only the homography catches an object moving on its own.
     pub geometric_check: GeometricCheck,
-    /// How new corners are chosen. See [`Detection`].
+    /// How new corners are chosen. See [`Detection`]. Default
+    /// [`Detection::Ranked`]: corners of blank cells did not last a frame.
     pub detection: Detection,
     /// Start new tracks only once the live ones fall below this fraction of
-    /// [`KltConfig::target_features`] (1 = top up every frame). Default 1.
+    /// [`KltConfig::target_features`] (1 = top up every frame). Default
+    /// 0.9: a detection pass over the whole image for one or two lost
+    /// tracks costs more than it brings.
     pub detect_below_fraction: f64,
     /// With a rotation prediction ([`KltTracker::predict_body_rotation`]):
     /// drop a track that ends farther than this from where the rotation
@@ -194,8 +226,8 @@ impl Default for KltConfig {
             quality_level: 0.01,
             block_size: 3,
             window_px: 21,
-            pyramid_levels: 3,
-            max_iterations: 30,
+            pyramid_levels: 2,
+            max_iterations: 10,
             epsilon_px: 0.01,
             min_eigen_threshold: 1e-4,
             fb_threshold_px: 1.5,
@@ -212,7 +244,7 @@ impl Default for KltConfig {
             clahe_clip_limit: 2.0,
             clahe_tiles: 8,
             max_width_px: 800,
-            geometric_check: GeometricCheck::Fundamental,
+            geometric_check: GeometricCheck::FundamentalAndHomography,
             detection: Detection::Ranked,
             detect_below_fraction: 0.9,
             rotation_check_px: 0.0,
@@ -529,13 +561,13 @@ impl KltTracker {
 
     /// A pixel of the tracked image in pixels of the full image: the
     /// centre of the block of full pixels it was averaged from.
-    pub(crate) fn to_full(&self, p: Point2f) -> [f64; 2] {
+    pub(crate) fn tracked_to_full(&self, p: Point2f) -> [f64; 2] {
         let f = self.factor as f64;
         let o = (f - 1.0) * 0.5;
         [p.x as f64 * f + o, p.y as f64 * f + o]
     }
 
-    pub(crate) fn from_full(&self, q: [f64; 2]) -> Point2f {
+    pub(crate) fn full_to_tracked(&self, q: [f64; 2]) -> Point2f {
         let f = self.factor as f64;
         let o = (f - 1.0) * 0.5;
         Point2f::new(((q[0] - o) / f) as f32, ((q[1] - o) / f) as f32)
@@ -606,7 +638,7 @@ impl KltTracker {
         for y in b.min(h)..h.saturating_sub(b) {
             for x in b.min(w)..w.saturating_sub(b) {
                 let allowed = self.mask.as_ref().is_none_or(|mk| {
-                    let q = self.to_full(Point2f::new(x as f32, y as f32));
+                    let q = self.tracked_to_full(Point2f::new(x as f32, y as f32));
                     mk.allows(q[0] as f32, q[1] as f32)
                 });
                 m[y * w + x] = if allowed { 255 } else { 0 };
@@ -622,7 +654,7 @@ impl KltTracker {
             && p.x <= self.work_width as f32 - 1.0 - b
             && p.y <= self.work_height as f32 - 1.0 - b
             && self.mask.as_ref().is_none_or(|m| {
-                let q = self.to_full(p);
+                let q = self.tracked_to_full(p);
                 m.allows(q[0] as f32, q[1] as f32)
             })
     }
@@ -731,7 +763,10 @@ impl KltTracker {
                 self.stats.lost_border_mask += 1;
                 continue;
             }
-            let Some(n) = self.intrinsics.pixel_to_normalized(self.to_full(p1)) else {
+            let Some(n) = self
+                .intrinsics
+                .pixel_to_normalized(self.tracked_to_full(p1))
+            else {
                 self.stats.lost_undistort += 1;
                 continue;
             };
@@ -802,7 +837,7 @@ impl KltTracker {
                 let px = self
                     .intrinsics
                     .normalized_to_pixel([ray.x / ray.z, ray.y / ray.z]);
-                let q = self.from_full(px);
+                let q = self.full_to_tracked(px);
                 if q.x.is_finite() && q.y.is_finite() {
                     q
                 } else {
@@ -1036,7 +1071,7 @@ impl KltTracker {
             }
             for c in corners.iter() {
                 let p = Point2f::new(c.x + rect.x as f32, c.y + rect.y as f32);
-                let Some(n) = self.intrinsics.pixel_to_normalized(self.to_full(p)) else {
+                let Some(n) = self.intrinsics.pixel_to_normalized(self.tracked_to_full(p)) else {
                     continue;
                 };
                 self.tracks.push(Track {
@@ -1066,7 +1101,12 @@ impl KltTracker {
         }
         let (w, h) = (self.work_width as i32, self.work_height as i32);
         let mut corners = Vector::<Point2f>::new();
-        {
+        // The quality level is relative to the strongest corner OpenCV
+        // sees, and it sees only the unmasked image: on a first frame the
+        // strongest corners of all set the bar, later the strongest left
+        // untracked. So when too few pass, the bar is lowered once, for
+        // this pass only.
+        for quality in [self.config.quality_level, 0.1 * self.config.quality_level] {
             let mask = Mat::new_rows_cols_with_data(h, w, &self.detect_mask)?;
             // More candidates than room, so each cell's share can be
             // picked from them before the strongest elsewhere.
@@ -1074,13 +1114,16 @@ impl KltTracker {
                 image,
                 &mut corners,
                 (room * 3) as i32,
-                self.config.quality_level,
+                quality,
                 self.config.min_distance_px,
                 &mask,
                 self.config.block_size,
                 false,
                 0.04,
             )?;
+            if (self.tracks.len() + corners.len()) * 4 >= target * 3 {
+                break;
+            }
         }
         // `goodFeaturesToTrack` returns the strongest first.
         let mut taken = vec![false; corners.len()];
@@ -1106,7 +1149,7 @@ impl KltTracker {
             }
         }
         for p in chosen {
-            let Some(n) = self.intrinsics.pixel_to_normalized(self.to_full(p)) else {
+            let Some(n) = self.intrinsics.pixel_to_normalized(self.tracked_to_full(p)) else {
                 continue;
             };
             self.tracks.push(Track {
@@ -1130,9 +1173,7 @@ impl KltTracker {
         let mean = core::mean(image, &core::no_array())?[0];
         let reference = match (self.brightness_target, self.reference_mean) {
             (Some(t), _) => t,
-            (None, Some(r)) if !self.tracks.is_empty() => {
-                r + self.config.gain_follow * (mean - r)
-            }
+            (None, Some(r)) if !self.tracks.is_empty() => r + self.config.gain_follow * (mean - r),
             // Nothing to track against: start from this image as it is.
             _ => mean,
         };
@@ -1283,7 +1324,7 @@ impl Tracker for KltTracker {
             let p = self.points.get(i)?;
             features.push(Feature {
                 track_id: t.id,
-                pixel: self.to_full(p),
+                pixel: self.tracked_to_full(p),
                 normalized: t.normalized,
             });
         }
@@ -1344,6 +1385,22 @@ mod tests {
                 grid_rows: 0,
                 ..KltConfig::default()
             },
+            KltConfig {
+                max_width_px: 10,
+                ..KltConfig::default()
+            },
+            KltConfig {
+                detect_below_fraction: 0.0,
+                ..KltConfig::default()
+            },
+            KltConfig {
+                clahe_clip_limit: -1.0,
+                ..KltConfig::default()
+            },
+            KltConfig {
+                rotation_check_px: f64::INFINITY,
+                ..KltConfig::default()
+            },
         ];
         for c in bad {
             assert!(
@@ -1398,6 +1455,120 @@ mod tests {
         assert!(t
             .with_mask(Mask::new(10, 10, vec![0; 100]).expect("mask"))
             .is_err());
+    }
+
+    #[test]
+    fn wide_images_are_reduced_by_powers_of_two() {
+        let c = KltConfig::default();
+        assert_eq!(c.reduction_for(752), 1);
+        assert_eq!(c.reduction_for(1280), 2);
+        assert_eq!(c.reduction_for(2560), 4);
+        let full = KltConfig {
+            max_width_px: 0,
+            ..KltConfig::default()
+        };
+        assert_eq!(full.reduction_for(4000), 1);
+    }
+
+    #[test]
+    fn a_gyro_rotation_moves_the_search_to_where_the_features_went() {
+        // A chequerboard shifted by 12 px between two frames, and a gyro
+        // turn that predicts the shift: with the prediction LK starts at
+        // the answer and every track survives; the prediction's map from
+        // a rotation to pixels is what is checked.
+        let (w, h) = (200usize, 160usize);
+        let board = |shift: usize| -> Vec<u8> {
+            (0..w * h)
+                .map(|i| {
+                    let (x, y) = (i % w + 200 - shift, i / w);
+                    if (x / 10 + y / 10) % 2 == 0 {
+                        40
+                    } else {
+                        220
+                    }
+                })
+                .collect()
+        };
+        let k = CameraIntrinsics {
+            width: w as u32,
+            height: h as u32,
+            fx: 300.0,
+            fy: 300.0,
+            cx: 100.0,
+            cy: 80.0,
+            distortion: isfm_proto::Distortion::RadTan {
+                k1: 0.0,
+                k2: 0.0,
+                p1: 0.0,
+                p2: 0.0,
+            },
+        };
+        let mut t = KltTracker::new(0, k, KltConfig::default())
+            .expect("tracker")
+            .with_body_from_camera(UnitQuaternion::identity());
+        let (a, b) = (board(0), board(12));
+        fn input(data: &[u8], w: usize, h: usize) -> Option<GrayImage<'_>> {
+            Some(GrayImage {
+                width: w as u32,
+                height: h as u32,
+                data,
+            })
+        }
+        let first = t
+            .track(&ImageInput {
+                stamp_ns: 0,
+                camera: 0,
+                image: input(&a, w, h),
+            })
+            .expect("tracks");
+        assert!(!first.features.is_empty());
+        // Features move +12 px in u: the camera turned about -y by
+        // atan(12 / 300) (camera now from before rotates +x rays to -x).
+        let angle = (12.0f64 / 300.0).atan();
+        let before_from_now = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, -angle, 0.0));
+        t.predict_body_rotation(before_from_now);
+        let r = t.pending_rotation.expect("a prediction is pending");
+        let predicted = t.rotate_points(&r).expect("rotates");
+        for (i, f) in first.features.iter().enumerate() {
+            let q = predicted.get(i).expect("point");
+            // The turn about y in closed form, at infinite depth.
+            let [x, y] = f.normalized;
+            let z = -x * angle.sin() + angle.cos();
+            let (u, v) = (
+                300.0 * (x * angle.cos() + angle.sin()) / z + 100.0,
+                300.0 * y / z + 80.0,
+            );
+            assert!(
+                (q.x as f64 - u).abs() < 1e-3 && (q.y as f64 - v).abs() < 1e-3,
+                "{:?} predicted at {q:?}, not ({u}, {v})",
+                f.pixel
+            );
+        }
+        let second = t
+            .track(&ImageInput {
+                stamp_ns: 1,
+                camera: 0,
+                image: input(&b, w, h),
+            })
+            .expect("tracks");
+        let moved: Vec<_> = second
+            .features
+            .iter()
+            .filter_map(|f| {
+                first
+                    .features
+                    .iter()
+                    .find(|g| g.track_id == f.track_id)
+                    .map(|g| f.pixel[0] - g.pixel[0])
+            })
+            .collect();
+        assert!(
+            moved.len() * 2 >= first.features.len(),
+            "{} of {}",
+            moved.len(),
+            first.features.len()
+        );
+        assert!(moved.iter().all(|d| (d - 12.0).abs() < 0.5), "{moved:?}");
     }
 
     #[test]

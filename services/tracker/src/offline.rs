@@ -65,7 +65,9 @@ impl Tracked {
 }
 
 /// Tracks camera `cam` of `dataset` with the calibration of its
-/// `sensor.yaml`. `progress` is called after every image.
+/// `sensor.yaml`, each frame predicted from the gyro of `imu0` where the
+/// dataset has one (see [`track_images_with_gyro`]). `progress` is called
+/// after every image.
 pub fn track_dataset(
     dataset: &Dataset,
     cam: u8,
@@ -80,8 +82,10 @@ pub fn track_dataset(
     })?;
     let intrinsics = sensor.intrinsics;
     let listing = dataset.read_images(cam)?;
-    let tracker = KltTracker::new(cam, intrinsics, config.clone())?;
-    let mut tracked = track_images(&listing.rows, tracker, progress)?;
+    let tracker = KltTracker::new(cam, intrinsics, config.clone())?
+        .with_body_from_camera(sensor.body_from_camera.rotation);
+    let imu = read_gyro(dataset);
+    let mut tracked = track_images_with_gyro(&listing.rows, tracker, &imu, progress)?;
     tracked.summary.listing_rejected = listing.rejected.len();
     Ok(tracked)
 }
@@ -91,44 +95,64 @@ pub fn track_dataset(
 /// calibration from elsewhere (a Kalibr camchain) or a mask.
 pub fn track_images(
     images: &[ImageEntry],
+    tracker: KltTracker,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<Tracked> {
+    track_images_with_gyro(images, tracker, &[], progress)
+}
+
+/// [`track_images`], each frame's features predicted from the gyro's
+/// rotation since the last image ([`KltTracker::predict_body_rotation`];
+/// the tracker needs its mounting, [`KltTracker::with_body_from_camera`]).
+/// `imu` in time order; frames it does not cover are tracked without a
+/// prediction.
+pub fn track_images_with_gyro(
+    images: &[ImageEntry],
     mut tracker: KltTracker,
+    imu: &[ImuSample],
     progress: &mut dyn FnMut(Progress),
 ) -> Result<Tracked> {
     let camera = tracker.camera();
+    let mut gyro = GyroIntegrator::new(imu);
+    let mut last_stamp: Option<i64> = None;
     let mut frames = Vec::with_capacity(images.len());
     let mut summary = TrackSummary {
         images: images.len(),
         ..TrackSummary::default()
     };
     for (i, entry) in images.iter().enumerate() {
-        match read_gray(&entry.path) {
-            Ok(mat) => match gray_view(&mat) {
-                Some(image) => {
-                    let input = ImageInput {
-                        stamp_ns: entry.stamp_ns,
-                        camera,
-                        image: Some(image),
-                    };
-                    match tracker.track(&input) {
-                        Ok(frame) => {
-                            frames.push(frame);
-                            summary.tracked += 1;
-                        }
-                        Err(e @ (TrackError::ImageSize { .. } | TrackError::ImageData { .. })) => {
-                            tracing::warn!(path = %entry.path.display(), cause = %e, "image skipped");
-                            summary.wrong_size += 1;
-                        }
-                        Err(e) => {
-                            tracing::warn!(path = %entry.path.display(), cause = %e, "frame not tracked");
-                            summary.failed += 1;
-                        }
+        // Decoded straight at the size the tracker works at: a JPEG's DCT
+        // scaling skips most of the decoder's work for a reduced tracker.
+        match decode_gray_scaled(&entry.path, tracker.reduction()) {
+            Ok((width, height, pixels)) => {
+                let input = ImageInput {
+                    stamp_ns: entry.stamp_ns,
+                    camera,
+                    image: Some(GrayImage {
+                        width,
+                        height,
+                        data: &pixels,
+                    }),
+                };
+                if let Some(r) = last_stamp.and_then(|t0| gyro.body_rotation(t0, entry.stamp_ns)) {
+                    tracker.predict_body_rotation(r);
+                }
+                last_stamp = Some(entry.stamp_ns);
+                match tracker.track(&input) {
+                    Ok(frame) => {
+                        frames.push(frame);
+                        summary.tracked += 1;
+                    }
+                    Err(e @ (TrackError::ImageSize { .. } | TrackError::ImageData { .. })) => {
+                        tracing::warn!(path = %entry.path.display(), cause = %e, "image skipped");
+                        summary.wrong_size += 1;
+                    }
+                    Err(e) => {
+                        tracing::warn!(path = %entry.path.display(), cause = %e, "frame not tracked");
+                        summary.failed += 1;
                     }
                 }
-                None => {
-                    tracing::warn!(path = %entry.path.display(), "image has an unexpected layout");
-                    summary.unreadable += 1;
-                }
-            },
+            }
             Err(cause) => {
                 tracing::warn!(path = %entry.path.display(), %cause, "image skipped");
                 summary.unreadable += 1;
@@ -141,6 +165,22 @@ pub fn track_images(
     }
     summary.klt = tracker.stats();
     Ok(Tracked { frames, summary })
+}
+
+/// The dataset's IMU samples for a gyro prediction; none (tracking goes on
+/// without a prediction, with a warning) when `imu0/data.csv` is missing
+/// or unreadable.
+pub fn read_gyro(dataset: &Dataset) -> Vec<ImuSample> {
+    if !dataset.imu_csv().is_file() {
+        return Vec::new();
+    }
+    match dataset.read_imu() {
+        Ok(l) => l.rows,
+        Err(e) => {
+            tracing::warn!(cause = %e, "IMU unreadable: tracking without the gyro's prediction");
+            Vec::new()
+        }
+    }
 }
 
 /// Reads an image file as 8-bit grey. A missing or undecodable file is an
@@ -381,5 +421,64 @@ mod tests {
         let view = gray_view(&mat).expect("8-bit grey");
         assert_eq!((view.width, view.height), (7, 3));
         assert_eq!(view.data[7 * 2 + 3], 3 * 30 + 2);
+    }
+
+    #[test]
+    fn a_reduced_decode_is_the_block_average_of_the_full_one() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        // A smooth grey ramp: JPEG's loss is small on it, so the DCT-scaled
+        // decode and the block average of the full decode must agree.
+        let img = image::GrayImage::from_fn(64, 48, |x, y| image::Luma([(2 * x + y) as u8]));
+        let jpg = dir.path().join("ramp.jpg");
+        img.save_with_format(&jpg, image::ImageFormat::Jpeg)
+            .expect("write");
+        let png = dir.path().join("ramp.png");
+        img.save_with_format(&png, image::ImageFormat::Png)
+            .expect("write");
+        let (w, h, full) = decode_gray_scaled(&jpg, 1).expect("decodes");
+        assert_eq!((w, h), (64, 48));
+        for path in [&jpg, &png] {
+            let (rw, rh, half) = decode_gray_scaled(path, 2).expect("decodes");
+            assert_eq!((rw, rh), (32, 24));
+            for y in 1..rh - 1 {
+                for x in 1..rw - 1 {
+                    let (fx, fy) = (2 * x as usize, 2 * y as usize);
+                    let avg = (u32::from(full[fy * 64 + fx])
+                        + u32::from(full[fy * 64 + fx + 1])
+                        + u32::from(full[(fy + 1) * 64 + fx])
+                        + u32::from(full[(fy + 1) * 64 + fx + 1]))
+                        / 4;
+                    let got = u32::from(half[(y * rw + x) as usize]);
+                    assert!(got.abs_diff(avg) <= 3, "({x}, {y}): {got} vs {avg}");
+                }
+            }
+        }
+        assert!(decode_gray_scaled(&jpg, 3).is_err());
+        assert!(decode_gray_scaled(&dir.path().join("missing.jpg"), 2).is_err());
+    }
+
+    #[test]
+    fn the_gyro_integrates_to_the_rotation_between_two_stamps() {
+        // 0.5 rad/s about z, sampled every 5 ms.
+        let samples: Vec<ImuSample> = (0..100)
+            .map(|i| ImuSample {
+                stamp_ns: i * 5_000_000,
+                gyro_rad_s: [0.0, 0.0, 0.5],
+                accel_m_s2: [0.0, 0.0, 9.81],
+            })
+            .collect();
+        let mut g = GyroIntegrator::new(&samples);
+        // Between samples at both ends: 0.1 s.
+        let q = g.body_rotation(12_000_000, 112_000_000).expect("covered");
+        let angle = q.scaled_axis();
+        assert!((angle.z - 0.05).abs() < 1e-9, "{angle:?}");
+        assert!(angle.x.abs() < 1e-12 && angle.y.abs() < 1e-12);
+        // Later lookups resume; earlier ones are still answered.
+        assert!(g.body_rotation(200_000_000, 300_000_000).is_some());
+        assert!(g.body_rotation(0, 10_000_000).is_some());
+        // Outside the samples, or backwards: nothing.
+        assert!(g.body_rotation(400_000_000, 600_000_000).is_none());
+        assert!(g.body_rotation(-1, 10).is_none());
+        assert!(g.body_rotation(20, 10).is_none());
     }
 }

@@ -184,7 +184,7 @@ impl StereoKltTracker {
             let ray = self.rotation * Vector3::new(n0[0], n0[1], 1.0);
             let at_infinity = if ray.z > 1e-6 {
                 self.right
-                    .from_full(k1.normalized_to_pixel([ray.x / ray.z, ray.y / ray.z]))
+                    .full_to_tracked(k1.normalized_to_pixel([ray.x / ray.z, ray.y / ray.z]))
             } else {
                 *p0
             };
@@ -221,18 +221,22 @@ impl StereoKltTracker {
                     continue;
                 }
                 let (dx, dy) = (pb.x - p0.x, pb.y - p0.y);
-                if back_status.get(i)? == 0 || !(dx * dx + dy * dy <= fb * fb) {
+                // Written so that a NaN error fails the check.
+                let fb_ok = (dx * dx + dy * dy)
+                    .partial_cmp(&(fb * fb))
+                    .is_some_and(|o| o.is_le());
+                if back_status.get(i)? == 0 || !fb_ok {
                     self.stats.lost_forward_backward += 1;
                     continue;
                 }
-                let pixel = self.right.to_full(p1);
+                let pixel = self.right.tracked_to_full(p1);
                 let Some(n1) = k1.pixel_to_normalized(pixel) else {
                     self.stats.lost_epipolar += 1;
                     continue;
                 };
                 let e = epipolar_distance(&self.essential, *n0, n1, k1.fx);
-                if !(e <= self.epipolar_px) || !in_front(&self.rotation, &self.translation, *n0, n1)
-                {
+                let on_line = e.partial_cmp(&self.epipolar_px).is_some_and(|o| o.is_le());
+                if !on_line || !in_front(&self.rotation, &self.translation, *n0, n1) {
                     self.stats.lost_epipolar += 1;
                     continue;
                 }

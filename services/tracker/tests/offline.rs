@@ -29,6 +29,7 @@ fn args(ds: &Dataset, out: &Path) -> TrackArgs {
             camchain: None,
             mask: None,
             features: KltConfig::default().target_features,
+            no_gyro: false,
         },
     }
 }

@@ -62,3 +62,17 @@ pub fn track_all(
         })
         .collect()
 }
+
+/// The handheld RealSense recording, or `None` (with a message saying the
+/// test is skipped) when it is not there.
+pub fn handheld_dataset(test: &str) -> Option<Dataset> {
+    let dir = data_dir().join("realsense-handheld-40s");
+    if !dir.join("mav0").is_dir() {
+        eprintln!(
+            "SKIPPED {test}: no real data at {} (set ISFM_DATA)",
+            dir.display()
+        );
+        return None;
+    }
+    Some(Dataset::open(&dir).expect("the handheld dataset opens"))
+}
