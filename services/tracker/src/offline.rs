@@ -9,7 +9,8 @@ use crate::Tracker as _;
 use crate::{GrayImage, ImageInput, KltConfig, KltStats, KltTracker, Mask, Result, TrackError};
 use isfm_dataset::euroc::ImageEntry;
 use isfm_dataset::Dataset;
-use isfm_proto::{CameraIntrinsics, FeatureFrame};
+use isfm_proto::{CameraIntrinsics, FeatureFrame, ImuSample};
+use nalgebra::{UnitQuaternion, Vector3};
 use opencv::core::{Mat, Scalar, CV_8UC1};
 use opencv::prelude::*;
 use std::path::Path;
@@ -64,7 +65,9 @@ impl Tracked {
 }
 
 /// Tracks camera `cam` of `dataset` with the calibration of its
-/// `sensor.yaml`. `progress` is called after every image.
+/// `sensor.yaml`, each frame predicted from the gyro of `imu0` where the
+/// dataset has one (see [`track_images_with_gyro`]). `progress` is called
+/// after every image.
 pub fn track_dataset(
     dataset: &Dataset,
     cam: u8,
@@ -79,8 +82,10 @@ pub fn track_dataset(
     })?;
     let intrinsics = sensor.intrinsics;
     let listing = dataset.read_images(cam)?;
-    let tracker = KltTracker::new(cam, intrinsics, config.clone())?;
-    let mut tracked = track_images(&listing.rows, tracker, progress)?;
+    let tracker = KltTracker::new(cam, intrinsics, config.clone())?
+        .with_body_from_camera(sensor.body_from_camera.rotation);
+    let imu = read_gyro(dataset);
+    let mut tracked = track_images_with_gyro(&listing.rows, tracker, &imu, progress)?;
     tracked.summary.listing_rejected = listing.rejected.len();
     Ok(tracked)
 }
@@ -90,44 +95,64 @@ pub fn track_dataset(
 /// calibration from elsewhere (a Kalibr camchain) or a mask.
 pub fn track_images(
     images: &[ImageEntry],
+    tracker: KltTracker,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<Tracked> {
+    track_images_with_gyro(images, tracker, &[], progress)
+}
+
+/// [`track_images`], each frame's features predicted from the gyro's
+/// rotation since the last image ([`KltTracker::predict_body_rotation`];
+/// the tracker needs its mounting, [`KltTracker::with_body_from_camera`]).
+/// `imu` in time order; frames it does not cover are tracked without a
+/// prediction.
+pub fn track_images_with_gyro(
+    images: &[ImageEntry],
     mut tracker: KltTracker,
+    imu: &[ImuSample],
     progress: &mut dyn FnMut(Progress),
 ) -> Result<Tracked> {
     let camera = tracker.camera();
+    let mut gyro = GyroIntegrator::new(imu);
+    let mut last_stamp: Option<i64> = None;
     let mut frames = Vec::with_capacity(images.len());
     let mut summary = TrackSummary {
         images: images.len(),
         ..TrackSummary::default()
     };
     for (i, entry) in images.iter().enumerate() {
-        match read_gray(&entry.path) {
-            Ok(mat) => match gray_view(&mat) {
-                Some(image) => {
-                    let input = ImageInput {
-                        stamp_ns: entry.stamp_ns,
-                        camera,
-                        image: Some(image),
-                    };
-                    match tracker.track(&input) {
-                        Ok(frame) => {
-                            frames.push(frame);
-                            summary.tracked += 1;
-                        }
-                        Err(e @ (TrackError::ImageSize { .. } | TrackError::ImageData { .. })) => {
-                            tracing::warn!(path = %entry.path.display(), cause = %e, "image skipped");
-                            summary.wrong_size += 1;
-                        }
-                        Err(e) => {
-                            tracing::warn!(path = %entry.path.display(), cause = %e, "frame not tracked");
-                            summary.failed += 1;
-                        }
+        // Decoded straight at the size the tracker works at: a JPEG's DCT
+        // scaling skips most of the decoder's work for a reduced tracker.
+        match decode_gray_scaled(&entry.path, tracker.reduction()) {
+            Ok((width, height, pixels)) => {
+                let input = ImageInput {
+                    stamp_ns: entry.stamp_ns,
+                    camera,
+                    image: Some(GrayImage {
+                        width,
+                        height,
+                        data: &pixels,
+                    }),
+                };
+                if let Some(r) = last_stamp.and_then(|t0| gyro.body_rotation(t0, entry.stamp_ns)) {
+                    tracker.predict_body_rotation(r);
+                }
+                last_stamp = Some(entry.stamp_ns);
+                match tracker.track(&input) {
+                    Ok(frame) => {
+                        frames.push(frame);
+                        summary.tracked += 1;
+                    }
+                    Err(e @ (TrackError::ImageSize { .. } | TrackError::ImageData { .. })) => {
+                        tracing::warn!(path = %entry.path.display(), cause = %e, "image skipped");
+                        summary.wrong_size += 1;
+                    }
+                    Err(e) => {
+                        tracing::warn!(path = %entry.path.display(), cause = %e, "frame not tracked");
+                        summary.failed += 1;
                     }
                 }
-                None => {
-                    tracing::warn!(path = %entry.path.display(), "image has an unexpected layout");
-                    summary.unreadable += 1;
-                }
-            },
+            }
             Err(cause) => {
                 tracing::warn!(path = %entry.path.display(), %cause, "image skipped");
                 summary.unreadable += 1;
@@ -140,6 +165,22 @@ pub fn track_images(
     }
     summary.klt = tracker.stats();
     Ok(Tracked { frames, summary })
+}
+
+/// The dataset's IMU samples for a gyro prediction; none (tracking goes on
+/// without a prediction, with a warning) when `imu0/data.csv` is missing
+/// or unreadable.
+pub fn read_gyro(dataset: &Dataset) -> Vec<ImuSample> {
+    if !dataset.imu_csv().is_file() {
+        return Vec::new();
+    }
+    match dataset.read_imu() {
+        Ok(l) => l.rows,
+        Err(e) => {
+            tracing::warn!(cause = %e, "IMU unreadable: tracking without the gyro's prediction");
+            Vec::new()
+        }
+    }
 }
 
 /// Reads an image file as 8-bit grey. A missing or undecodable file is an
@@ -192,6 +233,119 @@ pub fn decode_gray(path: &Path) -> std::result::Result<(u32, u32, Vec<u8>), Stri
         }
     };
     Ok((w, h, pixels))
+}
+
+/// Decodes an image file to 8-bit grey at 1/`factor` of its size
+/// (`factor` 1, 2, 4 or 8; width and height rounded up), as
+/// [`decode_gray`] does at full size. A JPEG is decoded straight at the
+/// reduced size (DCT scaling), which costs a fraction of a full decode and
+/// gives the block average a tracker working at that size would compute
+/// anyway; other formats are decoded whole and averaged over
+/// `factor × factor` blocks.
+pub fn decode_gray_scaled(
+    path: &Path,
+    factor: u32,
+) -> std::result::Result<(u32, u32, Vec<u8>), String> {
+    use image::codecs::jpeg::JpegDecoder;
+    use image::ImageDecoder as _;
+    if !matches!(factor, 1 | 2 | 4 | 8) {
+        return Err(format!("reduction factor {factor} is not 1, 2, 4 or 8"));
+    }
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    let is_jpeg = bytes.starts_with(&[0xff, 0xd8, 0xff]);
+    if is_jpeg {
+        let mut dec = JpegDecoder::new(std::io::Cursor::new(&bytes))
+            .map_err(|e| format!("not a decodable image: {e}"))?;
+        let (w, h) = dec.dimensions();
+        if factor > 1 {
+            let (rw, rh) = (w.div_ceil(factor), h.div_ceil(factor));
+            let (Ok(rw16), Ok(rh16)) = (u16::try_from(rw), u16::try_from(rh)) else {
+                return Err("too large".into());
+            };
+            dec.scale(rw16, rh16)
+                .map_err(|e| format!("not a decodable image: {e}"))?;
+        }
+        if dec.color_type() == image::ColorType::L8 {
+            let (w, h) = dec.dimensions();
+            let mut px = vec![0u8; w as usize * h as usize];
+            dec.read_image(&mut px)
+                .map_err(|e| format!("not a decodable image: {e}"))?;
+            return Ok((w, h, px));
+        }
+    }
+    let (w, h, px) = decode_gray(path)?;
+    if factor == 1 {
+        return Ok((w, h, px));
+    }
+    let (rw, rh) = (w.div_ceil(factor), h.div_ceil(factor));
+    let mut out = vec![0u8; rw as usize * rh as usize];
+    for y in 0..rh {
+        for x in 0..rw {
+            let (mut sum, mut n) = (0u32, 0u32);
+            for yy in y * factor..((y + 1) * factor).min(h) {
+                for xx in x * factor..((x + 1) * factor).min(w) {
+                    sum += u32::from(px[(yy * w + xx) as usize]);
+                    n += 1;
+                }
+            }
+            out[(y * rw + x) as usize] = ((sum + n / 2) / n.max(1)) as u8;
+        }
+    }
+    Ok((rw, rh, out))
+}
+
+/// The body's rotation between two instants from the gyro: the product of
+/// the increments `Exp(ω dt)` of the samples between them, each sample's
+/// rate held until the next one. Samples must be in time order (as the
+/// dataset reader gives them); lookups must come in time order too, since
+/// the search resumes where the last one ended.
+pub struct GyroIntegrator<'a> {
+    samples: &'a [ImuSample],
+    cursor: usize,
+}
+
+impl<'a> GyroIntegrator<'a> {
+    /// Integrates over `samples` (time order).
+    pub fn new(samples: &'a [ImuSample]) -> GyroIntegrator<'a> {
+        GyroIntegrator { samples, cursor: 0 }
+    }
+
+    /// `before_from_now`: vectors in the body frame at `t1_ns` to the body
+    /// frame at `t0_ns` (what [`crate::KltTracker::predict_body_rotation`]
+    /// takes). `None` unless the samples cover `[t0_ns, t1_ns]`, or when
+    /// `t1_ns < t0_ns`.
+    pub fn body_rotation(&mut self, t0_ns: i64, t1_ns: i64) -> Option<UnitQuaternion<f64>> {
+        let s = self.samples;
+        if t1_ns < t0_ns || s.is_empty() || s[0].stamp_ns > t0_ns {
+            return None;
+        }
+        if s.last().is_none_or(|l| l.stamp_ns < t1_ns) {
+            return None;
+        }
+        // The last sample at or before t0.
+        while self.cursor + 1 < s.len() && s[self.cursor + 1].stamp_ns <= t0_ns {
+            self.cursor += 1;
+        }
+        while self.cursor > 0 && s[self.cursor].stamp_ns > t0_ns {
+            self.cursor -= 1;
+        }
+        let mut q = UnitQuaternion::identity();
+        let mut i = self.cursor;
+        let mut t = t0_ns;
+        while t < t1_ns && i < s.len() {
+            let end = s.get(i + 1).map_or(t1_ns, |n| n.stamp_ns.min(t1_ns));
+            if end > t {
+                let w = Vector3::from(s[i].gyro_rad_s);
+                if w.iter().all(|v| v.is_finite()) {
+                    let dt = (end - t) as f64 * 1e-9;
+                    q *= UnitQuaternion::from_scaled_axis(w * dt);
+                }
+                t = end;
+            }
+            i += 1;
+        }
+        Some(q)
+    }
 }
 
 /// Borrows a grey `Mat`'s pixels; `None` unless it is continuous 8-bit
@@ -267,5 +421,64 @@ mod tests {
         let view = gray_view(&mat).expect("8-bit grey");
         assert_eq!((view.width, view.height), (7, 3));
         assert_eq!(view.data[7 * 2 + 3], 3 * 30 + 2);
+    }
+
+    #[test]
+    fn a_reduced_decode_is_the_block_average_of_the_full_one() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        // A smooth grey ramp: JPEG's loss is small on it, so the DCT-scaled
+        // decode and the block average of the full decode must agree.
+        let img = image::GrayImage::from_fn(64, 48, |x, y| image::Luma([(2 * x + y) as u8]));
+        let jpg = dir.path().join("ramp.jpg");
+        img.save_with_format(&jpg, image::ImageFormat::Jpeg)
+            .expect("write");
+        let png = dir.path().join("ramp.png");
+        img.save_with_format(&png, image::ImageFormat::Png)
+            .expect("write");
+        let (w, h, full) = decode_gray_scaled(&jpg, 1).expect("decodes");
+        assert_eq!((w, h), (64, 48));
+        for path in [&jpg, &png] {
+            let (rw, rh, half) = decode_gray_scaled(path, 2).expect("decodes");
+            assert_eq!((rw, rh), (32, 24));
+            for y in 1..rh - 1 {
+                for x in 1..rw - 1 {
+                    let (fx, fy) = (2 * x as usize, 2 * y as usize);
+                    let avg = (u32::from(full[fy * 64 + fx])
+                        + u32::from(full[fy * 64 + fx + 1])
+                        + u32::from(full[(fy + 1) * 64 + fx])
+                        + u32::from(full[(fy + 1) * 64 + fx + 1]))
+                        / 4;
+                    let got = u32::from(half[(y * rw + x) as usize]);
+                    assert!(got.abs_diff(avg) <= 3, "({x}, {y}): {got} vs {avg}");
+                }
+            }
+        }
+        assert!(decode_gray_scaled(&jpg, 3).is_err());
+        assert!(decode_gray_scaled(&dir.path().join("missing.jpg"), 2).is_err());
+    }
+
+    #[test]
+    fn the_gyro_integrates_to_the_rotation_between_two_stamps() {
+        // 0.5 rad/s about z, sampled every 5 ms.
+        let samples: Vec<ImuSample> = (0..100)
+            .map(|i| ImuSample {
+                stamp_ns: i * 5_000_000,
+                gyro_rad_s: [0.0, 0.0, 0.5],
+                accel_m_s2: [0.0, 0.0, 9.81],
+            })
+            .collect();
+        let mut g = GyroIntegrator::new(&samples);
+        // Between samples at both ends: 0.1 s.
+        let q = g.body_rotation(12_000_000, 112_000_000).expect("covered");
+        let angle = q.scaled_axis();
+        assert!((angle.z - 0.05).abs() < 1e-9, "{angle:?}");
+        assert!(angle.x.abs() < 1e-12 && angle.y.abs() < 1e-12);
+        // Later lookups resume; earlier ones are still answered.
+        assert!(g.body_rotation(200_000_000, 300_000_000).is_some());
+        assert!(g.body_rotation(0, 10_000_000).is_some());
+        // Outside the samples, or backwards: nothing.
+        assert!(g.body_rotation(400_000_000, 600_000_000).is_none());
+        assert!(g.body_rotation(-1, 10).is_none());
+        assert!(g.body_rotation(20, 10).is_none());
     }
 }
