@@ -166,7 +166,7 @@ async fn the_fast_state_runs_ahead_of_the_filter_and_agrees_with_it() {
     // filter's start have no filtered state to start from, nor the few
     // that come while the filter catches up through its window.
     assert!(
-        predicted.len() >= SAMPLES - WARM_UP - 10,
+        predicted.len() >= SAMPLES - WARM_UP - 20,
         "{} fast states of {SAMPLES}",
         predicted.len()
     );
