@@ -31,8 +31,10 @@ fn recording(test: &str) -> Option<(Vec<ImuSample>, Vec<GroundTruth>, FilterConf
         .read_groundtruth()
         .expect("its ground truth reads")
         .expect("it has ground truth");
-    let mut cfg = FilterConfig::default();
-    cfg.imu = read_imu_sensor(&dir.join("mav0/imu0/sensor.yaml")).expect("its IMU noise reads");
+    let cfg = FilterConfig {
+        imu: read_imu_sensor(&dir.join("mav0/imu0/sensor.yaml")).expect("its IMU noise reads"),
+        ..FilterConfig::default()
+    };
     Some((imu.rows, gt.rows, cfg))
 }
 
