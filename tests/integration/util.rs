@@ -9,9 +9,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 /// The IMU samples that give no state: the filter starts once gravity's
-/// initial window (`[filter.gravity] initial_window_s`, 0.5 s) has filled,
-/// at 200 Hz the 101st sample.
-pub const WARM_UP: usize = 100;
+/// initial window (`[filter.gravity] initial_window_s`, 0.25 s) has
+/// filled, at 200 Hz the 51st sample.
+pub const WARM_UP: usize = 50;
 
 /// The longest any single wait may take.
 pub const T: Duration = Duration::from_secs(30);

@@ -149,9 +149,8 @@ pub struct GravityOptions {
     /// Random walk of gravity, m/s²/√s.
     pub random_walk: f64,
     /// With gravity from the accelerometer: the filter starts after this
-    /// much IMU, s, from the mean of its readings over it, with a 1σ no
-    /// smaller than their spread or than the body's turn over it makes
-    /// them move. A run that starts in motion reads its first acceleration as
+    /// much IMU, s, from the mean of its readings over it (turned into the
+    /// first sample's frame by the gyro when the body moves). A run that starts in motion reads its first acceleration as
     /// part of gravity; one reading of a walk can be tens of degrees off
     /// the vertical, far outside any prior a filter can linearise about.
     /// 0: the first reading alone.
@@ -165,7 +164,7 @@ impl Default for GravityOptions {
             norm_m_s2: 9.81,
             norm_sigma_m_s2: 0.01,
             random_walk: 0.0,
-            initial_window_s: 0.5,
+            initial_window_s: 0.25,
         }
     }
 }

@@ -332,7 +332,8 @@ impl Filter {
         }
         let held = std::mem::take(&mut self.startup_imu);
         let frames = std::mem::take(&mut self.startup_frames);
-        let mean_force = (held.len() > 1).then(|| mean_specific_force(&held));
+        let accel_sigma = self.cfg.imu.accel_noise_density * self.cfg.imu.rate_hz.max(1.0).sqrt();
+        let mean_force = (held.len() > 1).then(|| mean_specific_force(&held, accel_sigma));
         self.initialize(&first, mean_force);
         self.stats.imu_updates += 1;
         // What was held, in the order `runner::replay` gives.
@@ -608,31 +609,44 @@ impl Filter {
     }
 }
 
-/// The mean of the accelerometer's readings and its 1σ, m/s²: no smaller
-/// than their RMS spread about it, nor than what the body's turn over the
-/// window (by the gyro) can move a reading. The readings are not turned
-/// into the first sample's frame by the gyro: at rest its bias (EuRoC's
-/// reaches 0.08 rad/s) would tilt them by more than they turn.
-fn mean_specific_force(samples: &[ImuSample]) -> (Vector3<f64>, f64) {
+/// The mean of the accelerometer's readings in the first sample's frame,
+/// and how far it may be from gravity there beyond the prior's σ, m/s².
+///
+/// Moving, each reading is turned into the first sample's frame by the
+/// gyro (a walk turns the body by degrees in half a second). Still (the
+/// readings scatter no more than the accelerometer's noise), they are
+/// not: the body does not turn, and turning them by the gyro's bias
+/// (EuRoC's reaches 0.08 rad/s) would tilt the mean by a degree. The
+/// readings' spread is not added to the σ: a smooth acceleration moves
+/// the mean as much as it moves one reading while the spread stays
+/// small, and a σ widened by a walk's shaking (metres per second
+/// squared) is beyond what the filter can linearise about.
+fn mean_specific_force(samples: &[ImuSample], accel_sigma: f64) -> (Vector3<f64>, f64) {
     let n = samples.len() as f64;
-    let mean = samples
+    let raw = samples
         .iter()
         .map(|s| Vector3::from(s.accel_m_s2))
         .sum::<Vector3<f64>>()
         / n;
     let spread = (samples
         .iter()
-        .map(|s| (Vector3::from(s.accel_m_s2) - mean).norm_squared())
+        .map(|s| (Vector3::from(s.accel_m_s2) - raw).norm_squared())
         .sum::<f64>()
         / n)
         .sqrt();
-    let turn = samples
-        .windows(2)
-        .map(|w| {
-            let dt = (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9;
-            0.5 * (Vector3::from(w[0].gyro_rad_s) + Vector3::from(w[1].gyro_rad_s)) * dt
-        })
-        .sum::<Vector3<f64>>()
-        .norm();
-    (mean, spread.max(mean.norm() * turn))
+    if spread <= 5.0 * accel_sigma * 3f64.sqrt() {
+        return (raw, 0.0);
+    }
+    let mut r = nalgebra::UnitQuaternion::identity();
+    let mut sum = Vector3::zeros();
+    for (k, s) in samples.iter().enumerate() {
+        if k > 0 {
+            let prev = &samples[k - 1];
+            let dt = (s.stamp_ns - prev.stamp_ns) as f64 * 1e-9;
+            let w = 0.5 * (Vector3::from(prev.gyro_rad_s) + Vector3::from(s.gyro_rad_s));
+            r *= nalgebra::UnitQuaternion::from_scaled_axis(w * dt);
+        }
+        sum += r * Vector3::from(s.accel_m_s2);
+    }
+    (sum / n, 0.0)
 }
