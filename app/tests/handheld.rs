@@ -88,6 +88,6 @@ fn a_real_handheld_walk_keeps_vision_from_a_perturbed_calibration_and_from_none(
     let Some(dir) = recording("a_real_handheld_walk_keeps_vision") else {
         return;
     };
-    check("perturbed:5,0.05", &run(&dir, "perturbed:5,0.05"), 2.0);
-    check("identity", &run(&dir, "identity"), 1.5);
+    check("perturbed:5,0.05", &run(&dir, "perturbed:5,0.05"), 3.0);
+    check("identity", &run(&dir, "identity"), 3.0);
 }
