@@ -7,6 +7,7 @@
 #![deny(missing_docs)]
 
 mod priors;
+pub mod reorder;
 pub mod service;
 pub mod settings;
 
