@@ -9,7 +9,6 @@
 //! so the estimate goes straight into Kalibr, OpenVINS or VINS-Fusion,
 //! and reads back ([`read_cameras`]).
 
-use crate::rows::read_text;
 use crate::yaml::{camera_from_yaml_value, rigid_from_rows, CameraSensor, ImuNoise};
 use crate::{Error, Result};
 use isfm_proto::Distortion;
@@ -36,17 +35,6 @@ enum Format {
     EurocSensor,
     /// Kalibr (`T_cam_imu`) or OpenVINS (`T_imu_cam`) camchain.
     Camchain,
-}
-
-fn parse(path: &Path) -> Result<Value> {
-    let text = read_text(path)?;
-    // OpenCV's `%YAML:1.0` directive is not valid YAML 1.2.
-    let body: String = text
-        .lines()
-        .filter(|l| !l.trim_start().starts_with('%'))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    serde_norway::from_str(&body).map_err(|e| Error::invalid(path, format!("not YAML: {e}")))
 }
 
 /// The `camN` keys of a camchain, by index.
@@ -80,7 +68,7 @@ fn format_of(v: &Value, path: &Path) -> Result<Format> {
 /// Every camera of a calibration file, in index order; a camchain's
 /// cameras take `rate_hz` (a camchain has no rate).
 pub fn read_cameras(path: &Path, rate_hz: f64) -> Result<Vec<CalibratedCamera>> {
-    let v = parse(path)?;
+    let v = crate::yaml::parse_yaml(path)?;
     match format_of(&v, path)? {
         Format::EurocSensor => Ok(vec![CalibratedCamera {
             camera: 0,
@@ -150,7 +138,7 @@ pub fn read_camera(path: &Path, camera: u8, rate_hz: f64) -> Result<CalibratedCa
 /// `imu0:`, the rate as `update_rate`) or a EuRoC IMU `sensor.yaml`
 /// (`rate_hz`).
 pub fn read_imu(path: &Path) -> Result<ImuNoise> {
-    let v = parse(path)?;
+    let v = crate::yaml::parse_yaml(path)?;
     let v = v.get("imu0").cloned().unwrap_or(v);
     let num = |key: &str| -> Result<f64> {
         v.get(key)

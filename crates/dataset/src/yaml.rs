@@ -28,7 +28,8 @@ pub struct CameraSensor {
 
 pub use isfm_proto::ImuNoise;
 
-fn parse_yaml(path: &Path) -> Result<Value> {
+/// A YAML file as a value (OpenCV's and Kalibr's files included).
+pub(crate) fn parse_yaml(path: &Path) -> Result<Value> {
     let text = read_text(path)?;
     // OpenCV's `%YAML:1.0` directive is not valid YAML 1.2; drop directives.
     let body: String = text
