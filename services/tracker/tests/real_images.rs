@@ -62,8 +62,7 @@ fn still_mav_keeps_enough_features_that_survive_and_do_not_drift() {
         n += 1;
     }
     let raw_rms = (sum2 / n as f64).sqrt();
-    let residuals = common::motion::residuals_after_image_motion(&frames);
-    let rms = (residuals.iter().map(|r| r * r).sum::<f64>() / residuals.len() as f64).sqrt();
+    let rms = isfm_tracker::eval::rms(&isfm_tracker::eval::drift_after_image_motion(&frames));
     let full_length = first
         .keys()
         .filter(|id| {

@@ -2,8 +2,6 @@
 //! it.
 #![allow(dead_code)]
 
-pub mod motion;
-
 use isfm_dataset::Dataset;
 use isfm_tracker::offline::{gray_view, read_gray};
 use opencv::core::Mat;
