@@ -155,6 +155,14 @@ pub struct GravityOptions {
     /// the vertical, far outside any prior a filter can linearise about.
     /// 0: the first reading alone.
     pub initial_window_s: f64,
+    /// When the readings of that window show the body moving: the filter
+    /// waits for this much IMU instead, s. Turned into the first sample's
+    /// frame, the readings' mean is gravity plus the body's mean
+    /// acceleration over the window, its change of velocity over its
+    /// length; over a quarter of a second that was metres per second
+    /// squared on a walk, and gravity's error went into both biases at
+    /// many σ. Below `initial_window_s`, `initial_window_s`.
+    pub initial_window_moving_s: f64,
 }
 
 impl Default for GravityOptions {
@@ -165,6 +173,7 @@ impl Default for GravityOptions {
             norm_sigma_m_s2: 0.01,
             random_walk: 0.0,
             initial_window_s: 0.25,
+            initial_window_moving_s: 3.0,
         }
     }
 }
@@ -234,7 +243,9 @@ pub struct InitialUncertainty {
     pub accel_bias_m_s2: [f64; 3],
     /// 1σ of the initial velocity, m/s, per axis.
     pub velocity_sigma_m_s: f64,
-    /// 1σ of the initial acceleration, m/s², per axis.
+    /// 1σ of the initial acceleration beyond what gravity's and the
+    /// accelerometer bias's uncertainty give it (the first sample is
+    /// `α − γ` plus the bias), m/s², per axis.
     pub accel_sigma_m_s2: f64,
     /// 1σ of the initial gyro bias, rad/s, per axis.
     pub gyro_bias_sigma_rad_s: f64,

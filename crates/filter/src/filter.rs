@@ -301,6 +301,19 @@ impl Filter {
             set(CORE + MOUNT * k, prior.rotation_sigma_rad);
             set(CORE + MOUNT * k + 3, prior.translation_sigma_m);
         }
+        // α is γ + f − b_a at the first sample (R = I): its error is
+        // gravity's less the bias's, not a third independent one. Taken as
+        // independent, a start in motion (gravity off by the window's mean
+        // acceleration) put the whole of gravity's error into the
+        // accelerometer bias at many σ, and the gyro bias after it.
+        let (gv, bv) = (g_sigma.powi(2), cfg.initial.accel_bias_sigma_m_s2.powi(2));
+        for d in 0..3 {
+            cov[(ACC + d, ACC + d)] += gv + bv;
+            cov[(ACC + d, GRAV + d)] = gv;
+            cov[(GRAV + d, ACC + d)] = gv;
+            cov[(ACC + d, BA + d)] = -bv;
+            cov[(BA + d, ACC + d)] = -bv;
+        }
         let td = CORE + MOUNT * self.priors.len();
         cov[(td, td)] = cfg.time_offset.sigma_s.powi(2);
         self.state.time_offset_s = cfg.time_offset.initial_s;
@@ -325,14 +338,20 @@ impl Filter {
             return false;
         }
         self.startup_imu.push(*s);
-        let window_ns = (self.cfg.gravity.initial_window_s.max(0.0) * 1e9) as i64;
+        let g = &self.cfg.gravity;
+        let window_ns = (g.initial_window_s.max(0.0) * 1e9) as i64;
+        let moving_ns = (g.initial_window_moving_s.max(g.initial_window_s).max(0.0) * 1e9) as i64;
         let first = self.startup_imu[0];
-        if s.stamp_ns - first.stamp_ns < window_ns {
+        let held_ns = s.stamp_ns - first.stamp_ns;
+        if held_ns < window_ns {
+            return true;
+        }
+        let accel_sigma = self.cfg.imu.accel_noise_density * self.cfg.imu.rate_hz.max(1.0).sqrt();
+        if held_ns < moving_ns && moving(&self.startup_imu, accel_sigma) {
             return true;
         }
         let held = std::mem::take(&mut self.startup_imu);
         let frames = std::mem::take(&mut self.startup_frames);
-        let accel_sigma = self.cfg.imu.accel_noise_density * self.cfg.imu.rate_hz.max(1.0).sqrt();
         let mean_force = (held.len() > 1).then(|| mean_specific_force(&held, accel_sigma));
         self.initialize(&first, mean_force);
         self.stats.imu_updates += 1;
@@ -609,6 +628,27 @@ impl Filter {
     }
 }
 
+/// Whether the accelerometer's readings scatter more than its noise: the
+/// body moves (or shakes).
+fn moving(samples: &[ImuSample], accel_sigma: f64) -> bool {
+    if samples.len() < 2 {
+        return false;
+    }
+    let n = samples.len() as f64;
+    let mean = samples
+        .iter()
+        .map(|s| Vector3::from(s.accel_m_s2))
+        .sum::<Vector3<f64>>()
+        / n;
+    let spread = (samples
+        .iter()
+        .map(|s| (Vector3::from(s.accel_m_s2) - mean).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    spread > 5.0 * accel_sigma * 3f64.sqrt()
+}
+
 /// The mean of the accelerometer's readings in the first sample's frame,
 /// and how far it may be from gravity there beyond the prior's σ, m/s².
 ///
@@ -623,18 +663,12 @@ impl Filter {
 /// squared) is beyond what the filter can linearise about.
 fn mean_specific_force(samples: &[ImuSample], accel_sigma: f64) -> (Vector3<f64>, f64) {
     let n = samples.len() as f64;
-    let raw = samples
-        .iter()
-        .map(|s| Vector3::from(s.accel_m_s2))
-        .sum::<Vector3<f64>>()
-        / n;
-    let spread = (samples
-        .iter()
-        .map(|s| (Vector3::from(s.accel_m_s2) - raw).norm_squared())
-        .sum::<f64>()
-        / n)
-        .sqrt();
-    if spread <= 5.0 * accel_sigma * 3f64.sqrt() {
+    if !moving(samples, accel_sigma) {
+        let raw = samples
+            .iter()
+            .map(|s| Vector3::from(s.accel_m_s2))
+            .sum::<Vector3<f64>>()
+            / n;
         return (raw, 0.0);
     }
     let mut r = nalgebra::UnitQuaternion::identity();
