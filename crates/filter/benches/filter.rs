@@ -1,6 +1,9 @@
 //! The filter's two hot paths on a realistic state: 8 s of the
 //! `generic` scenario with 50 points in the state, then one more IMU
-//! sample or one more camera frame.
+//! sample or one more camera frame; and the mean camera step over 2 s of
+//! OpenVINS-like data (10 Hz camera, 400 Hz IMU, 1 px, 250 features per
+//! frame, 45 points in the state), where the frames with window updates
+//! and those without come in their real proportion.
 //!
 //! `cargo bench -p isfm-filter --bench filter`
 
@@ -9,12 +12,20 @@ use isfm_filter::runner::replay;
 use isfm_filter::{CameraPrior, Filter, FilterConfig};
 use isfm_sim::{simulate, Scenario, SimConfig};
 
-fn warmed_up() -> (
+type Warm = (
     Filter,
     Vec<isfm_proto::ImuSample>,
     Vec<isfm_proto::FeatureFrame>,
-) {
-    let sim = simulate(&SimConfig::new(Scenario::Generic, 10.0, 1)).expect("simulation");
+);
+
+fn warmed_up() -> Warm {
+    let mut cfg = FilterConfig::default();
+    cfg.points.max_points = 50;
+    warmed_up_with(SimConfig::new(Scenario::Generic, 10.0, 1), cfg)
+}
+
+fn warmed_up_with(sim_cfg: SimConfig, cfg: FilterConfig) -> Warm {
+    let sim = simulate(&sim_cfg).expect("simulation");
     let priors = sim
         .cameras
         .iter()
@@ -27,8 +38,6 @@ fn warmed_up() -> (
             intrinsics: c.intrinsics,
         })
         .collect();
-    let mut cfg = FilterConfig::default();
-    cfg.points.max_points = 50;
     let mut filter = Filter::new(cfg, priors);
     let split = 8_000_000_000;
     let imu_a: Vec<_> = sim
@@ -78,5 +87,40 @@ fn bench(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench);
+/// The mean camera step over the 2 s after the warm-up, IMU samples fed
+/// in between but not timed.
+fn bench_openvins_like(c: &mut Criterion) {
+    let mut sim = SimConfig::new(Scenario::Generic, 10.5, 1);
+    sim.camera_rate_hz = 10.0;
+    sim.imu_rate_hz = 400.0;
+    sim.pixel_sigma_px = 1.0;
+    sim.max_features = 250;
+    let mut cfg = FilterConfig::default();
+    cfg.imu.rate_hz = 400.0;
+    let (filter, imu, frames) = warmed_up_with(sim, cfg);
+    let frames: Vec<_> = frames.into_iter().take(20).collect();
+    let end = frames.last().map_or(0, |f| f.stamp_ns);
+    let imu: Vec<_> = imu.into_iter().filter(|s| s.stamp_ns <= end).collect();
+    c.bench_function("camera_step_250_features_45_points", |b| {
+        b.iter_custom(|iters| {
+            let mut total = std::time::Duration::ZERO;
+            for _ in 0..iters {
+                let mut f = filter.clone();
+                let mut i = 0;
+                for frame in &frames {
+                    while i < imu.len() && imu[i].stamp_ns <= frame.stamp_ns {
+                        f.process_imu(&imu[i]);
+                        i += 1;
+                    }
+                    let t = std::time::Instant::now();
+                    f.process_frame(frame);
+                    total += t.elapsed();
+                }
+            }
+            total / frames.len() as u32
+        })
+    });
+}
+
+criterion_group!(benches, bench, bench_openvins_like);
 criterion_main!(benches);

@@ -91,6 +91,8 @@ pub struct FilterConfig {
     pub points: PointOptions,
     /// The pose clones.
     pub clones: CloneOptions,
+    /// The tracks that are not points, through the clones that saw them.
+    pub window: crate::update::window::WindowOptions,
     /// The standstill detector and its zero-velocity update.
     pub stillness: StillnessOptions,
     /// When the status flags say a quantity is not to be trusted yet.
@@ -365,18 +367,21 @@ impl Default for PointOptions {
 #[serde(default, deny_unknown_fields)]
 pub struct CloneOptions {
     /// How often a copy of the body pose joins the state, s: new points
-    /// are triangulated from these clones.
+    /// are triangulated from these clones, and the tracks that are not
+    /// points update the state through them ([`crate::update::window`]).
+    /// Denser clones see more of each track (and cost 6 states each).
     pub interval_s: f64,
     /// How many clones are kept (0: none; new points then start at the
-    /// depth prior). With the interval, how long a baseline can get.
+    /// depth prior). With the interval, how long a baseline can get, and
+    /// how long a track is followed before the window update uses it.
     pub window: usize,
 }
 
 impl Default for CloneOptions {
     fn default() -> Self {
         CloneOptions {
-            interval_s: 0.5,
-            window: 4,
+            interval_s: 0.1,
+            window: 11,
         }
     }
 }

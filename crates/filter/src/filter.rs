@@ -438,11 +438,16 @@ impl Filter {
         let clone_id = self.maybe_clone();
         let tracks = self.update_tracks(k, frame, clone_id);
         self.fail_jumped_points(k, &tracks.jumped);
-        let report = self.camera_update(k, &tracks.usable());
+        let mut report = self.camera_update(k, &tracks.usable());
         self.pause();
-        self.record_camera_update(k, at_ns, report);
         self.manage_points(k, &tracks.seen);
         self.pause();
+        // After the point management: a track that has just entered the
+        // state triangulated from its clones' rays is not used again here.
+        let due = self.window_tracks_due(k, tracks.ended);
+        report.window_tracks = self.window_update(k, &due).used;
+        self.pause();
+        self.record_camera_update(k, at_ns, report);
         debug_assert!(
             self.state.cov.is_symmetric(),
             "the covariance lost its symmetry"
@@ -599,7 +604,7 @@ impl Filter {
     /// Counts a camera update that used features, and remembers the
     /// body's rotation for the next frame's jump test.
     fn record_camera_update(&mut self, k: usize, stamp_ns: i64, report: CameraUpdateReport) {
-        if report.inliers > 0 {
+        if report.inliers > 0 || report.window_tracks > 0 {
             self.stats.camera_updates += 1;
             let since = self.last_vision_ns.unwrap_or(self.start_ns);
             let gap = (stamp_ns - since) as f64 * 1e-9;

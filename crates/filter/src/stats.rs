@@ -21,6 +21,15 @@ pub struct FilterStats {
     /// Second updates of a frame, by observations RANSAC refused that pass
     /// the χ² gate once its inliers have corrected the state.
     pub rescue_updates: u64,
+    /// Tracks not in the state that updated it through the clone window
+    /// ([`crate::update::window`]).
+    pub window_tracks_used: u64,
+    /// Tracks the window update's χ² gate refused.
+    pub window_tracks_gated: u64,
+    /// Tracks whose point the clones' rays did not place in front of them.
+    pub window_tracks_untriangulated: u64,
+    /// Window updates made (one per frame at most).
+    pub window_updates: u64,
     /// Points added to the state.
     pub points_added: u64,
     /// Tracks not taken as points because their rays do not meet (no
@@ -79,4 +88,6 @@ pub struct CameraUpdateReport {
     pub mean_innovation_px: [f64; 2],
     /// The camera's pixel noise the update assumed, 1σ, px.
     pub pixel_sigma_px: f64,
+    /// Tracks not in the state used through the clone window.
+    pub window_tracks: usize,
 }

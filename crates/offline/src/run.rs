@@ -176,6 +176,10 @@ pub struct Summary {
     pub features_used: u64,
     /// Feature observations refused (RANSAC, χ² gate).
     pub features_rejected: u64,
+    /// Tracks not in the state used through the clone window (MSCKF).
+    pub window_tracks_used: u64,
+    /// Of those offered, refused by the window's χ² gate.
+    pub window_tracks_gated: u64,
     /// Inputs the filter refused (late, non-finite, unknown camera).
     pub inputs_refused: u64,
     /// Quantities not converged at the end, from their σ (state flags).
@@ -501,6 +505,8 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         tracks_restarted: filter.stats().tracks_restarted,
         features_used: filter.stats().features_used,
         features_rejected: filter.stats().features_rejected,
+        window_tracks_used: filter.stats().window_tracks_used,
+        window_tracks_gated: filter.stats().window_tracks_gated,
         inputs_refused: filter.stats().late_inputs
             + filter.stats().invalid_inputs
             + filter.stats().unknown_camera,

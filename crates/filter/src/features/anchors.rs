@@ -182,6 +182,9 @@ mod tests {
         assert!(f.state.cov.full().clone().cholesky().is_some());
         // And when the window pushes the clone out, the point stays.
         let mut g = at_clone();
+        // A short window: the fixture's fast turn would take the point
+        // behind the camera over the default's.
+        g.cfg.clones.window = 4;
         let (x0, sxx0, _) = point_world_moments(&g, 0);
         let window = g.cfg.clones.window;
         for step in 0..window {

@@ -36,13 +36,7 @@ impl Filter {
         if room == 0 {
             return;
         }
-        let in_state: std::collections::HashSet<u64> = self
-            .state
-            .points
-            .iter()
-            .filter(|p| p.camera == cam)
-            .map(|p| p.track_id)
-            .collect();
+        let in_state = self.state.point_tracks(cam);
         // Buckets of 96 px: spread the points over the image.
         let bucket = |px: [f64; 2]| ((px[0] / 96.0).floor() as i64, (px[1] / 96.0).floor() as i64);
         let mut occupancy: HashMap<(i64, i64), usize> = HashMap::new();

@@ -14,8 +14,11 @@ pub(crate) struct Track {
     /// camera's rotation taken out (see `Filter::find_jumps`).
     pub(crate) last_flow: Option<Vector2<f64>>,
     /// What the track saw at each pose clone still in the state (clone id,
-    /// normalised coordinates), oldest first: with the current ray, a
-    /// triangulation of the depth of a new point.
+    /// normalised coordinates), oldest first, and no update has used: with
+    /// the current ray, a triangulation of the depth of a new point, or the
+    /// window update's constraint ([`crate::update::window`]). Empty while
+    /// the track is a point in the state (the camera update uses what it
+    /// sees).
     pub(crate) at_clones: Vec<(u64, Vector2<f64>)>,
     /// Where the camera was (estimated) when the track began, and the ray
     /// it saw, in the world: not information (the pose is taken as exact)
@@ -31,6 +34,9 @@ pub(crate) struct FrameTracks {
     pub(crate) seen: HashMap<u64, [f64; 2]>,
     /// The tracks that jumped (see [`Filter::find_jumps`]), started over.
     pub(crate) jumped: HashSet<u64>,
+    /// What the clones saw of the tracks that ended at this frame and were
+    /// not points in the state: for the window update.
+    pub(crate) ended: Vec<crate::update::window::WindowTrack>,
 }
 
 impl FrameTracks {

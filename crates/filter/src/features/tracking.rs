@@ -45,6 +45,7 @@ impl Filter {
         }
         let jumped: HashSet<u64> = flows.iter().filter(|f| f.2).map(|f| f.0).collect();
         let flow: HashMap<u64, Vector2<f64>> = flows.iter().map(|f| (f.0, f.1)).collect();
+        let in_state = self.state.point_tracks(cam);
         for f in &frame.features {
             seen.insert(f.track_id, f.normalized);
             let t = self.tracks.entry((cam, f.track_id)).or_default();
@@ -64,14 +65,35 @@ impl Filter {
                     * Vector3::new(f.normalized[0], f.normalized[1], 1.0).normalize();
                 t.first_ray = Some((world_from_camera.translation.vector, ray));
             }
-            if let Some(id) = clone_id {
+            if in_state.contains(&f.track_id) {
+                // What the clones saw of it before it entered was used by
+                // its entry; from here on the camera update uses it.
+                t.at_clones.clear();
+            } else if let Some(id) = clone_id {
                 t.at_clones
                     .push((id, Vector2::new(f.normalized[0], f.normalized[1])));
             }
         }
+        let mut ended: Vec<(u64, crate::update::window::WindowTrack)> = self
+            .tracks
+            .iter_mut()
+            .filter(|((c, id), t)| {
+                *c == cam
+                    && !seen.contains_key(id)
+                    && !in_state.contains(id)
+                    && !t.at_clones.is_empty()
+            })
+            .map(|((_, id), t)| (*id, std::mem::take(&mut t.at_clones)))
+            .collect();
+        // Deterministic order whatever the hash map did.
+        ended.sort_by_key(|e| e.0);
         self.tracks
             .retain(|(c, id), _| *c != cam || seen.contains_key(id));
-        FrameTracks { seen, jumped }
+        FrameTracks {
+            seen,
+            jumped,
+            ended: ended.into_iter().map(|e| e.1).collect(),
+        }
     }
 
     /// The point of a track that jumped follows another point from now on:

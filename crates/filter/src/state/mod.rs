@@ -277,6 +277,14 @@ impl State {
             pt.rho += dx[j + 2];
         }
     }
+    /// The track ids of camera `cam`'s points in the state.
+    pub(crate) fn point_tracks(&self, cam: u8) -> std::collections::HashSet<u64> {
+        self.points
+            .iter()
+            .filter(|p| p.camera == cam)
+            .map(|p| p.track_id)
+            .collect()
+    }
     pub(crate) fn predict_obs(&self, pt: &Point, k: usize) -> Option<PointPrediction> {
         let m = &self.mounts[k];
         let (anchor, _) = self.anchor_of(pt);

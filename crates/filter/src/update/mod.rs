@@ -5,14 +5,17 @@
 //!   pseudo-measurement;
 //! - [`zero_velocity`]: `v = 0` while the body stands still;
 //! - [`camera`]: the tracked features of a frame, robustly (1-point
-//!   RANSAC, χ² gates, a second chance).
+//!   RANSAC, χ² gates, a second chance);
+//! - [`window`]: the tracks that are not points in the state, through the
+//!   pose clones that saw them (the multi-state-constraint update).
 //!
 //! The first two measure core states only and go through the compressed
-//! core update; the camera update goes through the full EKF update of
+//! core update; the camera and window updates go through the full EKF update of
 //! [`crate::state::Covariance`].
 
 pub mod camera;
 pub mod imu;
+pub mod window;
 pub mod zero_velocity;
 
 use crate::filter::Filter;
