@@ -324,6 +324,22 @@ impl Filter {
         self.initialized = true;
     }
 
+    /// Of the next IMU sample and the next frame of two recorded streams,
+    /// whether the sample goes first: a sample before a frame whose image
+    /// was taken at its time or later, as [`crate::runner::replay`] feeds
+    /// them.
+    pub(crate) fn imu_goes_first(
+        &self,
+        imu: Option<&ImuSample>,
+        frame: Option<&FeatureFrame>,
+    ) -> bool {
+        match (imu, frame) {
+            (Some(a), Some(b)) => a.stamp_ns <= self.frame_time_ns(b),
+            (Some(_), None) => true,
+            _ => false,
+        }
+    }
+
     /// Takes a sample before the start: the filter starts at the first
     /// sample once gravity's initial window has filled (at once without
     /// one), then goes through the samples held. `false` for a sample not
@@ -358,11 +374,7 @@ impl Filter {
         // What was held, in the order `runner::replay` gives.
         let (mut i, mut j) = (1, 0);
         while i < held.len() || j < frames.len() {
-            let imu_first = match (held.get(i), frames.get(j)) {
-                (Some(a), Some(b)) => a.stamp_ns <= self.frame_time_ns(b),
-                (Some(_), None) => true,
-                _ => false,
-            };
+            let imu_first = self.imu_goes_first(held.get(i), frames.get(j));
             if imu_first {
                 self.process_imu(&held[i]);
                 i += 1;

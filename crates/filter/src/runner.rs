@@ -99,11 +99,7 @@ pub fn replay(
     let mut timing = Timing::default();
     let (mut i, mut j) = (0, 0);
     while i < imu.len() || j < frames.len() {
-        let take_imu = match (imu.get(i), frames.get(j)) {
-            (Some(a), Some(b)) => a.stamp_ns <= filter.frame_time_ns(b),
-            (Some(_), None) => true,
-            _ => false,
-        };
+        let take_imu = filter.imu_goes_first(imu.get(i), frames.get(j));
         let t0 = Instant::now();
         if take_imu {
             let accepted = filter.process_imu(&imu[i]);

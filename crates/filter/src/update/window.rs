@@ -428,12 +428,11 @@ impl Filter {
         }
         debug_assert!(self.state.cov.is_flushed());
         let cols = self.window_columns(k);
-        let pw = self
-            .state
-            .cov
-            .full()
-            .select_rows(&cols)
-            .select_columns(&cols);
+        // The window's rows of `P`: its block gates each track, and the
+        // whole rows give `H·P` once the tracks are stacked (nothing
+        // changes the covariance in between).
+        let p_rows = self.state.cov.full().select_rows(&cols);
+        let pw = p_rows.select_columns(&cols);
         let mut kept: Vec<Constraint> = Vec::new();
         for t in tracks {
             let Some(c) = self.window_constraint(k, t) else {
@@ -478,7 +477,7 @@ impl Filter {
             h = qr.r();
             r = r.rows(0, h.nrows()).into_owned();
         }
-        let hp = &h * self.state.cov.full().select_rows(&cols);
+        let hp = &h * &p_rows;
         let s = hp.select_columns(&cols) * h.transpose() + DMatrix::identity(h.nrows(), h.nrows());
         let Some(chol) = s.cholesky() else {
             self.stats.singular_updates += 1;

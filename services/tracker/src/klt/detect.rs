@@ -62,6 +62,23 @@ impl KltTracker {
 
     /// Clears a disc of radius `min_distance_px` round `p` in the
     /// detection mask, so no new feature starts next to an existing one.
+    /// A new track at `p` (tracked image): `false`, and none, where the
+    /// lens model has no ray for it.
+    fn start_track(&mut self, p: Point2f) -> bool {
+        let Some(n) = self.intrinsics.pixel_to_normalized(self.tracked_to_full(p)) else {
+            return false;
+        };
+        self.tracks.push(Track {
+            id: self.next_id,
+            age: 0,
+            normalized: n,
+        });
+        self.next_id += 1;
+        self.points.push(p);
+        self.stats.detected += 1;
+        true
+    }
+
     fn block_disc(&mut self, p: Point2f) {
         let (w, h) = (self.work_width as i64, self.work_height as i64);
         let r = self.config.min_distance_px;
@@ -155,17 +172,9 @@ impl KltTracker {
             }
             for c in corners.iter() {
                 let p = Point2f::new(c.x + rect.x as f32, c.y + rect.y as f32);
-                let Some(n) = self.intrinsics.pixel_to_normalized(self.tracked_to_full(p)) else {
+                if !self.start_track(p) {
                     continue;
-                };
-                self.tracks.push(Track {
-                    id: self.next_id,
-                    age: 0,
-                    normalized: n,
-                });
-                self.next_id += 1;
-                self.points.push(p);
-                self.stats.detected += 1;
+                }
                 // Later cells must keep their distance from these too.
                 self.block_disc(p);
             }
@@ -233,17 +242,7 @@ impl KltTracker {
             }
         }
         for p in chosen {
-            let Some(n) = self.intrinsics.pixel_to_normalized(self.tracked_to_full(p)) else {
-                continue;
-            };
-            self.tracks.push(Track {
-                id: self.next_id,
-                age: 0,
-                normalized: n,
-            });
-            self.next_id += 1;
-            self.points.push(p);
-            self.stats.detected += 1;
+            self.start_track(p);
         }
         Ok(())
     }
