@@ -163,7 +163,8 @@ pub struct GravityOptions {
     /// acceleration over the window, its change of velocity over its
     /// length; over a quarter of a second that was metres per second
     /// squared on a walk, and gravity's error went into both biases at
-    /// many σ. Below `initial_window_s`, `initial_window_s`.
+    /// many σ. Below `initial_window_s`, `initial_window_s`. Neither
+    /// window applies to a known gravity: the filter starts at once.
     pub initial_window_moving_s: f64,
 }
 

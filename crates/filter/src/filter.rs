@@ -355,8 +355,20 @@ impl Filter {
         }
         self.startup_imu.push(*s);
         let g = &self.cfg.gravity;
-        let window_ns = (g.initial_window_s.max(0.0) * 1e9) as i64;
-        let moving_ns = (g.initial_window_moving_s.max(g.initial_window_s).max(0.0) * 1e9) as i64;
+        // A known gravity needs no window of readings to be found from.
+        let from_readings = matches!(g.prior, GravityPrior::FromAccelerometer { .. });
+        let window_s = if from_readings {
+            g.initial_window_s
+        } else {
+            0.0
+        };
+        let moving_s = if from_readings {
+            g.initial_window_moving_s
+        } else {
+            0.0
+        };
+        let window_ns = (window_s.max(0.0) * 1e9) as i64;
+        let moving_ns = (moving_s.max(window_s).max(0.0) * 1e9) as i64;
         let first = self.startup_imu[0];
         let held_ns = s.stamp_ns - first.stamp_ns;
         if held_ns < window_ns {
@@ -700,4 +712,54 @@ fn mean_specific_force(samples: &[ImuSample], accel_sigma: f64) -> (Vector3<f64>
         sum += r * Vector3::from(s.accel_m_s2);
     }
     (sum / n, 0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 200 Hz readings of a body shaken along x at 2 Hz by 2 m/s²: far
+    /// beyond the accelerometer's noise, so the start reads it as moving.
+    fn shaken(seconds: f64) -> Vec<ImuSample> {
+        (0..(seconds * 200.0) as i64)
+            .map(|k| {
+                let t = k as f64 / 200.0;
+                ImuSample {
+                    stamp_ns: k * 5_000_000,
+                    gyro_rad_s: [0.0; 3],
+                    accel_m_s2: [2.0 * (4.0 * std::f64::consts::PI * t).sin(), 0.0, 9.81],
+                }
+            })
+            .collect()
+    }
+
+    /// The second at which the filter started, fed `samples`.
+    fn started_after(cfg: FilterConfig, samples: &[ImuSample]) -> Option<f64> {
+        let mut f = Filter::new(cfg, Vec::new());
+        samples.iter().find_map(|s| {
+            f.process_imu(s);
+            f.is_initialized().then_some(s.stamp_ns as f64 * 1e-9)
+        })
+    }
+
+    #[test]
+    fn gravity_from_readings_in_motion_waits_for_the_longer_window() {
+        let cfg = FilterConfig::default();
+        let wait = cfg.gravity.initial_window_moving_s;
+        let at = started_after(cfg, &shaken(wait + 1.0)).expect("started");
+        assert!(
+            (at - wait).abs() < 0.01,
+            "started after {at} s, not {wait} s"
+        );
+    }
+
+    #[test]
+    fn a_known_gravity_starts_at_the_first_sample_even_in_motion() {
+        let mut cfg = FilterConfig::default();
+        cfg.gravity.prior = GravityPrior::Known {
+            gravity_world_m_s2: Vector3::new(0.0, 0.0, -9.81),
+            sigma_m_s2: 0.01,
+        };
+        assert_eq!(started_after(cfg, &shaken(1.0)), Some(0.0));
+    }
 }
