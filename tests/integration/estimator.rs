@@ -57,6 +57,7 @@ fn pose(p: &isfm_proto::Pose) -> Isometry3<f64> {
 /// issue 6: a short simulated run end to end, checked against ground truth.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn simulated_run_through_the_estimator_follows_ground_truth() {
+    let _machine = crate::util::sharing_the_machine().await;
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("sim");
     write_dataset(&data, "8", "3").await;
@@ -125,6 +126,7 @@ async fn simulated_run_through_the_estimator_follows_ground_truth() {
 /// stamp, with a σ that covers the difference.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_fast_state_runs_ahead_of_the_filter_and_agrees_with_it() {
+    let _machine = crate::util::alone_on_the_machine().await;
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("sim");
     write_dataset(&data, "4", "6").await;
@@ -215,6 +217,7 @@ async fn the_fast_state_runs_ahead_of_the_filter_and_agrees_with_it() {
 /// publishing, flagged inertial only, and recovers when features return.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn estimator_survives_the_feature_source_being_killed() {
+    let _machine = crate::util::sharing_the_machine().await;
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("sim");
     write_dataset(&data, "40", "4").await;
@@ -286,6 +289,7 @@ async fn estimator_survives_the_feature_source_being_killed() {
 /// IMU sample.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn estimator_service_calibrates_from_an_identity_prior() {
+    let _machine = crate::util::sharing_the_machine().await;
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("sim");
     write_dataset(&data, "20", "6").await;
@@ -349,6 +353,7 @@ async fn estimator_service_calibrates_from_an_identity_prior() {
 /// prior as without the pause.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_pause_in_the_input_does_not_end_the_hand_eye_warm_up() {
+    let _machine = crate::util::sharing_the_machine().await;
     use isfm_bus::TypedPublisher;
     use isfm_proto::{FeatureFrame, ImuSample};
     let dir = tempfile::tempdir().unwrap();

@@ -17,6 +17,7 @@ fn imu(i: u64) -> ImuSample {
 /// at most the last second.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn logger_killed_with_sigkill_leaves_a_readable_recording() {
+    let _machine = crate::util::sharing_the_machine().await;
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("killed.mcap");
     let (session, ep) = test_session().await;
@@ -91,6 +92,7 @@ async fn logger_killed_with_sigkill_leaves_a_readable_recording() {
 /// file properly with only the good messages in it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_imu_payloads_are_dropped_and_counted_on_health() {
+    let _machine = crate::util::sharing_the_machine().await;
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("malformed.mcap");
     let (session, ep) = test_session().await;
@@ -157,6 +159,7 @@ async fn malformed_imu_payloads_are_dropped_and_counted_on_health() {
 /// the logger stays up and stops cleanly.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn garbage_on_every_topic_is_counted_and_nothing_crashes() {
+    let _machine = crate::util::sharing_the_machine().await;
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("garbage.mcap");
     let (session, ep) = test_session().await;

@@ -29,6 +29,7 @@ const HEADER: &str = "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ingest_record_replay_round_trip() {
+    let _machine = crate::util::sharing_the_machine().await;
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("imu.csv");
     std::fs::write(&data, csv()).unwrap();

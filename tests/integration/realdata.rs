@@ -69,6 +69,7 @@ fn groundtruth(dir: &Path) -> Vec<(i64, Pose)> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn real_data_static_initialisation_through_separate_processes() {
+    let _machine = crate::util::sharing_the_machine().await;
     let Some(data) = micro() else {
         eprintln!(
             "SKIPPED: euroc-v101-micro not found (set ISFM_DATA to the folder holding it; \

@@ -52,6 +52,7 @@ async fn assert_nothing_dropped(session: &zenoh::Session, v: &VehicleId) {
 /// state stream as the recorded one.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn replaying_a_recording_into_a_fresh_estimator_reproduces_its_states() {
+    let _machine = crate::util::sharing_the_machine().await;
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("sim");
     write_dataset(&data, "6", "5").await;

@@ -8,6 +8,7 @@ use isfm_proto::{topics, ImuSample, MessageKind};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn clients_meet_through_our_router() {
+    let _machine = crate::util::sharing_the_machine().await;
     let router_ep = free_endpoint().unwrap();
     let mut router = Service::spawn(
         "router",

@@ -24,6 +24,22 @@ pub async fn within<F: Future>(what: &str, f: F) -> F::Output {
     }
 }
 
+/// The test binary's tests run in parallel and share the machine's two
+/// cores; a test that measures behaviour at real time takes them alone,
+/// since a paced run cannot keep its pace while ten others compete.
+static MACHINE: tokio::sync::RwLock<()> = tokio::sync::RwLock::const_new(());
+
+/// Held for the whole of a test that shares the machine.
+pub async fn sharing_the_machine() -> tokio::sync::RwLockReadGuard<'static, ()> {
+    MACHINE.read().await
+}
+
+/// Held for the whole of a test that must have the machine alone: it
+/// waits for the running tests to end, and the rest wait for it.
+pub async fn alone_on_the_machine() -> tokio::sync::RwLockWriteGuard<'static, ()> {
+    MACHINE.write().await
+}
+
 /// The `isfm` binary under test.
 pub fn isfm_bin() -> PathBuf {
     if let Some(p) = std::env::var_os("ISFM_BIN") {
