@@ -55,7 +55,12 @@ pub struct RunArgs {
 /// `isfm run`.
 pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
     let settings = args.config.settings()?;
-    let mut input = load_dataset(&args.dataset, &args.cams, !args.no_vision)?;
+    let mut input = load_dataset(
+        &args.dataset,
+        &args.cams,
+        !args.no_vision,
+        settings.filter.window.stereo,
+    )?;
     if !args.all_imu {
         if let (Some(a), Some(b)) = (input.frames.first(), input.frames.last()) {
             let (lo, hi) = (a.stamp_ns - 100_000_000, b.stamp_ns + 100_000_000);

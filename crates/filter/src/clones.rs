@@ -8,6 +8,10 @@ use crate::state::layout::{CLONE, POS, TH};
 use crate::state::PoseClone;
 use nalgebra::DMatrix;
 
+/// Frames of several cameras this close in the filter's time are of one
+/// instant, and share its clone, ns.
+const SAME_INSTANT_NS: i64 = 1_000_000;
+
 impl Filter {
     /// Every `clones.interval_s`, a copy of the body pose joins the state
     /// (the oldest beyond `clones.window` leaves). Returns the id of the
@@ -19,7 +23,10 @@ impl Filter {
             return None;
         }
         if let Some(last) = self.state.clones.last() {
-            if last.stamp_ns == self.stamp_ns {
+            // The first camera's update of this instant moved the time
+            // offset by microseconds, and with it the time the next
+            // camera's frame is put at: still the same instant.
+            if (self.stamp_ns - last.stamp_ns).abs() < SAME_INSTANT_NS {
                 return Some(last.id);
             }
             let age = (self.stamp_ns - last.stamp_ns) as f64 * 1e-9;
@@ -34,7 +41,7 @@ impl Filter {
             self.state.cov.marginalise(cb..cb + CLONE);
             self.state.clones.remove(0);
             for t in self.tracks.values_mut() {
-                t.at_clones.retain(|(id, _)| *id != gone);
+                t.at_clones.retain(|o| o.0 != gone);
             }
         }
         // The new clone's error is the pose's at the image's time: the
@@ -77,8 +84,12 @@ mod tests {
             f.state.flush();
             let id = f.maybe_clone().expect("due");
             assert_eq!(id, step as u64 - 1);
-            // The same instant (another camera's frame) shares it.
+            // The same instant (another camera's frame) shares it, also
+            // put microseconds later by a time offset that moved.
             assert_eq!(f.maybe_clone(), Some(id));
+            f.stamp_ns += 3_000;
+            assert_eq!(f.maybe_clone(), Some(id));
+            f.stamp_ns -= 3_000;
             assert_eq!(
                 f.state.clones.len(),
                 (step as usize).min(f.cfg.clones.window)

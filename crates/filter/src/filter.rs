@@ -469,7 +469,7 @@ impl Filter {
         // After the point management: a track that has just entered the
         // state triangulated from its clones' rays is not used again here.
         let due = self.window_tracks_due(k, tracks.ended);
-        report.window_tracks = self.window_update(k, &due).used;
+        report.window_tracks = self.window_update(&due).used;
         self.pause();
         self.record_camera_update(k, at_ns, report);
         debug_assert!(

@@ -30,6 +30,11 @@ pub struct FilterStats {
     pub window_tracks_untriangulated: u64,
     /// Window updates made (one per frame at most).
     pub window_updates: u64,
+    /// Views of another camera that joined the first camera's track of
+    /// the same id (`window.stereo`).
+    pub stereo_views: u64,
+    /// Such views at an instant no clone was taken at: not used.
+    pub stereo_views_unused: u64,
     /// Points added to the state.
     pub points_added: u64,
     /// Tracks not taken as points because their rays do not meet (no

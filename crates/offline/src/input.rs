@@ -59,8 +59,15 @@ impl RunInput {
 }
 
 /// Reads a dataset into memory, tracking images where a camera has no
-/// `features.csv`.
-pub fn load_dataset(dir: &std::path::Path, cams: &[u8], vision: bool) -> anyhow::Result<RunInput> {
+/// `features.csv`. With `stereo`, cameras 0 and 1 without one are tracked
+/// as a stereo pair (camera 1's features under camera 0's ids, for the
+/// filter's `window.stereo`); otherwise each camera alone.
+pub fn load_dataset(
+    dir: &std::path::Path,
+    cams: &[u8],
+    vision: bool,
+    stereo: bool,
+) -> anyhow::Result<RunInput> {
     let ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
     let imu = ds.read_imu().context("reading the IMU")?;
     for (cause, n) in imu.rejected_by_cause() {
@@ -74,6 +81,25 @@ pub fn load_dataset(dir: &std::path::Path, cams: &[u8], vision: bool) -> anyhow:
     }
     let mut cameras = Vec::new();
     let mut frames = Vec::new();
+    let pair = vision
+        && stereo
+        && cams.contains(&0)
+        && cams.contains(&1)
+        && !ds.has_features(0)
+        && !ds.has_features(1);
+    if pair {
+        tracing::info!("no features.csv: tracking cameras 0 and 1 as a stereo pair");
+        let tracked = isfm_tracker::track_dataset_stereo(
+            &ds,
+            &isfm_tracker::KltConfig::default(),
+            &mut |_| {},
+        )
+        .context("stereo tracking")?;
+        for (c, t) in tracked.into_iter().enumerate() {
+            tracing::info!(camera = c, summary = ?t.summary, "tracked");
+            frames.extend(t.frames);
+        }
+    }
     for &c in cams {
         let sensor = ds.camera(c).with_context(|| {
             format!(
@@ -82,7 +108,7 @@ pub fn load_dataset(dir: &std::path::Path, cams: &[u8], vision: bool) -> anyhow:
             )
         })?;
         cameras.push((c, sensor.clone()));
-        if !vision {
+        if !vision || (pair && c <= 1) {
             continue;
         }
         if ds.has_features(c) {

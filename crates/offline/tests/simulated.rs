@@ -198,3 +198,32 @@ fn the_accelerometer_on_recorded_motion_does_not_turn_the_attitude() {
     assert!(rot < 12.0, "{rot}");
     assert!(pos < 10.0, "{pos}");
 }
+
+#[test]
+fn a_matched_stereo_pair_is_one_point_in_the_window_update() {
+    // The second camera sees what the first tracks, under its ids, as a
+    // stereo tracker gives: with `window.stereo` its views join the first
+    // camera's tracks.
+    let mut c = SimConfig::new(Scenario::Generic, 20.0, 2).with_stereo();
+    c.matched_cameras = true;
+    let s = simulated(&c);
+    let mut cfg = FilterConfig::default();
+    cfg.window.stereo = true;
+    let stereo = go("stereo", &s, &known(&s, cfg));
+    let mut first = known(&s, FilterConfig::default());
+    first.cams = vec![0];
+    let mono = go("first camera", &s, &first);
+    // The views between clones are not used; those at a clone join.
+    assert!(stereo.stats.stereo_views > 5000, "{:?}", stereo.stats);
+    assert!(stereo.stats.window_tracks_used > mono.stats.window_tracks_used / 2);
+    assert_eq!(stereo.stats.singular_updates, 0);
+    let (ate_s, ate_m) = (
+        fig(stereo.summary.ate_rmse_m, "ATE"),
+        fig(mono.summary.ate_rmse_m, "ATE"),
+    );
+    assert!(ate_s < 0.1, "{ate_s}");
+    assert!(
+        ate_s < 1.5 * ate_m,
+        "stereo {ate_s} against one camera {ate_m}"
+    );
+}

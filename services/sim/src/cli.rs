@@ -67,6 +67,12 @@ pub struct SimKnobs {
     /// Add a second camera (EuRoC's stereo pair, 11 cm baseline).
     #[arg(long)]
     pub stereo: bool,
+    /// With `--stereo` (implied): the second camera sees what the first
+    /// tracks, under the first's track ids, as a stereo tracker matches
+    /// them; the estimator takes them as one point with
+    /// `[filter.window] stereo = true`.
+    #[arg(long)]
+    pub stereo_matched: bool,
     /// Use this EuRoC camera `sensor.yaml` (intrinsics, T_BS) instead of
     /// the scenario's camera; repeat for several cameras.
     #[arg(long, value_name = "YAML")]
@@ -100,6 +106,7 @@ impl Default for SimKnobs {
             imu_rate: 200.0,
             camera_rate: 20.0,
             stereo: false,
+            stereo_matched: false,
             camera: Vec::new(),
             max_features: 150,
             start: 0.0,
@@ -121,9 +128,10 @@ impl SimKnobs {
                 })
                 .collect::<Result<_>>()?;
         }
-        if self.stereo {
+        if self.stereo || self.stereo_matched {
             c = c.with_stereo();
         }
+        c.matched_cameras = self.stereo_matched;
         if self.no_bias {
             c = c.without_bias();
         }

@@ -237,6 +237,12 @@ pub struct SimConfig {
     /// at IMU time `t` is stamped `t − time_offset_s` (so that
     /// `t_imu = t_cam + time_offset_s`, Kalibr's `timeshift_cam_imu`).
     pub time_offset_s: f64,
+    /// The cameras after the first see only what the first tracks, under
+    /// the first's track ids, as a stereo tracker that matches each of the
+    /// first camera's features into the others gives (isfm's
+    /// `StereoKltTracker`); off, each camera tracks on its own, with ids of
+    /// its own.
+    pub matched_cameras: bool,
 }
 
 /// EuRoC MAV cam0's `T_BS` (V1_01 calibration), the default mounting of
@@ -373,6 +379,7 @@ impl SimConfig {
             start_stamp_ns: None,
             start_s: 0.0,
             time_offset_s: 0.0,
+            matched_cameras: false,
         }
     }
 

@@ -218,6 +218,8 @@ pub(crate) fn synthesize(
         let stamp_ns = start_stamp_ns + rel - (cfg.time_offset_s * 1e9).round() as i64;
         let world_from_body = pose_at(t);
         let dropout = cfg.dropouts.iter().any(|&(s, len)| t >= s && t < s + len);
+        // The first camera's live tracks at this instant: point, id.
+        let mut first_tracks: Vec<(usize, u64)> = Vec::new();
         for (ci, cam) in cams.iter_mut().enumerate() {
             let frame_index = frames.len();
             frames.push(FeatureFrame {
@@ -295,130 +297,141 @@ pub(crate) fn synthesize(
                     push_pixel(features, &cam.intrinsics, id, px);
                 };
 
-            // Running tracks: follow their point, or end.
-            for (i, slot) in cam.tracks.iter_mut().enumerate() {
-                let Some(tr) = slot else { continue };
-                let alive = seen[i].is_some()
-                    && cfg.max_track_len.is_none_or(|m| tr.age < m)
-                    && rng.random::<f64>() >= end_p;
-                if !alive {
-                    ended += 1;
-                    ended_len += tr.age;
-                    cam.cooldown[i] = k + cfg.redetect_cooldown_frames;
-                    *slot = None;
-                    continue;
-                }
-                tr.age += 1;
-                emit(&mut features, tr.id, seen[i].expect("checked visible"), rng);
-            }
-            // Outlier tracks: whatever the failed tracker does.
-            let mut kept = Vec::with_capacity(cam.outliers.len());
-            for mut o in std::mem::take(&mut cam.outliers) {
-                let alive =
-                    cfg.max_track_len.is_none_or(|m| o.age < m) && rng.random::<f64>() >= end_p;
-                if !alive {
-                    ended += 1;
-                    ended_len += o.age;
-                    continue;
-                }
-                o.age += 1;
-                let true_px = match &mut o.kind {
-                    OutlierKind::Drift { velocity } => {
-                        o.pixel[0] += velocity[0] + 0.5 * rng.sample::<f64, _>(StandardNormal);
-                        o.pixel[1] += velocity[1] + 0.5 * rng.sample::<f64, _>(StandardNormal);
-                        Some(o.pixel)
+            if ci > 0 && cfg.matched_cameras {
+                // Matched from the first camera: what it tracks and this
+                // one sees, under its ids.
+                for &(i, id) in &first_tracks {
+                    if let Some(s) = seen[i] {
+                        emit(&mut features, id, s, rng);
                     }
-                    OutlierKind::Stuck => Some(o.pixel),
-                    OutlierKind::Swap {
-                        switch_at,
-                        following,
-                    } => {
-                        if o.age == *switch_at {
-                            if let Some(j) = nearest_other(&seen, *following, o.pixel) {
-                                *following = j;
-                            }
-                        }
-                        seen[*following].map(|s| s.pixel)
-                    }
-                };
-                let Some(px) = true_px.filter(|p| cam.intrinsics.contains(*p)) else {
-                    ended += 1;
-                    ended_len += o.age;
-                    continue;
-                };
-                o.pixel = px;
-                let noisy = [
-                    px[0] + sigma * rng.sample::<f64, _>(StandardNormal),
-                    px[1] + sigma * rng.sample::<f64, _>(StandardNormal),
-                ];
-                push_pixel(&mut features, &cam.intrinsics, o.id, noisy);
-                kept.push(o);
-            }
-            cam.outliers = kept;
-
-            // New tracks, in random order so the cap does not favour old
-            // points.
-            let running = cam.tracks.iter().filter(|t| t.is_some()).count() + cam.outliers.len();
-            // With nothing tracked (the start, after a dropout) a tracker
-            // detects a full set at once; otherwise it tops up gradually.
-            let p_detect = if running == 0 {
-                1.0
+                }
             } else {
-                cfg.detect_probability
-            };
-            if running < cfg.max_features {
-                let mut candidates: Vec<usize> = (0..points.len())
-                    .filter(|&i| {
-                        seen[i].is_some() && cam.tracks[i].is_none() && cam.cooldown[i] <= k
-                    })
-                    .collect();
-                candidates.shuffle(rng);
-                let mut room = cfg.max_features - running;
-                for i in candidates {
-                    if room == 0 {
-                        break;
-                    }
-                    if rng.random::<f64>() >= p_detect {
+                // Running tracks: follow their point, or end.
+                for (i, slot) in cam.tracks.iter_mut().enumerate() {
+                    let Some(tr) = slot else { continue };
+                    let alive = seen[i].is_some()
+                        && cfg.max_track_len.is_none_or(|m| tr.age < m)
+                        && rng.random::<f64>() >= end_p;
+                    if !alive {
+                        ended += 1;
+                        ended_len += tr.age;
+                        cam.cooldown[i] = k + cfg.redetect_cooldown_frames;
+                        *slot = None;
                         continue;
                     }
-                    room -= 1;
-                    let id = next_id;
-                    next_id += 1;
-                    stats.tracks += 1;
-                    let s = seen[i].expect("candidate is visible");
-                    if rng.random::<f64>() < cfg.outlier_fraction {
-                        stats.outlier_tracks += 1;
-                        track_points.insert(id, None);
-                        let kind = match rng.random_range(0..3) {
-                            0 => {
-                                let a = rng.random_range(0.0..std::f64::consts::TAU);
-                                let speed = rng.random_range(1.0..4.0);
-                                OutlierKind::Drift {
-                                    velocity: [speed * a.cos(), speed * a.sin()],
+                    tr.age += 1;
+                    emit(&mut features, tr.id, seen[i].expect("checked visible"), rng);
+                }
+                // Outlier tracks: whatever the failed tracker does.
+                let mut kept = Vec::with_capacity(cam.outliers.len());
+                for mut o in std::mem::take(&mut cam.outliers) {
+                    let alive =
+                        cfg.max_track_len.is_none_or(|m| o.age < m) && rng.random::<f64>() >= end_p;
+                    if !alive {
+                        ended += 1;
+                        ended_len += o.age;
+                        continue;
+                    }
+                    o.age += 1;
+                    let true_px = match &mut o.kind {
+                        OutlierKind::Drift { velocity } => {
+                            o.pixel[0] += velocity[0] + 0.5 * rng.sample::<f64, _>(StandardNormal);
+                            o.pixel[1] += velocity[1] + 0.5 * rng.sample::<f64, _>(StandardNormal);
+                            Some(o.pixel)
+                        }
+                        OutlierKind::Stuck => Some(o.pixel),
+                        OutlierKind::Swap {
+                            switch_at,
+                            following,
+                        } => {
+                            if o.age == *switch_at {
+                                if let Some(j) = nearest_other(&seen, *following, o.pixel) {
+                                    *following = j;
                                 }
                             }
-                            1 => OutlierKind::Stuck,
-                            _ => OutlierKind::Swap {
-                                switch_at: rng.random_range(2..12),
-                                following: i,
-                            },
-                        };
-                        cam.cooldown[i] = k + cfg.redetect_cooldown_frames;
-                        cam.outliers.push(OutlierTrack {
-                            id,
-                            age: 1,
-                            pixel: s.pixel,
-                            kind,
-                        });
-                        let noisy = [
-                            s.pixel[0] + sigma * rng.sample::<f64, _>(StandardNormal),
-                            s.pixel[1] + sigma * rng.sample::<f64, _>(StandardNormal),
-                        ];
-                        push_pixel(&mut features, &cam.intrinsics, id, noisy);
-                    } else {
-                        track_points.insert(id, Some(points[i].id));
-                        cam.tracks[i] = Some(RealTrack { id, age: 1 });
-                        emit(&mut features, id, s, rng);
+                            seen[*following].map(|s| s.pixel)
+                        }
+                    };
+                    let Some(px) = true_px.filter(|p| cam.intrinsics.contains(*p)) else {
+                        ended += 1;
+                        ended_len += o.age;
+                        continue;
+                    };
+                    o.pixel = px;
+                    let noisy = [
+                        px[0] + sigma * rng.sample::<f64, _>(StandardNormal),
+                        px[1] + sigma * rng.sample::<f64, _>(StandardNormal),
+                    ];
+                    push_pixel(&mut features, &cam.intrinsics, o.id, noisy);
+                    kept.push(o);
+                }
+                cam.outliers = kept;
+
+                // New tracks, in random order so the cap does not favour old
+                // points.
+                let running =
+                    cam.tracks.iter().filter(|t| t.is_some()).count() + cam.outliers.len();
+                // With nothing tracked (the start, after a dropout) a tracker
+                // detects a full set at once; otherwise it tops up gradually.
+                let p_detect = if running == 0 {
+                    1.0
+                } else {
+                    cfg.detect_probability
+                };
+                if running < cfg.max_features {
+                    let mut candidates: Vec<usize> = (0..points.len())
+                        .filter(|&i| {
+                            seen[i].is_some() && cam.tracks[i].is_none() && cam.cooldown[i] <= k
+                        })
+                        .collect();
+                    candidates.shuffle(rng);
+                    let mut room = cfg.max_features - running;
+                    for i in candidates {
+                        if room == 0 {
+                            break;
+                        }
+                        if rng.random::<f64>() >= p_detect {
+                            continue;
+                        }
+                        room -= 1;
+                        let id = next_id;
+                        next_id += 1;
+                        stats.tracks += 1;
+                        let s = seen[i].expect("candidate is visible");
+                        if rng.random::<f64>() < cfg.outlier_fraction {
+                            stats.outlier_tracks += 1;
+                            track_points.insert(id, None);
+                            let kind = match rng.random_range(0..3) {
+                                0 => {
+                                    let a = rng.random_range(0.0..std::f64::consts::TAU);
+                                    let speed = rng.random_range(1.0..4.0);
+                                    OutlierKind::Drift {
+                                        velocity: [speed * a.cos(), speed * a.sin()],
+                                    }
+                                }
+                                1 => OutlierKind::Stuck,
+                                _ => OutlierKind::Swap {
+                                    switch_at: rng.random_range(2..12),
+                                    following: i,
+                                },
+                            };
+                            cam.cooldown[i] = k + cfg.redetect_cooldown_frames;
+                            cam.outliers.push(OutlierTrack {
+                                id,
+                                age: 1,
+                                pixel: s.pixel,
+                                kind,
+                            });
+                            let noisy = [
+                                s.pixel[0] + sigma * rng.sample::<f64, _>(StandardNormal),
+                                s.pixel[1] + sigma * rng.sample::<f64, _>(StandardNormal),
+                            ];
+                            push_pixel(&mut features, &cam.intrinsics, id, noisy);
+                        } else {
+                            track_points.insert(id, Some(points[i].id));
+                            cam.tracks[i] = Some(RealTrack { id, age: 1 });
+                            emit(&mut features, id, s, rng);
+                        }
                     }
                 }
             }
@@ -428,6 +441,14 @@ pub(crate) fn synthesize(
             feat_sum += features.len();
             counted += 1;
             frames[frame_index].features = features;
+            if ci == 0 {
+                first_tracks = cam
+                    .tracks
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(i, t)| Some((i, t.as_ref()?.id)))
+                    .collect();
+            }
         }
         if k % every == 0 {
             progress(k as f64 / frame_count as f64);

@@ -124,6 +124,35 @@ fn noiseless_features_are_the_projections_of_the_true_points() {
     }
 }
 
+#[test]
+fn matched_cameras_see_what_the_first_tracks_under_its_ids() {
+    let mut c = SimConfig::new(Scenario::Generic, 10.0, 5).with_stereo();
+    c.matched_cameras = true;
+    c.noiseless = true;
+    let sim = simulate(&c).unwrap();
+    let (mut matched, mut first) = (0, 0);
+    for pair in sim.frames.chunks(2) {
+        let [f0, f1] = pair else {
+            panic!("two cameras")
+        };
+        assert_eq!((f0.camera, f1.camera, f0.stamp_ns), (0, 1, f1.stamp_ns));
+        let ids0: std::collections::HashSet<u64> = f0.features.iter().map(|f| f.track_id).collect();
+        let wb = pose(gt_at(&sim, f1.stamp_ns));
+        for f in &f1.features {
+            assert!(ids0.contains(&f.track_id), "an id the first camera lacks");
+            // The same point, through the second camera.
+            let pid = sim.track_points[&f.track_id].expect("no outliers asked for");
+            let px = project_point(&sim.cameras[1], &wb, &sim.points[pid as usize].world_m)
+                .expect("in front");
+            assert!((px[0] - f.pixel[0]).abs() < 1e-6 && (px[1] - f.pixel[1]).abs() < 1e-6);
+        }
+        matched += f1.features.len();
+        first += f0.features.len();
+    }
+    // The pair overlaps: most of what the first tracks, the second sees.
+    assert!(matched * 2 > first, "{matched} of {first}");
+}
+
 fn std_of(xs: &[f64]) -> (f64, f64) {
     let n = xs.len() as f64;
     let m = xs.iter().sum::<f64>() / n;

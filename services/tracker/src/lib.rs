@@ -31,7 +31,9 @@ pub mod service;
 pub mod stereo;
 
 pub use klt::{Detection, Equalize, GeometricCheck, KltConfig, KltStats, KltTracker, Mask};
-pub use offline::{track_dataset, track_images, Progress, TrackSummary, Tracked};
+pub use offline::{
+    track_dataset, track_dataset_stereo, track_images, Progress, TrackSummary, Tracked,
+};
 pub use replay::CsvReplay;
 
 use isfm_proto::{CameraImage, FeatureFrame, PixelFormat};

@@ -5,6 +5,7 @@
 //! failed frame is counted in the [`TrackSummary`], logged, and the next
 //! image is tracked against the last good one.
 
+use crate::stereo::StereoKltTracker;
 use crate::Tracker as _;
 use crate::{GrayImage, ImageInput, KltConfig, KltStats, KltTracker, Mask, Result, TrackError};
 use isfm_dataset::euroc::ImageEntry;
@@ -54,6 +55,17 @@ pub struct Tracked {
 }
 
 impl Tracked {
+    /// Nothing tracked yet of `images` listed.
+    fn empty(images: usize) -> Tracked {
+        Tracked {
+            frames: Vec::new(),
+            summary: TrackSummary {
+                images,
+                ..TrackSummary::default()
+            },
+        }
+    }
+
     /// Mean features per output frame (0 with no frames).
     pub fn mean_features(&self) -> f64 {
         if self.frames.is_empty() {
@@ -88,6 +100,115 @@ pub fn track_dataset(
     let mut tracked = track_images_with_gyro(&listing.rows, tracker, &imu, progress)?;
     tracked.summary.listing_rejected = listing.rejected.len();
     Ok(tracked)
+}
+
+/// Tracks cameras 0 and 1 of `dataset` as a stereo pair
+/// ([`StereoKltTracker`], the epipolar check under their `sensor.yaml`
+/// calibrations): camera 1's features are camera 0's matched across the
+/// pair, under camera 0's track ids. Images of camera 0 without a camera-1
+/// image of the same stamp are tracked alone; camera 1's without a partner
+/// are counted as failed. `progress` counts camera 0's images.
+pub fn track_dataset_stereo(
+    dataset: &Dataset,
+    config: &KltConfig,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<[Tracked; 2]> {
+    let sensor = |cam: u8| {
+        dataset.camera(cam).cloned().ok_or_else(|| {
+            TrackError::Dataset(isfm_dataset::Error::Missing {
+                path: dataset.camera_dir(cam).join("sensor.yaml"),
+                what: "camera calibration",
+            })
+        })
+    };
+    let (c0, c1) = (sensor(0)?, sensor(1)?);
+    let mut tracker = StereoKltTracker::new(&c0, &c1, config.clone())?;
+    let (l0, l1) = (dataset.read_images(0)?, dataset.read_images(1)?);
+    let right: std::collections::HashMap<i64, &ImageEntry> =
+        l1.rows.iter().map(|e| (e.stamp_ns, e)).collect();
+    let imu = read_gyro(dataset);
+    let mut gyro = GyroIntegrator::new(&imu);
+    let mut last_stamp: Option<i64> = None;
+    let mut out = [Tracked::empty(l0.rows.len()), Tracked::empty(l1.rows.len())];
+    out[0].summary.listing_rejected = l0.rejected.len();
+    out[1].summary.listing_rejected = l1.rejected.len();
+    let reduction = tracker.left_mut().reduction();
+    for (i, e0) in l0.rows.iter().enumerate() {
+        let decoded0 = decode_gray_scaled(&e0.path, reduction);
+        let partner = right.get(&e0.stamp_ns).copied();
+        let decoded1 = partner.map(|e1| (e1, decode_gray_scaled(&e1.path, reduction)));
+        progress(Progress {
+            done: i + 1,
+            total: l0.rows.len(),
+        });
+        let (w0, h0, px0) = match decoded0 {
+            Ok(d) => d,
+            Err(cause) => {
+                tracing::warn!(path = %e0.path.display(), %cause, "image skipped");
+                out[0].summary.unreadable += 1;
+                continue;
+            }
+        };
+        if let Some(r) = last_stamp.and_then(|t0| gyro.body_rotation(t0, e0.stamp_ns)) {
+            tracker.left_mut().predict_body_rotation(r);
+        }
+        last_stamp = Some(e0.stamp_ns);
+        let i0 = ImageInput {
+            stamp_ns: e0.stamp_ns,
+            camera: 0,
+            image: Some(GrayImage {
+                width: w0,
+                height: h0,
+                data: &px0,
+            }),
+        };
+        let result = match &decoded1 {
+            Some((e1, Ok((w1, h1, px1)))) => {
+                let i1 = ImageInput {
+                    stamp_ns: e1.stamp_ns,
+                    camera: 1,
+                    image: Some(GrayImage {
+                        width: *w1,
+                        height: *h1,
+                        data: px1,
+                    }),
+                };
+                tracker.track_synchronized(&[i0, i1])
+            }
+            Some((e1, Err(cause))) => {
+                tracing::warn!(path = %e1.path.display(), %cause, "image skipped");
+                out[1].summary.unreadable += 1;
+                tracker.track(&i0).map(|f| vec![f])
+            }
+            None => tracker.track(&i0).map(|f| vec![f]),
+        };
+        match result {
+            Ok(frames) => {
+                for f in frames {
+                    let k = usize::from(f.camera.min(1));
+                    out[k].frames.push(f);
+                    out[k].summary.tracked += 1;
+                }
+            }
+            Err(e @ (TrackError::ImageSize { .. } | TrackError::ImageData { .. })) => {
+                tracing::warn!(path = %e0.path.display(), cause = %e, "stereo pair skipped");
+                out[0].summary.wrong_size += 1;
+            }
+            Err(e) => {
+                tracing::warn!(path = %e0.path.display(), cause = %e, "stereo pair not tracked");
+                out[0].summary.failed += 1;
+            }
+        }
+    }
+    let stamps0: std::collections::HashSet<i64> = l0.rows.iter().map(|e| e.stamp_ns).collect();
+    out[1].summary.failed += l1
+        .rows
+        .iter()
+        .filter(|e| !stamps0.contains(&e.stamp_ns))
+        .count();
+    out[0].summary.klt = tracker.left_mut().stats();
+    tracing::info!(stereo = ?tracker.stats(), "stereo matching");
+    Ok(out)
 }
 
 /// Tracks the listed images with `tracker` (whose camera, calibration and

@@ -91,8 +91,8 @@ impl Filter {
             let at_clone = self
                 .tracks
                 .get(&(cam, id))
-                .and_then(|t| t.at_clones.first().copied())
-                .and_then(|(cid, zc)| {
+                .and_then(|t| t.at_clones.iter().find(|o| o.1 == k).copied())
+                .and_then(|(cid, _, zc)| {
                     let ci = self.state.clones.iter().position(|c| c.id == cid)?;
                     Some((ci, zc))
                 });
@@ -151,8 +151,8 @@ impl Filter {
                 let newest = self
                     .tracks
                     .get(&(cam, id))
-                    .and_then(|t| t.at_clones.last().copied())
-                    .and_then(|(cid, zc)| {
+                    .and_then(|t| t.at_clones.iter().rev().find(|o| o.1 == k).copied())
+                    .and_then(|(cid, _, zc)| {
                         Some((self.state.clones.iter().position(|c| c.id == cid)?, zc))
                     });
                 match newest {
@@ -344,7 +344,7 @@ mod tests {
             .get_mut(&(0, 7))
             .expect("the track")
             .at_clones
-            .push((id, zc));
+            .push((id, 0, zc));
         f.add_points(0, &seen);
         assert_eq!(f.state.points.len(), before + 1);
         assert_eq!(f.state.points[before].anchor_clone, Some(id));

@@ -14,12 +14,14 @@ pub(crate) struct Track {
     /// camera's rotation taken out (see `Filter::find_jumps`).
     pub(crate) last_flow: Option<Vector2<f64>>,
     /// What the track saw at each pose clone still in the state (clone id,
-    /// normalised coordinates), oldest first, and no update has used: with
-    /// the current ray, a triangulation of the depth of a new point, or the
-    /// window update's constraint ([`crate::update::window`]). Empty while
-    /// the track is a point in the state (the camera update uses what it
-    /// sees).
-    pub(crate) at_clones: Vec<(u64, Vector2<f64>)>,
+    /// the index of the camera that saw it, normalised coordinates),
+    /// oldest first, and no update has used: with the current ray, a
+    /// triangulation of the depth of a new point, or the window update's
+    /// constraint ([`crate::update::window`]). Empty while the track is a
+    /// point in the state (the camera update uses what it sees). With
+    /// `window.stereo` another camera's views of the point join the first
+    /// camera's track.
+    pub(crate) at_clones: crate::update::window::WindowTrack,
     /// Where the camera was (estimated) when the track began, and the ray
     /// it saw, in the world: not information (the pose is taken as exact)
     /// but a check that a static point explains the whole track, from its

@@ -46,7 +46,39 @@ impl Filter {
         let jumped: HashSet<u64> = flows.iter().filter(|f| f.2).map(|f| f.0).collect();
         let flow: HashMap<u64, Vector2<f64>> = flows.iter().map(|f| (f.0, f.1)).collect();
         let in_state = self.state.point_tracks(cam);
+        // Stereo: the first camera's frame of this instant came first, and
+        // its tracks are the ones an id of this frame may name.
+        let first_cam = self.state.mounts[0].camera;
+        let stereo = self.cfg.window.stereo
+            && k != 0
+            && self.last_frame_ns == Some(frame.stamp_ns)
+            && self.cfg.window.enabled;
+        let first_in_state = if stereo {
+            self.state.point_tracks(first_cam)
+        } else {
+            HashSet::new()
+        };
         for f in &frame.features {
+            // A view joins the first camera's track while neither camera
+            // has the point in the state; the view of a point the first
+            // camera has in the state is this camera's own, as without
+            // stereo (the camera update uses what each camera sees of its
+            // own points).
+            let joins =
+                stereo && !first_in_state.contains(&f.track_id) && !in_state.contains(&f.track_id);
+            if joins {
+                if let Some(t) = self.tracks.get_mut(&(first_cam, f.track_id)) {
+                    if let Some(id) = clone_id {
+                        let z = Vector2::new(f.normalized[0], f.normalized[1]);
+                        t.at_clones.push((id, k, z));
+                        self.stats.stereo_views += 1;
+                    } else {
+                        // Between clones: the window uses nothing there.
+                        self.stats.stereo_views_unused += 1;
+                    }
+                    continue;
+                }
+            }
             seen.insert(f.track_id, f.normalized);
             let t = self.tracks.entry((cam, f.track_id)).or_default();
             if jumped.contains(&f.track_id) {
@@ -71,7 +103,7 @@ impl Filter {
                 t.at_clones.clear();
             } else if let Some(id) = clone_id {
                 t.at_clones
-                    .push((id, Vector2::new(f.normalized[0], f.normalized[1])));
+                    .push((id, k, Vector2::new(f.normalized[0], f.normalized[1])));
             }
         }
         let mut ended: Vec<(u64, crate::update::window::WindowTrack)> = self

@@ -35,20 +35,42 @@ pub(crate) mod fixtures {
         c
     }
 
-    pub(crate) fn moving_filter() -> Filter {
-        let mut f = Filter::new(
-            started_at_once(),
-            vec![CameraPrior {
-                camera: 0,
-                body_from_camera: Isometry3::from_parts(
-                    Translation3::new(0.1, -0.05, 0.02),
-                    exp(&Vector3::new(1.2, -0.3, 0.4)),
+    /// The first camera of [`moving_filter`].
+    pub(crate) fn first_camera() -> CameraPrior {
+        CameraPrior {
+            camera: 0,
+            body_from_camera: Isometry3::from_parts(
+                Translation3::new(0.1, -0.05, 0.02),
+                exp(&Vector3::new(1.2, -0.3, 0.4)),
+            ),
+            rotation_sigma_rad: 0.01,
+            translation_sigma_m: 0.01,
+            intrinsics: CameraIntrinsics::euroc_cam0(),
+        }
+    }
+
+    /// A second camera 11 cm along the first's x axis, turned a little.
+    pub(crate) fn second_camera() -> CameraPrior {
+        let first = first_camera();
+        CameraPrior {
+            camera: 1,
+            body_from_camera: first.body_from_camera
+                * Isometry3::from_parts(
+                    Translation3::new(0.11, 0.0, 0.0),
+                    exp(&Vector3::new(0.01, -0.02, 0.005)),
                 ),
-                rotation_sigma_rad: 0.01,
-                translation_sigma_m: 0.01,
-                intrinsics: CameraIntrinsics::euroc_cam0(),
-            }],
-        );
+            ..first
+        }
+    }
+
+    /// A filter in motion with the [`first_camera`].
+    pub(crate) fn moving_filter() -> Filter {
+        moving_filter_with(vec![first_camera()])
+    }
+
+    /// A filter in motion with `cameras`, in a hand-set state.
+    pub(crate) fn moving_filter_with(cameras: Vec<CameraPrior>) -> Filter {
+        let mut f = Filter::new(started_at_once(), cameras);
         f.process_imu(&ImuSample {
             stamp_ns: 0,
             gyro_rad_s: [0.0; 3],

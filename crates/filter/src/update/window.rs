@@ -49,6 +49,16 @@ pub struct WindowOptions {
     /// Nearer than this to any of its cameras, a triangulated point is
     /// taken for a track that slid, m.
     pub min_depth_m: f64,
+    /// A track id that the first camera and another camera both see at
+    /// one instant names one point: a stereo tracker matched it across
+    /// the cameras (isfm's `StereoKltTracker`, `isfm sim
+    /// --stereo-matched`). The other camera's views then join the first
+    /// camera's track here, and give its point the stereo baseline from
+    /// the first clone on; while either camera has the point in the
+    /// state, the other camera's views are its own track, as without
+    /// stereo. Off (the bus contract: ids are unique within one camera's
+    /// stream only), each camera's tracks are its own.
+    pub stereo: bool,
 }
 
 impl Default for WindowOptions {
@@ -58,13 +68,20 @@ impl Default for WindowOptions {
             min_clones: 3,
             chi2_quantile: 0.95,
             min_depth_m: 0.2,
+            stereo: false,
         }
     }
 }
 
-/// One track's observations at the clones: clone id, normalised
-/// coordinates.
-pub(crate) type WindowTrack = Vec<(u64, Vector2<f64>)>;
+/// One track's observations at the clones: clone id, the index of the
+/// camera (its mounting) that saw it, normalised coordinates. With
+/// `window.stereo` a track of the first camera holds the other cameras'
+/// observations of its point too.
+pub(crate) type WindowTrack = Vec<(u64, usize, Vector2<f64>)>;
+
+/// A window track's observations at the clones still in the state:
+/// clone index, camera index, normalised coordinates.
+pub(crate) type Found = [(usize, usize, Vector2<f64>)];
 
 /// What one frame's window update did.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -290,43 +307,52 @@ pub(crate) fn null_space_project(
 }
 
 impl Filter {
-    /// The error-state columns the window update measures: camera `k`'s
-    /// mounting, then every clone.
-    pub(crate) fn window_columns(&self, k: usize) -> Vec<usize> {
-        let mi = self.state.mount_index(k);
+    /// The error-state columns the window update measures: every
+    /// camera's mounting (a track of one camera leaves the others' at
+    /// zero), then every clone.
+    pub(crate) fn window_columns(&self) -> Vec<usize> {
+        let mi = self.state.mount_index(0);
         let cb = self.state.clone_base();
-        (mi..mi + MOUNT)
+        (mi..mi + MOUNT * self.state.mounts.len())
             .chain(cb..cb + CLONE * self.state.clones.len())
             .collect()
     }
 
     /// A track's observations at the clones still in the state: clone
     /// index, normalised coordinates.
-    fn found_at_clones(&self, track: &WindowTrack) -> Vec<(usize, Vector2<f64>)> {
+    fn found_at_clones(&self, track: &WindowTrack) -> Vec<(usize, usize, Vector2<f64>)> {
         track
             .iter()
-            .filter_map(|(id, z)| Some((self.state.clones.iter().position(|c| c.id == *id)?, *z)))
+            .filter_map(|(id, k, z)| {
+                let ci = self.state.clones.iter().position(|c| c.id == *id)?;
+                (*k < self.state.mounts.len()).then_some((ci, *k, *z))
+            })
             .collect()
     }
 
     /// A track's constraint on the window (see the module's steps 1–3),
     /// `None` if fewer than `window.min_clones` clones saw it or no point
-    /// explains it.
-    pub(crate) fn window_constraint(&self, k: usize, track: &WindowTrack) -> Option<Constraint> {
+    /// explains it. A second camera's view at a clone adds the stereo
+    /// baseline to the triangulation and two rows to the constraint, not
+    /// a clone.
+    pub(crate) fn window_constraint(&self, track: &WindowTrack) -> Option<Constraint> {
         let found = self.found_at_clones(track);
-        if found.len() < self.cfg.window.min_clones.max(2) {
+        let mut clones: Vec<usize> = found.iter().map(|f| f.0).collect();
+        clones.sort_unstable();
+        clones.dedup();
+        if clones.len() < self.cfg.window.min_clones.max(2) {
             return None;
         }
         let cams: Vec<Isometry3<f64>> = found
             .iter()
-            .map(|(ci, _)| {
+            .map(|(ci, k, _)| {
                 self.state
-                    .world_from_clone_camera(k, *ci, &[0.0; POSE_MOUNT + CLONE])
+                    .world_from_clone_camera(*k, *ci, &[0.0; POSE_MOUNT + CLONE])
             })
             .collect();
-        let zs: Vec<Vector2<f64>> = found.iter().map(|f| f.1).collect();
+        let zs: Vec<Vector2<f64>> = found.iter().map(|f| f.2).collect();
         let point = triangulate_rays(&cams, &zs, self.cfg.window.min_depth_m)?;
-        self.constraint_at(k, &found, &point)
+        self.constraint_at(&found, &point)
     }
 
     /// The whitened, stacked observations `found` of a point at `point` in
@@ -334,18 +360,18 @@ impl Filter {
     /// the point. `None` if the point is behind a camera.
     pub(crate) fn linearise_track(
         &self,
-        k: usize,
-        found: &[(usize, Vector2<f64>)],
+        found: &Found,
         point: &Vector3<f64>,
     ) -> Option<(DMatrix<f64>, DMatrix<f64>, DVector<f64>)> {
-        let m = &self.state.mounts[k];
         let rows = 2 * found.len();
-        let ncols = MOUNT + CLONE * self.state.clones.len();
+        let mounts = MOUNT * self.state.mounts.len();
+        let ncols = mounts + CLONE * self.state.clones.len();
         let mut hf = DMatrix::zeros(rows, 3);
         let mut hx = DMatrix::zeros(rows, ncols);
         let mut r = DVector::zeros(rows);
-        let rbc_t = m.r_bc.to_rotation_matrix().into_inner().transpose();
-        for (j, (ci, z)) in found.iter().enumerate() {
+        for (j, (ci, k, z)) in found.iter().enumerate() {
+            let m = &self.state.mounts[*k];
+            let rbc_t = m.r_bc.to_rotation_matrix().into_inner().transpose();
             let c = &self.state.clones[*ci];
             let rb_t = c.r.to_rotation_matrix().into_inner().transpose();
             // The point in the clone's body, then in its camera. (At the
@@ -364,10 +390,10 @@ impl Filter {
             let w = m.noise_at(z).cholesky()?.l().try_inverse()?;
             let wp = w * proj;
             let blocks = [
-                (0, wp * skew(&pc)),
-                (3, -wp * rbc_t),
-                (MOUNT + CLONE * ci, wp * rbc_t * skew(&q)),
-                (MOUNT + CLONE * ci + 3, -wp * rbc_t * rb_t),
+                (MOUNT * k, wp * skew(&pc)),
+                (MOUNT * k + 3, -wp * rbc_t),
+                (mounts + CLONE * ci, wp * rbc_t * skew(&q)),
+                (mounts + CLONE * ci + 3, -wp * rbc_t * rb_t),
             ];
             for (at, b) in blocks {
                 hx.view_mut((2 * j, at), (2, 3)).copy_from(&b);
@@ -381,13 +407,8 @@ impl Filter {
 
     /// [`Filter::linearise_track`] projected onto the left null space of
     /// the point's Jacobian.
-    pub(crate) fn constraint_at(
-        &self,
-        k: usize,
-        found: &[(usize, Vector2<f64>)],
-        point: &Vector3<f64>,
-    ) -> Option<Constraint> {
-        let (hf, hx, r) = self.linearise_track(k, found, point)?;
+    pub(crate) fn constraint_at(&self, found: &Found, point: &Vector3<f64>) -> Option<Constraint> {
+        let (hf, hx, r) = self.linearise_track(found, point)?;
         let (h, r) = null_space_project(hf, hx, r);
         Some(Constraint { h, r })
     }
@@ -410,7 +431,12 @@ impl Filter {
         let mut due: Vec<(u64, WindowTrack)> = self
             .tracks
             .iter_mut()
-            .filter(|((c, id), t)| *c == cam && !in_state.contains(id) && t.at_clones.len() >= full)
+            .filter(|((c, id), t)| {
+                // Its own camera's views: one per clone.
+                *c == cam
+                    && !in_state.contains(id)
+                    && t.at_clones.iter().filter(|o| o.1 == k).count() >= full
+            })
             .map(|((_, id), t)| (*id, std::mem::take(&mut t.at_clones)))
             .collect();
         due.sort_by_key(|d| d.0);
@@ -419,15 +445,15 @@ impl Filter {
         out
     }
 
-    /// The window update of camera `k` by `tracks` (see the module).
-    /// Needs a flushed filter.
-    pub(crate) fn window_update(&mut self, k: usize, tracks: &[WindowTrack]) -> WindowReport {
+    /// The window update by `tracks` (see the module). Needs a flushed
+    /// filter.
+    pub(crate) fn window_update(&mut self, tracks: &[WindowTrack]) -> WindowReport {
         let mut report = WindowReport::default();
         if !self.cfg.window.enabled || tracks.is_empty() || self.state.clones.len() < 2 {
             return report;
         }
         debug_assert!(self.state.cov.is_flushed());
-        let cols = self.window_columns(k);
+        let cols = self.window_columns();
         // The window's rows of `P`: its block gates each track, and the
         // whole rows give `H·P` once the tracks are stacked (nothing
         // changes the covariance in between).
@@ -435,7 +461,7 @@ impl Filter {
         let pw = p_rows.select_columns(&cols);
         let mut kept: Vec<Constraint> = Vec::new();
         for t in tracks {
-            let Some(c) = self.window_constraint(k, t) else {
+            let Some(c) = self.window_constraint(t) else {
                 report.untriangulated += 1;
                 continue;
             };
@@ -509,7 +535,11 @@ mod tests {
     /// A moving filter with four clones along an arc, and points in front
     /// of every clone's camera: what each clone saw of each (exactly).
     fn filter_with_a_window() -> (Filter, Vec<Vector3<f64>>, Vec<WindowTrack>) {
-        let mut f = moving_filter();
+        window_of(moving_filter())
+    }
+
+    /// [`filter_with_a_window`] of `f`, what its first camera saw.
+    fn window_of(mut f: Filter) -> (Filter, Vec<Vector3<f64>>, Vec<WindowTrack>) {
         f.cfg.clones.window = 4;
         // Slow, so that the points stay in front of every clone.
         f.state.omega = Vector3::new(0.02, -0.01, 0.03);
@@ -541,7 +571,7 @@ mod tests {
                             .state
                             .world_from_clone_camera(0, ci, &[0.0; POSE_MOUNT + CLONE]);
                         let q = c.inverse() * Point3::from(*x);
-                        (f.state.clones[ci].id, Vector2::new(q.x / q.z, q.y / q.z))
+                        (f.state.clones[ci].id, 0, Vector2::new(q.x / q.z, q.y / q.z))
                     })
                     .collect()
             })
@@ -553,16 +583,16 @@ mod tests {
     fn the_rays_of_a_track_meet_at_its_point() {
         let (f, points, tracks) = filter_with_a_window();
         for (x, t) in points.iter().zip(&tracks) {
-            let c = f.window_constraint(0, t).expect("triangulated");
+            let c = f.window_constraint(t).expect("triangulated");
             let found = f.found_at_clones(t);
             let cams: Vec<_> = found
                 .iter()
-                .map(|(ci, _)| {
+                .map(|(ci, k, _)| {
                     f.state
-                        .world_from_clone_camera(0, *ci, &[0.0; POSE_MOUNT + CLONE])
+                        .world_from_clone_camera(*k, *ci, &[0.0; POSE_MOUNT + CLONE])
                 })
                 .collect();
-            let zs: Vec<_> = found.iter().map(|f| f.1).collect();
+            let zs: Vec<_> = found.iter().map(|f| f.2).collect();
             let p = triangulate_rays(&cams, &zs, 0.2).expect("in front");
             assert!((p - x).norm() < 1e-6 * x.norm(), "{p} {x}");
             // Exact observations leave nothing to explain.
@@ -591,13 +621,13 @@ mod tests {
         let (f, points, tracks) = filter_with_a_window();
         let found = f.found_at_clones(&tracks[0]);
         let x = points[0];
-        let (_, _, r0) = f.linearise_track(0, &found, &x).expect("in front");
-        let c0 = f.constraint_at(0, &found, &x).expect("in front");
+        let (_, _, r0) = f.linearise_track(&found, &x).expect("in front");
+        let c0 = f.constraint_at(&found, &x).expect("in front");
         for d in 0..3 {
             let mut dx = Vector3::zeros();
             dx[d] = 1e-3;
-            let (_, _, r1) = f.linearise_track(0, &found, &(x + dx)).expect("in front");
-            let c1 = f.constraint_at(0, &found, &(x + dx)).expect("in front");
+            let (_, _, r1) = f.linearise_track(&found, &(x + dx)).expect("in front");
+            let c1 = f.constraint_at(&found, &(x + dx)).expect("in front");
             let raw = (&r1 - &r0).norm();
             let projected = (&c1.r - &c0.r).norm();
             assert!(raw > 1e-2, "the point moves the raw residual: {raw}");
@@ -608,17 +638,20 @@ mod tests {
     #[test]
     fn the_track_jacobian_matches_finite_differences() {
         let (f, points, tracks) = filter_with_a_window();
-        let found = f.found_at_clones(&tracks[1]);
-        let x = points[1];
-        let (_, hx, r0) = f.linearise_track(0, &found, &x).expect("in front");
-        let cols = f.window_columns(0);
+        assert_jacobian_matches(&f, &f.found_at_clones(&tracks[1]), &points[1]);
+    }
+
+    /// The Jacobian of `found` on every window column against finite
+    /// differences of its residual; returns it.
+    fn assert_jacobian_matches(f: &Filter, found: &Found, x: &Vector3<f64>) -> DMatrix<f64> {
+        let (_, hx, r0) = f.linearise_track(found, x).expect("in front");
         let h = 1e-6;
-        for (a, &col) in cols.iter().enumerate() {
+        for (a, &col) in f.window_columns().iter().enumerate() {
             let mut g = f.clone();
             let mut d = DVector::zeros(f.dim());
             d[col] = h;
             g.state.inject(&d);
-            let (_, _, r1) = g.linearise_track(0, &found, &x).expect("in front");
+            let (_, _, r1) = g.linearise_track(found, x).expect("in front");
             // `r = z − h(x)`: the residual moves by −H·δx.
             let numeric = -(r1 - &r0) / h;
             let analytic = hx.column(a);
@@ -627,6 +660,41 @@ mod tests {
                 "column {a}"
             );
         }
+        hx
+    }
+
+    /// What camera `k` of clone `ci` sees of `x`, exactly.
+    fn view(f: &Filter, k: usize, ci: usize, x: &Vector3<f64>) -> (u64, usize, Vector2<f64>) {
+        let c = f
+            .state
+            .world_from_clone_camera(k, ci, &[0.0; POSE_MOUNT + CLONE]);
+        let q = c.inverse() * Point3::from(*x);
+        (f.state.clones[ci].id, k, Vector2::new(q.x / q.z, q.y / q.z))
+    }
+
+    #[test]
+    fn a_second_cameras_views_join_a_track_through_their_own_mounting() {
+        let (f, points, tracks) =
+            window_of(moving_filter_with(vec![first_camera(), second_camera()]));
+        let x = points[1];
+        let mut stereo = tracks[1].clone();
+        for ci in [1, 3] {
+            stereo.push(view(&f, 1, ci, &x));
+        }
+        // Six views at four clones: 2·6 − 3 rows, and nothing to explain.
+        let c = f.window_constraint(&stereo).expect("triangulated");
+        assert_eq!(c.r.len(), 2 * 6 - 3);
+        assert!(c.r.amax() < 1e-6, "{}", c.r.amax());
+        // The second camera's rows reach its mounting: finite differences
+        // over both mountings and the clones.
+        assert_eq!(f.window_columns().len(), 2 * MOUNT + 4 * CLONE);
+        let hx = assert_jacobian_matches(&f, &f.found_at_clones(&stereo), &x);
+        assert!(hx.view((0, MOUNT), (hx.nrows(), MOUNT)).amax() > 0.1);
+        // A stereo pair at one clone alone is still one clone.
+        let mut g = f.clone();
+        g.cfg.window.min_clones = 2;
+        let pair = vec![view(&f, 0, 2, &x), view(&f, 1, 2, &x)];
+        assert!(g.window_constraint(&pair).is_none());
     }
 
     #[test]
@@ -634,14 +702,14 @@ mod tests {
         let (mut f, _, tracks) = filter_with_a_window();
         f.cfg.window.min_clones = 2;
         let one: WindowTrack = vec![tracks[0][2]];
-        assert!(f.window_constraint(0, &one).is_none());
+        assert!(f.window_constraint(&one).is_none());
         let before = f.state.cov.full().clone();
-        let report = f.window_update(0, &[one]);
+        let report = f.window_update(&[one]);
         assert_eq!((report.used, report.untriangulated), (0, 1));
         assert_eq!(f.state.cov.full(), &before);
         // Two clones are enough for one constraint.
         let two: WindowTrack = tracks[0][..2].to_vec();
-        assert_eq!(f.window_constraint(0, &two).expect("used").r.len(), 1);
+        assert_eq!(f.window_constraint(&two).expect("used").r.len(), 1);
     }
 
     #[test]
@@ -661,7 +729,7 @@ mod tests {
                             .state
                             .world_from_clone_camera(0, ci, &[0.0; POSE_MOUNT + CLONE]);
                         let q = c.inverse() * x;
-                        (f.state.clones[ci].id, Vector2::new(q.x / q.z, q.y / q.z))
+                        (f.state.clones[ci].id, 0, Vector2::new(q.x / q.z, q.y / q.z))
                     })
                     .collect(),
             );
@@ -672,14 +740,14 @@ mod tests {
         // newest clone is then said relative to fixed poses.
         let n = f.dim();
         let mut p = DMatrix::from_diagonal_element(n, n, 1e-6);
-        for i in f.window_columns(0).into_iter().take(MOUNT + 3 * CLONE) {
+        for i in f.window_columns().into_iter().take(MOUNT + 3 * CLONE) {
             p[(i, i)] = 1e-12;
         }
         f.state.cov.full_mut().copy_from(&p);
         f.state.cov.sync_core();
         // One track slid by 20 px at its last clone.
         let px = 1.0 / f.state.mounts[0].intrinsics.fx;
-        tracks[0][3].1.x += 20.0 * px;
+        tracks[0][3].2.x += 20.0 * px;
         // A precise tracker: the clones' relative poses are then known far
         // better than the prior's millimetre.
         f.state.mounts[0].pixel_sigma_px = 0.1;
@@ -689,7 +757,7 @@ mod tests {
         let sigma = f.state.cov.get(cb + 3, cb + 3).sqrt();
         let across = cam0.rotation * Vector3::x();
         f.state.clones[3].p += 3.0 * sigma * across;
-        let report = f.window_update(0, &tracks);
+        let report = f.window_update(&tracks);
         assert_eq!(report.gated, 1, "{report:?}");
         assert_eq!(report.used, tracks.len() - 1);
         let err = (f.state.clones[3].p - truth).dot(&across);
