@@ -191,10 +191,10 @@ fn the_accelerometer_on_recorded_motion_does_not_turn_the_attitude() {
         fig(vi.summary.nees_pos, "NEES"),
         fig(vi.summary.nees_rot, "NEES"),
     );
-    // The window update made the attitude over-confident (this run: 5.9
-    // without it, 8.7 with it; `circle` likewise, see docs/experiments.md,
-    // "Every feature counts"): the bound catches a regression beyond
-    // that, it does not claim consistency.
+    // On this seed the window update makes the attitude over-confident
+    // (docs/experiments.md, "The attitude bound of the recorded-motion
+    // test"): the bound catches a regression beyond that, it does not
+    // claim consistency.
     assert!(rot < 12.0, "{rot}");
     assert!(pos < 10.0, "{pos}");
 }

@@ -76,6 +76,30 @@ impl Tracked {
     }
 }
 
+/// Camera `cam`'s calibration (`sensor.yaml`), or the error naming it.
+fn camera_sensor(dataset: &Dataset, cam: u8) -> Result<&isfm_dataset::CameraSensor> {
+    dataset.camera(cam).ok_or_else(|| {
+        TrackError::Dataset(isfm_dataset::Error::Missing {
+            path: dataset.camera_dir(cam).join("sensor.yaml"),
+            what: "camera calibration",
+        })
+    })
+}
+
+/// Counts and logs why the image at `path` gave no frame.
+fn count_failure(summary: &mut TrackSummary, path: &Path, e: &TrackError) {
+    if matches!(
+        e,
+        TrackError::ImageSize { .. } | TrackError::ImageData { .. }
+    ) {
+        tracing::warn!(path = %path.display(), cause = %e, "image skipped");
+        summary.wrong_size += 1;
+    } else {
+        tracing::warn!(path = %path.display(), cause = %e, "frame not tracked");
+        summary.failed += 1;
+    }
+}
+
 /// Tracks camera `cam` of `dataset` with the calibration of its
 /// `sensor.yaml`, each frame predicted from the gyro of `imu0` where the
 /// dataset has one (see [`track_images_with_gyro`]). `progress` is called
@@ -86,12 +110,7 @@ pub fn track_dataset(
     config: &KltConfig,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<Tracked> {
-    let sensor = dataset.camera(cam).ok_or_else(|| {
-        TrackError::Dataset(isfm_dataset::Error::Missing {
-            path: dataset.camera_dir(cam).join("sensor.yaml"),
-            what: "camera calibration",
-        })
-    })?;
+    let sensor = camera_sensor(dataset, cam)?;
     let intrinsics = sensor.intrinsics;
     let listing = dataset.read_images(cam)?;
     let tracker = KltTracker::new(cam, intrinsics, config.clone())?
@@ -113,16 +132,8 @@ pub fn track_dataset_stereo(
     config: &KltConfig,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<[Tracked; 2]> {
-    let sensor = |cam: u8| {
-        dataset.camera(cam).cloned().ok_or_else(|| {
-            TrackError::Dataset(isfm_dataset::Error::Missing {
-                path: dataset.camera_dir(cam).join("sensor.yaml"),
-                what: "camera calibration",
-            })
-        })
-    };
-    let (c0, c1) = (sensor(0)?, sensor(1)?);
-    let mut tracker = StereoKltTracker::new(&c0, &c1, config.clone())?;
+    let (c0, c1) = (camera_sensor(dataset, 0)?, camera_sensor(dataset, 1)?);
+    let mut tracker = StereoKltTracker::new(c0, c1, config.clone())?;
     let (l0, l1) = (dataset.read_images(0)?, dataset.read_images(1)?);
     let right: std::collections::HashMap<i64, &ImageEntry> =
         l1.rows.iter().map(|e| (e.stamp_ns, e)).collect();
@@ -190,14 +201,7 @@ pub fn track_dataset_stereo(
                     out[k].summary.tracked += 1;
                 }
             }
-            Err(e @ (TrackError::ImageSize { .. } | TrackError::ImageData { .. })) => {
-                tracing::warn!(path = %e0.path.display(), cause = %e, "stereo pair skipped");
-                out[0].summary.wrong_size += 1;
-            }
-            Err(e) => {
-                tracing::warn!(path = %e0.path.display(), cause = %e, "stereo pair not tracked");
-                out[0].summary.failed += 1;
-            }
+            Err(e) => count_failure(&mut out[0].summary, &e0.path, &e),
         }
     }
     let stamps0: std::collections::HashSet<i64> = l0.rows.iter().map(|e| e.stamp_ns).collect();
@@ -264,14 +268,7 @@ pub fn track_images_with_gyro(
                         frames.push(frame);
                         summary.tracked += 1;
                     }
-                    Err(e @ (TrackError::ImageSize { .. } | TrackError::ImageData { .. })) => {
-                        tracing::warn!(path = %entry.path.display(), cause = %e, "image skipped");
-                        summary.wrong_size += 1;
-                    }
-                    Err(e) => {
-                        tracing::warn!(path = %entry.path.display(), cause = %e, "frame not tracked");
-                        summary.failed += 1;
-                    }
+                    Err(e) => count_failure(&mut summary, &entry.path, &e),
                 }
             }
             Err(cause) => {
