@@ -160,6 +160,7 @@ fn before() -> KltConfig {
         window_px: 15,
         pyramid_levels: 3,
         max_iterations: 30,
+        min_distance_px: 20.0,
         fb_threshold_px: 0.5,
         ransac_threshold_px: 1.0,
         geometric_check: GeometricCheck::FundamentalAndHomography,
@@ -250,6 +251,14 @@ fn variants() -> Vec<Variant> {
             false,
         ),
         v(
+            "before + min distance 10 px",
+            KltConfig {
+                min_distance_px: 10.0,
+                ..b.clone()
+            },
+            false,
+        ),
+        v(
             "before + detect below 90 %",
             KltConfig {
                 detect_below_fraction: 0.9,
@@ -267,6 +276,30 @@ fn variants() -> Vec<Variant> {
             true,
         ),
         v("defaults + imu-aided", d.clone(), true),
+        v(
+            "defaults + imu, min distance 20 px",
+            KltConfig {
+                min_distance_px: 20.0,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu, border 10 px",
+            KltConfig {
+                border_px: 10,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu, min distance 8 px",
+            KltConfig {
+                min_distance_px: 8.0,
+                ..d.clone()
+            },
+            true,
+        ),
         v(
             "defaults + imu, fb 1 px, ransac 2 px",
             KltConfig {
@@ -499,6 +532,31 @@ fn run(seq: &Sequence, variant: &Variant) -> Option<Row> {
             pct(0.25),
             pct(0.5),
             surv.iter().sum::<f64>() / surv.len() as f64
+        );
+        // Survival from a track's first frame to its second, against that
+        // of the tracks already seen twice or more.
+        let (mut young, mut young_alive, mut old, mut old_alive) = (0usize, 0usize, 0usize, 0usize);
+        let mut seen: std::collections::HashSet<u64> = Default::default();
+        for w in frames.windows(2) {
+            let nx: std::collections::HashSet<u64> =
+                w[1].features.iter().map(|f| f.track_id).collect();
+            for f in &w[0].features {
+                let alive = nx.contains(&f.track_id) as usize;
+                if seen.insert(f.track_id) {
+                    young += 1;
+                    young_alive += alive;
+                } else {
+                    old += 1;
+                    old_alive += alive;
+                }
+            }
+        }
+        eprintln!(
+            "{} / {}: survival of new tracks {:.3} ({young}), of older ones {:.3} ({old})",
+            seq.name,
+            variant.name,
+            young_alive as f64 / young.max(1) as f64,
+            old_alive as f64 / old.max(1) as f64,
         );
     }
     let drift = if seq.still {

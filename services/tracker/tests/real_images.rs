@@ -166,7 +166,11 @@ fn handheld_tracks_survive_and_never_fall_below_the_opencv_reference() {
     let r = eval::track_quality(&ref_frames);
     eprintln!("handheld, first {HANDHELD_FRAMES} frames: ours {q:?}; reference {r:?}");
     assert!(q.mean_features >= 150.0, "{q:?}");
-    assert!(q.median_survival >= 0.8, "{q:?}");
+    assert!(q.median_survival >= 0.9, "{q:?}");
+    // Features as close as the texture allows (`min_distance_px`) keep
+    // the ones that last; the spacing of before (20 px) fails both bounds
+    // (docs/experiments.md).
+    assert!(q.mean_track_length >= 10.0, "{q:?}");
     assert!(
         q.median_survival >= r.median_survival,
         "below the reference: {q:?} vs {r:?}"

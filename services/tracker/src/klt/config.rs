@@ -18,8 +18,11 @@ pub struct KltConfig {
     /// 752×480).
     pub grid_rows: u32,
     /// Minimum distance between features, pixels of the tracked image.
-    /// Default 20: at 200 features over 752×480 the mean spacing is about
-    /// 40 px.
+    /// Default 10 (OpenVINS's): on weakly textured images the corners that
+    /// last are few and clustered on what texture there is, and a wider
+    /// spacing pushes the rest of the target onto blank wall and blur,
+    /// where new tracks die in their first frame (`docs/experiments.md`,
+    /// issue 23). The grid's per-cell shares still spread the features.
     pub min_distance_px: f64,
     /// `goodFeaturesToTrack` quality level, relative to the strongest corner
     /// of the cell ([`Detection::Cells`]) or of the image
@@ -176,7 +179,7 @@ impl Default for KltConfig {
             target_features: 200,
             grid_cols: 8,
             grid_rows: 6,
-            min_distance_px: 20.0,
+            min_distance_px: 10.0,
             quality_level: 0.01,
             block_size: 3,
             window_px: 21,

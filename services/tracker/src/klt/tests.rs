@@ -152,7 +152,14 @@ fn a_gyro_rotation_moves_the_search_to_where_the_features_went() {
             p2: 0.0,
         },
     };
-    let mut t = KltTracker::new(0, k, KltConfig::default())
+    // Features kept a whole window from the edge: LK's template of a
+    // corner closer than half a window reads the pyramid's border
+    // extension, which the shift does not move, and lands a pixel off.
+    let config = KltConfig {
+        border_px: 11,
+        ..KltConfig::default()
+    };
+    let mut t = KltTracker::new(0, k, config)
         .expect("tracker")
         .with_body_from_camera(UnitQuaternion::identity());
     let (a, b) = (board(0), board(12));
