@@ -74,8 +74,9 @@ fn check(name: &str, s: &serde_json::Value, max_rot_deg: f64) {
     // docs/experiments.md); the bound catches a regression.
     let rot = num(s, "calib_rot_err_deg");
     assert!(rot < max_rot_deg, "{name}: rotation {rot}° off");
-    // The translation ends about 0.2 m from Kalibr's with a σ of 2 cm
-    // (over-confident, not asserted); the time offset is tens of ms.
+    // The translation ends decimetres from Kalibr's with a σ of
+    // centimetres (over-confident, not asserted: docs/experiments.md);
+    // the time offset is tens of ms.
     let (t, sigma) = (num(s, "time_offset_s"), num(s, "time_offset_sigma_s"));
     assert!(
         t.abs() < 0.1 && sigma > 0.0 && sigma < 0.005,

@@ -47,6 +47,11 @@ pub struct FilterStats {
     /// parallax: the triangulated depth was less precise than a depth the
     /// filter takes as known (see `Filter::precise_triangulation`).
     pub triangulations_declined: u64,
+    /// Points whose depth came from another camera's view at a clone
+    /// (`window.stereo`), where the motion gave no precise one: as a
+    /// triangulated point when precise, else as the mean of the depth
+    /// prior.
+    pub stereo_points: u64,
     /// Points removed from the state.
     pub points_dropped: u64,
     /// Tracks that jumped between frames (see `Filter::find_jumps`) and

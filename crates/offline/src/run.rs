@@ -180,6 +180,11 @@ pub struct Summary {
     pub window_tracks_used: u64,
     /// Of those offered, refused by the window's χ² gate.
     pub window_tracks_gated: u64,
+    /// Points that entered the state, and of those, how many took their
+    /// depth from another camera's view (`window.stereo`).
+    pub points_added: u64,
+    /// See `points_added`.
+    pub stereo_points: u64,
     /// Inputs the filter refused (late, non-finite, unknown camera).
     pub inputs_refused: u64,
     /// Quantities not converged at the end, from their σ (state flags).
@@ -507,6 +512,8 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         features_rejected: filter.stats().features_rejected,
         window_tracks_used: filter.stats().window_tracks_used,
         window_tracks_gated: filter.stats().window_tracks_gated,
+        points_added: filter.stats().points_added,
+        stereo_points: filter.stats().stereo_points,
         inputs_refused: filter.stats().late_inputs
             + filter.stats().invalid_inputs
             + filter.stats().unknown_camera,

@@ -216,6 +216,9 @@ fn a_matched_stereo_pair_is_one_point_in_the_window_update() {
     // The views between clones are not used; those at a clone join.
     assert!(stereo.stats.stereo_views > 5000, "{:?}", stereo.stats);
     assert!(stereo.stats.window_tracks_used > mono.stats.window_tracks_used / 2);
+    // Points the motion gave no depth yet take it from the second camera.
+    assert!(stereo.stats.stereo_points > 0, "{:?}", stereo.stats);
+    assert!(stereo.stats.stereo_points <= stereo.stats.points_added);
     assert_eq!(stereo.stats.singular_updates, 0);
     let (ate_s, ate_m) = (
         fig(stereo.summary.ate_rmse_m, "ATE"),

@@ -111,9 +111,9 @@ impl Filter {
                 self.stats.candidates_refused += 1;
                 continue;
             }
-            let precise = match (tri, at_clone) {
+            let mut precise = match (tri, at_clone) {
                 (Triangulation::Depth(d), Some((ci, zc))) => {
-                    match self.triangulated_point(k, z, ci, zc, d) {
+                    match self.triangulated_point(k, z, (ci, k, zc), d) {
                         Some(t) if self.precise_triangulation(&t) => Some(t),
                         Some(_) => {
                             self.stats.triangulations_declined += 1;
@@ -127,12 +127,26 @@ impl Filter {
                 }
                 _ => None,
             };
+            // The rig's baseline where the motion gave none (yet): a
+            // precise depth enters as a triangulated point; a looser one
+            // (the mountings not known well enough yet) is still a better
+            // guess of the depth than the other points' median, and sets
+            // the mean of the depth prior below, whose σ stays the prior's.
+            let mut stereo_world = None;
+            if precise.is_none() {
+                if let Some((xw, t)) = self.stereo_triangulation(k, id, z) {
+                    precise = t;
+                    stereo_world = Some(xw);
+                }
+            }
+            if stereo_world.is_some()
+                && (precise.is_some() || !self.defers(tri, at_clone.is_some(), whole))
+            {
+                self.stats.stereo_points += 1;
+            }
             if let Some(t) = precise {
                 self.add_triangulated_point(k, id, z, t);
-            } else if self.cfg.clones.window > 0
-                && tri == Triangulation::NoParallax
-                && (at_clone.is_none() || matches!(whole, Triangulation::Depth(..)))
-            {
+            } else if self.defers(tri, at_clone.is_some(), whole) {
                 // No clone has seen the track, or none long enough to
                 // show the parallax it has: it waits rather than enter at
                 // the depth prior (unless there are no clones to wait
@@ -155,20 +169,87 @@ impl Filter {
                     .and_then(|(cid, _, zc)| {
                         Some((self.state.clones.iter().position(|c| c.id == cid)?, zc))
                     });
+                // The stereo depth in the anchor's camera, when it is in
+                // front of it.
+                let depth_in = |c: nalgebra::Isometry3<f64>| {
+                    stereo_world
+                        .map(|xw| (c.inverse() * nalgebra::Point3::from(xw)).z)
+                        .filter(|d| *d > 0.0)
+                        .unwrap_or(depth)
+                };
                 match newest {
-                    Some((ci, zc)) => self.add_point_at_clone(
-                        k,
-                        id,
-                        ci,
-                        zc,
-                        depth,
-                        self.cfg.points.log_depth_sigma,
-                    ),
-                    None => self.add_point(k, id, z, depth, self.cfg.points.log_depth_sigma),
+                    Some((ci, zc)) => {
+                        let c =
+                            self.state
+                                .world_from_clone_camera(k, ci, &[0.0; POSE_MOUNT + CLONE]);
+                        self.add_point_at_clone(
+                            k,
+                            id,
+                            ci,
+                            zc,
+                            depth_in(c),
+                            self.cfg.points.log_depth_sigma,
+                        )
+                    }
+                    None => {
+                        let d = depth_in(world_from_camera);
+                        self.add_point(k, id, z, d, self.cfg.points.log_depth_sigma)
+                    }
                 }
             }
             *occupancy.entry(bucket(px)).or_default() += 1;
             added += 1;
+        }
+    }
+
+    /// Whether a track without a precise triangulation waits for a clone
+    /// (see `add_points`): `tri` from its oldest clone (`seen_at_clone`
+    /// whether one saw it), `whole` from its first ray.
+    fn defers(&self, tri: Triangulation, seen_at_clone: bool, whole: Triangulation) -> bool {
+        self.cfg.clones.window > 0
+            && tri == Triangulation::NoParallax
+            && (!seen_at_clone || matches!(whole, Triangulation::Depth(..)))
+    }
+
+    /// Where another camera's view of camera `k`'s track `id` (seen now
+    /// at `z`) puts its point in the world, from the newest clone where one
+    /// saw it (with `window.stereo`, those views join this camera's
+    /// track), and the triangulated point when its depth is as well known
+    /// as a frozen point's: the mountings' own uncertainty is in that σ,
+    /// so until they are known the point only gets a better depth prior.
+    /// `None` without such a view, or when its rays do not meet.
+    fn stereo_triangulation(
+        &mut self,
+        k: usize,
+        id: u64,
+        z: Vector2<f64>,
+    ) -> Option<(Vector3<f64>, Option<TriangulatedPoint>)> {
+        let cam = self.state.mounts[k].camera;
+        let (cid, kc, zc) = self
+            .tracks
+            .get(&(cam, id))?
+            .at_clones
+            .iter()
+            .rev()
+            .find(|o| o.1 != k)
+            .copied()?;
+        let ci = self.state.clones.iter().position(|c| c.id == cid)?;
+        let c = self
+            .state
+            .world_from_clone_camera(kc, ci, &[0.0; POSE_MOUNT + CLONE]);
+        let ray = c.rotation * Vector3::new(zc.x, zc.y, 1.0).normalize();
+        let now = self.state.world_from_camera(k, &[0.0; POSE_MOUNT]);
+        let sn = self.state.mounts[k].sigma_n();
+        let Triangulation::Depth(d) = triangulate((c.translation.vector, ray), &now, z, sn) else {
+            return None;
+        };
+        let xw = now.translation.vector + d * (now.rotation * Vector3::new(z.x, z.y, 1.0));
+        let t = self.triangulated_point(k, z, (ci, kc, zc), d)?;
+        if self.precise_triangulation(&t) {
+            Some((xw, Some(t)))
+        } else {
+            self.stats.triangulations_declined += 1;
+            Some((xw, None))
         }
     }
 

@@ -4,18 +4,25 @@
 
 use crate::filter::Filter;
 use crate::numeric::numeric_jacobian;
-use crate::state::layout::{CLONE, POSE_MOUNT};
+use crate::state::layout::{CLONE, MOUNT, POSE_MOUNT};
 use nalgebra::{Isometry3, Matrix3, Matrix4, SMatrix, Vector2, Vector3};
 
 /// Nearer than this, a triangulated point is taken for a track that slid.
 pub(crate) const MIN_TRIANGULATED_DEPTH_M: f64 = 0.2;
 
+/// The states a triangulated point depends on: the pose now, the mounting
+/// of the camera that sees it now and the time offset, the clone it was
+/// seen from, and the mounting of the camera that saw it there.
+pub(crate) const TRIANGULATION_STATES: usize = POSE_MOUNT + CLONE + MOUNT;
+
 /// A triangulated point's parameters `(y0, ρ)` (y0 the current
-/// observation) and their error, `jx · δx[cols] + noise`.
+/// observation) and their error, `jx · δx[cols] + noise`. When the clone's
+/// view is the same camera's, the last [`MOUNT`] columns of `jx` are zero
+/// (that camera's mounting is in the first [`POSE_MOUNT`]).
 pub(crate) struct TriangulatedPoint {
     pub(crate) rho: f64,
     pub(crate) cols: Vec<usize>,
-    pub(crate) jx: SMatrix<f64, 3, { POSE_MOUNT + CLONE }>,
+    pub(crate) jx: SMatrix<f64, 3, TRIANGULATION_STATES>,
     pub(crate) noise: Matrix3<f64>,
 }
 
@@ -83,30 +90,38 @@ pub(crate) fn triangulate(
 }
 
 impl Filter {
-    /// A point triangulated between clone `ci`, where the track was seen
-    /// at `zc`, and now: its parameters are a function of the two poses,
-    /// the mounting and the two observations, so the point enters
-    /// correlated with the baseline's own error and the scale it implies
-    /// is not counted as news. `None` when the parameters are not finite.
+    /// A point triangulated between clone `ci`, where camera `kc` saw the
+    /// track at `zc`, and camera `k` now: its parameters are a function of
+    /// the two poses, the mountings and the two observations, so the point
+    /// enters correlated with the baseline's own error and the scale it
+    /// implies is not counted as news. With `kc` another camera of the
+    /// rig (stereo), the baseline is the two mountings' as much as the
+    /// motion's, and a point has a depth from its first clone even when
+    /// the rig has not moved. `None` when the parameters are not finite.
     pub(crate) fn triangulated_point(
         &self,
         k: usize,
         z: Vector2<f64>,
-        ci: usize,
-        zc: Vector2<f64>,
+        (ci, kc, zc): (usize, usize, Vector2<f64>),
         depth: f64,
     ) -> Option<TriangulatedPoint> {
-        // dx: pose, mounting and time offset (13), clone (6), then the
+        // dx: pose, mounting and time offset (13), clone (6), the clone
+        // camera's mounting (6, unused when it is camera `k`), then the
         // noise of the current and of the clone's observation (2 + 2).
-        const X: usize = POSE_MOUNT + CLONE;
+        const X: usize = TRIANGULATION_STATES;
         let anchor_inv = self.state.world_from_body(&[0.0; POSE_MOUNT]).inverse();
         let params = |dx: &[f64; X + 4]| -> Vector3<f64> {
             let mut pm = [0.0; POSE_MOUNT];
             pm.copy_from_slice(&dx[..POSE_MOUNT]);
-            let mut pc = [0.0; X];
-            pc.copy_from_slice(&dx[..X]);
+            let mut pc = [0.0; POSE_MOUNT + CLONE];
+            pc.copy_from_slice(&dx[..POSE_MOUNT + CLONE]);
+            if kc != k {
+                // The clone camera's own mounting: dx[6..12] of a pose-mount
+                // perturbation is the mounting's.
+                pc[6..12].copy_from_slice(&dx[POSE_MOUNT + CLONE..X]);
+            }
             let now = self.state.world_from_camera(k, &pm);
-            let then = self.state.world_from_clone_camera(k, ci, &pc);
+            let then = self.state.world_from_clone_camera(kc, ci, &pc);
             let d2 = now.rotation * Vector3::new(z.x + dx[X], z.y + dx[X + 1], 1.0);
             let d1 = then.rotation * Vector3::new(zc.x + dx[X + 2], zc.y + dx[X + 3], 1.0);
             let w = then.translation.vector - now.translation.vector;
@@ -133,11 +148,15 @@ impl Filter {
             .copy_from(&self.state.mounts[k].noise_at(&z));
         obs_noise
             .fixed_view_mut::<2, 2>(2, 2)
-            .copy_from(&self.state.mounts[k].noise_at(&zc));
+            .copy_from(&self.state.mounts[kc].noise_at(&zc));
         let noise: Matrix3<f64> = jn * obs_noise * jn.transpose();
         let cb = self.state.clone_base() + CLONE * ci;
         let mut cols = self.state.pose_mount_columns(k).to_vec();
         cols.extend(cb..cb + CLONE);
+        // The same camera: its mounting's columns again, with zero
+        // coefficients, so the layout is one whatever the view.
+        let mc = self.state.mount_index(kc);
+        cols.extend(mc..mc + MOUNT);
         let rho = base.z;
         if !rho.is_finite() {
             return None;
@@ -187,7 +206,7 @@ mod tests {
     fn a_triangulation_looser_than_a_known_depth_is_declined() {
         // 0.7 m of baseline to a point at 3 m: the rays meet at 13°.
         let (mut f, z, zc, _) = filter_seeing_a_point_from_a_clone(Isometry3::identity());
-        let t = f.triangulated_point(0, z, 0, zc, 1.0).expect("finite");
+        let t = f.triangulated_point(0, z, (0, 0, zc), 1.0).expect("finite");
         // Just after the start the baseline is known to decimetres, and so
         // is the depth to a fraction of itself.
         let loose = f.log_depth_sigma(&t);
@@ -196,7 +215,7 @@ mod tests {
         // With the poses known, only the pixel noise is left: σ of about
         // a hundredth.
         *f.state.cov.full_mut() *= 1e-8;
-        let t = f.triangulated_point(0, z, 0, zc, 1.0).expect("finite");
+        let t = f.triangulated_point(0, z, (0, 0, zc), 1.0).expect("finite");
         let tight = f.log_depth_sigma(&t);
         assert!(
             tight < 0.5 * f.cfg.points.first_estimate_log_depth_sigma,
@@ -220,7 +239,9 @@ mod tests {
         f.state.r = body.rotation;
         let c = near.inverse() * xw;
         let z_near = Vector2::new(c.x / c.z, c.y / c.z);
-        let t = f.triangulated_point(0, z_near, 0, zc, 1.0).expect("finite");
+        let t = f
+            .triangulated_point(0, z_near, (0, 0, zc), 1.0)
+            .expect("finite");
         let short = f.log_depth_sigma(&t);
         assert!(
             short > f.cfg.points.first_estimate_log_depth_sigma,
@@ -255,6 +276,78 @@ mod tests {
             .sum();
         assert!(corr > 1e-8, "no correlation with the clone: {corr}");
         assert!(f.state.cov.full().clone().cholesky().is_some());
+    }
+
+    /// A rig of two cameras standing where its one clone was taken, its
+    /// state known but for the mountings, each to `mount_sigma` (radians,
+    /// metres): the second camera saw a point at 1.5 m at the clone, the
+    /// first sees it now.
+    fn still_stereo_rig(mount_sigma: f64) -> (Filter, Vector2<f64>, Vector2<f64>, f64) {
+        let mut f = moving_filter_with(vec![first_camera(), second_camera()]);
+        f.state.gravity = Vector3::new(1.5, -2.0, -9.5).normalize() * 9.81;
+        f.predict_to(200_000_000);
+        f.state.flush();
+        f.maybe_clone().expect("a first clone");
+        *f.state.cov.full_mut() *= 1e-8;
+        for k in 0..2 {
+            let m = f.state.mount_index(k);
+            for i in m..m + MOUNT {
+                f.state.cov.full_mut()[(i, i)] = mount_sigma * mount_sigma;
+            }
+        }
+        let now = f.state.world_from_camera(0, &[0.0; POSE_MOUNT]);
+        let xw = now * nalgebra::Point3::new(0.2, -0.1, 1.5);
+        let then = f
+            .state
+            .world_from_clone_camera(1, 0, &[0.0; POSE_MOUNT + CLONE])
+            .inverse()
+            * xw;
+        let xc = now.inverse() * xw;
+        let z = Vector2::new(xc.x / xc.z, xc.y / xc.z);
+        let zc = Vector2::new(then.x / then.z, then.y / then.z);
+        (f, z, zc, xc.z)
+    }
+
+    #[test]
+    fn a_second_camera_gives_a_still_rig_its_depth() {
+        let (f, z, zc, depth) = still_stereo_rig(1e-4);
+        // The motion gives no depth: the same camera, the same pose.
+        let own = f
+            .state
+            .world_from_clone_camera(0, 0, &[0.0; POSE_MOUNT + CLONE]);
+        let ray = own.rotation * Vector3::new(z.x, z.y, 1.0).normalize();
+        let now = f.state.world_from_camera(0, &[0.0; POSE_MOUNT]);
+        let sn = f.state.mounts[0].sigma_n();
+        assert_eq!(
+            triangulate((own.translation.vector, ray), &now, z, sn),
+            Triangulation::NoParallax
+        );
+        // The second camera's view does, through both mountings.
+        let t = f.triangulated_point(0, z, (0, 1, zc), 1.0).expect("finite");
+        assert!(
+            (t.rho - depth.ln()).abs() < 1e-6,
+            "{} against {}",
+            t.rho,
+            depth.ln()
+        );
+        let m1 = f.state.mount_index(1);
+        assert_eq!(
+            t.cols[POSE_MOUNT + CLONE..],
+            (m1..m1 + MOUNT).collect::<Vec<_>>()[..]
+        );
+        let second: f64 = (0..MOUNT)
+            .map(|i| t.jx[(2, POSE_MOUNT + CLONE + i)].abs())
+            .sum();
+        assert!(
+            second > 0.1,
+            "the depth does not see the second mounting: {second}"
+        );
+        assert!(f.precise_triangulation(&t), "σ {}", f.log_depth_sigma(&t));
+        // With the mountings known to a centimetre and 0.6°, the
+        // baseline's own error is most of the depth's: declined.
+        let (f, z, zc, _) = still_stereo_rig(0.01);
+        let t = f.triangulated_point(0, z, (0, 1, zc), 1.0).expect("finite");
+        assert!(!f.precise_triangulation(&t), "σ {}", f.log_depth_sigma(&t));
     }
 
     #[test]

@@ -166,7 +166,7 @@ pub(crate) mod fixtures {
         world: Isometry3<f64>,
     ) -> (Filter, Vector3<f64>) {
         let (mut f, z, zc, xw) = filter_seeing_a_point_from_a_clone(world);
-        let t = f.triangulated_point(0, z, 0, zc, 1.0).expect("finite");
+        let t = f.triangulated_point(0, z, (0, 0, zc), 1.0).expect("finite");
         f.add_triangulated_point(0, 9, z, t);
         (f, xw)
     }
