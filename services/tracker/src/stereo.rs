@@ -17,8 +17,9 @@
 //!    (default [`DEFAULT_EPIPOLAR_PX`]), and a positive depth in both
 //!    cameras.
 //!
-//! Wiring the stereo observations into the estimator (depth from the
-//! baseline at first sight) is the estimator's side and not done here.
+//! The estimator takes the matches as one point seen by two cameras with
+//! `[filter.window] stereo = true` (the window update, and the depth of
+//! new points of the state).
 
 use crate::eval::median;
 use crate::{ImageInput, KltConfig, KltTracker, Result, TrackError, Tracker};
@@ -283,7 +284,18 @@ impl Tracker for StereoKltTracker {
         // exposures differ.
         self.right.set_brightness_target(self.left.brightness());
         let pyramid = self.right.prepare(right_image)?;
-        let right = self.match_right(i1.stamp_ns, &pyramid)?;
+        let unknown_depths = self.disparity.is_empty();
+        let counted = self.stats;
+        let mut right = self.match_right(i1.stamp_ns, &pyramid)?;
+        if unknown_depths && !right.features.is_empty() {
+            // The first pair (or the first after a reset) had no disparity
+            // to start from, and the infinite-depth guess is further off
+            // than LK reaches for many of the nearer points: once more
+            // from the median disparity of the matches it found, counted
+            // once.
+            self.stats = counted;
+            right = self.match_right(i1.stamp_ns, &pyramid)?;
+        }
         self.right.recycle_pyramid(pyramid);
         Ok(vec![left, right])
     }

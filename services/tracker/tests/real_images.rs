@@ -235,7 +235,9 @@ fn stereo_matches_share_ids_and_lie_on_their_epipolar_lines() {
     let s = isfm_tracker::stereo::stereo_quality(&pairs, &c0, &c1);
     eprintln!("stereo: {s:?}; {:?}", tracker.stats());
     assert!(s.mean_matched >= 100.0, "{s:?}");
-    assert!(s.min_matched >= 50, "{s:?}");
+    // The first pair too, with no disparity of a previous pair to start
+    // from (the minimum).
+    assert!(s.min_matched >= 100, "{s:?}");
     assert!(s.median_epipolar_px <= 0.5, "{s:?}");
     // A still rig: the matches stay matched.
     assert!(s.cam1_survival >= 0.95, "{s:?}");
