@@ -97,14 +97,7 @@ impl Filter {
                     Some((ci, zc))
                 });
             let tri = match at_clone {
-                Some((ci, zc)) => {
-                    let c = self
-                        .state
-                        .world_from_clone_camera(k, ci, &[0.0; POSE_MOUNT + CLONE]);
-                    let ray = c.rotation * Vector3::new(zc.x, zc.y, 1.0).normalize();
-                    let first = (c.translation.vector, ray);
-                    triangulate(first, &world_from_camera, z, sn)
-                }
+                Some((ci, zc)) => triangulate(self.clone_ray(k, ci, zc), &world_from_camera, z, sn),
                 None => Triangulation::NoParallax,
             };
             if tri == Triangulation::Inconsistent {
@@ -234,23 +227,28 @@ impl Filter {
             .find(|o| o.1 != k)
             .copied()?;
         let ci = self.state.clones.iter().position(|c| c.id == cid)?;
-        let c = self
-            .state
-            .world_from_clone_camera(kc, ci, &[0.0; POSE_MOUNT + CLONE]);
-        let ray = c.rotation * Vector3::new(zc.x, zc.y, 1.0).normalize();
         let now = self.state.world_from_camera(k, &[0.0; POSE_MOUNT]);
         let sn = self.state.mounts[k].sigma_n();
-        let Triangulation::Depth(d) = triangulate((c.translation.vector, ray), &now, z, sn) else {
+        let Triangulation::Depth(d) = triangulate(self.clone_ray(kc, ci, zc), &now, z, sn) else {
             return None;
         };
         let xw = now.translation.vector + d * (now.rotation * Vector3::new(z.x, z.y, 1.0));
         let t = self.triangulated_point(k, z, (ci, kc, zc), d)?;
-        if self.precise_triangulation(&t) {
-            Some((xw, Some(t)))
-        } else {
-            self.stats.triangulations_declined += 1;
-            Some((xw, None))
-        }
+        // A loose one is not counted as declined: the track's own clone
+        // view, if it had parallax, was.
+        Some((xw, self.precise_triangulation(&t).then_some(t)))
+    }
+
+    /// The ray camera `kc` saw `zc` along at clone `ci`: origin and
+    /// direction in the world.
+    fn clone_ray(&self, kc: usize, ci: usize, zc: Vector2<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        let c = self
+            .state
+            .world_from_clone_camera(kc, ci, &[0.0; POSE_MOUNT + CLONE]);
+        (
+            c.translation.vector,
+            c.rotation * Vector3::new(zc.x, zc.y, 1.0).normalize(),
+        )
     }
 
     /// Median depth of this camera's points, the prior for new ones.

@@ -188,9 +188,17 @@ impl Filter {
     pub(crate) fn log_depth_sigma(&self, t: &TriangulatedPoint) -> f64 {
         debug_assert!(self.state.cov.is_flushed());
         let mut var = t.noise[(2, 2)];
-        for (a, &ca) in t.cols.iter().enumerate() {
-            for (b, &cb) in t.cols.iter().enumerate() {
-                var += t.jx[(2, a)] * self.state.cov.get(ca, cb) * t.jx[(2, b)];
+        // The same camera's view leaves a block of exact zeros.
+        let used: Vec<(f64, usize)> = t
+            .cols
+            .iter()
+            .enumerate()
+            .map(|(a, &ca)| (t.jx[(2, a)], ca))
+            .filter(|(j, _)| *j != 0.0)
+            .collect();
+        for &(ja, ca) in &used {
+            for &(jb, cb) in &used {
+                var += ja * self.state.cov.get(ca, cb) * jb;
             }
         }
         var.max(0.0).sqrt()
