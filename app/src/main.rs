@@ -130,7 +130,11 @@ fn run() -> anyhow::Result<()> {
 /// own info lines are noise for an operator, so they start at `warn`; two
 /// of its warnings say only that a peer without a router works as
 /// configured (no gossip, scouting off), which is every `isfm demo`.
+/// Colour only on a terminal, and never with `NO_COLOR` set
+/// (no-color.org): a log redirected to a file or a journal must not carry
+/// escape codes.
 fn init_tracing() {
+    use std::io::IsTerminal;
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         EnvFilter::new(
@@ -141,12 +145,22 @@ fn init_tracing() {
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(colour_logs(
+            std::io::stderr().is_terminal(),
+            std::env::var_os("NO_COLOR"),
+        ))
         .init();
+}
+
+/// Whether log lines may carry colour codes: on a terminal, unless
+/// `NO_COLOR` is set to anything but the empty string.
+fn colour_logs(terminal: bool, no_color: Option<std::ffi::OsString>) -> bool {
+    terminal && no_color.is_none_or(|v| v.is_empty())
 }
 
 #[cfg(test)]
 mod tests {
-    use super::Cli;
+    use super::{colour_logs, Cli};
     use clap::CommandFactory;
 
     /// clap checks a command's definition (unique argument ids, valid
@@ -156,5 +170,13 @@ mod tests {
     #[test]
     fn every_subcommand_is_well_formed() {
         Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn colour_only_on_a_terminal_without_no_color() {
+        assert!(colour_logs(true, None));
+        assert!(colour_logs(true, Some("".into())));
+        assert!(!colour_logs(true, Some("1".into())));
+        assert!(!colour_logs(false, None));
     }
 }

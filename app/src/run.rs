@@ -96,5 +96,14 @@ pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
     outputs::write_all(&args.out, &result)?;
     settings.write_effective(&args.out, &result.config, &[])?;
     println!("{}", serde_json::to_string_pretty(&result.summary)?);
+    if !args.no_vision && result.summary.camera_updates == 0 {
+        bail!(
+            "no camera frame updated the filter ({} features refused, {} inputs refused): \
+             the outputs in {} are inertial only; --no-vision asks for that on purpose",
+            result.summary.features_rejected,
+            result.summary.inputs_refused,
+            args.out.display()
+        );
+    }
     Ok(())
 }

@@ -34,6 +34,40 @@ impl<T> Loaded<T> {
         }
         out
     }
+
+    /// One line for a log or an error about the skipped rows of `path`:
+    /// how many, by cause, and the first few with their line and what was
+    /// wrong, so that a user can open the file at the line. `None` when
+    /// nothing was skipped.
+    pub fn rejected_report(&self, path: &Path) -> Option<String> {
+        const FIRST: usize = 3;
+        if self.rejected.is_empty() {
+            return None;
+        }
+        let causes: Vec<String> = self
+            .rejected_by_cause()
+            .iter()
+            .map(|(c, n)| format!("{n} {c}"))
+            .collect();
+        let first: Vec<String> = self
+            .rejected
+            .iter()
+            .take(FIRST)
+            .map(|r| format!("line {}: {}", r.line, r.detail))
+            .collect();
+        Some(format!(
+            "{}: skipped {} row(s) ({}); {}{}",
+            path.display(),
+            self.rejected.len(),
+            causes.join(", "),
+            first.join("; "),
+            if self.rejected.len() > FIRST {
+                "; …"
+            } else {
+                ""
+            }
+        ))
+    }
 }
 
 /// Reads a text file whole.
@@ -89,4 +123,35 @@ pub(crate) fn stamp(field: &str) -> std::result::Result<i64, String> {
         .trim()
         .parse::<i64>()
         .map_err(|_| format!("time stamp {field:?} is not an integer of nanoseconds"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_report_names_the_file_the_causes_and_the_first_lines() {
+        let ok: Loaded<u8> = Loaded {
+            rows: vec![1],
+            rejected: Vec::new(),
+        };
+        assert_eq!(ok.rejected_report(Path::new("a.csv")), None);
+        let bad: Loaded<u8> = Loaded {
+            rows: Vec::new(),
+            rejected: (2..7)
+                .map(|line| Rejected {
+                    line,
+                    cause: if line == 4 { "non_finite" } else { "malformed" },
+                    detail: format!("row {line}"),
+                })
+                .collect(),
+        };
+        assert_eq!(
+            bad.rejected_report(Path::new("dir/imu.csv")).as_deref(),
+            Some(
+                "dir/imu.csv: skipped 5 row(s) (4 malformed, 1 non_finite); \
+                 line 2: row 2; line 3: row 3; line 4: row 4; …"
+            )
+        );
+    }
 }

@@ -1,8 +1,9 @@
-//! TUM trajectories: one pose a line, `t tx ty tz qx qy qz qw`, `t` in
+//! Trajectory files. TUM: one pose a line, `t tx ty tz qx qy qz qw`, `t` in
 //! seconds, `#` comments; extra columns (covariances, …) are ignored. This
-//! is what `evo` reads.
+//! is what `evo` reads. EuRoC's csv ground truth is read too, so that a
+//! dataset's own `data.csv` can be the reference without a conversion.
 
-use crate::rows::{data_lines, floats, read_text};
+use crate::rows::{data_lines, floats, read_text, stamp};
 use crate::{Error, Loaded, Rejected, Result};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use std::io::Write;
@@ -61,14 +62,47 @@ pub fn format_seconds(stamp_ns: i64) -> String {
     format!("{sign}{}.{:09}", a / 1_000_000_000, a % 1_000_000_000)
 }
 
+/// How a trajectory file lays out its poses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PoseFormat {
+    /// TUM: `t[s] x y z qx qy qz qw`, white space (or commas).
+    Tum,
+    /// EuRoC / ASL csv (ground truth, `vicon0`, TUM-VI's `mocap0`):
+    /// `t[ns],x,y,z,qw,qx,qy,qz[,…]`; columns after the pose are ignored.
+    EurocCsv,
+}
+
+impl PoseFormat {
+    /// The layout a file's name implies: `.csv` is EuRoC's, anything else
+    /// TUM's (evo's `tum` and `euroc` subcommands draw the same line).
+    pub fn of_path(path: &Path) -> PoseFormat {
+        match path.extension().and_then(|e| e.to_str()) {
+            Some(e) if e.eq_ignore_ascii_case("csv") => PoseFormat::EurocCsv,
+            _ => PoseFormat::Tum,
+        }
+    }
+}
+
 /// Reads a TUM file. Rows that are malformed, non-finite, carry a
 /// degenerate quaternion, or do not move forward in time are skipped and
 /// listed.
 pub fn read(path: &Path) -> Result<Loaded<StampedPose>> {
+    read_as(path, PoseFormat::Tum)
+}
+
+/// Reads a trajectory in the layout its name implies
+/// ([`PoseFormat::of_path`]).
+pub fn read_any(path: &Path) -> Result<Loaded<StampedPose>> {
+    read_as(path, PoseFormat::of_path(path))
+}
+
+/// Reads a trajectory file laid out as `format`, with the row checks of
+/// [`read`].
+pub fn read_as(path: &Path, format: PoseFormat) -> Result<Loaded<StampedPose>> {
     let text = read_text(path)?;
     let mut rows: Vec<StampedPose> = Vec::new();
     let mut rejected = Vec::new();
-    for (line, f) in data_lines(&text, true) {
+    for (line, f) in data_lines(&text, format == PoseFormat::Tum) {
         let reject = |cause, detail: String| Rejected {
             line,
             cause,
@@ -81,7 +115,11 @@ pub fn read(path: &Path) -> Result<Loaded<StampedPose>> {
             ));
             continue;
         }
-        let Some(stamp_ns) = parse_seconds_ns(f[0]) else {
+        let stamp_ns = match format {
+            PoseFormat::Tum => parse_seconds_ns(f[0]),
+            PoseFormat::EurocCsv => stamp(f[0]).ok(),
+        };
+        let Some(stamp_ns) = stamp_ns else {
             rejected.push(reject(
                 "malformed",
                 format!("time {:?} is not a number", f[0]),
@@ -99,7 +137,10 @@ pub fn read(path: &Path) -> Result<Loaded<StampedPose>> {
             rejected.push(reject("non_finite", "NaN or infinity".into()));
             continue;
         }
-        let q = Quaternion::new(v[6], v[3], v[4], v[5]);
+        let q = match format {
+            PoseFormat::Tum => Quaternion::new(v[6], v[3], v[4], v[5]),
+            PoseFormat::EurocCsv => Quaternion::new(v[3], v[4], v[5], v[6]),
+        };
         let n = q.norm();
         if !(0.5..=1.5).contains(&n) {
             rejected.push(reject("bad_quaternion", format!("quaternion norm {n}")));
@@ -125,7 +166,21 @@ pub fn read(path: &Path) -> Result<Loaded<StampedPose>> {
         });
     }
     if rows.is_empty() {
-        return Err(Error::invalid(path, "no usable pose in the file"));
+        let what = match format {
+            PoseFormat::Tum => "no usable pose in the file (read as TUM: t[s] x y z qx qy qz qw)",
+            PoseFormat::EurocCsv => {
+                "no usable pose in the file (read as EuRoC csv: t[ns],x,y,z,qw,qx,qy,qz)"
+            }
+        };
+        let loaded = Loaded {
+            rows: Vec::<StampedPose>::new(),
+            rejected,
+        };
+        let detail = loaded
+            .rejected_report(path)
+            .map(|r| format!("{what}; {r}"))
+            .unwrap_or_else(|| what.to_string());
+        return Err(Error::invalid(path, detail));
     }
     Ok(Loaded { rows, rejected })
 }
@@ -213,5 +268,45 @@ mod tests {
         write(&dir.path().join("o.tum"), &l.rows).unwrap();
         let again = read(&dir.path().join("o.tum")).unwrap();
         assert_eq!(again.rows, l.rows);
+    }
+
+    #[test]
+    fn euroc_ground_truth_reads_by_its_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("data.csv");
+        // EuRoC's state_groundtruth_estimate0 layout: pose then velocity
+        // and biases, which are ignored here.
+        std::fs::write(
+            &p,
+            "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], v_x\n\
+             1403715273262142976,0.878,2.142,0.947,0.060,-0.828,-0.058,-0.554,0.1\n\
+             1403715273267142912,0.879,2.142,0.947,0.060,-0.828,-0.058,-0.554,0.1\n\
+             1403715273.27,0.879,2.142,0.947,0.060,-0.828,-0.058,-0.554,0.1\n",
+        )
+        .unwrap();
+        assert_eq!(PoseFormat::of_path(&p), PoseFormat::EurocCsv);
+        let l = read_any(&p).unwrap();
+        assert_eq!(l.rows.len(), 2);
+        assert_eq!(l.rows[0].stamp_ns, 1_403_715_273_262_142_976);
+        assert_eq!(l.rejected.len(), 1);
+        assert_eq!((l.rejected[0].line, l.rejected[0].cause), (4, "malformed"));
+        // w first: the rotation is the one EuRoC wrote, not a TUM reading
+        // of the same numbers.
+        let q = l.rows[0].world_from_body.rotation;
+        let expect =
+            UnitQuaternion::from_quaternion(Quaternion::new(0.060, -0.828, -0.058, -0.554));
+        assert!(q.angle_to(&expect) < 1e-9);
+        assert!(
+            (l.rows[0].world_from_body.translation.vector - Vector3::new(0.878, 2.142, 0.947))
+                .norm()
+                < 1e-12
+        );
+        // Read as TUM the same file has no usable row, and the error says
+        // which layout was tried and which lines failed.
+        let two = dir.path().join("two.csv");
+        let text = std::fs::read_to_string(&p).unwrap();
+        std::fs::write(&two, text.lines().take(3).collect::<Vec<_>>().join("\n")).unwrap();
+        let e = read(&two).unwrap_err().to_string();
+        assert!(e.contains("read as TUM") && e.contains("line 2"), "{e}");
     }
 }

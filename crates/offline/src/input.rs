@@ -70,14 +70,15 @@ pub fn load_dataset(
 ) -> anyhow::Result<RunInput> {
     let ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
     let imu = ds.read_imu().context("reading the IMU")?;
-    for (cause, n) in imu.rejected_by_cause() {
-        tracing::warn!(cause, n, "IMU rows skipped");
-    }
+    let imu_skipped = imu.rejected_report(&ds.imu_csv());
     if imu.rows.len() < 2 {
-        bail!(
-            "{}: fewer than two usable IMU samples",
-            ds.imu_csv().display()
-        );
+        match imu_skipped {
+            Some(r) => bail!("fewer than two usable IMU samples: {r}"),
+            None => bail!("{}: fewer than two IMU samples", ds.imu_csv().display()),
+        }
+    }
+    if let Some(r) = imu_skipped {
+        tracing::warn!("{r}");
     }
     let mut cameras = Vec::new();
     let mut frames = Vec::new();
@@ -115,8 +116,21 @@ pub fn load_dataset(
             let f = ds
                 .read_features(c)
                 .with_context(|| format!("camera {c}: features"))?;
-            for (cause, n) in f.rejected_by_cause() {
-                tracing::warn!(camera = c, cause, n, "feature rows skipped");
+            let skipped = f.rejected_report(&ds.features_csv(c));
+            // A file whose every row is refused (a wrong column count, a
+            // foreign format) must not turn into an inertial-only run that
+            // looks like a result.
+            if f.rows.is_empty() {
+                match skipped {
+                    Some(r) => bail!("camera {c}: no usable feature row: {r}"),
+                    None => bail!(
+                        "camera {c}: no feature row in {}",
+                        ds.features_csv(c).display()
+                    ),
+                }
+            }
+            if let Some(r) = skipped {
+                tracing::warn!(camera = c, "{r}");
             }
             frames.extend(f.rows);
         } else {
@@ -134,7 +148,12 @@ pub fn load_dataset(
     }
     frames.sort_by_key(|f| (f.stamp_ns, f.camera));
     let groundtruth = match ds.read_groundtruth().context("reading ground truth")? {
-        Some(l) => l.rows,
+        Some(l) => {
+            if let Some(r) = l.rejected_report(&ds.groundtruth_csv()) {
+                tracing::warn!("{r}");
+            }
+            l.rows
+        }
         None => Vec::new(),
     };
     let points = if ds.points_csv().is_file() {

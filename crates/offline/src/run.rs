@@ -524,7 +524,13 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
             .collect(),
         ..Summary::default()
     };
-    if gt_traj.len() >= 3 {
+    // A run that was to use the cameras but never updated on one is
+    // inertial dead reckoning: its ATE would read as a result.
+    let blind_run = !opts.no_vision && summary.camera_updates == 0;
+    if blind_run {
+        tracing::warn!("no camera frame updated the filter: no ATE or NEES for this run");
+    }
+    if gt_traj.len() >= 3 && !blind_run {
         // A straight-line trajectory leaves the SE(3) alignment
         // undetermined: the run still has its other figures.
         match ate(&gt_traj, &est_paired, Alignment::Se3) {
@@ -541,7 +547,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
             );
         }
     }
-    if n_nees > 0 {
+    if n_nees > 0 && !blind_run {
         summary.nees_pos = Some(nees_p / n_nees as f64);
         summary.nees_rot = Some(nees_r / n_nees as f64);
     }

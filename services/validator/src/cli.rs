@@ -13,11 +13,14 @@ use std::path::{Path, PathBuf};
 /// Arguments of `isfm eval`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct EvalArgs {
-    /// Reference (ground-truth) trajectory, TUM format. Like evo's first
-    /// file, it is the one the estimate is aligned to.
+    /// Reference (ground-truth) trajectory: TUM, or EuRoC csv when the name
+    /// ends in `.csv` (a dataset's `state_groundtruth_estimate0/data.csv`
+    /// as it is). Like evo's first file, it is the one the estimate is
+    /// aligned to.
     #[arg(long)]
     pub gt: PathBuf,
-    /// Estimated trajectory, TUM format.
+    /// Estimated trajectory: TUM, or EuRoC csv when the name ends in
+    /// `.csv`.
     #[arg(long)]
     pub est: PathBuf,
     /// How the estimate is aligned before the errors are taken: se3 is
@@ -66,20 +69,10 @@ pub struct EvalReport {
 }
 
 fn load(path: &Path, what: &str) -> anyhow::Result<Vec<StampedPose>> {
-    let loaded = tum::read(path)
+    let loaded = tum::read_any(path)
         .with_context(|| format!("reading the {what} trajectory {}", path.display()))?;
-    if !loaded.rejected.is_empty() {
-        let causes: Vec<String> = loaded
-            .rejected_by_cause()
-            .iter()
-            .map(|(c, n)| format!("{n} {c}"))
-            .collect();
-        eprintln!(
-            "warning: {}: skipped {} row(s) ({})",
-            path.display(),
-            loaded.rejected.len(),
-            causes.join(", ")
-        );
+    if let Some(report) = loaded.rejected_report(path) {
+        eprintln!("warning: {report}");
     }
     Ok(loaded.rows)
 }
