@@ -96,3 +96,44 @@ fn a_run_with_ground_truth_writes_the_samples_its_nees_averages() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn damaged_recordings_fail_replay_and_export_with_the_place_named() {
+    let dir = std::env::temp_dir().join(format!("isfm-cli-damaged-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    // Seeded noise, with and without a valid MCAP start: nothing in either
+    // can be replayed, and neither may crash a reader.
+    let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+    let noise: Vec<u8> = (0..65536)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x as u8
+        })
+        .collect();
+    let garbage = dir.join("garbage.mcap");
+    std::fs::write(&garbage, &noise).expect("write");
+    let started = dir.join("started.mcap");
+    std::fs::write(&started, [&b"\x89MCAP0\r\n"[..], &noise].concat()).expect("write");
+    for (file, says) in [(&garbage, "not an MCAP file"), (&started, "byte 8")] {
+        let f = file.to_str().expect("utf-8 path");
+        let tum = dir.join("out.tum");
+        for args in [
+            vec!["export", f, "--tum", tum.to_str().expect("utf-8 path")],
+            vec![
+                "replay",
+                f,
+                "--no-multicast-scouting",
+                "--listen",
+                "tcp/127.0.0.1:0",
+            ],
+        ] {
+            let out = isfm(&args);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+            assert!(err.contains(f) && err.contains(says), "{args:?}: {err}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

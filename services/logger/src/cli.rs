@@ -96,9 +96,10 @@ pub fn replay_cli(args: ReplayArgs) -> anyhow::Result<()> {
         vehicle: args.as_vehicle.clone(),
         wait_for_subscriber: args.pacing.wait_for_subscriber()?,
     };
+    let recording = crate::replay::open(&args.input)?;
     let what = format!("replaying {}", args.input.display());
     isfm_bus::run_cli(&args.zenoh, &what, |session, shutdown| async move {
-        crate::replay(&session, config, shutdown).await
+        crate::replay_recording(&session, &recording, config, shutdown).await
     })
 }
 

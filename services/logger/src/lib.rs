@@ -14,11 +14,12 @@
 
 pub mod cli;
 pub mod mcap_file;
-mod replay;
+pub mod mcap_read;
+pub mod replay;
 
 pub use cli::{export_cli, replay_cli, run_cli, ExportArgs, LoggerArgs, ReplayArgs};
 pub use mcap_file::{read, RecordedMessage, Recording, RecordingWriter};
-pub use replay::{replay, ReplayConfig, ReplayReport};
+pub use replay::{replay, replay_recording, ReplayConfig, ReplayReport};
 
 use isfm_bus::{Event, Events, HealthCounters, Shutdown};
 use isfm_proto::{DecodeError, Header, Message, MessageKind, VehicleId};
@@ -279,9 +280,13 @@ pub fn export_tum(input: &Path, output: &Path) -> Result<usize, LoggerError> {
     }
     if poses.is_empty() {
         return Err(LoggerError::Empty(format!(
-            "{}: no state messages ({} messages in all)",
+            "{}: no state messages ({} messages in all){}",
             input.display(),
-            recording.messages.len()
+            recording.messages.len(),
+            recording
+                .damage
+                .as_ref()
+                .map_or(String::new(), |d| format!("; {d}"))
         )));
     }
     isfm_dataset::tum::write(output, &poses)?;

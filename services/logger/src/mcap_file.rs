@@ -191,39 +191,38 @@ pub struct Recording {
 /// where it stopped.
 pub fn read(path: &Path) -> Result<Recording, LoggerError> {
     let bytes = std::fs::read(path).map_err(|e| LoggerError::io(path, e))?;
-    let stream = mcap::MessageStream::new(&bytes).map_err(|e| LoggerError::mcap(path, e))?;
-    let mut recording = Recording::default();
-    for item in stream {
-        match item {
-            Ok(m) => recording.messages.push(RecordedMessage {
-                key: m.channel.topic.clone(),
-                schema: m
-                    .channel
-                    .schema
-                    .as_ref()
-                    .map(|s| s.name.clone())
-                    .unwrap_or_default(),
-                log_time_ns: m.log_time,
-                stamp_ns: m.publish_time,
-                data: m.data.into_owned(),
-            }),
-            Err(e) => {
-                recording.damage = Some(format!(
-                    "{}: reading stopped after {} messages: {e}",
-                    path.display(),
-                    recording.messages.len()
-                ));
-                break;
-            }
-        }
-    }
-    Ok(recording)
+    let found = crate::mcap_read::read_messages(&bytes).map_err(|reason| LoggerError::Mcap {
+        path: path.to_owned(),
+        reason,
+    })?;
+    let damage = found.damage.map(|d| {
+        format!(
+            "{}: reading stopped at {d}, after {} messages",
+            path.display(),
+            found.messages.len()
+        )
+    });
+    let messages = found
+        .messages
+        .into_iter()
+        .map(|m| RecordedMessage {
+            key: m.topic,
+            schema: m.schema,
+            log_time_ns: m.log_time,
+            stamp_ns: m.publish_time,
+            data: m.data,
+        })
+        .collect();
+    Ok(Recording { messages, damage })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mcap_read::MAGIC;
     use isfm_proto::ImuSample;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     fn imu(i: i64) -> (Header, Vec<u8>) {
         let s = ImuSample {
@@ -278,5 +277,122 @@ mod tests {
         let torn = read(&cut).unwrap();
         assert_eq!(torn.messages.len(), 50);
         assert!(torn.damage.is_some());
+    }
+
+    /// A closed recording of `n` IMU messages flushed into several chunks.
+    fn recording(dir: &Path, n: i64) -> (PathBuf, Vec<u8>) {
+        let path = dir.join("whole.mcap");
+        let mut w = RecordingWriter::create(&path, Duration::from_secs(3600)).unwrap();
+        for i in 0..n {
+            let (h, b) = imu(i);
+            w.write("isfm/v/imu", MessageKind::Imu, &h, 1000 + i as u64, &b)
+                .unwrap();
+            if i % 100 == 99 {
+                w.flush().unwrap();
+            }
+        }
+        w.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        (path, bytes)
+    }
+
+    /// Reads `bytes` as a file and checks what any reading of a damaged
+    /// copy must give: no panic, and the messages a prefix of the
+    /// original's, since every chunk is checked against its CRC.
+    fn read_damaged(dir: &Path, bytes: &[u8], original: &[RecordedMessage]) -> Option<Recording> {
+        let path = dir.join("damaged.mcap");
+        std::fs::write(&path, bytes).unwrap();
+        match read(&path) {
+            Ok(r) => {
+                assert!(r.messages.len() <= original.len());
+                assert!(
+                    r.messages[..] == original[..r.messages.len()],
+                    "a message read from a damaged file differs from the original"
+                );
+                if r.damage.is_none() {
+                    assert_eq!(r.messages.len(), original.len());
+                }
+                Some(r)
+            }
+            Err(e) => {
+                // Only a file whose start is gone is not a recording at all.
+                assert!(e.to_string().contains("not an MCAP file"), "{e}");
+                None
+            }
+        }
+    }
+
+    #[test]
+    fn the_reported_damage_is_read_up_to_and_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let (_, bytes) = recording(dir.path(), 1000);
+        let whole = read(&dir.path().join("whole.mcap")).unwrap();
+        assert_eq!(whole.messages.len(), 1000);
+        assert!(whole.damage.is_none(), "{:?}", whole.damage);
+
+        // 4 KiB of 0xFF in the middle (it made the mcap crate's reader
+        // panic on a capacity overflow).
+        let mut ff = bytes.clone();
+        let mid = bytes.len() / 2;
+        ff[mid..mid + 4096].fill(0xFF);
+        let r = read_damaged(dir.path(), &ff, &whole.messages).unwrap();
+        let d = r.damage.expect("damage named");
+        assert!(d.contains("damaged.mcap") && d.contains("byte "), "{d}");
+        assert!(
+            r.messages.len() > 100 && r.messages.len() < 1000,
+            "{}",
+            r.messages.len()
+        );
+
+        // Random bytes after the magic (an allocation of exabytes before).
+        let mut rng = ChaCha8Rng::seed_from_u64(26);
+        let mut noise = MAGIC.to_vec();
+        noise.extend((0..65536).map(|_| rng.random::<u8>()));
+        let r = read_damaged(dir.path(), &noise, &whole.messages).unwrap();
+        assert!(r.messages.is_empty() && r.damage.is_some());
+
+        // Random bytes from the start: not a recording at all.
+        let noise: Vec<u8> = (0..65536).map(|_| rng.random::<u8>()).collect();
+        assert!(read_damaged(dir.path(), &noise, &whole.messages).is_none());
+    }
+
+    #[test]
+    fn any_byte_damage_is_survived_and_loses_only_what_follows_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let (path, bytes) = recording(dir.path(), 600);
+        let original = read(&path).unwrap().messages;
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut damaged_runs = 0;
+        for case in 0..1500 {
+            let mut b = bytes.clone();
+            let at = rng.random_range(0..b.len());
+            match case % 5 {
+                // A span of 0xFF or of noise, as a bad sector or a copy
+                // gone wrong leaves.
+                0 | 1 => {
+                    let end = (at + rng.random_range(1..4096)).min(b.len());
+                    for x in &mut b[at..end] {
+                        *x = if case % 5 == 0 { 0xFF } else { rng.random() };
+                    }
+                }
+                // One bit.
+                2 => b[at] ^= 1 << rng.random_range(0..8),
+                // Cut anywhere.
+                3 => b.truncate(at),
+                // A length-sized field made huge, where lengths live.
+                _ => {
+                    let end = (at + 8).min(b.len());
+                    for x in &mut b[at..end] {
+                        *x = rng.random_range(0x80..=0xFF);
+                    }
+                }
+            }
+            if let Some(r) = read_damaged(dir.path(), &b, &original) {
+                damaged_runs += usize::from(r.damage.is_some());
+            }
+        }
+        // Most damage lands in a chunk and is found; some lands in the
+        // summary or the chunk times, where it changes no message.
+        assert!(damaged_runs > 900, "{damaged_runs} of 1500 found damaged");
     }
 }

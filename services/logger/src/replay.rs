@@ -1,11 +1,11 @@
 //! Republishing a recording.
 
-use crate::{read, LoggerError};
+use crate::{read, LoggerError, Recording};
 use isfm_bus::{BusError, Pacer, Pacing, Shutdown};
 use isfm_proto::topics::{self, Topic};
 use isfm_proto::{MessageKind, VehicleId};
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 use zenoh::pubsub::Publisher;
 
@@ -79,9 +79,39 @@ fn retarget(topic: &Topic, vehicle: &VehicleId) -> Option<String> {
 pub async fn replay(
     session: &isfm_bus::Session,
     config: ReplayConfig,
+    shutdown: Shutdown,
+) -> Result<ReplayReport, LoggerError> {
+    let recording = open(&config.input)?;
+    replay_recording(session, &recording, config, shutdown).await
+}
+
+/// Reads a recording for [`replay_recording`], refusing one that holds
+/// no message. (A command line reads it before it joins the bus, so that
+/// a bad file fails at once.)
+pub fn open(input: &Path) -> Result<Recording, LoggerError> {
+    let recording = read(input)?;
+    // Garbage after a valid start is a recording of nothing: that is a
+    // failure to report, not a replay that succeeded.
+    if recording.messages.is_empty() {
+        return Err(LoggerError::Empty(format!(
+            "{}: no message to replay{}",
+            input.display(),
+            recording
+                .damage
+                .as_ref()
+                .map_or(String::new(), |d| format!(" ({d})"))
+        )));
+    }
+    Ok(recording)
+}
+
+/// Republishes the messages of a recording already read.
+pub async fn replay_recording(
+    session: &isfm_bus::Session,
+    recording: &Recording,
+    config: ReplayConfig,
     mut shutdown: Shutdown,
 ) -> Result<ReplayReport, LoggerError> {
-    let recording = read(&config.input)?;
     if let Some(d) = &recording.damage {
         tracing::warn!(damage = %d, "recording cut short; replaying what it holds");
     }
