@@ -31,6 +31,8 @@ pub struct Health {
     /// Messages published.
     pub published: u64,
     /// Well-formed input that was not used, by cause (late, overflow, …).
+    /// `gap` counts messages that never arrived: the numbers missing
+    /// between two a publisher sent on one key.
     pub dropped: Vec<CauseCount>,
     /// Malformed or implausible input, by cause.
     pub invalid: Vec<CauseCount>,

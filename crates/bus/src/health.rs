@@ -71,6 +71,15 @@ impl HealthCounters {
         bump(&mut self.lock().dropped, cause)
     }
 
+    /// Counts `n` messages not used (lost in a sequence gap, …), by
+    /// cause; `true` the first time this cause is seen.
+    pub fn dropped_many(&self, cause: &str, n: u64) -> bool {
+        let mut c = self.lock();
+        let first = !c.dropped.contains_key(cause);
+        *c.dropped.entry(cause.to_owned()).or_insert(0) += n;
+        first
+    }
+
     /// Counts one malformed or implausible message, by cause. Returns `true`
     /// the first time this cause is seen, so the caller can log it once.
     pub fn invalid(&self, cause: &str) -> bool {

@@ -7,7 +7,8 @@
 //!   itself.
 //! - [`TypedPublisher`] / [`TypedSubscriber`]: the `isfm-proto` envelope
 //!   codec with per-publisher sequence numbers on one side, decoding,
-//!   validation and counting by cause on the other.
+//!   validation and counting by cause on the other, loss seen as
+//!   sequence gaps ([`SequenceGaps`]) counted as `gap`.
 //! - [`HealthCounters`] and [`spawn_health`]: a service's counters,
 //!   published as [`isfm_proto::Health`] about once a second.
 //! - [`Events`]: a service's inputs, timer ticks and stop signal as one
@@ -24,6 +25,7 @@ mod health;
 mod pacing;
 mod pubsub;
 pub mod router;
+pub mod sequence;
 mod shutdown;
 pub mod testing;
 
@@ -39,6 +41,7 @@ pub use pubsub::{
 };
 /// The handle of a [`subscribe_callback`] subscription.
 pub type CallbackSubscriber = zenoh::pubsub::Subscriber<()>;
+pub use sequence::{Sequence, SequenceGaps};
 pub use shutdown::{Shutdown, ShutdownTrigger};
 pub use zenoh::Session;
 

@@ -2,7 +2,7 @@
 //! validation and counting in one place, so that no service handles raw
 //! bytes.
 
-use crate::{BusError, HealthCounters};
+use crate::{BusError, HealthCounters, SequenceGaps};
 use isfm_proto::{Envelope, Invalid, Message, Validate};
 use std::marker::PhantomData;
 use std::time::Duration;
@@ -159,13 +159,15 @@ type Check<T> = fn(&T) -> Result<(), Invalid>;
 
 /// Receives messages of type `T` from a key expression: decodes, optionally
 /// validates, counts `received` and `invalid` by cause on the service's
-/// [`HealthCounters`] and logs each cause the first time it appears. Bad
-/// messages never reach the caller.
+/// [`HealthCounters`] (and messages lost in sequence gaps as `gap`) and
+/// logs each cause the first time it appears. Bad messages never reach the
+/// caller.
 pub struct TypedSubscriber<T> {
     subscriber: Subscriber<FifoChannelHandler<Sample>>,
     key: String,
     counters: HealthCounters,
     validate: Option<Check<T>>,
+    sequence: SequenceGaps,
 }
 
 impl<T: Message> TypedSubscriber<T> {
@@ -188,6 +190,7 @@ impl<T: Message> TypedSubscriber<T> {
             key,
             counters: counters.clone(),
             validate: None,
+            sequence: SequenceGaps::new(),
         })
     }
 
@@ -222,7 +225,7 @@ impl<T: Message> TypedSubscriber<T> {
     }
 
     /// Decodes, validates and counts one sample.
-    fn accept(&self, sample: &Sample) -> Option<Envelope<T>> {
+    fn accept(&mut self, sample: &Sample) -> Option<Envelope<T>> {
         self.counters.received();
         let bytes = sample.payload().to_bytes();
         let envelope = match isfm_proto::decode::<T>(&bytes) {
@@ -235,6 +238,13 @@ impl<T: Message> TypedSubscriber<T> {
                 return None;
             }
         };
+        // A message that decodes carries its publisher's number, valid
+        // payload or not: loss is judged before plausibility.
+        self.sequence.observe(
+            sample.key_expr().as_str(),
+            envelope.header.seq,
+            &self.counters,
+        );
         if let Some(check) = self.validate {
             if let Err(e) = check(&envelope.payload) {
                 if self.counters.invalid(e.cause()) {

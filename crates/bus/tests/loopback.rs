@@ -129,6 +129,32 @@ async fn malformed_and_implausible_input_is_counted_not_delivered() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn messages_lost_on_the_way_are_counted_as_a_gap() {
+    let (a, b) = pair().await;
+    let counters = HealthCounters::new("test");
+    let (mut publisher, mut sub) = imu_link(&a, &b, &counters).await;
+    for i in 0..3 {
+        within("put", publisher.put(&imu(i))).await.unwrap();
+    }
+    // Numbers 3..=9 never sent: what a router outage leaves behind.
+    let after_outage = isfm_proto::encode(10, &imu(10)).unwrap();
+    within("put", publisher.put_encoded(after_outage))
+        .await
+        .unwrap();
+    let mut seqs = Vec::new();
+    for _ in 0..4 {
+        seqs.push(within("message", sub.recv()).await.unwrap().header.seq);
+    }
+    assert_eq!(seqs, [0, 1, 2, 10]);
+    assert_eq!(counters.dropped_count(isfm_bus::sequence::GAP), 7);
+    let h = counters.snapshot();
+    assert_eq!(
+        (h.dropped[0].cause.as_str(), h.dropped[0].count),
+        ("gap", 7)
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_is_published_periodically_and_on_shutdown() {
     let (a, b) = pair().await;
     let v = VehicleId::new("veh").unwrap();

@@ -219,7 +219,7 @@ async fn publish(
                 continue;
             }
             Verdict::Gap(gap_ns) => {
-                if counters.dropped("gap") {
+                if counters.dropped("time_gap") {
                     tracing::warn!(
                         stamp_ns = sample.stamp_ns,
                         gap_ms = gap_ns as f64 * 1e-6,

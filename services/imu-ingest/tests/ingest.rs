@@ -109,7 +109,7 @@ async fn bad_samples_are_dropped_and_counted() {
     assert_eq!(count(&last.invalid, "duplicate_time"), Some(1), "{last:?}");
     assert_eq!(count(&last.invalid, "time_backwards"), Some(1), "{last:?}");
     assert_eq!(count(&last.invalid, "implausible"), Some(1), "{last:?}");
-    assert_eq!(count(&last.dropped, "gap"), Some(1), "{last:?}");
+    assert_eq!(count(&last.dropped, "time_gap"), Some(1), "{last:?}");
     assert_eq!(last.received, 10);
     assert_eq!(last.published, 5);
 }
@@ -175,5 +175,5 @@ async fn a_time_window_keeps_only_the_samples_inside() {
     assert_eq!(count(&h.invalid, "duplicate_time"), Some(1), "{h:?}");
     assert_eq!(count(&h.invalid, "implausible"), Some(1), "{h:?}");
     // 1.5 s is outside: no gap is counted.
-    assert_eq!(count(&h.dropped, "gap"), None, "{h:?}");
+    assert_eq!(count(&h.dropped, "time_gap"), None, "{h:?}");
 }

@@ -21,7 +21,7 @@ pub use cli::{export_cli, replay_cli, run_cli, ExportArgs, LoggerArgs, ReplayArg
 pub use mcap_file::{read, RecordedMessage, Recording, RecordingWriter};
 pub use replay::{replay, replay_recording, ReplayConfig, ReplayReport};
 
-use isfm_bus::{Event, Events, HealthCounters, Shutdown};
+use isfm_bus::{Event, Events, HealthCounters, SequenceGaps, Shutdown};
 use isfm_proto::{DecodeError, Header, Message, MessageKind, VehicleId};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
@@ -168,10 +168,11 @@ pub async fn run(
         // Flush on a timer too, so a quiet bus does not leave the last
         // messages in memory.
         .every(config.flush_every);
+    let mut gaps = SequenceGaps::new();
     let recording = async {
         while let Some(event) = events.next().await {
             match event {
-                Event::Input(sample) => record(&mut writer, &counters, &sample)?,
+                Event::Input(sample) => record(&mut writer, &counters, &mut gaps, &sample)?,
                 Event::Tick => writer.flush()?,
                 Event::Stop => {
                     // What was received before the signal is recorded: a
@@ -180,7 +181,7 @@ pub async fn run(
                     // a busy bus cannot keep the logger from stopping.
                     let backlog = events.backlog();
                     for sample in &backlog {
-                        record(&mut writer, &counters, sample)?;
+                        record(&mut writer, &counters, &mut gaps, sample)?;
                     }
                     tracing::info!(
                         backlog = backlog.len(),
@@ -215,6 +216,7 @@ pub async fn run(
 fn record(
     writer: &mut RecordingWriter,
     counters: &HealthCounters,
+    gaps: &mut SequenceGaps,
     sample: &zenoh::sample::Sample,
 ) -> Result<(), LoggerError> {
     counters.received();
@@ -228,6 +230,9 @@ fn record(
     let bytes = sample.payload().to_bytes();
     match check_payload(topic.kind, &bytes) {
         Ok(header) => {
+            // What the recording misses, it says: a gap on any key is
+            // counted, so a recording that looks whole but is not shows it.
+            gaps.observe(key, header.seq, counters);
             writer.write(key, topic.kind, &header, unix_ns(), &bytes)?;
             counters.published();
             counters.stamp(header.stamp_ns);
