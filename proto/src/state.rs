@@ -43,9 +43,15 @@ impl StatusFlags {
     /// by a common factor however small their σ. Not from a σ, because an
     /// EKF's σ along the scale direction is not to be trusted there.
     pub const SCALE_UNOBSERVED: StatusFlags = StatusFlags(1 << 10);
+    /// The IMU stream stopped for longer than the filter's bound (a lost
+    /// link, a stalled driver): the motion part started over, the pose
+    /// carried across the gap with its uncertainty widened by what the
+    /// vehicle may have done in it. Set until a camera update has placed
+    /// the vehicle again.
+    pub const MOTION_RESTARTED: StatusFlags = StatusFlags(1 << 11);
 
     /// Every flag with its name, for printing.
-    pub const NAMES: [(StatusFlags, &'static str); 11] = [
+    pub const NAMES: [(StatusFlags, &'static str); 12] = [
         (StatusFlags::INITIALIZING, "initializing"),
         (StatusFlags::VISION_LOST, "vision_lost"),
         (
@@ -66,6 +72,7 @@ impl StatusFlags {
         (StatusFlags::GAUGE_FREE, "gauge_free"),
         (StatusFlags::PREDICTED, "predicted"),
         (StatusFlags::SCALE_UNOBSERVED, "scale_unobserved"),
+        (StatusFlags::MOTION_RESTARTED, "motion_restarted"),
     ];
 
     /// No flag set.

@@ -3,7 +3,7 @@
 //! rides out the death of its feature source.
 
 use crate::util::{
-    start_estimator, test_session, vehicle, within, write_dataset, Service, WARM_UP,
+    health_until, start_estimator, test_session, vehicle, within, write_dataset, Service, WARM_UP,
 };
 use isfm_bus::{HealthCounters, TypedSubscriber};
 use isfm_proto::state::cov_index;
@@ -354,50 +354,24 @@ async fn estimator_service_calibrates_from_an_identity_prior() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_pause_in_the_input_does_not_end_the_hand_eye_warm_up() {
     let _machine = crate::util::sharing_the_machine().await;
-    use isfm_bus::TypedPublisher;
-    use isfm_proto::{FeatureFrame, ImuSample};
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("sim");
-    let sim = isfm_sim::simulate(&isfm_sim::SimConfig::new(
-        isfm_sim::Scenario::Generic,
+    let HandFed {
+        sim,
+        mut states,
+        mut imu,
+        mut frames,
+        _dir,
+        est: _est,
+        // The publishers need their session open.
+        session: _session,
+        ..
+    } = hand_fed(
+        "handeye-pause",
         20.0,
         6,
-    ))
-    .expect("simulate");
-    isfm_sim::write_dataset(&data, &sim).expect("write dataset");
-    let reference = sim.cameras[0].body_from_camera;
-    let (session, ep) = test_session().await;
-    let v = vehicle("handeye-pause");
-    let counters = HealthCounters::new("test");
-    let mut states = TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v), &counters)
-        .await
-        .unwrap();
-    let _est = crate::util::start_estimator_with(
-        &session,
-        &ep,
-        &v,
-        &data,
         &["--calib-prior", "identity", "--no-fast-state"],
     )
     .await;
-    let mut imu = TypedPublisher::<ImuSample>::new(&session, topics::imu(&v))
-        .await
-        .unwrap();
-    let mut frames = TypedPublisher::<FeatureFrame>::new(&session, topics::features(&v, 0))
-        .await
-        .unwrap();
-    assert!(within(
-        "the estimator's IMU subscription",
-        imu.wait_for_subscriber(crate::util::T)
-    )
-    .await
-    .unwrap());
-    assert!(within(
-        "the estimator's features subscription",
-        frames.wait_for_subscriber(crate::util::T)
-    )
-    .await
-    .unwrap());
+    let reference = sim.cameras[0].body_from_camera;
     const PAUSE_AT_NS: i64 = 4_000_000_000;
     let mut paused = false;
     let mut f = sim.frames.iter().peekable();
@@ -437,4 +411,132 @@ async fn a_pause_in_the_input_does_not_end_the_hand_eye_warm_up() {
     let rot_err = got.rotation.angle_to(&reference.rotation).to_degrees();
     eprintln!("identity prior with a pause: rotation {rot_err:.3}°");
     assert!(rot_err < 0.3, "mounting rotation {rot_err}° off");
+}
+
+/// A simulation written as a dataset (the estimator's calibration), a
+/// session, the estimator started on it with `args`, and publishers of IMU
+/// and camera 0's features that it subscribes to: for tests that feed the
+/// estimator by hand.
+struct HandFed {
+    _dir: tempfile::TempDir,
+    sim: isfm_sim::SimOutput,
+    session: zenoh::Session,
+    v: isfm_proto::VehicleId,
+    states: TypedSubscriber<StateEstimate>,
+    est: Service,
+    imu: isfm_bus::TypedPublisher<isfm_proto::ImuSample>,
+    frames: isfm_bus::TypedPublisher<isfm_proto::FeatureFrame>,
+}
+
+async fn hand_fed(name: &str, duration_s: f64, seed: u64, args: &[&str]) -> HandFed {
+    use isfm_bus::TypedPublisher;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("sim");
+    let sim = isfm_sim::simulate(&isfm_sim::SimConfig::new(
+        isfm_sim::Scenario::Generic,
+        duration_s,
+        seed,
+    ))
+    .expect("simulate");
+    isfm_sim::write_dataset(&data, &sim).expect("write dataset");
+    let (session, ep) = test_session().await;
+    let v = vehicle(name);
+    let counters = HealthCounters::new("test");
+    let states = TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v), &counters)
+        .await
+        .unwrap();
+    let est = crate::util::start_estimator_with(&session, &ep, &v, &data, args).await;
+    let imu = TypedPublisher::new(&session, topics::imu(&v))
+        .await
+        .unwrap();
+    let frames = TypedPublisher::new(&session, topics::features(&v, 0))
+        .await
+        .unwrap();
+    for (what, ready) in [
+        ("IMU", imu.wait_for_subscriber(crate::util::T).await),
+        ("features", frames.wait_for_subscriber(crate::util::T).await),
+    ] {
+        assert!(ready.unwrap(), "the estimator's {what} subscription");
+    }
+    HandFed {
+        _dir: dir,
+        sim,
+        session,
+        v,
+        states,
+        est,
+        imu,
+        frames,
+    }
+}
+
+/// issue 26: stamps far from the stream's clock are refused and counted,
+/// not propagated to (a state hundreds of km off) or restarted from.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stamps_far_from_the_clock_are_refused_and_counted() {
+    let _machine = crate::util::sharing_the_machine().await;
+    let HandFed {
+        sim,
+        session,
+        v,
+        mut states,
+        est,
+        mut imu,
+        mut frames,
+        _dir,
+    } = hand_fed("hostile-stamps", 6.0, 8, &["--no-fast-state"]).await;
+    let mut health = crate::util::health_of(&session, &v, "estimator").await;
+    const FAR_NS: i64 = 1_000_000_000_000;
+    let mut f = sim.frames.iter().peekable();
+    for (i, s) in sim.imu.iter().enumerate() {
+        while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
+            frames.put(fr).await.unwrap();
+        }
+        imu.put(s).await.unwrap();
+        // One sample 1000 s ahead, one 3 s back (enough to start the
+        // filter over, were it believed), one frame 1000 s ahead.
+        match i {
+            400 | 1000 => {
+                let mut bad = *s;
+                bad.stamp_ns += if i == 400 { FAR_NS } else { -3_000_000_000 };
+                imu.put(&bad).await.unwrap();
+            }
+            600 => {
+                let mut bad = sim.frames[0].clone();
+                bad.stamp_ns = s.stamp_ns + FAR_NS;
+                frames.put(&bad).await.unwrap();
+            }
+            _ => {}
+        }
+    }
+    for fr in f {
+        frames.put(fr).await.unwrap();
+    }
+    let last_stamp = sim.imu.last().map_or(0, |s| s.stamp_ns);
+    let first = next(&mut states, "the first state", |_| true).await;
+    let last = next(&mut states, "the last state", |s| s.stamp_ns == last_stamp).await;
+    let truth_at = |t: i64| {
+        sim.groundtruth
+            .iter()
+            .min_by_key(|g| (g.stamp_ns - t).abs())
+            .map(|g| pose(&g.world_from_body))
+            .expect("ground truth")
+    };
+    // The estimator's world is the IMU frame at its start.
+    let moved = truth_at(first.stamp_ns).inverse() * truth_at(last_stamp);
+    let err = (pose(&last.world_from_body).translation.vector - moved.translation.vector).norm();
+    assert!(err < 0.5, "final position {err} m off");
+    est.signal("-INT");
+    let h = health_until(&mut health, "the estimator's last health", |h| {
+        h.status.starts_with("stopped")
+    })
+    .await;
+    let count = |list: &[isfm_proto::CauseCount], cause: &str| {
+        list.iter()
+            .find(|c| c.cause == cause)
+            .map_or(0, |c| c.count)
+    };
+    assert_eq!(count(&h.invalid, "future_stamp"), 2, "{h:?}");
+    assert_eq!(count(&h.invalid, "past_stamp"), 1, "{h:?}");
+    assert_eq!(count(&h.dropped, "restart"), 0, "{h:?}");
 }

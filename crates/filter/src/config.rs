@@ -450,6 +450,12 @@ pub struct HealthOptions {
     /// dropped, the velocity's uncertainty back to its initial one),
     /// keeping the calibration, gravity and the biases (0: never).
     pub visual_restart_after_s: f64,
+    /// An IMU gap longer than this, s, is not propagated across: the
+    /// motion part starts over (points and clones dropped, velocity and
+    /// the rates back to their initial uncertainty, pose widened by what
+    /// the gap allows), keeping calibration, gravity and the biases, and
+    /// the state says `MOTION_RESTARTED` (0: never).
+    pub input_gap_restart_s: f64,
     /// Calibration rotation counts as converged below this 1σ, rad.
     pub converged_rotation_sigma_rad: f64,
     /// Calibration translation, m.
@@ -477,6 +483,7 @@ impl Default for HealthOptions {
         HealthOptions {
             vision_lost_after_s: 0.5,
             visual_restart_after_s: 1.0,
+            input_gap_restart_s: 0.5,
             converged_rotation_sigma_rad: 0.3_f64.to_radians(),
             converged_translation_sigma_m: 0.02,
             converged_gravity_sigma_rad: 0.3_f64.to_radians(),

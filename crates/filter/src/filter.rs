@@ -55,6 +55,8 @@ pub struct Filter {
     pub(crate) last_imu_tick_ns: Option<i64>,
     /// When the visual part last started over.
     pub(crate) last_restart_ns: Option<i64>,
+    /// When the motion part last started over after an IMU gap.
+    pub(crate) last_motion_restart_ns: Option<i64>,
     /// When the mountings' random walk was last applied.
     pub(crate) last_mount_walk_ns: Option<i64>,
     /// Every live track, by (camera, track id).
@@ -155,6 +157,7 @@ impl Filter {
             last_frame_ns: None,
             last_imu_tick_ns: None,
             last_restart_ns: None,
+            last_motion_restart_ns: None,
             last_mount_walk_ns: None,
             tracks: HashMap::new(),
             last_vision_ns: None,
@@ -418,6 +421,11 @@ impl Filter {
             return false;
         }
         let dt = (s.stamp_ns - self.stamp_ns) as f64 * 1e-9;
+        if self.is_input_gap(dt) {
+            self.restart_motion(s, dt);
+            self.stats.imu_updates += 1;
+            return true;
+        }
         self.predict_to(s.stamp_ns);
         // Rotated by the predicted attitude: its error changes little
         // from one sample to the next, and a second difference drops what

@@ -24,6 +24,7 @@
 //! | `update` | the IMU (+ gravity norm), zero-velocity and camera updates |
 //! | `features` | tracks, triangulation, which tracks enter the state, anchors, the gauge |
 //! | `clones` | the pose clones |
+//! | `restart` | the motion part started over after a gap in the IMU stream |
 //! | `output` | the estimate, its covariance and the status flags |
 //! | [`model`] | the measurement models and their Jacobians, as pure functions |
 //! | [`startup`] | what comes before the filter: hand-eye calibration of a wide prior |
@@ -42,6 +43,7 @@ mod numeric;
 pub mod output;
 pub mod predictor;
 pub mod propagation;
+mod restart;
 pub mod roughness;
 pub mod runner;
 pub mod so3;

@@ -103,6 +103,9 @@ impl Filter {
             f.set(StatusFlags::VISION_LOST, true);
             f.set(StatusFlags::INERTIAL_ONLY, true);
         }
+        if self.motion_restart_open() {
+            f.set(StatusFlags::MOTION_RESTARTED, true);
+        }
         if self.state.points.iter().filter(|p| p.reference).count() < 3 {
             f.set(StatusFlags::GAUGE_FREE, true);
         }

@@ -83,6 +83,11 @@ pub struct FilterStats {
     /// velocity's uncertainty widened) because frames with tracks kept
     /// coming while no update took them.
     pub visual_restarts: u64,
+    /// Times the motion part was started over after an IMU gap longer
+    /// than `health.input_gap_restart_s`.
+    pub motion_restarts: u64,
+    /// The longest of those gaps, s.
+    pub longest_input_gap_s: f64,
 }
 
 /// What one camera update did, for innovation plots.

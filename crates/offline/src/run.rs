@@ -162,6 +162,11 @@ pub struct Summary {
     /// Times the visual part started over (see the filter's
     /// `visual_restart_after_s`).
     pub visual_restarts: u64,
+    /// Times the motion part started over after an IMU gap longer than
+    /// the filter's `input_gap_restart_s`.
+    pub motion_restarts: u64,
+    /// The longest such gap, s.
+    pub longest_input_gap_s: f64,
     /// Length of the estimated path, m.
     pub path_length_m: f64,
     /// Reference points handed over.
@@ -504,6 +509,8 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         vision_gaps: filter.stats().vision_gaps,
         longest_blind_s: filter.stats().longest_blind_s,
         visual_restarts: filter.stats().visual_restarts,
+        motion_restarts: filter.stats().motion_restarts,
+        longest_input_gap_s: filter.stats().longest_input_gap_s,
         path_length_m: path_len(&trajectory),
         reference_handovers: filter.stats().reference_handovers,
         zero_velocity_updates: filter.stats().zero_velocity_updates,

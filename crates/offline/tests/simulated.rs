@@ -230,3 +230,42 @@ fn a_matched_stereo_pair_is_one_point_in_the_window_update() {
         "stereo {ate_s} against one camera {ate_m}"
     );
 }
+
+#[test]
+fn an_imu_gap_restarts_the_motion_and_does_not_diverge() {
+    // Three seconds of neither IMU nor frames, as a lost link leaves.
+    let mut s = sim(Scenario::Generic, 30.0, 7);
+    let t0 = s.imu[0].stamp_ns;
+    let in_gap = |t: i64| (12_000_000_000..15_000_000_000).contains(&(t - t0));
+    s.imu.retain(|m| !in_gap(m.stamp_ns));
+    s.frames.retain(|f| !in_gap(f.stamp_ns));
+    let opts = known(&s, FilterConfig::default());
+    let o = go("gap", &s, &opts);
+    assert_eq!(o.stats.motion_restarts, 1, "{:?}", o.stats);
+    assert!((o.stats.longest_input_gap_s - 3.0).abs() < 0.01);
+    // The pose carried across the gap is a guess of metres; it must not
+    // grow from there.
+    let end = fig(o.summary.final_position_error_m, "final error");
+    assert!(end < 5.0, "{end}");
+    let flagged: Vec<f64> = flags_over_time(&o)
+        .into_iter()
+        .filter(|(_, f)| f.contains(StatusFlags::MOTION_RESTARTED))
+        .map(|(t, _)| t)
+        .collect();
+    // Flagged from the sample after the gap until vision places the
+    // vehicle again, a few frames later.
+    assert!(!flagged.is_empty());
+    assert!(
+        flagged.iter().all(|t| (14.99..16.0).contains(t)),
+        "{flagged:?}"
+    );
+
+    // Propagated across in one step, the same gap is the divergence of
+    // issue 26 (hundreds of metres).
+    let mut across = opts.clone();
+    across.filter.health.input_gap_restart_s = 0.0;
+    let a = go("propagated across", &s, &across);
+    assert_eq!(a.stats.motion_restarts, 0);
+    let a_end = fig(a.summary.final_position_error_m, "final error");
+    assert!(a_end > 10.0 * end, "{a_end} against {end}");
+}

@@ -6,6 +6,7 @@
 //! The filter itself is the `isfm-filter` crate.
 #![deny(missing_docs)]
 
+pub mod clock;
 mod priors;
 pub mod reorder;
 pub mod service;

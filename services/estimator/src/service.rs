@@ -29,11 +29,17 @@
 //! rotation is found from them, then the filter runs through them.
 //!
 //! Health causes: `invalid` — the decoder's causes and [`isfm_proto::Validate`]'s
-//! (`non_finite`, `implausible`, …); `dropped` — `late` (older than what the
+//! (`non_finite`, `implausible`, …), `future_stamp` / `past_stamp` (an
+//! IMU sample off the clock that the next did not confirm, a frame far
+//! ahead of the IMU: [`crate::clock`]); `dropped` — `late` (older than what the
 //! filter has already used, or later than the reorder window allowed),
 //! `unknown_camera` (a camera without a prior), `restart` (the filter was
-//! started over).
+//! started over), `input_gap` (an IMU gap longer than the filter's
+//! `input_gap_restart_s`: the motion part started over, calibration,
+//! gravity and biases kept), `gap` (messages lost on the way, from the
+//! sequence numbers).
 
+use crate::clock::{ClockStep, ImuClock};
 use crate::reorder::{Input, Refused, Reorderer};
 use anyhow::Context;
 use isfm_bus::{
@@ -58,6 +64,12 @@ pub const SERVICE: &str = "estimator";
 /// A source whose time goes back by more than this has started over: the
 /// filter starts over with it.
 pub const RESET_AFTER_BACKWARDS: Duration = Duration::from_secs(1);
+
+/// A jump of the IMU clock of more than [`RESET_AFTER_BACKWARDS`] either
+/// way is believed only when the next sample goes on from it.
+fn jump_bound_ns() -> i64 {
+    i64::try_from(RESET_AFTER_BACKWARDS.as_nanos()).unwrap_or(i64::MAX)
+}
 
 /// What the filter reports besides the state, for plots (in-process only:
 /// innovations are not part of the bus contract).
@@ -202,6 +214,8 @@ struct Worker {
     counters: HealthCounters,
     filter: Filter,
     reorder: Reorderer,
+    /// The IMU clock that stamps far from it are judged by.
+    clock: ImuClock,
     states: TypedPublisher<StateEstimate>,
     calibration: TypedPublisher<CalibrationEstimate>,
     imu_used: u64,
@@ -229,8 +243,61 @@ impl Worker {
             .unwrap_or_else(PoisonError::into_inner)
     }
 
-    /// Takes an input from the bus; starts over if the source did.
+    /// Takes an input from the bus, refusing a stamp far from the IMU's
+    /// clock that nothing confirms (see [`crate::clock`]).
     fn take(&mut self, input: Input) {
+        let frame = match input {
+            Input::Imu(s) => {
+                let pass = match self.clock.take(s) {
+                    ClockStep::Pass(pass) => pass,
+                    ClockStep::Held => Vec::new(),
+                    ClockStep::Refused { ahead, pass } => {
+                        self.refuse_stamp(ahead);
+                        pass
+                    }
+                };
+                for s in pass {
+                    self.take_in_order(Input::Imu(s));
+                }
+                return;
+            }
+            Input::Frame(f) => f,
+        };
+        // Only a frame ahead is refused here: one behind is late, and the
+        // reorderer counts it so.
+        let ahead = self
+            .clock
+            .now_ns()
+            .is_some_and(|now| frame.stamp_ns > now && !self.clock.near(frame.stamp_ns));
+        if ahead {
+            self.refuse_stamp(true);
+        } else {
+            self.take_in_order(Input::Frame(frame));
+        }
+    }
+
+    /// Counts an input whose stamp is far from the IMU's clock.
+    fn refuse_stamp(&self, ahead: bool) {
+        let cause = if ahead { "future_stamp" } else { "past_stamp" };
+        if self.counters.invalid(cause) {
+            tracing::warn!(
+                cause,
+                clock_ns = self.clock.now_ns(),
+                "refusing an input stamped far from the IMU's clock (logged once per cause)"
+            );
+        }
+    }
+
+    /// The end of the input: a sample held off the clock goes in, since
+    /// nothing came to refute it.
+    fn release_held(&mut self) {
+        if let Some(s) = self.clock.release() {
+            self.take_in_order(Input::Imu(s));
+        }
+    }
+
+    /// Puts an input in time order; starts over if the source did.
+    fn take_in_order(&mut self, input: Input) {
         let stamp = input.stamp_ns();
         let is_imu = matches!(input, Input::Imu(_));
         self.reorder.set_frame_offset(self.filter.time_offset_ns());
@@ -377,6 +444,15 @@ impl Worker {
                     self.count_refusal(&before);
                     return Ok(());
                 }
+                if self.filter.stats().motion_restarts > before.motion_restarts
+                    && self.counters.dropped("input_gap")
+                {
+                    tracing::warn!(
+                        stamp_ns = s.stamp_ns,
+                        gap_s = self.filter.stats().longest_input_gap_s,
+                        "IMU gap: the motion started over, calibration and gravity kept (logged once)"
+                    );
+                }
                 // Held for gravity's initial window: no state yet.
                 if !self.filter.is_initialized() {
                     self.counters.stamp(s.stamp_ns);
@@ -489,6 +565,7 @@ pub async fn run(
         predictor,
         filter: Worker::new_filter(&config),
         reorder: Reorderer::new(config.reorder_window),
+        clock: ImuClock::new(jump_bound_ns()),
         states: TypedPublisher::new(session, topics::state(&v))
             .await?
             .with_counters(&counters),
@@ -590,6 +667,7 @@ async fn receive(worker: &mut Worker, mut events: Events<Input>) -> Result<(), E
             Event::Stop => break,
         }
     }
+    worker.release_held();
     worker.drain(true).await?;
     // The end of the input (not a pause, which only drains): a warm-up
     // that has not found the rotation yet goes on with the prior it has.

@@ -314,6 +314,31 @@ impl Covariance {
         self.full[(i, i)] += q;
     }
 
+    /// Adds `q` to the 3×3 block of core states `i..i+3` (an uncertainty
+    /// along a direction that is not an axis). Needs a flushed covariance.
+    pub fn widen_core_block(&mut self, i: usize, q: &nalgebra::Matrix3<f64>) {
+        debug_assert!(i + 3 <= CORE && self.pending == 0);
+        for a in 0..3 {
+            for b in 0..3 {
+                self.core[(i + a, i + b)] += q[(a, b)];
+                self.full[(i + a, i + b)] += q[(a, b)];
+            }
+        }
+    }
+
+    /// Forgets what is known of core state `i`: its correlations with
+    /// everything go and its variance becomes `variance` (a state started
+    /// over). Needs a flushed covariance.
+    pub fn restart_core(&mut self, i: usize, variance: f64) {
+        debug_assert!(i < CORE && self.pending == 0);
+        self.full.row_mut(i).fill(0.0);
+        self.full.column_mut(i).fill(0.0);
+        self.full[(i, i)] = variance;
+        self.core.row_mut(i).fill(0.0);
+        self.core.column_mut(i).fill(0.0);
+        self.core[(i, i)] = variance;
+    }
+
     /// Adds `q` to the variance of passive state `i` (a random walk of a
     /// state nothing measures between frames). Needs a flushed covariance.
     pub fn add_variance(&mut self, i: usize, q: f64) {
