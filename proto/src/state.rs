@@ -44,10 +44,11 @@ impl StatusFlags {
     /// EKF's σ along the scale direction is not to be trusted there.
     pub const SCALE_UNOBSERVED: StatusFlags = StatusFlags(1 << 10);
     /// The IMU stream stopped for longer than the filter's bound (a lost
-    /// link, a stalled driver): the motion part started over, the pose
-    /// carried across the gap with its uncertainty widened by what the
-    /// vehicle may have done in it. Set until a camera update has placed
-    /// the vehicle again.
+    /// link, a stalled driver): the motion part started over, the tilt
+    /// found again from gravity, the pose carried across the gap with its
+    /// uncertainty widened by what the vehicle may have done in it. Set
+    /// until the camera has brought the velocity's σ back to within twice
+    /// what it was before the gap (for good without vision).
     pub const MOTION_RESTARTED: StatusFlags = StatusFlags(1 << 11);
 
     /// Every flag with its name, for printing.

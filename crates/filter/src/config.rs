@@ -454,7 +454,10 @@ pub struct HealthOptions {
     /// motion part starts over (points and clones dropped, velocity and
     /// the rates back to their initial uncertainty, pose widened by what
     /// the gap allows), keeping calibration, gravity and the biases, and
-    /// the state says `MOTION_RESTARTED` (0: never).
+    /// the state says `MOTION_RESTARTED` (0: never). The tilt after the
+    /// gap is found as at the start, from gravity's initial window of
+    /// readings (`initial_window_s`, `initial_window_moving_s` when
+    /// moving), which the filter holds before its next state.
     pub input_gap_restart_s: f64,
     /// Calibration rotation counts as converged below this 1σ, rad.
     pub converged_rotation_sigma_rad: f64,

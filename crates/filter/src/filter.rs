@@ -57,6 +57,12 @@ pub struct Filter {
     pub(crate) last_restart_ns: Option<i64>,
     /// When the motion part last started over after an IMU gap.
     pub(crate) last_motion_restart_ns: Option<i64>,
+    /// The length of the IMU gap the filter is restarting after, s,
+    /// while it holds the window of readings the tilt is found from.
+    pub(crate) restart_gap_s: Option<f64>,
+    /// The velocity's largest σ just before the last IMU gap, while the
+    /// states say `MOTION_RESTARTED`.
+    pub(crate) restart_velocity_sigma: Option<f64>,
     /// When the mountings' random walk was last applied.
     pub(crate) last_mount_walk_ns: Option<i64>,
     /// Every live track, by (camera, track id).
@@ -158,6 +164,8 @@ impl Filter {
             last_imu_tick_ns: None,
             last_restart_ns: None,
             last_motion_restart_ns: None,
+            restart_gap_s: None,
+            restart_velocity_sigma: None,
             last_mount_walk_ns: None,
             tracks: HashMap::new(),
             last_vision_ns: None,
@@ -214,7 +222,7 @@ impl Filter {
 
     /// Whether the first IMU sample has arrived.
     pub fn is_initialized(&self) -> bool {
-        self.initialized
+        self.initialized && self.restart_gap_s.is_none()
     }
 
     /// The filter's time, ns.
@@ -358,8 +366,10 @@ impl Filter {
         }
         self.startup_imu.push(*s);
         let g = &self.cfg.gravity;
-        // A known gravity needs no window of readings to be found from.
-        let from_readings = matches!(g.prior, GravityPrior::FromAccelerometer { .. });
+        // A known gravity needs no window of readings to be found from;
+        // after a gap the tilt does, whatever gravity's prior.
+        let from_readings = matches!(g.prior, GravityPrior::FromAccelerometer { .. })
+            || self.restart_gap_s.is_some();
         let window_s = if from_readings {
             g.initial_window_s
         } else {
@@ -384,7 +394,10 @@ impl Filter {
         let held = std::mem::take(&mut self.startup_imu);
         let frames = std::mem::take(&mut self.startup_frames);
         let mean_force = (held.len() > 1).then(|| mean_specific_force(&held, accel_sigma));
-        self.initialize(&first, mean_force);
+        match self.restart_gap_s.take() {
+            Some(gap_s) => self.restart_motion(&first, gap_s, mean_force),
+            None => self.initialize(&first, mean_force),
+        }
         self.stats.imu_updates += 1;
         // What was held, in the order `runner::replay` gives.
         let (mut i, mut j) = (1, 0);
@@ -413,7 +426,7 @@ impl Filter {
             self.stats.invalid_inputs += 1;
             return false;
         }
-        if !self.initialized {
+        if !self.initialized || self.restart_gap_s.is_some() {
             return self.start(s);
         }
         if s.stamp_ns <= self.stamp_ns {
@@ -422,9 +435,10 @@ impl Filter {
         }
         let dt = (s.stamp_ns - self.stamp_ns) as f64 * 1e-9;
         if self.is_input_gap(dt) {
-            self.restart_motion(s, dt);
-            self.stats.imu_updates += 1;
-            return true;
+            // Held like the first samples: the tilt after the gap comes
+            // from a window of readings, as at the start.
+            self.restart_gap_s = Some(dt);
+            return self.start(s);
         }
         self.predict_to(s.stamp_ns);
         // Rotated by the predicted attitude: its error changes little
@@ -449,7 +463,7 @@ impl Filter {
     /// counted.
     pub fn process_frame(&mut self, frame: &FeatureFrame) -> bool {
         // During gravity's initial window it waits for the start.
-        if !self.initialized && !self.startup_imu.is_empty() {
+        if (!self.initialized || self.restart_gap_s.is_some()) && !self.startup_imu.is_empty() {
             self.startup_frames.push(frame.clone());
             return true;
         }
@@ -480,6 +494,7 @@ impl Filter {
         report.window_tracks = self.window_update(&due).used;
         self.pause();
         self.record_camera_update(k, at_ns, report);
+        self.settle_motion_restart();
         debug_assert!(
             self.state.cov.is_symmetric(),
             "the covariance lost its symmetry"
@@ -508,6 +523,14 @@ impl Filter {
         // up to a few milliseconds late; older than that, it is refused.
         if self.frame_time_ns(frame) < self.stamp_ns - FRAME_LATE_TOLERANCE_NS {
             self.stats.late_inputs += 1;
+            return None;
+        }
+        // A frame after an IMU gap would be propagated to across it, which
+        // is what the motion restart of the next IMU sample is there to
+        // avoid: without the IMU of that stretch it cannot be placed.
+        let ahead_s = (self.frame_time_ns(frame) - self.stamp_ns) as f64 * 1e-9;
+        if self.is_input_gap(ahead_s) {
+            self.stats.frames_across_imu_gaps += 1;
             return None;
         }
         if frame
@@ -560,13 +583,10 @@ impl Filter {
             .chain(self.last_restart_ns)
             .max()
             .unwrap_or(self.start_ns);
-        // Before any vision at all the points are still entering: give
-        // them longer.
-        let wait = if self.last_vision_ns.is_some() {
-            after
-        } else {
-            3.0 * after
-        };
+        // Before any vision at all, or since the motion started over,
+        // the points are still entering: give them longer.
+        let entering = self.last_vision_ns.is_none() || self.awaiting_vision_since_restart();
+        let wait = if entering { 3.0 * after } else { after };
         if (at_ns - since) as f64 * 1e-9 < wait {
             return;
         }

@@ -29,6 +29,13 @@ use std::collections::VecDeque;
 /// base would cost a step per sample behind.
 pub const MAX_AHEAD: usize = 40;
 
+/// The longest step between two samples the predictor integrates, ns: a
+/// longer one is a gap in the stream, which the filter starts its motion
+/// over after (`health.input_gap_restart_s`); carried across it, the
+/// prediction would be the divergence the filter avoids. The predictor
+/// then waits for the filter's first state after the gap.
+pub const MAX_STEP_NS: i64 = 100_000_000;
+
 /// The last filtered state and the IMU samples after it.
 #[derive(Clone, Debug)]
 pub struct Predictor {
@@ -74,7 +81,8 @@ impl Predictor {
     /// `None` when there is no filtered state yet, the sample is older than
     /// it or not newer than the last one (a duplicate or the clock going back:
     /// the filter's own path counts those), the filter is more than
-    /// [`MAX_AHEAD`] samples behind, or the sample is not finite.
+    /// [`MAX_AHEAD`] samples behind, the sample is not finite, or it comes
+    /// after a gap of more than [`MAX_STEP_NS`] (until the next base).
     pub fn on_imu(&mut self, s: &ImuSample) -> Option<StateEstimate> {
         let finite = s
             .gyro_rad_s
@@ -91,6 +99,13 @@ impl Predictor {
             return Some(base.clone());
         }
         if s.stamp_ns < base.stamp_ns {
+            return None;
+        }
+        let prev_ns = self.ahead.back().map_or(base.stamp_ns, |p| p.stamp_ns);
+        if s.stamp_ns - prev_ns > MAX_STEP_NS {
+            self.base = None;
+            self.ahead.clear();
+            self.latest = None;
             return None;
         }
         self.ahead.push_back(*s);
@@ -371,7 +386,10 @@ mod tests {
         bad.accel_m_s2[1] = f64::NAN;
         assert!(pr.on_imu(&bad).is_none());
         assert!(pr.on_imu(&s(t0 + 15)).is_some());
+        // Across a gap: nothing until the filter's next state.
+        assert!(pr.on_imu(&s(t0 + 1_015)).is_none(), "across a gap");
+        assert!(pr.on_imu(&s(t0 + 1_020)).is_none());
         pr.reset();
-        assert!(pr.on_imu(&s(t0 + 20)).is_none());
+        assert!(pr.on_imu(&s(t0 + 1_025)).is_none());
     }
 }

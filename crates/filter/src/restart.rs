@@ -9,19 +9,17 @@
 //! velocity start again at their initial uncertainty, every point and
 //! clone goes (the tracks broke with the link), and the pose is carried
 //! across at constant velocity with its uncertainty widened by what the
-//! vehicle may have done meanwhile.
+//! vehicle may have done meanwhile. The tilt is taken again from gravity
+//! at the first sample after the gap (the body may have turned by
+//! anything in it; a tilt error left for the camera to find leaks g·θ
+//! into the velocity faster than new points can pin it), the heading is
+//! kept with the whole turn the gap allows as its uncertainty.
 
+use crate::config::GravityPrior;
 use crate::filter::Filter;
 use crate::state::layout::{ACC, ANG_ACC, CLONE, JERK, OMEGA, POS, TH, VEL};
 use isfm_proto::ImuSample;
-use nalgebra::{Matrix3, Vector3};
-
-/// The widest tilt uncertainty a gap adds, rad: an EKF linearised at a
-/// tilt tens of degrees off is not one any more, and gravity pulls the
-/// tilt back once the camera has fixed the acceleration again. The turn
-/// about gravity is not bounded this way: nothing observes it, so it
-/// takes whatever the gap allows, up to a half turn.
-const MAX_GAP_TILT_SIGMA_RAD: f64 = 0.35;
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 impl Filter {
     /// Whether an IMU sample `dt` seconds after the filter's time comes
@@ -32,8 +30,14 @@ impl Filter {
     }
 
     /// Starts the motion part over at sample `s`, which comes `gap_s`
-    /// after the filter's time.
-    pub(crate) fn restart_motion(&mut self, s: &ImuSample, gap_s: f64) {
+    /// after the filter's time, with the mean specific force of the
+    /// window of readings from it (in its frame) and that mean's spread.
+    pub(crate) fn restart_motion(
+        &mut self,
+        s: &ImuSample,
+        gap_s: f64,
+        mean_force: Option<(Vector3<f64>, f64)>,
+    ) {
         self.state.flush();
         let all: Vec<usize> = (0..self.state.points.len()).collect();
         if !all.is_empty() {
@@ -51,24 +55,36 @@ impl Filter {
             m.last_rotation = None;
         }
 
-        let init = &self.cfg.initial;
+        self.restart_velocity_sigma = Some(self.state.sigma3(VEL).into_iter().fold(0.0, f64::max));
+        let init = self.cfg.initial.clone();
         let speed = self.state.v.norm();
         // The velocity kept is the guess of a vehicle that went on; its
         // uncertainty covers one that stopped as well.
         let v_var = init.velocity_sigma_m_s.powi(2) + speed * speed;
-        // The body may have turned at the rate it last had for the whole
-        // gap: about gravity without bound (yaw is unobservable, an error
-        // in it is carried, not corrected), in tilt up to the bound.
+        // The tilt comes back from gravity (relevel) as at the start:
+        // wrong by the body's mean acceleration over the window, which
+        // gravity's prior σ bounds; the heading may have turned at the
+        // rate it last had for the whole gap.
+        let a = Vector3::from(s.accel_m_s2);
+        let (force, spread) = mean_force.unwrap_or((a, 0.0));
+        self.relevel(&(force - self.state.ba));
+        let g = self.state.gravity.norm().max(1.0);
+        let g_sigma = match self.cfg.gravity.prior {
+            GravityPrior::FromAccelerometer { sigma_m_s2 } => sigma_m_s2,
+            // Gravity known, the window's mean is as far from it as the
+            // acceleration's own prior allows.
+            GravityPrior::Known { .. } => init.accel_sigma_m_s2,
+        }
+        .max(spread);
+        let tilt = (g_sigma / g).atan();
         let turn = self.state.omega.norm() * gap_s;
-        let tilt = turn.min(MAX_GAP_TILT_SIGMA_RAD);
-        let yaw = tilt;
+        let yaw = turn.min(std::f64::consts::PI).max(tilt);
         let up_body = self.state.r.inverse() * (-self.state.gravity.normalize());
         let about_gravity = up_body * up_body.transpose();
         let attitude = Matrix3::identity() * (tilt * tilt)
             + about_gravity * (yaw * yaw - tilt * tilt).max(0.0);
         let gyro_sigma = self.cfg.imu.gyro_noise_density * self.cfg.imu.rate_hz.sqrt();
         self.state.p += self.state.v * gap_s;
-        let a = Vector3::from(s.accel_m_s2);
         self.state.omega = Vector3::from(s.gyro_rad_s) - self.state.bg;
         self.state.ang_acc = Vector3::zeros();
         self.state.acc = self.state.gravity + self.state.r * (a - self.state.ba);
@@ -88,17 +104,55 @@ impl Filter {
         }
         self.stamp_ns = s.stamp_ns;
         self.last_motion_restart_ns = Some(s.stamp_ns);
+        // What the visual part's own restart would do is done.
+        self.last_restart_ns = Some(s.stamp_ns);
         self.stats.motion_restarts += 1;
         self.stats.longest_input_gap_s = self.stats.longest_input_gap_s.max(gap_s);
     }
 
-    /// Whether the last motion restart has not been followed by a camera
-    /// update yet.
-    pub(crate) fn motion_restart_open(&self) -> bool {
+    /// Tilts the attitude, by the least rotation, so that the specific
+    /// force `f` (body, bias removed) points up: what gravity says of the
+    /// tilt after a gap, wrong only by the acceleration at that instant
+    /// over g, where the turn in the gap may have tilted the body by
+    /// anything. The heading is kept: nothing says what it became.
+    fn relevel(&mut self, f: &Vector3<f64>) {
+        let g = self.state.gravity;
+        if f.norm() < 0.5 * g.norm() {
+            // Falling or thrown: the reading says nothing of the tilt.
+            return;
+        }
+        let now = self.state.r * f.normalize();
+        let up = -g.normalize();
+        if let Some(c) = UnitQuaternion::rotation_between(&now, &up) {
+            self.state.r = c * self.state.r;
+        }
+    }
+
+    /// Whether no camera update has come since the last motion restart
+    /// (its points are still entering).
+    pub(crate) fn awaiting_vision_since_restart(&self) -> bool {
         match (self.last_motion_restart_ns, self.last_vision_ns) {
             (None, _) => false,
             (Some(_), None) => true,
             (Some(r), Some(v)) => v <= r,
+        }
+    }
+
+    /// Whether the states still carry `MOTION_RESTARTED`.
+    pub(crate) fn motion_restart_open(&self) -> bool {
+        self.restart_velocity_sigma.is_some()
+    }
+
+    /// After a camera update: the restart is over once the velocity is
+    /// known about as well as before the gap (within twice its σ), which
+    /// only vision can bring back.
+    pub(crate) fn settle_motion_restart(&mut self) {
+        let Some(before) = self.restart_velocity_sigma else {
+            return;
+        };
+        let now = self.state.sigma3(VEL).into_iter().fold(0.0, f64::max);
+        if now <= 2.0 * before {
+            self.restart_velocity_sigma = None;
         }
     }
 }

@@ -88,6 +88,9 @@ pub struct FilterStats {
     pub motion_restarts: u64,
     /// The longest of those gaps, s.
     pub longest_input_gap_s: f64,
+    /// Frames refused because no IMU sample came for longer than
+    /// `health.input_gap_restart_s` before them.
+    pub frames_across_imu_gaps: u64,
 }
 
 /// What one camera update did, for innovation plots.

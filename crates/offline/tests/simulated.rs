@@ -252,11 +252,18 @@ fn an_imu_gap_restarts_the_motion_and_does_not_diverge() {
         .filter(|(_, f)| f.contains(StatusFlags::MOTION_RESTARTED))
         .map(|(t, _)| t)
         .collect();
-    // Flagged from the sample after the gap until vision places the
-    // vehicle again, a few frames later.
+    // No state while the tilt's window after the gap fills (moving: 3 s),
+    // then flagged until vision has brought the velocity back.
+    let states_in = |a: f64, b: f64| {
+        flags_over_time(&o)
+            .iter()
+            .filter(|(t, _)| (a..b).contains(t))
+            .count()
+    };
+    assert_eq!(states_in(12.0, 17.99), 0);
     assert!(!flagged.is_empty());
     assert!(
-        flagged.iter().all(|t| (14.99..16.0).contains(t)),
+        flagged.iter().all(|t| (17.99..20.0).contains(t)),
         "{flagged:?}"
     );
 

@@ -36,7 +36,8 @@
 //! `unknown_camera` (a camera without a prior), `restart` (the filter was
 //! started over), `input_gap` (an IMU gap longer than the filter's
 //! `input_gap_restart_s`: the motion part started over, calibration,
-//! gravity and biases kept), `gap` (messages lost on the way, from the
+//! gravity and biases kept), `imu_gap` (a frame after such a gap, which
+//! nothing can place), `gap` (messages lost on the way, from the
 //! sequence numbers).
 
 use crate::clock::{ClockStep, ImuClock};
@@ -426,6 +427,8 @@ impl Worker {
             "unknown_camera"
         } else if after.invalid_inputs > before.invalid_inputs {
             "non_finite"
+        } else if after.frames_across_imu_gaps > before.frames_across_imu_gaps {
+            "imu_gap"
         } else {
             "late"
         };
