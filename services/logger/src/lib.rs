@@ -14,7 +14,6 @@
 
 pub mod cli;
 pub mod mcap_file;
-pub mod mcap_read;
 pub mod replay;
 
 pub use cli::{export_cli, replay_cli, run_cli, ExportArgs, LoggerArgs, ReplayArgs};

@@ -191,7 +191,7 @@ pub struct Recording {
 /// where it stopped.
 pub fn read(path: &Path) -> Result<Recording, LoggerError> {
     let bytes = std::fs::read(path).map_err(|e| LoggerError::io(path, e))?;
-    let found = crate::mcap_read::read_messages(&bytes).map_err(|reason| LoggerError::Mcap {
+    let found = isfm_recording::read_messages(&bytes).map_err(|reason| LoggerError::Mcap {
         path: path.to_owned(),
         reason,
     })?;
@@ -219,8 +219,8 @@ pub fn read(path: &Path) -> Result<Recording, LoggerError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mcap_read::MAGIC;
     use isfm_proto::ImuSample;
+    use isfm_recording::MAGIC;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

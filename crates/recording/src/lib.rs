@@ -1,4 +1,4 @@
-//! Reading an MCAP file's messages without trusting a single length in it.
+//! # isfm-recording: reading an MCAP file's messages without trusting a single length in it
 //!
 //! A recording is read after crashes, full disks and copies that went
 //! wrong, so every length, count and size in it is checked against the
@@ -13,6 +13,8 @@
 //! (<https://mcap.dev/spec>): a record is an opcode byte, a little-endian
 //! u64 length and that many bytes; strings and byte arrays carry a u32
 //! length, a chunk's records a u64 one.
+
+#![deny(missing_docs)]
 
 use std::collections::HashMap;
 
@@ -322,5 +324,95 @@ impl<'a> Cursor<'a> {
         std::str::from_utf8(b)
             .map(str::to_owned)
             .map_err(|_| "a string that is not UTF-8".to_owned())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(op: u8, body: &[u8]) -> Vec<u8> {
+        let mut r = vec![op];
+        r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        r.extend_from_slice(body);
+        r
+    }
+
+    fn string(s: &str) -> Vec<u8> {
+        let mut r = (s.len() as u32).to_le_bytes().to_vec();
+        r.extend_from_slice(s.as_bytes());
+        r
+    }
+
+    /// A file another writer could make: an uncompressed chunk (the
+    /// logger always compresses), then data end and footer.
+    fn uncompressed(crc_of: impl Fn(&[u8]) -> u32) -> Vec<u8> {
+        let mut inner = rec(
+            OP_SCHEMA,
+            &[
+                &1u16.to_le_bytes()[..],
+                &string("isfm.ImuSample"),
+                &string("x"),
+                &0u32.to_le_bytes(),
+            ]
+            .concat(),
+        );
+        inner.extend(rec(
+            OP_CHANNEL,
+            &[
+                &1u16.to_le_bytes()[..],
+                &1u16.to_le_bytes(),
+                &string("isfm/v/imu"),
+                &string("x"),
+                &0u32.to_le_bytes(),
+            ]
+            .concat(),
+        ));
+        for i in 0..3u8 {
+            let mut m = 1u16.to_le_bytes().to_vec();
+            m.extend_from_slice(&u32::from(i).to_le_bytes());
+            m.extend_from_slice(&(1000 + u64::from(i)).to_le_bytes());
+            m.extend_from_slice(&(5 * u64::from(i)).to_le_bytes());
+            m.extend_from_slice(&[i; 4]);
+            inner.extend(rec(OP_MESSAGE, &m));
+        }
+        let mut chunk = Vec::new();
+        for x in [0u64, 10, inner.len() as u64] {
+            chunk.extend_from_slice(&x.to_le_bytes());
+        }
+        chunk.extend_from_slice(&crc_of(&inner).to_le_bytes());
+        chunk.extend(string(""));
+        chunk.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(&inner);
+        let mut f = MAGIC.to_vec();
+        f.extend(rec(OP_CHUNK, &chunk));
+        f.extend(rec(OP_DATA_END, &0u32.to_le_bytes()));
+        f.extend(rec(OP_FOOTER, &[0u8; 20]));
+        f.extend_from_slice(MAGIC);
+        f
+    }
+
+    #[test]
+    fn an_uncompressed_chunk_is_read_and_its_crc_checked() {
+        let good = read_messages(&uncompressed(crc32fast::hash)).unwrap();
+        assert!(good.damage.is_none(), "{:?}", good.damage);
+        assert_eq!(good.messages.len(), 3);
+        assert_eq!(good.messages[2].topic, "isfm/v/imu");
+        assert_eq!(good.messages[2].schema, "isfm.ImuSample");
+        assert_eq!(
+            (good.messages[2].log_time, good.messages[2].publish_time),
+            (1002, 10)
+        );
+        assert_eq!(good.messages[2].data, [2u8; 4]);
+        // No CRC written: read all the same.
+        assert_eq!(
+            read_messages(&uncompressed(|_| 0)).unwrap().messages.len(),
+            3
+        );
+        let bad = read_messages(&uncompressed(|b| crc32fast::hash(b) ^ 1)).unwrap();
+        assert!(bad.messages.is_empty());
+        let d = bad.damage.expect("damage");
+        assert_eq!(d.offset, 8);
+        assert!(d.reason.contains("CRC"), "{d}");
     }
 }
