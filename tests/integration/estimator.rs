@@ -540,3 +540,38 @@ async fn stamps_far_from_the_clock_are_refused_and_counted() {
     assert_eq!(count(&h.invalid, "past_stamp"), 1, "{h:?}");
     assert_eq!(count(&h.dropped, "restart"), 0, "{h:?}");
 }
+
+/// issue 26: flat out, every input reaches the estimator: the source
+/// waits until the estimator's health says it has handled the last stamp
+/// before it closes its session (which used to take the last few
+/// thousand queued messages with it).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn flat_out_nothing_is_lost_at_the_end() {
+    let _machine = crate::util::sharing_the_machine().await;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("sim");
+    write_dataset(&data, "60", "4").await;
+    let (session, ep) = test_session().await;
+    let v = vehicle("flat-out-drain");
+    let mut health = crate::util::health_of(&session, &v, "estimator").await;
+    let est = start_estimator(&session, &ep, &v, &data).await;
+    // No ground truth: nobody here takes it.
+    let mut sim = publish_sim(
+        &ep,
+        &v,
+        "60",
+        "4",
+        &["--flat-out", "--only", "imu", "--only", "features"],
+    );
+    assert!(sim.wait().await.success());
+    // The sim has returned: the drain wait saw the estimator's health
+    // past the last stamp, so nothing is still on its way.
+    est.signal("-INT");
+    let h = health_until(&mut health, "the estimator's last health", |h| {
+        h.status.starts_with("stopped")
+    })
+    .await;
+    // 60 s at 200 Hz and 20 Hz, both ends included.
+    assert_eq!(h.received, 12_001 + 1_201, "{h:?}");
+    assert!(h.dropped.iter().all(|c| c.cause != "gap"), "{h:?}");
+}

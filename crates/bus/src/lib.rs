@@ -20,6 +20,7 @@
 #![deny(missing_docs)]
 
 mod args;
+pub mod drain;
 pub mod events;
 mod health;
 mod pacing;
@@ -30,6 +31,7 @@ mod shutdown;
 pub mod testing;
 
 pub use args::{Mode, OnOff, ZenohArgs};
+pub use drain::{Behind, Drain, DrainWatch};
 pub use events::{Event, Events};
 pub use health::{
     finished_or_stopped, publish_health, spawn_health, with_health, HealthCounters, HEALTH_PERIOD,

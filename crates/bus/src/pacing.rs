@@ -45,6 +45,12 @@ pub struct PacingArgs {
     /// nobody.
     #[arg(long, value_name = "S", default_value_t = 0.0)]
     pub wait_for_subscriber: f64,
+    /// At the end, wait until every service that takes input says (on
+    /// its health topic) it has handled the last message, so that nothing
+    /// still queued is lost when the source closes; give up on one that
+    /// has not moved for this many seconds (0: close at once).
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    pub drain_timeout: f64,
 }
 
 impl PacingArgs {
@@ -53,15 +59,25 @@ impl PacingArgs {
         Pacing::new(self.rate, self.flat_out).map_err(|e| anyhow::anyhow!("--rate: {e}"))
     }
 
+    /// How long to wait at the end for the consumers to drain, if at all.
+    pub fn drain_timeout(&self) -> anyhow::Result<Option<Duration>> {
+        optional_seconds("--drain-timeout", self.drain_timeout)
+    }
+
     /// How long to wait for a subscriber, if at all.
     pub fn wait_for_subscriber(&self) -> anyhow::Result<Option<Duration>> {
-        let s = self.wait_for_subscriber;
-        anyhow::ensure!(
-            s.is_finite() && s >= 0.0,
-            "--wait-for-subscriber {s}: need a number of seconds, 0 or more"
-        );
-        Ok((s > 0.0).then(|| Duration::from_secs_f64(s)))
+        optional_seconds("--wait-for-subscriber", self.wait_for_subscriber)
     }
+}
+
+/// A flag's seconds as a wait: `None` for 0, an error unless finite and
+/// not negative.
+fn optional_seconds(flag: &str, s: f64) -> anyhow::Result<Option<Duration>> {
+    anyhow::ensure!(
+        s.is_finite() && s >= 0.0,
+        "{flag} {s}: need a number of seconds, 0 or more"
+    );
+    Ok((s > 0.0).then(|| Duration::from_secs_f64(s)))
 }
 
 /// Waits until each message of a stream is due.

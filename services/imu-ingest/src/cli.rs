@@ -47,6 +47,7 @@ impl ImuIngestArgs {
             pacing: self.pacing.pacing()?,
             max_gap: secs("--max-gap-ms", self.max_gap_ms * 1e-3)?,
             wait_for_subscriber: self.pacing.wait_for_subscriber()?,
+            drain_timeout: self.pacing.drain_timeout()?,
             start_ns: self.start_ns,
             end_ns: self.end_ns,
         })

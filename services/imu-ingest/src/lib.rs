@@ -57,6 +57,10 @@ pub struct IngestConfig {
     /// Publish only the samples stamped at or before this, ns; `None`: to
     /// the end of the source.
     pub end_ns: Option<i64>,
+    /// At the end, wait for every service that takes input to have
+    /// handled the last sample, giving up on one that has not moved for
+    /// this long ([`isfm_bus::Drain`]); `None` closes at once.
+    pub drain_timeout: Option<Duration>,
 }
 
 impl IngestConfig {
@@ -196,10 +200,13 @@ async fn publish(
         TypedPublisher::<ImuSample>::new(session, isfm_proto::topics::imu(&config.vehicle))
             .await?
             .with_counters(counters);
+    let mut drain =
+        isfm_bus::Drain::start(session, &config.vehicle, SERVICE, config.drain_timeout).await?;
     publisher
         .wait_for_subscriber_or_warn(config.wait_for_subscriber)
         .await?;
     counters.set_status("publishing");
+    let mut last_stamp = i64::MIN;
     let mut checker = ImuChecker::new(config.max_gap);
     let mut pacer = Pacer::new(config.pacing);
     for sample in samples {
@@ -234,6 +241,9 @@ async fn publish(
         }
         publisher.put(sample).await?;
         counters.stamp(sample.stamp_ns);
+        last_stamp = last_stamp.max(sample.stamp_ns);
     }
+    counters.set_status("waiting for the consumers to drain");
+    drain.finish(last_stamp).await;
     Ok(false)
 }

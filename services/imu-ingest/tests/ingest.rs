@@ -64,6 +64,8 @@ async fn bad_samples_are_dropped_and_counted() {
         wait_for_subscriber: Some(T),
         start_ns: None,
         end_ns: None,
+        // No service here publishes health to wait for.
+        drain_timeout: None,
     };
     let report = tokio::time::timeout(
         T,
@@ -149,6 +151,7 @@ async fn a_time_window_keeps_only_the_samples_inside() {
         wait_for_subscriber: Some(T),
         start_ns: Some(1_005_000_000),
         end_ns: Some(1_030_000_000),
+        drain_timeout: None,
     };
     let report = tokio::time::timeout(
         T,

@@ -95,6 +95,7 @@ pub fn replay_cli(args: ReplayArgs) -> anyhow::Result<()> {
         kinds: (!args.only.is_empty()).then(|| args.only.clone()),
         vehicle: args.as_vehicle.clone(),
         wait_for_subscriber: args.pacing.wait_for_subscriber()?,
+        drain_timeout: args.pacing.drain_timeout()?,
     };
     let recording = crate::replay::open(&args.input)?;
     let what = format!("replaying {}", args.input.display());

@@ -25,6 +25,12 @@ pub struct ReplayConfig {
     /// Before the first message, wait this long at most for a subscriber to
     /// its key; `None` starts at once.
     pub wait_for_subscriber: Option<Duration>,
+    /// At the end, wait for every service that takes input to have
+    /// handled the last message, giving up on one that has not moved for
+    /// this long ([`isfm_bus::DrainWatch`]); `None` closes at once. Off
+    /// when the recording's own health messages are replayed, which would
+    /// speak for services that are not there.
+    pub drain_timeout: Option<Duration>,
 }
 
 /// What a replay did.
@@ -38,13 +44,16 @@ pub struct ReplayReport {
     pub damage: Option<String>,
     /// Whether shutdown stopped the replay before the end.
     pub interrupted: bool,
+    /// The services that had not handled the last message when the wait
+    /// for them ended.
+    pub behind: Vec<isfm_bus::Behind>,
 }
 
 impl std::fmt::Display for ReplayReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{} messages published, {} skipped{}{}",
+            "{} messages published, {} skipped{}{}{}",
             self.published,
             self.skipped,
             if self.interrupted {
@@ -54,7 +63,16 @@ impl std::fmt::Display for ReplayReport {
             },
             self.damage
                 .as_ref()
-                .map_or(String::new(), |d| format!("; the file is damaged: {d}"))
+                .map_or(String::new(), |d| format!("; the file is damaged: {d}")),
+            if self.behind.is_empty() {
+                String::new()
+            } else {
+                let names: Vec<&str> = self.behind.iter().map(|b| b.service.as_str()).collect();
+                format!(
+                    "; not yet handled by {} when the drain wait ended",
+                    names.join(", ")
+                )
+            }
         )
     }
 }
@@ -122,7 +140,22 @@ pub async fn replay_recording(
         skipped: 0,
         damage: recording.damage.clone(),
         interrupted: false,
+        behind: Vec::new(),
     };
+    let replays_health = config
+        .kinds
+        .as_ref()
+        .is_none_or(|k| k.contains(&MessageKind::Health));
+    let own = config.vehicle.clone().unwrap_or_else(|| {
+        recording
+            .messages
+            .iter()
+            .find_map(|m| topics::parse(&m.key).map(|t| t.vehicle))
+            .unwrap_or_default()
+    });
+    let stall = config.drain_timeout.filter(|_| !replays_health);
+    let mut drain = isfm_bus::Drain::start(session, &own, "replay", stall).await?;
+    let mut last_stamp = i64::MIN;
     let mut waited = config.wait_for_subscriber.is_none();
     for m in &recording.messages {
         let Some(topic) = topics::parse(&m.key) else {
@@ -181,6 +214,10 @@ pub async fn replay_recording(
                 reason: e.to_string(),
             })?;
         report.published += 1;
+        last_stamp = last_stamp.max(i64::try_from(m.stamp_ns).unwrap_or(i64::MAX));
+    }
+    if !report.interrupted {
+        report.behind = drain.finish(last_stamp).await;
     }
     Ok(report)
 }

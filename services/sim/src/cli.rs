@@ -206,12 +206,25 @@ pub fn run_cli(args: SimArgs) -> Result<()> {
     bar.finish_and_clear();
     if args.bus.publish {
         let r = crate::service::run_cli(&sim, &args.bus).context("publishing the run")?;
+        let behind: Vec<String> = r
+            .behind
+            .iter()
+            .map(|b| format!("{} (at {})", b.service, b.stamp_ns))
+            .collect();
         eprintln!(
-            "published {} IMU samples, {} frames, {} ground truth{}",
+            "published {} IMU samples, {} frames, {} ground truth{}{}",
             r.imu,
             r.frames,
             r.groundtruth,
-            if r.interrupted { " (interrupted)" } else { "" }
+            if r.interrupted { " (interrupted)" } else { "" },
+            if behind.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; not yet handled by {} when the drain timeout ended",
+                    behind.join(", ")
+                )
+            }
         );
     }
     let s = &sim.stats;

@@ -57,6 +57,10 @@ pub struct PublishConfig {
     /// Sensor time of the newest message published, for a progress bar
     /// (`i64::MIN` before the first).
     pub progress: Option<Arc<AtomicI64>>,
+    /// At the end, wait for every service that takes input to have
+    /// handled the last message, giving up on one that has not moved for
+    /// this long ([`isfm_bus::DrainWatch`]); `None` closes at once.
+    pub drain_timeout: Option<Duration>,
 }
 
 impl PublishConfig {
@@ -70,6 +74,7 @@ impl PublishConfig {
             wait_for_subscriber: Some(Duration::from_secs(10)),
             follow_imu: false,
             progress: None,
+            drain_timeout: Some(Duration::from_secs(10)),
         }
     }
 
@@ -89,6 +94,9 @@ pub struct PublishReport {
     pub groundtruth: u64,
     /// Whether shutdown cut the run short.
     pub interrupted: bool,
+    /// The services that had not handled the last message when the wait
+    /// for them ended (see [`PublishConfig::drain_timeout`]).
+    pub behind: Vec<isfm_bus::Behind>,
     /// The final health counters.
     pub health: isfm_proto::Health,
 }
@@ -208,6 +216,7 @@ pub async fn publish(
         frames: 0,
         groundtruth: 0,
         interrupted: false,
+        behind: Vec::new(),
         health: counters.snapshot(),
     };
     report.interrupted = isfm_bus::with_health(
@@ -240,10 +249,14 @@ async fn send(
         ),
         false => None,
     };
+    // From the start: a consumer's health says it takes input.
+    let mut drain =
+        isfm_bus::Drain::start(session, &config.vehicle, SERVICE, config.drain_timeout).await?;
     if let Some(t) = config.wait_for_subscriber {
         pubs.wait(t).await?;
     }
     counters.set_status("publishing");
+    let mut last_stamp = i64::MIN;
     let mut pacer = Pacer::new(config.pacing);
     // Newest IMU stamp seen on the bus, and the first (frames before it
     // are skipped: a restarted source resumes at the IMU's time).
@@ -300,10 +313,13 @@ async fn send(
             }
         }
         counters.stamp(stamp);
+        last_stamp = last_stamp.max(stamp);
         if let Some(p) = &config.progress {
             p.store(stamp, Ordering::Relaxed);
         }
     }
+    counters.set_status("waiting for the consumers to drain");
+    report.behind = drain.finish(last_stamp).await;
     Ok(false)
 }
 
@@ -340,6 +356,7 @@ impl PublishArgs {
             wait_for_subscriber: self.pacing.wait_for_subscriber()?,
             follow_imu: self.follow_imu,
             progress: None,
+            drain_timeout: self.pacing.drain_timeout()?,
         })
     }
 }

@@ -105,6 +105,10 @@ pub struct TrackerConfig {
     /// Before the first frame, wait this long at most for a subscriber to
     /// the features topic (so a flat-out run is not lost to nobody).
     pub wait_for_subscriber: Option<Duration>,
+    /// At the end of a dataset, wait for every service that takes input
+    /// to have handled the last frame, giving up on one that has not moved
+    /// for this long ([`isfm_bus::Drain`]); `None` closes at once.
+    pub drain_timeout: Option<Duration>,
 }
 
 /// What a run did.
@@ -333,6 +337,8 @@ async fn pipeline(
             .await?,
         ),
     };
+    let stall = config.drain_timeout.filter(|_| jobs_are_dataset(&source));
+    let mut drain = isfm_bus::Drain::start(session, &config.vehicle, SERVICE, stall).await?;
     publisher
         .wait_for_subscriber_or_warn(config.wait_for_subscriber)
         .await?;
@@ -354,6 +360,7 @@ async fn pipeline(
         }
     };
     let publish = async {
+        let mut last_stamp = i64::MIN;
         // Ends when the tracker thread does (its sender dropped), which it
         // does once the feed has ended and the queue is empty.
         while let Some(outcome) = out_rx.recv().await {
@@ -361,6 +368,7 @@ async fn pipeline(
                 Ok(frame) => {
                     publisher.put(&frame).await?;
                     counters.stamp(frame.stamp_ns);
+                    last_stamp = last_stamp.max(frame.stamp_ns);
                 }
                 Err(skip) => {
                     let first = if skip.invalid {
@@ -375,14 +383,24 @@ async fn pipeline(
                 }
             }
         }
-        Ok::<(), ServiceError>(())
+        Ok::<i64, ServiceError>(last_stamp)
     };
     // A publish error drops the receiver, which stops the tracker thread,
     // which closes the queue, which stops the feed: both futures end.
     let (interrupted, published) = tokio::join!(feed, publish);
     worker.await.map_err(|_| ServiceError::Panicked)?;
-    published?;
+    let last_stamp = published?;
+    if !interrupted {
+        counters.set_status("waiting for the consumers to drain");
+        drain.finish(last_stamp).await;
+    }
     Ok(interrupted)
+}
+
+/// Whether the frames come from a dataset (which ends, and is drained at
+/// its end) rather than the bus.
+fn jobs_are_dataset(source: &Source) -> bool {
+    matches!(source, Source::Dataset(_))
 }
 
 /// Plays the dataset's jobs into the queue; `true` if shutdown cut it short.
@@ -620,6 +638,7 @@ impl TrackerServiceArgs {
             tracker,
             pacing: self.pacing.pacing()?,
             wait_for_subscriber: self.pacing.wait_for_subscriber()?,
+            drain_timeout: self.pacing.drain_timeout()?,
         })
     }
 }

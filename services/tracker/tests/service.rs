@@ -102,6 +102,8 @@ async fn a_dataset_with_broken_images_is_tracked_and_the_breakage_counted() {
         tracker: klt(&micro),
         pacing: Pacing::FlatOut,
         wait_for_subscriber: Some(T),
+        // No service here publishes health to wait for.
+        drain_timeout: None,
     };
     let report = tokio::time::timeout(T, run(&service, config, Shutdown::never()))
         .await
@@ -164,6 +166,8 @@ async fn bad_bus_images_are_counted_by_cause() {
         tracker: klt(&micro),
         pacing: Pacing::FlatOut,
         wait_for_subscriber: None,
+        // No service here publishes health to wait for.
+        drain_timeout: None,
     };
     let (trigger, shutdown) = Shutdown::new();
     let task = tokio::spawn(async move { run(&service, config, shutdown).await });
