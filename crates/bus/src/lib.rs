@@ -38,8 +38,8 @@ pub use health::{
 };
 pub use pacing::{Pacer, Pacing, PacingArgs};
 pub use pubsub::{
-    declare_publisher, subscribe_callback, wait_for_subscriber, LatestPublisher, TypedPublisher,
-    TypedSubscriber, DEFAULT_SUBSCRIBER_CAPACITY,
+    declare_publisher, declare_publisher_with, subscribe_callback, wait_for_subscriber, Congestion,
+    LatestPublisher, TypedPublisher, TypedSubscriber, DEFAULT_SUBSCRIBER_CAPACITY,
 };
 /// The handle of a [`subscribe_callback`] subscription.
 pub type CallbackSubscriber = zenoh::pubsub::Subscriber<()>;

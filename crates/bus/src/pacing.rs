@@ -16,6 +16,18 @@ pub enum Pacing {
 }
 
 impl Pacing {
+    /// What a publisher at this pace does when a reader cannot keep up:
+    /// flat out the readers set the pace, so it waits for them; at a
+    /// clock's pace a reader that stalls (a stopped logger) must not hold
+    /// the others back, so its messages are dropped, which it counts as a
+    /// sequence `gap`.
+    pub fn congestion(&self) -> crate::Congestion {
+        match self {
+            Pacing::FlatOut => crate::Congestion::Block,
+            Pacing::Rate(_) => crate::Congestion::Drop,
+        }
+    }
+
     /// `Rate(rate)`, or `FlatOut` when `flat_out`; an error for a rate that
     /// is not a positive number.
     pub fn new(rate: f64, flat_out: bool) -> Result<Pacing, String> {

@@ -19,24 +19,79 @@ pub const DEFAULT_SUBSCRIBER_CAPACITY: usize = 4096;
 /// that a receiver sees loss as a gap.
 pub struct TypedPublisher<T> {
     publisher: Publisher<'static>,
+    /// A second publisher on the same key that drops for a full link,
+    /// for [`TypedPublisher::put_as`]; the sequence numbers are shared.
+    dropping: Option<Publisher<'static>>,
     key: String,
     seq: u64,
     counters: Option<HealthCounters>,
     _type: PhantomData<fn(&T)>,
 }
 
+/// What a publisher does when a reader's link is full.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Congestion {
+    /// Wait for room: nothing is lost, and a stalled reader holds the
+    /// publisher (and, through it, every other reader) back until Zenoh
+    /// closes the stalled link. For sources whose pace the readers set
+    /// (flat out).
+    Block,
+    /// Drop the message for that reader (it sees a sequence gap and
+    /// counts it): for streams at a clock's pace, where a gap is better
+    /// than a stall.
+    Drop,
+}
+
+impl Congestion {
+    fn zenoh(self) -> zenoh::qos::CongestionControl {
+        match self {
+            Congestion::Block => zenoh::qos::CongestionControl::Block,
+            Congestion::Drop => zenoh::qos::CongestionControl::Drop,
+        }
+    }
+}
+
 impl<T: Message> TypedPublisher<T> {
     /// Declares a publisher on `key` (build it with `isfm_proto::topics`),
     /// with [`declare_publisher`]'s settings.
     pub async fn new(session: &zenoh::Session, key: String) -> Result<Self, BusError> {
-        let publisher = declare_publisher(session, &key).await?;
+        Self::with_congestion(session, key, Congestion::Block).await
+    }
+
+    /// Declares a publisher on `key` that, when a reader cannot keep up,
+    /// does as `congestion` says.
+    pub async fn with_congestion(
+        session: &zenoh::Session,
+        key: String,
+        congestion: Congestion,
+    ) -> Result<Self, BusError> {
+        let publisher = declare_publisher_with(session, &key, congestion).await?;
         Ok(TypedPublisher {
             publisher,
+            dropping: None,
             key,
             seq: 0,
             counters: None,
             _type: PhantomData,
         })
+    }
+
+    /// Declares a publisher on `key` that chooses at each put what to do
+    /// with a reader that cannot keep up ([`TypedPublisher::put_as`]): a
+    /// service whose pace its inputs set (the estimator) waits for slow
+    /// readers when its inputs come flat out and drops for them when they
+    /// come at a clock's pace.
+    pub async fn adaptive(session: &zenoh::Session, key: String) -> Result<Self, BusError> {
+        let mut p = Self::with_congestion(session, key, Congestion::Block).await?;
+        p.dropping = Some(declare_publisher_with(session, &p.key, Congestion::Drop).await?);
+        Ok(p)
+    }
+
+    /// Encodes and publishes one message as `congestion` says (on a
+    /// publisher that is not [`TypedPublisher::adaptive`], as declared).
+    pub async fn put_as(&mut self, msg: &T, congestion: Congestion) -> Result<(), BusError> {
+        let bytes = isfm_proto::encode(self.seq, msg)?;
+        self.send(bytes, congestion == Congestion::Drop).await
     }
 
     /// Counts every message put as `published` on `counters`.
@@ -64,7 +119,16 @@ impl<T: Message> TypedPublisher<T> {
     /// Publishes bytes already encoded (replay, or tests that send
     /// malformed payloads on purpose). Still takes a sequence number.
     pub async fn put_encoded(&mut self, bytes: Vec<u8>) -> Result<(), BusError> {
-        self.publisher.put(bytes).await.map_err(|e| BusError::Put {
+        self.send(bytes, false).await
+    }
+
+    /// Puts on the dropping publisher when asked and there is one.
+    async fn send(&mut self, bytes: Vec<u8>, dropping: bool) -> Result<(), BusError> {
+        let publisher = match (&self.dropping, dropping) {
+            (Some(d), true) => d,
+            _ => &self.publisher,
+        };
+        publisher.put(bytes).await.map_err(|e| BusError::Put {
             key: self.key.clone(),
             reason: e.to_string(),
         })?;
@@ -104,18 +168,28 @@ impl<T: Message> TypedPublisher<T> {
 /// Declares an untyped publisher on `key`, for services that forward wire
 /// bytes (replay).
 ///
-/// Congestion control is `Block`: when the link is full the put waits
-/// instead of dropping the message (Zenoh's default). A flat-out replay
-/// then runs as fast as the consumers, and a sensor stream is never thinned
-/// silently; the latency this costs shows on the consumer's health as
-/// lateness.
+/// Congestion control is [`Congestion::Block`]: when a link is full the
+/// put waits instead of dropping the message (Zenoh's default), so a
+/// flat-out replay runs as fast as the consumers. A source at a clock's
+/// pace declares [`Congestion::Drop`] instead ([`declare_publisher_with`],
+/// [`crate::Pacing::congestion`]): a stalled reader would otherwise hold
+/// every other one back for seconds, until Zenoh closes its link.
 pub async fn declare_publisher(
     session: &zenoh::Session,
     key: &str,
 ) -> Result<Publisher<'static>, BusError> {
+    declare_publisher_with(session, key, Congestion::Block).await
+}
+
+/// Declares an untyped publisher on `key` with the given [`Congestion`].
+pub async fn declare_publisher_with(
+    session: &zenoh::Session,
+    key: &str,
+    congestion: Congestion,
+) -> Result<Publisher<'static>, BusError> {
     session
         .declare_publisher(key.to_owned())
-        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .congestion_control(congestion.zenoh())
         .await
         .map_err(|e| BusError::Declare {
             key: key.to_owned(),

@@ -66,6 +66,49 @@ pub const SERVICE: &str = "estimator";
 /// filter starts over with it.
 pub const RESET_AFTER_BACKWARDS: Duration = Duration::from_secs(1);
 
+/// See [`ServiceOptions::slow_readers`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SlowReaders {
+    /// Wait while the inputs come faster than real time, drop otherwise.
+    Auto,
+    /// Always wait.
+    Wait,
+    /// Always drop.
+    Drop,
+}
+
+/// How fast the IMU's sensor time goes against the wall clock, measured
+/// over about a second: faster than real time means a replay, whose
+/// readers set the pace.
+#[derive(Debug, Default)]
+struct PaceMeter {
+    window: Option<(Instant, i64)>,
+    fast: Option<bool>,
+}
+
+impl PaceMeter {
+    fn imu(&mut self, stamp_ns: i64) {
+        let now = Instant::now();
+        let Some((t0, s0)) = self.window else {
+            self.window = Some((now, stamp_ns));
+            return;
+        };
+        let wall = now.duration_since(t0).as_secs_f64();
+        if wall >= 1.0 {
+            let sensor = (stamp_ns - s0) as f64 * 1e-9;
+            self.fast = Some(sensor > 1.5 * wall);
+            self.window = Some((now, stamp_ns));
+        }
+    }
+
+    /// Until a second has been measured, yes: a replay's first second
+    /// must not be lost, and a vehicle's is not yet busy.
+    fn faster_than_real_time(&self) -> bool {
+        self.fast.unwrap_or(true)
+    }
+}
+
 /// A jump of the IMU clock of more than [`RESET_AFTER_BACKWARDS`] either
 /// way is believed only when the next sample goes on from it.
 fn jump_bound_ns() -> i64 {
@@ -121,6 +164,9 @@ pub struct EstimatorConfig {
     pub fast_state: bool,
     /// Sensor time between two calibration messages.
     pub calibration_period: Duration,
+    /// What the state and calibration publishers do with a reader that
+    /// cannot keep up.
+    pub slow_readers: SlowReaders,
     /// Where to send [`Diagnostic`]s, if anywhere (`isfm demo`'s plots).
     pub diagnostics: Option<std::sync::mpsc::Sender<Diagnostic>>,
 }
@@ -140,6 +186,7 @@ impl EstimatorConfig {
             state_decimation: 1,
             fast_state: true,
             calibration_period: Duration::from_secs(1),
+            slow_readers: SlowReaders::Auto,
             diagnostics: None,
         }
     }
@@ -225,6 +272,8 @@ struct Worker {
     warmup: Option<Warmup>,
     /// Shared with the `state/fast` callback.
     predictor: Arc<Mutex<Predictor>>,
+    /// How fast the inputs come, for [`SlowReaders::Auto`].
+    pace: PaceMeter,
 }
 
 impl Worker {
@@ -244,11 +293,23 @@ impl Worker {
             .unwrap_or_else(PoisonError::into_inner)
     }
 
+    /// What the state and calibration publishers do now with a reader
+    /// that cannot keep up.
+    fn congestion(&self) -> isfm_bus::Congestion {
+        match self.config.slow_readers {
+            SlowReaders::Wait => isfm_bus::Congestion::Block,
+            SlowReaders::Drop => isfm_bus::Congestion::Drop,
+            SlowReaders::Auto if self.pace.faster_than_real_time() => isfm_bus::Congestion::Block,
+            SlowReaders::Auto => isfm_bus::Congestion::Drop,
+        }
+    }
+
     /// Takes an input from the bus, refusing a stamp far from the IMU's
     /// clock that nothing confirms (see [`crate::clock`]).
     fn take(&mut self, input: Input) {
         let frame = match input {
             Input::Imu(s) => {
+                self.pace.imu(s.stamp_ns);
                 let pass = match self.clock.take(s) {
                     ClockStep::Pass(pass) => pass,
                     ClockStep::Held => Vec::new(),
@@ -485,12 +546,12 @@ impl Worker {
                         self.predictor().set_base(est.clone());
                     }
                     if due_state {
-                        self.states.put(&est).await?;
+                        self.states.put_as(&est, self.congestion()).await?;
                     }
                     if due_calibration {
                         self.last_calibration_ns = Some(s.stamp_ns);
                         let cal = CalibrationEstimate::from_state(&est, &self.config.intrinsics);
-                        self.calibration.put(&cal).await?;
+                        self.calibration.put_as(&cal, self.congestion()).await?;
                         self.counters.set_status(status_line(&est));
                     }
                     self.last = Some(est);
@@ -569,12 +630,13 @@ pub async fn run(
         filter: Worker::new_filter(&config),
         reorder: Reorderer::new(config.reorder_window),
         clock: ImuClock::new(jump_bound_ns()),
-        states: TypedPublisher::new(session, topics::state(&v))
+        states: TypedPublisher::adaptive(session, topics::state(&v))
             .await?
             .with_counters(&counters),
-        calibration: TypedPublisher::new(session, topics::calibration(&v))
+        calibration: TypedPublisher::adaptive(session, topics::calibration(&v))
             .await?
             .with_counters(&counters),
+        pace: PaceMeter::default(),
         counters: counters.clone(),
         config,
         imu_used: 0,
@@ -744,6 +806,14 @@ pub struct ServiceOptions {
     pub fast_state: bool,
     /// Sensor time between two calibration messages, s.
     pub calibration_period_s: f64,
+    /// A reader of the state and calibration that cannot keep up:
+    /// `wait` for it (it loses nothing, and holds the estimator back),
+    /// `drop` its messages (it counts them as sequence gaps; a stalled
+    /// logger cannot stall the vehicle's estimate), or `auto`: wait while
+    /// the inputs come faster than real time (a flat-out replay, whose
+    /// recording should be whole), drop while they come at their clock's
+    /// pace (a vehicle).
+    pub slow_readers: SlowReaders,
 }
 
 impl Default for ServiceOptions {
@@ -753,6 +823,7 @@ impl Default for ServiceOptions {
             state_decimation: 1,
             fast_state: true,
             calibration_period_s: 1.0,
+            slow_readers: SlowReaders::Auto,
         }
     }
 }
@@ -821,6 +892,7 @@ impl EstimatorArgs {
         config.fast_state = service.fast_state;
         config.calibration_period = period;
         config.startup = settings.startup;
+        config.slow_readers = service.slow_readers;
         Ok(config)
     }
 }

@@ -196,10 +196,13 @@ async fn publish(
     counters: &HealthCounters,
     mut shutdown: Shutdown,
 ) -> Result<bool, IngestError> {
-    let mut publisher =
-        TypedPublisher::<ImuSample>::new(session, isfm_proto::topics::imu(&config.vehicle))
-            .await?
-            .with_counters(counters);
+    let mut publisher = TypedPublisher::<ImuSample>::with_congestion(
+        session,
+        isfm_proto::topics::imu(&config.vehicle),
+        config.pacing.congestion(),
+    )
+    .await?
+    .with_counters(counters);
     let mut drain =
         isfm_bus::Drain::start(session, &config.vehicle, SERVICE, config.drain_timeout).await?;
     publisher

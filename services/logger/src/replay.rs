@@ -181,7 +181,8 @@ pub async fn replay_recording(
             None => m.key.clone(),
         };
         if !publishers.contains_key(&key) {
-            let p = isfm_bus::declare_publisher(session, &key).await?;
+            let p =
+                isfm_bus::declare_publisher_with(session, &key, config.pacing.congestion()).await?;
             publishers.insert(key.clone(), p);
         }
         let Some(publisher) = publishers.get(&key) else {

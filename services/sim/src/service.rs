@@ -152,9 +152,15 @@ impl Publishers {
         counters: &HealthCounters,
     ) -> Result<Publishers, SimServiceError> {
         let v = &config.vehicle;
+        // Following a live IMU is a clock's pace too.
+        let congestion = if config.follow_imu {
+            isfm_bus::Congestion::Drop
+        } else {
+            config.pacing.congestion()
+        };
         let imu = match config.wants(Stream::Imu) {
             true => Some(
-                TypedPublisher::new(session, topics::imu(v))
+                TypedPublisher::with_congestion(session, topics::imu(v), congestion)
                     .await?
                     .with_counters(counters),
             ),
@@ -162,7 +168,7 @@ impl Publishers {
         };
         let truth = match config.wants(Stream::Groundtruth) {
             true => Some(
-                TypedPublisher::new(session, topics::groundtruth(v))
+                TypedPublisher::with_congestion(session, topics::groundtruth(v), congestion)
                     .await?
                     .with_counters(counters),
             ),
@@ -172,9 +178,10 @@ impl Publishers {
         if config.wants(Stream::Features) {
             for n in 0..sim.cameras.len() {
                 let n = u8::try_from(n).unwrap_or(u8::MAX);
-                let p = TypedPublisher::new(session, topics::features(v, n))
-                    .await?
-                    .with_counters(counters);
+                let p =
+                    TypedPublisher::with_congestion(session, topics::features(v, n), congestion)
+                        .await?
+                        .with_counters(counters);
                 frames.insert(n, p);
             }
         }

@@ -320,10 +320,19 @@ async fn pipeline(
     shutdown: Shutdown,
 ) -> Result<bool, ServiceError> {
     let camera = config.camera;
-    let mut publisher =
-        TypedPublisher::<FeatureFrame>::new(session, topics::features(&config.vehicle, camera))
-            .await?
-            .with_counters(counters);
+    // Live images come at the camera's pace: a stalled reader of the
+    // features must not hold the tracker back.
+    let congestion = match jobs {
+        Some(_) => config.pacing.congestion(),
+        None => isfm_bus::Congestion::Drop,
+    };
+    let mut publisher = TypedPublisher::<FeatureFrame>::with_congestion(
+        session,
+        topics::features(&config.vehicle, camera),
+        congestion,
+    )
+    .await?
+    .with_counters(counters);
     // Declared before waiting for subscribers, so that no image published
     // meanwhile is missed.
     let source = match jobs {
