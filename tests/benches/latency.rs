@@ -74,15 +74,20 @@ async fn latency(
     frames: &[FeatureFrame],
     filtered: bool,
 ) -> Latencies {
-    let mut imu_pub = TypedPublisher::<ImuSample>::new(session, topics::imu(v))
-        .await
-        .expect("imu publisher");
+    // As a live source publishes: at a clock's pace, dropping for a
+    // reader that stalls rather than waiting for it.
+    let congestion = Pacing::Rate(1.0).congestion();
+    let mut imu_pub =
+        TypedPublisher::<ImuSample>::with_congestion(session, topics::imu(v), congestion)
+            .await
+            .expect("imu publisher");
     let mut frame_pubs: BTreeMap<u8, TypedPublisher<FeatureFrame>> = BTreeMap::new();
     for f in frames {
         if let Entry::Vacant(slot) = frame_pubs.entry(f.camera) {
-            let p = TypedPublisher::new(session, topics::features(v, f.camera))
-                .await
-                .expect("features publisher");
+            let p =
+                TypedPublisher::with_congestion(session, topics::features(v, f.camera), congestion)
+                    .await
+                    .expect("features publisher");
             slot.insert(p);
         }
     }
@@ -276,6 +281,48 @@ fn main() {
             s.imu.len(),
             s.frames.len(),
         );
+        drop(_est);
+
+        // 2b. The same with a logger recording everything that stops
+        // (SIGSTOP) 5 s in, for 20 s: the vehicle must not notice.
+        let s30 = sim(30.0);
+        let data30 = dir.path().join("generic30");
+        isfm_sim::write_dataset(&data30, &s30).expect("write dataset");
+        let v = vehicle("bench-stall");
+        let _est = estimator(&session, &ep, &v, Some(&data30)).await;
+        let mut logger_health = health_of(&session, &v, "logger").await;
+        let rec = dir.path().join("stalled.mcap");
+        let logger = Service::start(
+            "logger",
+            &["logger", "--output", rec.to_str().expect("utf-8 path")],
+            &ep,
+            &v,
+        );
+        health_until(&mut logger_health, "the logger recording", |h| {
+            h.status.starts_with("recording")
+        })
+        .await;
+        // The fault's own timing, not a synchronisation.
+        let stall = tokio::spawn(async move {
+            tokio::time::sleep(Duration::from_secs(5)).await;
+            logger.signal("-STOP");
+            tokio::time::sleep(Duration::from_secs(20)).await;
+            logger.signal("-CONT");
+            logger
+        });
+        let lat = latency(&session, &v, &s30.imu, &s30.frames, true).await;
+        lat.report(
+            "IMU + features 20 Hz, real time, logger stopped for 20 s",
+            s30.imu.len(),
+            s30.frames.len(),
+        );
+        let logger = stall.await.expect("stall task");
+        let stopped = health_until(&mut logger_health, "the logger resumed", |h| {
+            h.dropped.iter().any(|c| c.cause == "gap")
+        })
+        .await;
+        println!("  the logger, resumed: {}", stopped.summary());
+        drop(logger);
         drop(_est);
 
         // 3. Throughput: 60 s of the generic scenario, flat out.

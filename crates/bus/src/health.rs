@@ -154,7 +154,10 @@ pub async fn publish_health(
     mut shutdown: Shutdown,
 ) -> Result<(), BusError> {
     let key = isfm_proto::topics::health(&vehicle, counters.service());
-    let mut publisher = TypedPublisher::<Health>::new(&session, key).await?;
+    // Periodic: a reader that stalls loses one (it sees the gap), and the
+    // service never waits for it.
+    let mut publisher =
+        TypedPublisher::<Health>::with_congestion(&session, key, crate::Congestion::Drop).await?;
     let mut tick = tokio::time::interval(HEALTH_PERIOD);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
