@@ -59,6 +59,9 @@ pub struct ZenohArgs {
     #[arg(short = 'e', long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
     /// An endpoint to listen on, e.g. `tcp/0.0.0.0:7447`; repeatable.
+    /// Without it and without a file, a peer listens on loopback only
+    /// (`tcp/127.0.0.1:0`, a router on `tcp/127.0.0.1:7447`): nothing is
+    /// reachable from another host unless a flag or the file says so.
     #[arg(short = 'l', long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
     /// Disable multicast scouting (the same as `--scouting off`): peers are
@@ -66,8 +69,9 @@ pub struct ZenohArgs {
     /// without multicast need it.
     #[arg(long, conflicts_with = "scouting")]
     pub no_multicast_scouting: bool,
-    /// Multicast scouting on or off; the file's (or Zenoh's default, on)
-    /// when absent.
+    /// Multicast scouting on or off; the file's when absent, and off
+    /// without a file (Zenoh's own default, on, answers anyone on the
+    /// LAN).
     #[arg(long, value_enum, value_name = "on|off")]
     pub scouting: Option<OnOff>,
     /// Any other Zenoh config key as `KEY:JSON5VALUE`, e.g.
@@ -102,15 +106,29 @@ impl ZenohArgs {
         self.scouting.map(|s| s == OnOff::On)
     }
 
-    /// Builds the Zenoh configuration: the file (or Zenoh's defaults), then
-    /// each flag on top. Every error names the file or key at fault.
+    /// Builds the Zenoh configuration: the file (or, without one, Zenoh's
+    /// defaults closed down to loopback: no multicast scouting, listening
+    /// on 127.0.0.1 only), then each flag on top. Every error names the
+    /// file or key at fault.
     pub fn to_config(&self) -> Result<zenoh::Config, BusError> {
         let mut config = match &self.zenoh_config {
             Some(path) => zenoh::Config::from_file(path).map_err(|e| BusError::ConfigFile {
                 path: path.clone(),
                 reason: e.to_string(),
             })?,
-            None => zenoh::Config::default(),
+            None => {
+                let mut c = zenoh::Config::default();
+                insert(&mut c, "scouting/multicast/enabled", "false")?;
+                let local = match self.mode {
+                    Some(Mode::Router) => Some("tcp/127.0.0.1:7447"),
+                    Some(Mode::Client) => None,
+                    Some(Mode::Peer) | None => Some("tcp/127.0.0.1:0"),
+                };
+                if let Some(ep) = local {
+                    insert(&mut c, "listen/endpoints", &json_list(&[ep.to_owned()]))?;
+                }
+                c
+            }
         };
         if let Some(mode) = self.mode {
             insert(&mut config, "mode", &json_string(mode.as_str()))?;
@@ -206,6 +224,44 @@ mod tests {
             "false"
         );
         assert_eq!(cli.zenoh.vehicle.as_str(), "mav-2");
+    }
+
+    #[test]
+    fn without_a_file_nothing_is_open_beyond_loopback() {
+        let peer = ZenohArgs::default().to_config().unwrap();
+        assert_eq!(
+            peer.get_json("scouting/multicast/enabled").unwrap(),
+            "false"
+        );
+        let listen = peer.get_json("listen/endpoints").unwrap();
+        assert!(
+            listen.contains("tcp/127.0.0.1:0")
+                && !listen.contains("[::]")
+                && !listen.contains("0.0.0.0"),
+            "{listen}"
+        );
+        let router = ZenohArgs {
+            mode: Some(Mode::Router),
+            ..ZenohArgs::default()
+        };
+        let listen = router
+            .to_config()
+            .unwrap()
+            .get_json("listen/endpoints")
+            .unwrap();
+        assert!(listen.contains("tcp/127.0.0.1:7447"), "{listen}");
+        // The flags open what they say.
+        let open = ZenohArgs {
+            listen: vec!["tcp/0.0.0.0:7447".to_owned()],
+            scouting: Some(OnOff::On),
+            ..ZenohArgs::default()
+        };
+        let c = open.to_config().unwrap();
+        assert!(c
+            .get_json("listen/endpoints")
+            .unwrap()
+            .contains("0.0.0.0:7447"));
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "true");
     }
 
     #[test]
