@@ -575,3 +575,75 @@ async fn flat_out_nothing_is_lost_at_the_end() {
     assert_eq!(h.received, 12_001 + 1_201, "{h:?}");
     assert!(h.dropped.iter().all(|c| c.cause != "gap"), "{h:?}");
 }
+
+/// issue 26: a gap in the input (a router restart, a lost link) restarts
+/// the estimator's motion instead of diverging it, and its health says so.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gap_in_the_input_restarts_the_motion_on_the_bus() {
+    let _machine = crate::util::sharing_the_machine().await;
+    let HandFed {
+        sim,
+        session,
+        v,
+        mut states,
+        est,
+        mut imu,
+        mut frames,
+        _dir,
+    } = hand_fed("input-gap", 12.0, 9, &["--no-fast-state"]).await;
+    let mut health = crate::util::health_of(&session, &v, "estimator").await;
+    // Three seconds of nothing from 5 s on, as a router restart leaves.
+    let in_gap = |t: i64| (5_000_000_000..8_000_000_000).contains(&t);
+    let mut f = sim
+        .frames
+        .iter()
+        .filter(|fr| !in_gap(fr.stamp_ns))
+        .peekable();
+    for s in sim.imu.iter().filter(|s| !in_gap(s.stamp_ns)) {
+        while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
+            frames.put(fr).await.unwrap();
+        }
+        imu.put(s).await.unwrap();
+    }
+    for fr in f {
+        frames.put(fr).await.unwrap();
+    }
+    let last_stamp = sim.imu.last().map_or(0, |s| s.stamp_ns);
+    let first = next(&mut states, "the first state", |_| true).await;
+    let restarted = std::cell::Cell::new(false);
+    let last = next(&mut states, "the last state", |s| {
+        restarted.set(restarted.get() || s.flags.contains(StatusFlags::MOTION_RESTARTED));
+        s.stamp_ns == last_stamp
+    })
+    .await;
+    let restarted = restarted.get();
+    let truth_at = |t: i64| {
+        sim.groundtruth
+            .iter()
+            .min_by_key(|g| (g.stamp_ns - t).abs())
+            .map(|g| pose(&g.world_from_body))
+            .expect("ground truth")
+    };
+    let moved = truth_at(first.stamp_ns).inverse() * truth_at(last_stamp);
+    let err = (pose(&last.world_from_body).translation.vector - moved.translation.vector).norm();
+    let speed = nalgebra::Vector3::from(last.velocity_world_m_s).norm();
+    // Propagated across in one step, the same gap left the state at
+    // hundreds of metres and m/s; carried across, the pose is a guess of
+    // about the distance the body went in the gap.
+    assert!(err < 5.0, "final position {err} m off");
+    assert!(speed < 5.0, "final speed {speed} m/s");
+    assert!(restarted, "no state said MOTION_RESTARTED");
+    est.signal("-INT");
+    let h = health_until(&mut health, "the estimator's last health", |h| {
+        h.status.starts_with("stopped")
+    })
+    .await;
+    let count = |cause: &str| {
+        h.dropped
+            .iter()
+            .find(|c| c.cause == cause)
+            .map_or(0, |c| c.count)
+    };
+    assert_eq!(count("input_gap"), 1, "{h:?}");
+    assert_eq!(count("restart"), 0, "{h:?}");
+}
