@@ -354,34 +354,24 @@ async fn estimator_service_calibrates_from_an_identity_prior() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_pause_in_the_input_does_not_end_the_hand_eye_warm_up() {
     let _machine = crate::util::sharing_the_machine().await;
-    let HandFed {
-        sim,
-        mut states,
-        mut imu,
-        mut frames,
-        _dir,
-        est: _est,
-        // The publishers need their session open.
-        session: _session,
-        ..
-    } = hand_fed(
+    let mut t = hand_fed(
         "handeye-pause",
         20.0,
         6,
         &["--calib-prior", "identity", "--no-fast-state"],
     )
     .await;
-    let reference = sim.cameras[0].body_from_camera;
+    let reference = t.sim.cameras[0].body_from_camera;
     const PAUSE_AT_NS: i64 = 4_000_000_000;
     let mut paused = false;
-    let mut f = sim.frames.iter().peekable();
-    for s in &sim.imu {
+    let mut f = t.sim.frames.iter().peekable();
+    for s in &t.sim.imu {
         // As a real source: the IMU sample of a frame's instant before the
         // frame (a sample after a released frame of its stamp is late).
         while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
-            frames.put(fr).await.unwrap();
+            t.frames.put(fr).await.unwrap();
         }
-        imu.put(s).await.unwrap();
+        t.imu.put(s).await.unwrap();
         if !paused && s.stamp_ns >= PAUSE_AT_NS {
             // The input itself, not a synchronisation: a source that
             // stalls right after a frame's instant, while the estimator
@@ -391,13 +381,13 @@ async fn a_pause_in_the_input_does_not_end_the_hand_eye_warm_up() {
         }
     }
     for fr in f {
-        frames.put(fr).await.unwrap();
+        t.frames.put(fr).await.unwrap();
     }
-    let samples = sim.imu.len() - WARM_UP;
+    let samples = t.sim.imu.len() - WARM_UP;
     let mut est: Vec<StateEstimate> = Vec::with_capacity(samples);
     within("every state", async {
         while est.len() < samples {
-            est.push(states.recv().await.expect("session open").payload);
+            est.push(t.states.recv().await.expect("session open").payload);
         }
     })
     .await;
@@ -420,9 +410,10 @@ async fn a_pause_in_the_input_does_not_end_the_hand_eye_warm_up() {
 struct HandFed {
     _dir: tempfile::TempDir,
     sim: isfm_sim::SimOutput,
-    session: zenoh::Session,
-    v: isfm_proto::VehicleId,
+    /// Held open: the publishers and subscribers live on it.
+    _session: zenoh::Session,
     states: TypedSubscriber<StateEstimate>,
+    health: TypedSubscriber<isfm_proto::Health>,
     est: Service,
     imu: isfm_bus::TypedPublisher<isfm_proto::ImuSample>,
     frames: isfm_bus::TypedPublisher<isfm_proto::FeatureFrame>,
@@ -445,6 +436,7 @@ async fn hand_fed(name: &str, duration_s: f64, seed: u64, args: &[&str]) -> Hand
     let states = TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v), &counters)
         .await
         .unwrap();
+    let health = crate::util::health_of(&session, &v, "estimator").await;
     let est = crate::util::start_estimator_with(&session, &ep, &v, &data, args).await;
     let imu = TypedPublisher::new(&session, topics::imu(&v))
         .await
@@ -461,13 +453,46 @@ async fn hand_fed(name: &str, duration_s: f64, seed: u64, args: &[&str]) -> Hand
     HandFed {
         _dir: dir,
         sim,
-        session,
-        v,
+        _session: session,
         states,
+        health,
         est,
         imu,
         frames,
     }
+}
+
+impl HandFed {
+    /// How far the state `last` is from the truth, in the estimator's
+    /// world (the IMU frame at its first state `first`), m.
+    fn position_error(&self, first: &StateEstimate, last: &StateEstimate) -> f64 {
+        let truth_at = |t: i64| {
+            self.sim
+                .groundtruth
+                .iter()
+                .min_by_key(|g| (g.stamp_ns - t).abs())
+                .map(|g| pose(&g.world_from_body))
+                .expect("ground truth")
+        };
+        let moved = truth_at(first.stamp_ns).inverse() * truth_at(last.stamp_ns);
+        (pose(&last.world_from_body).translation.vector - moved.translation.vector).norm()
+    }
+
+    /// Stops the estimator and returns its last health.
+    async fn stop(&mut self) -> isfm_proto::Health {
+        self.est.signal("-INT");
+        health_until(&mut self.health, "the estimator's last health", |h| {
+            h.status.starts_with("stopped")
+        })
+        .await
+    }
+}
+
+/// How many of `cause` a health list counts.
+fn count(list: &[isfm_proto::CauseCount], cause: &str) -> u64 {
+    list.iter()
+        .find(|c| c.cause == cause)
+        .map_or(0, |c| c.count)
 }
 
 /// issue 26: stamps far from the stream's clock are refused and counted,
@@ -475,67 +500,42 @@ async fn hand_fed(name: &str, duration_s: f64, seed: u64, args: &[&str]) -> Hand
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stamps_far_from_the_clock_are_refused_and_counted() {
     let _machine = crate::util::sharing_the_machine().await;
-    let HandFed {
-        sim,
-        session,
-        v,
-        mut states,
-        est,
-        mut imu,
-        mut frames,
-        _dir,
-    } = hand_fed("hostile-stamps", 6.0, 8, &["--no-fast-state"]).await;
-    let mut health = crate::util::health_of(&session, &v, "estimator").await;
+    let mut t = hand_fed("hostile-stamps", 6.0, 8, &["--no-fast-state"]).await;
     const FAR_NS: i64 = 1_000_000_000_000;
-    let mut f = sim.frames.iter().peekable();
-    for (i, s) in sim.imu.iter().enumerate() {
+    let mut f = t.sim.frames.iter().peekable();
+    for (i, s) in t.sim.imu.iter().enumerate() {
         while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
-            frames.put(fr).await.unwrap();
+            t.frames.put(fr).await.unwrap();
         }
-        imu.put(s).await.unwrap();
+        t.imu.put(s).await.unwrap();
         // One sample 1000 s ahead, one 3 s back (enough to start the
         // filter over, were it believed), one frame 1000 s ahead.
         match i {
             400 | 1000 => {
                 let mut bad = *s;
                 bad.stamp_ns += if i == 400 { FAR_NS } else { -3_000_000_000 };
-                imu.put(&bad).await.unwrap();
+                t.imu.put(&bad).await.unwrap();
             }
             600 => {
-                let mut bad = sim.frames[0].clone();
+                let mut bad = t.sim.frames[0].clone();
                 bad.stamp_ns = s.stamp_ns + FAR_NS;
-                frames.put(&bad).await.unwrap();
+                t.frames.put(&bad).await.unwrap();
             }
             _ => {}
         }
     }
     for fr in f {
-        frames.put(fr).await.unwrap();
+        t.frames.put(fr).await.unwrap();
     }
-    let last_stamp = sim.imu.last().map_or(0, |s| s.stamp_ns);
-    let first = next(&mut states, "the first state", |_| true).await;
-    let last = next(&mut states, "the last state", |s| s.stamp_ns == last_stamp).await;
-    let truth_at = |t: i64| {
-        sim.groundtruth
-            .iter()
-            .min_by_key(|g| (g.stamp_ns - t).abs())
-            .map(|g| pose(&g.world_from_body))
-            .expect("ground truth")
-    };
-    // The estimator's world is the IMU frame at its start.
-    let moved = truth_at(first.stamp_ns).inverse() * truth_at(last_stamp);
-    let err = (pose(&last.world_from_body).translation.vector - moved.translation.vector).norm();
-    assert!(err < 0.5, "final position {err} m off");
-    est.signal("-INT");
-    let h = health_until(&mut health, "the estimator's last health", |h| {
-        h.status.starts_with("stopped")
+    let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
+    let first = next(&mut t.states, "the first state", |_| true).await;
+    let last = next(&mut t.states, "the last state", |s| {
+        s.stamp_ns == last_stamp
     })
     .await;
-    let count = |list: &[isfm_proto::CauseCount], cause: &str| {
-        list.iter()
-            .find(|c| c.cause == cause)
-            .map_or(0, |c| c.count)
-    };
+    let err = t.position_error(&first, &last);
+    assert!(err < 0.5, "final position {err} m off");
+    let h = t.stop().await;
     assert_eq!(count(&h.invalid, "future_stamp"), 2, "{h:?}");
     assert_eq!(count(&h.invalid, "past_stamp"), 1, "{h:?}");
     assert_eq!(count(&h.dropped, "restart"), 0, "{h:?}");
@@ -581,51 +581,34 @@ async fn flat_out_nothing_is_lost_at_the_end() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_gap_in_the_input_restarts_the_motion_on_the_bus() {
     let _machine = crate::util::sharing_the_machine().await;
-    let HandFed {
-        sim,
-        session,
-        v,
-        mut states,
-        est,
-        mut imu,
-        mut frames,
-        _dir,
-    } = hand_fed("input-gap", 12.0, 9, &["--no-fast-state"]).await;
-    let mut health = crate::util::health_of(&session, &v, "estimator").await;
+    let mut t = hand_fed("input-gap", 12.0, 9, &["--no-fast-state"]).await;
     // Three seconds of nothing from 5 s on, as a router restart leaves.
     let in_gap = |t: i64| (5_000_000_000..8_000_000_000).contains(&t);
-    let mut f = sim
+    let mut f = t
+        .sim
         .frames
         .iter()
         .filter(|fr| !in_gap(fr.stamp_ns))
         .peekable();
-    for s in sim.imu.iter().filter(|s| !in_gap(s.stamp_ns)) {
+    for s in t.sim.imu.iter().filter(|s| !in_gap(s.stamp_ns)) {
         while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
-            frames.put(fr).await.unwrap();
+            t.frames.put(fr).await.unwrap();
         }
-        imu.put(s).await.unwrap();
+        t.imu.put(s).await.unwrap();
     }
     for fr in f {
-        frames.put(fr).await.unwrap();
+        t.frames.put(fr).await.unwrap();
     }
-    let last_stamp = sim.imu.last().map_or(0, |s| s.stamp_ns);
-    let first = next(&mut states, "the first state", |_| true).await;
+    let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
+    let first = next(&mut t.states, "the first state", |_| true).await;
     let restarted = std::cell::Cell::new(false);
-    let last = next(&mut states, "the last state", |s| {
+    let last = next(&mut t.states, "the last state", |s| {
         restarted.set(restarted.get() || s.flags.contains(StatusFlags::MOTION_RESTARTED));
         s.stamp_ns == last_stamp
     })
     .await;
     let restarted = restarted.get();
-    let truth_at = |t: i64| {
-        sim.groundtruth
-            .iter()
-            .min_by_key(|g| (g.stamp_ns - t).abs())
-            .map(|g| pose(&g.world_from_body))
-            .expect("ground truth")
-    };
-    let moved = truth_at(first.stamp_ns).inverse() * truth_at(last_stamp);
-    let err = (pose(&last.world_from_body).translation.vector - moved.translation.vector).norm();
+    let err = t.position_error(&first, &last);
     let speed = nalgebra::Vector3::from(last.velocity_world_m_s).norm();
     // Propagated across in one step, the same gap left the state at
     // hundreds of metres and m/s; carried across, the pose is a guess of
@@ -633,17 +616,7 @@ async fn a_gap_in_the_input_restarts_the_motion_on_the_bus() {
     assert!(err < 5.0, "final position {err} m off");
     assert!(speed < 5.0, "final speed {speed} m/s");
     assert!(restarted, "no state said MOTION_RESTARTED");
-    est.signal("-INT");
-    let h = health_until(&mut health, "the estimator's last health", |h| {
-        h.status.starts_with("stopped")
-    })
-    .await;
-    let count = |cause: &str| {
-        h.dropped
-            .iter()
-            .find(|c| c.cause == cause)
-            .map_or(0, |c| c.count)
-    };
-    assert_eq!(count("input_gap"), 1, "{h:?}");
-    assert_eq!(count("restart"), 0, "{h:?}");
+    let h = t.stop().await;
+    assert_eq!(count(&h.dropped, "input_gap"), 1, "{h:?}");
+    assert_eq!(count(&h.dropped, "restart"), 0, "{h:?}");
 }
