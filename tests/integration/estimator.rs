@@ -411,7 +411,10 @@ struct HandFed {
     _dir: tempfile::TempDir,
     sim: isfm_sim::SimOutput,
     /// Held open: the publishers and subscribers live on it.
-    _session: zenoh::Session,
+    session: zenoh::Session,
+    ep: String,
+    v: isfm_proto::VehicleId,
+    data: std::path::PathBuf,
     states: TypedSubscriber<StateEstimate>,
     health: TypedSubscriber<isfm_proto::Health>,
     est: Service,
@@ -453,7 +456,10 @@ async fn hand_fed(name: &str, duration_s: f64, seed: u64, args: &[&str]) -> Hand
     HandFed {
         _dir: dir,
         sim,
-        _session: session,
+        session,
+        ep,
+        v,
+        data,
         states,
         health,
         est,
@@ -619,4 +625,119 @@ async fn a_gap_in_the_input_restarts_the_motion_on_the_bus() {
     let h = t.stop().await;
     assert_eq!(count(&h.dropped, "input_gap"), 1, "{h:?}");
     assert_eq!(count(&h.dropped, "restart"), 0, "{h:?}");
+}
+
+/// issue 26: an estimator killed with SIGKILL and started again with the
+/// same checkpoint goes on from its last pose and calibration, not from
+/// the origin and its prior.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_estimator_resumes_from_its_checkpoint() {
+    let _machine = crate::util::sharing_the_machine().await;
+    let ck_dir = tempfile::tempdir().unwrap();
+    let ck = ck_dir.path().join("estimator.ck");
+    let ck_arg = ck.to_str().expect("utf-8 path").to_owned();
+    // A prior 3° off: what the first run learnt must carry over.
+    let args = [
+        "--no-fast-state",
+        "--calib-prior",
+        "perturbed:3,0.05",
+        "--resume",
+        ck_arg.as_str(),
+    ];
+    let mut t = hand_fed("resume", 12.0, 10, &args).await;
+    const KILL_AT_NS: i64 = 6_000_000_000;
+    let (before, after): (Vec<_>, Vec<_>) = t
+        .sim
+        .imu
+        .iter()
+        .cloned()
+        .partition(|s| s.stamp_ns < KILL_AT_NS);
+    let feed = |imu: &[isfm_proto::ImuSample], from: i64, to: i64| {
+        let frames: Vec<_> = t
+            .sim
+            .frames
+            .iter()
+            .filter(|f| (from..to).contains(&f.stamp_ns))
+            .cloned()
+            .collect();
+        (imu.to_vec(), frames)
+    };
+    let (imu_a, frames_a) = feed(&before, 0, KILL_AT_NS);
+    let (imu_b, frames_b) = feed(&after, KILL_AT_NS, i64::MAX);
+    let mut f = frames_a.iter().peekable();
+    for s in &imu_a {
+        while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
+            t.frames.put(fr).await.unwrap();
+        }
+        t.imu.put(s).await.unwrap();
+    }
+    let last_fed = imu_a.last().map_or(0, |s| s.stamp_ns);
+    let first_old = next(&mut t.states, "the first state", |_| true).await;
+    let last_old = next(&mut t.states, "the state before the kill", |s| {
+        s.stamp_ns == last_fed
+    })
+    .await;
+    t.est.signal("-KILL");
+    assert!(!t.est.wait().await.success());
+    t.est = crate::util::start_estimator_with(&t.session, &t.ep, &t.v, &t.data, &args).await;
+    for (what, ready) in [
+        ("IMU", t.imu.wait_for_subscriber(crate::util::T).await),
+        (
+            "features",
+            t.frames.wait_for_subscriber(crate::util::T).await,
+        ),
+    ] {
+        assert!(ready.unwrap(), "the new estimator's {what} subscription");
+    }
+    let mut f = frames_b.iter().peekable();
+    for s in &imu_b {
+        while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
+            t.frames.put(fr).await.unwrap();
+        }
+        t.imu.put(s).await.unwrap();
+    }
+    let first_new = next(&mut t.states, "the first state after the restart", |_| true).await;
+    let last_stamp = imu_b.last().map_or(0, |s| s.stamp_ns);
+    let last_new = next(&mut t.states, "the last state", |s| {
+        s.stamp_ns == last_stamp
+    })
+    .await;
+    // In the old estimator's world: the truth moved on from where it
+    // started, and so must the new estimator's states.
+    let before_err = t.position_error(&first_old, &last_old);
+    let first_err = t.position_error(&first_old, &first_new);
+    let last_err = t.position_error(&first_old, &last_new);
+    let from_origin = pose(&last_old.world_from_body).translation.vector.norm();
+    eprintln!(
+        "resume: error before the kill {before_err:.3} m, first state after {first_err:.3} m \
+         ({:.2} s later), last {last_err:.3} m; the vehicle was {from_origin:.2} m from the origin",
+        (first_new.stamp_ns - last_old.stamp_ns) as f64 * 1e-9
+    );
+    assert!(
+        from_origin > 1.0,
+        "the test needs a vehicle away from the origin"
+    );
+    assert!(
+        first_err < 0.3,
+        "first state after the restart {first_err} m off"
+    );
+    assert!(last_err < 0.5, "last state {last_err} m off");
+    // The calibration carried over: the new run starts from what the old
+    // one learnt, not from its prior 3° off.
+    let truth = t.sim.cameras[0].body_from_camera;
+    let off = |s: &StateEstimate| {
+        s.cameras[0]
+            .body_from_camera
+            .to_nalgebra()
+            .expect("finite mounting")
+            .rotation
+            .angle_to(&truth.rotation)
+            .to_degrees()
+    };
+    let (old_off, new_off) = (off(&last_old), off(&first_new));
+    eprintln!("resume: mounting {old_off:.3}° off before the kill, {new_off:.3}° after");
+    assert!(
+        new_off < 0.5,
+        "the mounting starts {new_off}° off after the restart"
+    );
 }

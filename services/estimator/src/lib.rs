@@ -9,6 +9,7 @@
 pub mod clock;
 mod priors;
 pub mod reorder;
+pub mod resume;
 pub mod service;
 pub mod settings;
 

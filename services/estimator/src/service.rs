@@ -167,6 +167,13 @@ pub struct EstimatorConfig {
     /// What the state and calibration publishers do with a reader that
     /// cannot keep up.
     pub slow_readers: SlowReaders,
+    /// Where to checkpoint the latest state, every 50 ms of sensor time
+    /// ([`crate::resume`]).
+    pub checkpoint: Option<PathBuf>,
+    /// The pose in the world of a previous run at which this run's world
+    /// starts (resumed from its checkpoint): every state is expressed in
+    /// the old world, so that it goes on where the old one stopped.
+    pub old_from_new: Option<nalgebra::Isometry3<f64>>,
     /// Where to send [`Diagnostic`]s, if anywhere (`isfm demo`'s plots).
     pub diagnostics: Option<std::sync::mpsc::Sender<Diagnostic>>,
 }
@@ -187,6 +194,8 @@ impl EstimatorConfig {
             fast_state: true,
             calibration_period: Duration::from_secs(1),
             slow_readers: SlowReaders::Auto,
+            checkpoint: None,
+            old_from_new: None,
             diagnostics: None,
         }
     }
@@ -274,6 +283,7 @@ struct Worker {
     predictor: Arc<Mutex<Predictor>>,
     /// How fast the inputs come, for [`SlowReaders::Auto`].
     pace: PaceMeter,
+    checkpoint: Option<crate::resume::Checkpoint>,
 }
 
 impl Worker {
@@ -540,8 +550,19 @@ impl Worker {
                 // The base of `state/fast` follows every sample, whatever
                 // the decimation of `state`.
                 let fast = self.config.fast_state;
-                if due_state || due_calibration || fast {
-                    let est = self.filter.estimate();
+                let due_checkpoint = self.checkpoint.as_ref().is_some_and(|c| c.due(s.stamp_ns));
+                if due_state || due_calibration || fast || due_checkpoint {
+                    let mut est = self.filter.estimate();
+                    if let Some(t) = &self.config.old_from_new {
+                        crate::resume::reframe(&mut est, t);
+                    }
+                    // Before the state goes out: whoever has a state
+                    // knows the checkpoint is at most a period older.
+                    if due_checkpoint {
+                        if let Some(c) = &mut self.checkpoint {
+                            c.write(&est);
+                        }
+                    }
                     if fast {
                         self.predictor().set_base(est.clone());
                     }
@@ -637,6 +658,10 @@ pub async fn run(
             .await?
             .with_counters(&counters),
         pace: PaceMeter::default(),
+        checkpoint: config
+            .checkpoint
+            .clone()
+            .map(crate::resume::Checkpoint::new),
         counters: counters.clone(),
         config,
         imu_used: 0,
@@ -787,6 +812,12 @@ pub struct EstimatorArgs {
     /// reproduces.
     #[arg(long)]
     pub no_fast_state: bool,
+    /// Checkpoint the latest state to FILE every 50 ms of sensor time,
+    /// and start from it when it is there: a restarted estimator goes on
+    /// from its last pose, calibration, biases and time offset instead of
+    /// from nothing (gravity is found again from the accelerometer).
+    #[arg(long, value_name = "FILE")]
+    pub resume: Option<PathBuf>,
     /// How to reach the bus.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -862,7 +893,7 @@ impl EstimatorArgs {
         if sensors.is_empty() {
             tracing::warn!("no camera calibration (--dataset or --calib): inertial only");
         }
-        let cameras = crate::camera_priors(&sensors, &self.calib_prior, self.seed)?;
+        let mut cameras = crate::camera_priors(&sensors, &self.calib_prior, self.seed)?;
         let mut filter = FilterConfig {
             seed: self.seed,
             ..settings.filter.clone()
@@ -885,7 +916,29 @@ impl EstimatorArgs {
             service.state_decimation >= 1,
             "state_decimation must be 1 or more"
         );
+        let old_from_new = match &self.resume {
+            None => None,
+            Some(path) => match crate::resume::read(path) {
+                Ok(Some(last)) => {
+                    let t = crate::resume::resume_from(&last, &mut filter, &mut cameras);
+                    tracing::info!(file = %path.display(), stamp_ns = last.stamp_ns,
+                        position = ?t.translation.vector.as_slice(),
+                        "resuming from the checkpoint");
+                    Some(t)
+                }
+                Ok(None) => {
+                    tracing::info!(file = %path.display(), "no checkpoint yet: starting afresh");
+                    None
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, "the checkpoint is unusable: starting afresh");
+                    None
+                }
+            },
+        };
         let mut config = EstimatorConfig::new(self.zenoh.vehicle.clone(), filter, cameras);
+        config.checkpoint = self.resume.clone();
+        config.old_from_new = old_from_new;
         config.intrinsics = sensors.iter().map(|(n, s)| (*n, s.intrinsics)).collect();
         config.reorder_window = window;
         config.state_decimation = service.state_decimation;
