@@ -324,27 +324,52 @@ fn make_certs(dir: &Path) -> Option<()> {
         ],
     ]
     .concat())?;
-    run(&[
-        "x509",
-        "-req",
-        "-in",
-        "router.csr",
-        "-CA",
-        "ca.pem",
-        "-CAkey",
-        "ca-key.pem",
-        "-CAcreateserial",
-        "-out",
-        "router.pem",
-        "-days",
-        "2",
-        "-extfile",
-        "ext.cnf",
-    ])
+    // Signed by the CA, with the extensions of `ext`.
+    let sign = |csr: &str, pem: &str, ext: &str| {
+        run(&[
+            "x509",
+            "-req",
+            "-in",
+            csr,
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca-key.pem",
+            "-CAcreateserial",
+            "-out",
+            pem,
+            "-days",
+            "2",
+            "-extfile",
+            ext,
+        ])
+    };
+    sign("router.csr", "router.pem", "ext.cnf")?;
+    // A certificate per client role, its common name the role the
+    // router's access control knows.
+    std::fs::write(
+        dir.join("client.cnf"),
+        "basicConstraints=CA:FALSE\nextendedKeyUsage=clientAuth\n",
+    )
+    .unwrap();
+    for (name, cn) in [("vehicle", "isfm-vehicle"), ("base", "isfm-base")] {
+        let key = format!("{name}-key.pem");
+        let csr = format!("{name}.csr");
+        let pem = format!("{name}.pem");
+        let subj = format!("/CN={cn}");
+        run(&[
+            &["req", "-nodes"][..],
+            &ec,
+            &["-keyout", &key, "-out", &csr, "-subj", &subj],
+        ]
+        .concat())?;
+        sign(&csr, &pem, "client.cnf")?;
+    }
+    Some(())
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn tls_configs_link_with_the_right_ca_only() {
+async fn mutual_tls_and_the_acl_let_only_the_vehicle_publish_its_sensors() {
     let dir = tempfile::tempdir().unwrap();
     if make_certs(dir.path()).is_none() {
         eprintln!("skipping: the openssl command is not installed");
@@ -375,26 +400,92 @@ async fn tls_configs_link_with_the_right_ca_only() {
     )
     .await
     .unwrap();
-    let client_args = |ca: String| ZenohArgs {
-        zenoh_config: Some(deploy("client-tls.json5")),
-        connect: vec![format!("tls/localhost:{port}")],
-        cfg: vec![
-            format!("transport/link/tls/root_ca_certificate:{ca}"),
+    // A client of the shipped config, trusting `ca`, with the certificate
+    // of `role` (none: mutual TLS off on its side).
+    let client_args = |ca: &str, role: Option<&str>| {
+        let mut cfg = vec![
+            format!("transport/link/tls/root_ca_certificate:{}", p(ca)),
             "connect/timeout_ms:3000".to_owned(),
-        ],
-        ..ZenohArgs::default()
+        ];
+        match role {
+            Some(r) => {
+                cfg.push(format!(
+                    "transport/link/tls/connect_certificate:{}",
+                    p(&format!("{r}.pem"))
+                ));
+                cfg.push(format!(
+                    "transport/link/tls/connect_private_key:{}",
+                    p(&format!("{r}-key.pem"))
+                ));
+            }
+            None => cfg.push("transport/link/tls/enable_mtls:false".to_owned()),
+        }
+        ZenohArgs {
+            zenoh_config: Some(deploy("client-tls.json5")),
+            connect: vec![format!("tls/localhost:{port}")],
+            cfg,
+            ..ZenohArgs::default()
+        }
     };
-    let client = within("tls client", isfm_bus::open(&client_args(p("ca.pem"))))
+    let open = |what: &'static str, args: ZenohArgs| async move {
+        within(what, isfm_bus::open(&args)).await
+    };
+    let vehicle = open("vehicle", client_args("ca.pem", Some("vehicle")))
         .await
         .unwrap();
-    assert_linked(&client, &router).await;
+    let base = open("base station", client_args("ca.pem", Some("base")))
+        .await
+        .unwrap();
+    let listener = open("listener", client_args("ca.pem", Some("base")))
+        .await
+        .unwrap();
+    // The vehicle's IMU reaches a base station.
+    assert_linked(&vehicle, &listener).await;
 
-    // A client that trusts another CA must not get through: the handshake
-    // fails and, a client being unable to reach its router, open fails.
-    let wrong = within(
+    // A base station's IMU on the vehicle's key does not: its health,
+    // which it may publish and which it sends after, does, so by the time
+    // it is there the forged sample would have been too.
+    let v = VehicleId::default();
+    let counters = HealthCounters::new("t");
+    let mut imu_sub = TypedSubscriber::<ImuSample>::new(&listener, topics::imu(&v), &counters)
+        .await
+        .unwrap();
+    let mut health_sub =
+        TypedSubscriber::<Health>::new(&listener, topics::health(&v, "logger"), &counters)
+            .await
+            .unwrap();
+    let mut forged = TypedPublisher::<ImuSample>::new(&base, topics::imu(&v))
+        .await
+        .unwrap();
+    let mut own = TypedPublisher::<Health>::new(&base, topics::health(&v, "logger"))
+        .await
+        .unwrap();
+    assert!(
+        within("the base's health matched", own.wait_for_subscriber(T))
+            .await
+            .unwrap()
+    );
+    within("put", forged.put(&imu(666))).await.unwrap();
+    within("put", own.put(&HealthCounters::new("logger").snapshot()))
+        .await
+        .unwrap();
+    within("the base's own health", health_sub.recv())
+        .await
+        .unwrap();
+    assert!(imu_sub.try_recv().is_none(), "a base station published IMU");
+
+    // Without a certificate, or trusting another CA: refused at the
+    // handshake, so a client cannot open.
+    let unauthenticated = open("client without a certificate", client_args("ca.pem", None)).await;
+    assert!(
+        unauthenticated.is_err(),
+        "a client without a certificate opened"
+    );
+    let wrong = open(
         "untrusting client",
-        isfm_bus::open(&client_args(p("other-ca.pem"))),
+        client_args("other-ca.pem", Some("vehicle")),
     )
     .await;
     assert!(wrong.is_err(), "a client without the CA opened a session");
+    drop(router);
 }
