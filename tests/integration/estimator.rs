@@ -718,7 +718,7 @@ async fn a_killed_estimator_resumes_from_its_checkpoint() {
         "the test needs a vehicle away from the origin"
     );
     assert!(
-        first_err < 0.3,
+        first_err < 0.1,
         "first state after the restart {first_err} m off"
     );
     assert!(last_err < 0.5, "last state {last_err} m off");

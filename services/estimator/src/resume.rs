@@ -9,9 +9,11 @@
 //! walking speed, centimetres. A new estimator given the same file starts from it: the
 //! cameras' mountings, the biases and the time offset as priors with
 //! their σ, the velocity, and its world continued from the last pose, so
-//! that its states go on where the old ones stopped. Gravity is found
-//! again from the accelerometer's window, as at any start: the vehicle may
-//! have turned while no estimator ran.
+//! that its states go on where the old ones stopped. Gravity too comes
+//! from the checkpoint when the first IMU sample after the restart is
+//! close to it in sensor time ([`ResumedGravity`]), with its σ widened by
+//! the turn the body may have made meanwhile; after a longer outage it is
+//! found again from the accelerometer's window, as at any start.
 
 use isfm_filter::{CameraPrior, FilterConfig};
 use isfm_proto::state::cov_index as ci;
@@ -76,6 +78,43 @@ impl Checkpoint {
     }
 }
 
+/// Gravity as the checkpoint had it, in the body frame at its instant:
+/// the new filter's world, if the body has not turned since.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ResumedGravity {
+    /// The checkpoint's time, ns.
+    pub stamp_ns: i64,
+    /// Gravity in the body frame then, m/s².
+    pub body_m_s2: [f64; 3],
+    /// Its σ per axis then, m/s².
+    pub sigma_m_s2: f64,
+    /// The body's rate of turn then, rad/s.
+    pub rate_rad_s: f64,
+}
+
+/// The longest sensor time between the checkpoint and the first sample
+/// after it over which the checkpoint's gravity is used, ns: beyond, the
+/// body may have turned by anything.
+pub const GRAVITY_FOR_NS: i64 = 1_000_000_000;
+
+impl ResumedGravity {
+    /// The prior for a first sample at `stamp_ns`, or `None` when it is
+    /// too far from the checkpoint (the accelerometer's window then).
+    pub fn prior(&self, stamp_ns: i64) -> Option<isfm_filter::GravityPrior> {
+        let dt_ns = stamp_ns.checked_sub(self.stamp_ns)?;
+        if !(0..=GRAVITY_FOR_NS).contains(&dt_ns) {
+            return None;
+        }
+        let g = Vector3::from(self.body_m_s2);
+        // Turned by rate × time, the vector moves by about |g| times that.
+        let turn = g.norm() * self.rate_rad_s * dt_ns as f64 * 1e-9;
+        Some(isfm_filter::GravityPrior::Known {
+            gravity_world_m_s2: g,
+            sigma_m_s2: self.sigma_m_s2.hypot(turn).max(1e-3),
+        })
+    }
+}
+
 /// Reads a checkpoint; `Ok(None)` when there is none yet.
 pub fn read(path: &Path) -> anyhow::Result<Option<StateEstimate>> {
     let bytes = match std::fs::read(path) {
@@ -103,12 +142,13 @@ fn sigma(est: &StateEstimate, first: usize) -> f64 {
 }
 
 /// Makes `filter` and `cameras` start from `est`; returns the pose the
-/// new filter's world starts at in the old one's.
+/// new filter's world starts at in the old one's, and gravity for a
+/// start close to the checkpoint.
 pub fn resume_from(
     est: &StateEstimate,
     filter: &mut FilterConfig,
     cameras: &mut [CameraPrior],
-) -> Isometry3<f64> {
+) -> (Isometry3<f64>, ResumedGravity) {
     let world_from_body = est
         .world_from_body
         .to_nalgebra()
@@ -138,7 +178,14 @@ pub fn resume_from(
     if est.time_offset_sigma_s.is_finite() && est.time_offset_sigma_s > 0.0 {
         filter.time_offset.sigma_s = est.time_offset_sigma_s;
     }
-    world_from_body
+    let gravity = ResumedGravity {
+        stamp_ns: est.stamp_ns,
+        body_m_s2: (world_from_body.rotation.inverse() * Vector3::from(est.gravity_world_m_s2))
+            .into(),
+        sigma_m_s2: sigma(est, ci::GRAVITY),
+        rate_rad_s: Vector3::from(est.angular_velocity_body_rad_s).norm(),
+    };
+    (world_from_body, gravity)
 }
 
 /// Expresses a state of the new filter's world in the old one:
@@ -233,6 +280,26 @@ mod tests {
         assert!((c(ci::POSITION + 1, ci::POSITION + 1) - 4.0).abs() < 1e-12);
         assert!((c(ci::POSITION, ci::POSITION) - 1.0).abs() < 1e-12);
         assert!((c(ci::ROTATION, ci::ROTATION) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_checkpoints_gravity_only_for_a_start_close_to_it() {
+        let g = ResumedGravity {
+            stamp_ns: 1_000_000_000,
+            body_m_s2: [0.0, 0.0, -9.81],
+            sigma_m_s2: 0.01,
+            rate_rad_s: 0.5,
+        };
+        let sigma = |t: i64| match g.prior(t) {
+            Some(isfm_filter::GravityPrior::Known { sigma_m_s2, .. }) => Some(sigma_m_s2),
+            _ => None,
+        };
+        // 5 ms on: about the checkpoint's σ; 0.5 s on, widened by the
+        // turn (9.81 × 0.5 × 0.5); over a second on, or before it: none.
+        assert!((sigma(1_005_000_000).unwrap() - 0.027).abs() < 0.002);
+        assert!((sigma(1_500_000_000).unwrap() - 2.45).abs() < 0.01);
+        assert!(sigma(2_500_000_000).is_none());
+        assert!(sigma(900_000_000).is_none());
     }
 
     #[test]

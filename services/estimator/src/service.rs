@@ -174,6 +174,8 @@ pub struct EstimatorConfig {
     /// starts (resumed from its checkpoint): every state is expressed in
     /// the old world, so that it goes on where the old one stopped.
     pub old_from_new: Option<nalgebra::Isometry3<f64>>,
+    /// Gravity from the checkpoint, for a first sample close to it.
+    pub resumed_gravity: Option<crate::resume::ResumedGravity>,
     /// Where to send [`Diagnostic`]s, if anywhere (`isfm demo`'s plots).
     pub diagnostics: Option<std::sync::mpsc::Sender<Diagnostic>>,
 }
@@ -196,6 +198,7 @@ impl EstimatorConfig {
             slow_readers: SlowReaders::Auto,
             checkpoint: None,
             old_from_new: None,
+            resumed_gravity: None,
             diagnostics: None,
         }
     }
@@ -320,6 +323,7 @@ impl Worker {
         let frame = match input {
             Input::Imu(s) => {
                 self.pace.imu(s.stamp_ns);
+                self.resume_gravity(s.stamp_ns);
                 let pass = match self.clock.take(s) {
                     ClockStep::Pass(pass) => pass,
                     ClockStep::Held => Vec::new(),
@@ -345,6 +349,30 @@ impl Worker {
             self.refuse_stamp(true);
         } else {
             self.take_in_order(Input::Frame(frame));
+        }
+    }
+
+    /// At the first IMU sample of a resumed run: gravity from the
+    /// checkpoint when the sample is close to it, so that the filter
+    /// starts at once with the tilt it had instead of waiting for the
+    /// accelerometer's window.
+    fn resume_gravity(&mut self, stamp_ns: i64) {
+        let Some(g) = self.config.resumed_gravity.take() else {
+            return;
+        };
+        if self.filter.is_initialized() {
+            return;
+        }
+        match g.prior(stamp_ns) {
+            Some(prior) => {
+                tracing::info!(?prior, "resuming with the checkpoint's gravity");
+                self.config.filter.gravity.prior = prior;
+                self.filter = Self::new_filter(&self.config);
+            }
+            None => tracing::info!(
+                gap_s = (stamp_ns - g.stamp_ns) as f64 * 1e-9,
+                "the checkpoint is too old for its gravity: from the accelerometer"
+            ),
         }
     }
 
@@ -916,11 +944,13 @@ impl EstimatorArgs {
             service.state_decimation >= 1,
             "state_decimation must be 1 or more"
         );
+        let mut resumed_gravity = None;
         let old_from_new = match &self.resume {
             None => None,
             Some(path) => match crate::resume::read(path) {
                 Ok(Some(last)) => {
-                    let t = crate::resume::resume_from(&last, &mut filter, &mut cameras);
+                    let (t, g) = crate::resume::resume_from(&last, &mut filter, &mut cameras);
+                    resumed_gravity = Some(g);
                     tracing::info!(file = %path.display(), stamp_ns = last.stamp_ns,
                         position = ?t.translation.vector.as_slice(),
                         "resuming from the checkpoint");
@@ -939,6 +969,7 @@ impl EstimatorArgs {
         let mut config = EstimatorConfig::new(self.zenoh.vehicle.clone(), filter, cameras);
         config.checkpoint = self.resume.clone();
         config.old_from_new = old_from_new;
+        config.resumed_gravity = resumed_gravity;
         config.intrinsics = sensors.iter().map(|(n, s)| (*n, s.intrinsics)).collect();
         config.reorder_window = window;
         config.state_decimation = service.state_decimation;
