@@ -26,7 +26,9 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run a Zenoh router where vehicles and base stations meet (no zenohd
-    /// install needed); listens on tcp/0.0.0.0:7447 unless told otherwise.
+    /// install needed); listens on tcp/127.0.0.1:7447 unless --listen or
+    /// --zenoh-config opens it to other hosts (e.g. --listen
+    /// tcp/0.0.0.0:7447).
     Router(isfm_bus::router::RouterArgs),
     /// Publish IMU samples from an EuRoC csv on isfm/{vehicle}/imu, paced at
     /// dataset time × --rate or --flat-out; bad samples (NaN, time going
@@ -91,6 +93,12 @@ enum Command {
     /// Seeded simulations of a scenario, each through the filter: a table of
     /// mean / median / max of the run summaries (--json for all of it).
     Montecarlo(isfm::montecarlo::MonteCarloArgs),
+    /// Print a completion script for a shell, e.g. `isfm completions bash >
+    /// ~/.local/share/bash-completion/completions/isfm`.
+    Completions {
+        /// bash, zsh, fish, elvish or powershell.
+        shell: clap_complete::Shell,
+    },
 }
 
 fn main() -> ExitCode {
@@ -123,6 +131,11 @@ fn run() -> anyhow::Result<()> {
         Command::Demo(args) => isfm::demo::run_cli(args),
         Command::Run(args) => isfm::run::run_cli(args),
         Command::Montecarlo(args) => isfm::montecarlo::run_cli(args),
+        Command::Completions { shell } => {
+            use clap::CommandFactory;
+            clap_complete::generate(shell, &mut Cli::command(), "isfm", &mut std::io::stdout());
+            Ok(())
+        }
     }
 }
 

@@ -137,3 +137,14 @@ fn damaged_recordings_fail_replay_and_export_with_the_place_named() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn completions_name_every_subcommand_and_refuse_an_unknown_shell() {
+    let out = isfm(&["completions", "bash"]);
+    assert!(out.status.success());
+    let script = String::from_utf8_lossy(&out.stdout);
+    for sub in ["router", "estimator", "replay", "completions"] {
+        assert!(script.contains(sub), "{sub} missing from the bash script");
+    }
+    assert_eq!(isfm(&["completions", "tcsh"]).status.code(), Some(2));
+}

@@ -4,9 +4,10 @@
 
 use crate::{BusError, Mode, Shutdown, ZenohArgs};
 
-/// Where a router listens when no `--listen` is given: Zenoh's usual port on
-/// every interface.
-pub const DEFAULT_ROUTER_LISTEN: &str = "tcp/0.0.0.0:7447";
+/// Where a router listens when neither `--listen` nor a file says: Zenoh's
+/// usual port, on loopback only. Where vehicles and base stations meet
+/// across hosts, say so: `--listen tcp/0.0.0.0:7447`, or a config file.
+pub const DEFAULT_ROUTER_LISTEN: &str = "tcp/127.0.0.1:7447";
 
 /// Arguments of `isfm router`.
 #[derive(Clone, Debug, clap::Args)]
