@@ -78,9 +78,12 @@ pub enum SlowReaders {
     Drop,
 }
 
-/// How fast the IMU's sensor time goes against the wall clock, measured
-/// over about a second: faster than real time means a replay, whose
-/// readers set the pace.
+/// How fast the filter's time goes against the wall clock, measured over
+/// about a second of the samples it used: faster than real time means a
+/// replay (or the catch-up after a warm-up), whose readers set the pace.
+/// Measured on the samples used rather than on those received, so that a
+/// burst of states after a pause of the input counts as fast; a pause
+/// itself keeps the last verdict.
 #[derive(Debug, Default)]
 struct PaceMeter {
     window: Option<(Instant, i64)>,
@@ -95,7 +98,11 @@ impl PaceMeter {
             return;
         };
         let wall = now.duration_since(t0).as_secs_f64();
-        if wall >= 1.0 {
+        if wall >= 2.0 {
+            // A pause (a warm-up holding the input, a stalled source):
+            // it says nothing of the pace; measure afresh from here.
+            self.window = Some((now, stamp_ns));
+        } else if wall >= 1.0 {
             let sensor = (stamp_ns - s0) as f64 * 1e-9;
             self.fast = Some(sensor > 1.5 * wall);
             self.window = Some((now, stamp_ns));
@@ -322,7 +329,6 @@ impl Worker {
     fn take(&mut self, input: Input) {
         let frame = match input {
             Input::Imu(s) => {
-                self.pace.imu(s.stamp_ns);
                 self.resume_gravity(s.stamp_ns);
                 let pass = match self.clock.take(s) {
                     ClockStep::Pass(pass) => pass,
@@ -567,6 +573,7 @@ impl Worker {
                     });
                 }
                 self.imu_used += 1;
+                self.pace.imu(s.stamp_ns);
                 let due_state = self
                     .imu_used
                     .is_multiple_of(u64::from(self.config.state_decimation.max(1)));
