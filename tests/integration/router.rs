@@ -6,6 +6,19 @@ use isfm_bus::testing::free_endpoint;
 use isfm_bus::{Mode, TypedPublisher, ZenohArgs};
 use isfm_proto::{topics, ImuSample, MessageKind};
 
+/// A client of the router at `ep`. A client's session opens only once its
+/// router answers; with a connect timeout Zenoh retries until the router
+/// process is up, so opening is the readiness check.
+fn client_of(ep: &str) -> ZenohArgs {
+    ZenohArgs {
+        mode: Some(Mode::Client),
+        connect: vec![ep.to_owned()],
+        no_multicast_scouting: true,
+        cfg: vec!["connect/timeout_ms:20000".to_owned()],
+        ..ZenohArgs::default()
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn clients_meet_through_our_router() {
     let _machine = crate::util::sharing_the_machine().await;
@@ -17,13 +30,7 @@ async fn clients_meet_through_our_router() {
     // A client's session opens only once its router answers; with a
     // connect timeout Zenoh retries until the router process is up, so
     // opening is the readiness check.
-    let client = ZenohArgs {
-        mode: Some(Mode::Client),
-        connect: vec![router_ep.clone()],
-        no_multicast_scouting: true,
-        cfg: vec!["connect/timeout_ms:20000".to_owned()],
-        ..ZenohArgs::default()
-    };
+    let client = client_of(&router_ep);
     let session = within(
         "a client session through the router",
         isfm_bus::open(&client),
@@ -108,13 +115,7 @@ async fn a_router_restart_is_a_gap_the_estimator_rides_out() {
         "--no-multicast-scouting",
     ];
     let mut router = Service::spawn("router", &router_args);
-    let client = ZenohArgs {
-        mode: Some(Mode::Client),
-        connect: vec![router_ep.clone()],
-        no_multicast_scouting: true,
-        cfg: vec!["connect/timeout_ms:20000".to_owned()],
-        ..ZenohArgs::default()
-    };
+    let client = client_of(&router_ep);
     let session = within("a client session", isfm_bus::open(&client))
         .await
         .expect("client session");
