@@ -371,7 +371,13 @@ impl Worker {
         }
         match g.prior(stamp_ns) {
             Some(prior) => {
-                tracing::info!(?prior, "resuming with the checkpoint's gravity");
+                if let isfm_filter::GravityPrior::Known { sigma_m_s2, .. } = &prior {
+                    tracing::info!(
+                        sigma_m_s2,
+                        after_s = (stamp_ns - g.stamp_ns) as f64 * 1e-9,
+                        "resuming with the checkpoint's gravity"
+                    );
+                }
                 self.config.filter.gravity.prior = prior;
                 self.filter = Self::new_filter(&self.config);
             }
@@ -959,7 +965,10 @@ impl EstimatorArgs {
                     let (t, g) = crate::resume::resume_from(&last, &mut filter, &mut cameras);
                     resumed_gravity = Some(g);
                     tracing::info!(file = %path.display(), stamp_ns = last.stamp_ns,
-                        position = ?t.translation.vector.as_slice(),
+                        position_m = %format!(
+                            "{:.3} {:.3} {:.3}",
+                            t.translation.x, t.translation.y, t.translation.z
+                        ),
                         "resuming from the checkpoint");
                     Some(t)
                 }
