@@ -97,7 +97,7 @@ pub fn load_dataset(
         )
         .context("stereo tracking")?;
         for (c, t) in tracked.into_iter().enumerate() {
-            tracing::info!(camera = c, summary = ?t.summary, "tracked");
+            log_tracked(c, &t.summary);
             frames.extend(t.frames);
         }
     }
@@ -142,7 +142,7 @@ pub fn load_dataset(
                 &mut |_| {},
             )
             .with_context(|| format!("camera {c}: tracking"))?;
-            tracing::info!(camera = c, summary = ?tracked.summary, "tracked");
+            log_tracked(usize::from(c), &tracked.summary);
             frames.extend(tracked.frames);
         }
     }
@@ -183,4 +183,19 @@ pub fn load_dataset(
         points,
         time_offset_s: None,
     })
+}
+
+/// One line per tracked camera: how many images became frames and why the
+/// others did not.
+fn log_tracked(camera: usize, s: &isfm_tracker::TrackSummary) {
+    tracing::info!(
+        camera,
+        images = s.images,
+        tracked = s.tracked,
+        unreadable = s.unreadable,
+        wrong_size = s.wrong_size,
+        failed = s.failed,
+        listing_rejected = s.listing_rejected,
+        "tracked"
+    );
 }

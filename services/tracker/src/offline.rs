@@ -211,7 +211,15 @@ pub fn track_dataset_stereo(
         .filter(|e| !stamps0.contains(&e.stamp_ns))
         .count();
     out[0].summary.klt = tracker.left_mut().stats();
-    tracing::info!(stereo = ?tracker.stats(), "stereo matching");
+    let st = tracker.stats();
+    tracing::info!(
+        offered = st.offered,
+        matched = st.matched,
+        lost_flow = st.lost_flow,
+        lost_forward_backward = st.lost_forward_backward,
+        lost_epipolar = st.lost_epipolar,
+        "stereo matching"
+    );
     Ok(out)
 }
 
