@@ -2,8 +2,8 @@
 //!
 //! A put returns once the message is queued, and Zenoh batches small
 //! messages: a source that closes its session right after its last put
-//! takes the messages still queued with it (a flat-out publisher of
-//! 66,000 messages lost the last 3,000 that way). Nothing on the bus
+//! takes the messages still queued with it, thousands of them flat out.
+//! Nothing on the bus
 //! acknowledges a message, but every service says on its health topic
 //! the sensor time of the newest data it has handled; a source waits,
 //! before it closes, until every service that takes input has handled

@@ -1,7 +1,7 @@
-//! Stamps far from the stream's clock: one IMU sample stamped 1000 s
-//! ahead would be propagated to (a state hundreds of kilometres off) and
-//! one stamped 1000 s back would start the filter over; one frame stamped
-//! 1000 s ahead would hold the reorder buffer's clock there, and every
+//! Stamps far from the stream's clock: one IMU sample stamped far ahead
+//! would be propagated to (the state thrown off by the whole interval)
+//! and one stamped seconds back would start the filter over; one frame stamped
+//! far ahead would hold the reorder buffer's clock there, and every
 //! frame after it would be late. A jump of the IMU clock is believed only
 //! when the next sample goes on from it (a source that really restarted
 //! or came back after a gap); a lone sample off the clock is refused and
