@@ -4,40 +4,17 @@
 //! carry no colour codes when stderr is not a terminal; and `isfm eval`
 //! takes a dataset's own EuRoC ground truth.
 
+mod common;
+
+use common::{isfm, simulate, text};
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn isfm(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_isfm"))
-        .args(args)
-        // Warnings are what these tests read; the default level shows them.
-        .env_remove("RUST_LOG")
-        .env_remove("NO_COLOR")
-        .output()
-        .expect("isfm runs")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 /// A fresh simulated dataset under a directory of its own.
 fn simulated(name: &str) -> (PathBuf, PathBuf) {
     let dir = std::env::temp_dir().join(format!("isfm-bad-input-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let data = dir.join("data");
-    let sim = isfm(&[
-        "sim",
-        "--scenario",
-        "generic",
-        "--duration",
-        "3",
-        "--seed",
-        "5",
-        "--out",
-        data.to_str().expect("utf-8 path"),
-    ]);
-    assert!(sim.status.success(), "{}", text(&sim.stderr));
+    simulate(&data, "3", "5");
     (dir, data)
 }
 

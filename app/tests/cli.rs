@@ -2,14 +2,9 @@
 //! test also makes `cargo test --workspace` build the `isfm` binary that
 //! the integration tests in `tests/` start.)
 
-use std::process::Command;
+mod common;
 
-fn isfm(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_isfm"))
-        .args(args)
-        .output()
-        .expect("isfm runs")
-}
+use common::{isfm, simulate};
 
 #[test]
 fn help_lists_the_subcommands() {
@@ -35,22 +30,7 @@ fn a_run_with_ground_truth_writes_the_samples_its_nees_averages() {
     let dir = std::env::temp_dir().join(format!("isfm-cli-consistency-{}", std::process::id()));
     let data = dir.join("data");
     let out = dir.join("out");
-    let sim = isfm(&[
-        "sim",
-        "--scenario",
-        "generic",
-        "--duration",
-        "3",
-        "--seed",
-        "3",
-        "--out",
-        data.to_str().expect("utf-8 path"),
-    ]);
-    assert!(
-        sim.status.success(),
-        "{}",
-        String::from_utf8_lossy(&sim.stderr)
-    );
+    simulate(&data, "3", "3");
     let run = isfm(&[
         "run",
         "--dataset",

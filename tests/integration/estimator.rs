@@ -484,6 +484,25 @@ impl HandFed {
         (pose(&last.world_from_body).translation.vector - moved.translation.vector).norm()
     }
 
+    /// Publishes the simulation's IMU samples and camera 0's frames whose
+    /// stamps `keep` says, as a real source does: the sample of a frame's
+    /// instant before the frame.
+    async fn feed(&mut self, keep: impl Fn(i64) -> bool) {
+        let HandFed {
+            sim, imu, frames, ..
+        } = self;
+        let mut f = sim.frames.iter().filter(|fr| keep(fr.stamp_ns)).peekable();
+        for s in sim.imu.iter().filter(|s| keep(s.stamp_ns)) {
+            while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
+                frames.put(fr).await.unwrap();
+            }
+            imu.put(s).await.unwrap();
+        }
+        for fr in f {
+            frames.put(fr).await.unwrap();
+        }
+    }
+
     /// Stops the estimator and returns its last health.
     async fn stop(&mut self) -> isfm_proto::Health {
         self.est.signal("-INT");
@@ -590,21 +609,7 @@ async fn a_gap_in_the_input_restarts_the_motion_on_the_bus() {
     let mut t = hand_fed("input-gap", 12.0, 9, &["--no-fast-state"]).await;
     // Three seconds of nothing from 5 s on, as a router restart leaves.
     let in_gap = |t: i64| (5_000_000_000..8_000_000_000).contains(&t);
-    let mut f = t
-        .sim
-        .frames
-        .iter()
-        .filter(|fr| !in_gap(fr.stamp_ns))
-        .peekable();
-    for s in t.sim.imu.iter().filter(|s| !in_gap(s.stamp_ns)) {
-        while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
-            t.frames.put(fr).await.unwrap();
-        }
-        t.imu.put(s).await.unwrap();
-    }
-    for fr in f {
-        t.frames.put(fr).await.unwrap();
-    }
+    t.feed(|s| !in_gap(s)).await;
     let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
     let first = next(&mut t.states, "the first state", |_| true).await;
     let restarted = std::cell::Cell::new(false);
@@ -646,32 +651,15 @@ async fn a_killed_estimator_resumes_from_its_checkpoint() {
     ];
     let mut t = hand_fed("resume", 12.0, 10, &args).await;
     const KILL_AT_NS: i64 = 6_000_000_000;
-    let (before, after): (Vec<_>, Vec<_>) = t
+    t.feed(|s| s < KILL_AT_NS).await;
+    let last_fed = t
         .sim
         .imu
         .iter()
-        .cloned()
-        .partition(|s| s.stamp_ns < KILL_AT_NS);
-    let feed = |imu: &[isfm_proto::ImuSample], from: i64, to: i64| {
-        let frames: Vec<_> = t
-            .sim
-            .frames
-            .iter()
-            .filter(|f| (from..to).contains(&f.stamp_ns))
-            .cloned()
-            .collect();
-        (imu.to_vec(), frames)
-    };
-    let (imu_a, frames_a) = feed(&before, 0, KILL_AT_NS);
-    let (imu_b, frames_b) = feed(&after, KILL_AT_NS, i64::MAX);
-    let mut f = frames_a.iter().peekable();
-    for s in &imu_a {
-        while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
-            t.frames.put(fr).await.unwrap();
-        }
-        t.imu.put(s).await.unwrap();
-    }
-    let last_fed = imu_a.last().map_or(0, |s| s.stamp_ns);
+        .map(|s| s.stamp_ns)
+        .filter(|&s| s < KILL_AT_NS)
+        .max()
+        .unwrap_or(0);
     let first_old = next(&mut t.states, "the first state", |_| true).await;
     let last_old = next(&mut t.states, "the state before the kill", |s| {
         s.stamp_ns == last_fed
@@ -689,15 +677,9 @@ async fn a_killed_estimator_resumes_from_its_checkpoint() {
     ] {
         assert!(ready.unwrap(), "the new estimator's {what} subscription");
     }
-    let mut f = frames_b.iter().peekable();
-    for s in &imu_b {
-        while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
-            t.frames.put(fr).await.unwrap();
-        }
-        t.imu.put(s).await.unwrap();
-    }
+    t.feed(|s| s >= KILL_AT_NS).await;
     let first_new = next(&mut t.states, "the first state after the restart", |_| true).await;
-    let last_stamp = imu_b.last().map_or(0, |s| s.stamp_ns);
+    let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
     let last_new = next(&mut t.states, "the last state", |s| {
         s.stamp_ns == last_stamp
     })

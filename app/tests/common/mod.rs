@@ -1,0 +1,38 @@
+//! What the command-line tests share: the real `isfm` binary, and a
+//! simulated dataset made with it.
+#![allow(dead_code)]
+
+use std::path::Path;
+use std::process::Command;
+
+/// Runs `isfm` with `args`; the log level is the default (`info`: the
+/// warnings these tests read), and colour is left to the binary.
+pub fn isfm(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_isfm"))
+        .args(args)
+        .env_remove("RUST_LOG")
+        .env_remove("NO_COLOR")
+        .output()
+        .expect("isfm runs")
+}
+
+/// Standard error as text.
+pub fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// `isfm sim --scenario generic` of `duration` s with `seed` into `out`.
+pub fn simulate(out: &Path, duration: &str, seed: &str) {
+    let sim = isfm(&[
+        "sim",
+        "--scenario",
+        "generic",
+        "--duration",
+        duration,
+        "--seed",
+        seed,
+        "--out",
+        out.to_str().expect("utf-8 path"),
+    ]);
+    assert!(sim.status.success(), "{}", text(&sim.stderr));
+}
