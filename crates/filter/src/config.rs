@@ -349,6 +349,15 @@ pub struct PointOptions {
     /// while the depth converges the Jacobians follow the estimate, as a
     /// plain EKF's do.
     pub first_estimate_log_depth_sigma: f64,
+    /// A point that enters at the depth prior keeps its log-depth as a
+    /// consider state (its σ in every innovation, never corrected) until
+    /// the body has moved across its ray since its anchor by
+    /// `depth_baseline_sigmas` (see `Filter::release_depths`). Off, the
+    /// depth is updated from the first observation on, as in the paper.
+    pub depth_waits_for_baseline: bool,
+    /// The baseline that releases it: the body's estimated motion since
+    /// the point's anchor, across the point's ray, in units of its own σ.
+    pub depth_baseline_sigmas: f64,
 }
 
 impl Default for PointOptions {
@@ -359,6 +368,8 @@ impl Default for PointOptions {
             default_depth_m: 5.0,
             log_depth_sigma: 1.0,
             first_estimate_log_depth_sigma: 0.05,
+            depth_waits_for_baseline: true,
+            depth_baseline_sigmas: 4.0,
         }
     }
 }

@@ -126,6 +126,7 @@ impl Filter {
                 p_bc: c.body_from_camera.translation.vector,
                 intrinsics: c.intrinsics,
                 pixel_sigma_px: cfg.camera.pixel_sigma_px,
+                pixel_frames_learnt: 0,
                 translation_free: c.translation_sigma_m <= MOUNT_TRANSLATION_HELD_ABOVE_M,
                 release_rad: (MOUNT_LEVER_ARM_RELEASE_M / c.translation_sigma_m.max(1e-6))
                     .min(std::f64::consts::FRAC_PI_2),

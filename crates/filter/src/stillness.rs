@@ -134,6 +134,8 @@ pub struct Stillness {
     gyro: Spread,
     accel: Spread,
     still: bool,
+    /// See [`Stillness::is_quiet`].
+    quiet: bool,
     /// The image statistic of the last frame (see [`Stillness::last_statistic`]).
     last_statistic: f64,
 }
@@ -151,6 +153,7 @@ impl Stillness {
             gyro: Spread::default(),
             accel: Spread::default(),
             still: false,
+            quiet: false,
             last_statistic: 0.0,
         }
     }
@@ -181,6 +184,7 @@ impl Stillness {
             let now: std::collections::HashSet<u64> = features.iter().map(|(id, _)| *id).collect();
             self.reference.retain(|id, _| now.contains(id));
         }
+        self.quiet = still.is_some();
         self.still = still.unwrap_or(false);
         self.still
     }
@@ -261,6 +265,12 @@ impl Stillness {
     /// Whether the last frame found the body still.
     pub fn is_still(&self) -> bool {
         self.still
+    }
+
+    /// Whether nothing in the images or the IMU has moved since the
+    /// detector's window began: still, or not long enough to tell yet.
+    pub fn is_quiet(&self) -> bool {
+        self.quiet
     }
 
     /// The image statistic of the last tested frame: the lower quartile

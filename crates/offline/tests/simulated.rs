@@ -155,6 +155,24 @@ fn zero_velocity_updates_only_while_standing_still() {
     }
 }
 
+/// At rest nothing shows a point's depth or a track's baseline: learnt
+/// from the noise of the pose estimate instead, they made the filter sure
+/// of a position it did not have (this seed: position NEES 5.8 before the
+/// depths waited for a baseline and the window for parallax).
+#[test]
+fn standing_still_vision_does_not_make_the_position_over_confident() {
+    let s = sim(Scenario::Still, 10.0, 7);
+    let mut opts = known(&s, FilterConfig::default());
+    // Gravity from the accelerometer, as a user's run starts: the tilt's
+    // uncertainty is part of what the camera must not read away.
+    opts.gravity = isfm_offline::run::GravityStart::Accel;
+    let o = go("still", &s, &opts);
+    let nees = fig(o.summary.nees_pos, "NEES");
+    assert!(nees < 2.5, "position NEES {nees}");
+    let end = fig(o.summary.final_position_error_m, "final error");
+    assert!(end < 0.01, "{end}");
+}
+
 /// The shared recorded trajectories, or `None` (and a note) without them.
 fn recorded_trajectory(name: &str) -> Option<std::path::PathBuf> {
     let data = std::env::var("ISFM_DATA").unwrap_or_else(|_| "../../../shared/data".into());

@@ -40,6 +40,7 @@ impl Filter {
         if !drop.is_empty() {
             self.remove_points(&drop);
         }
+        self.release_depths(k, seen);
         self.choose_references();
         self.add_points(k, seen);
     }

@@ -17,10 +17,12 @@
 //! A track whose rays do not meet at a static point in front of both
 //! cameras is refused.
 
-use crate::features::triangulation::{triangulate, TriangulatedPoint, Triangulation};
+use crate::features::triangulation::{
+    triangulate, TriangulatedPoint, Triangulation, PARALLAX_SIGMAS,
+};
 use crate::filter::Filter;
 use crate::numeric::numeric_jacobian;
-use crate::state::layout::{PoseMountDx, CLONE, POSE_MOUNT};
+use crate::state::layout::{PoseMountDx, CLONE, POS, POSE_MOUNT};
 use crate::state::Point;
 use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
 use std::collections::HashMap;
@@ -293,7 +295,7 @@ impl Filter {
         let jx = numeric_jacobian(&params);
         let noise = self.new_point_noise(k, &z, log_depth_sigma);
         let cols = self.state.pose_mount_columns(k).to_vec();
-        self.insert_point(k, track_id, z, depth.ln(), &cols, &jx, noise, None);
+        self.insert_point(k, track_id, z, depth.ln(), &cols, &jx, noise, None, false);
     }
 
     /// The noise of a new point's parameters `(y0, ρ)` seen at `z`: the
@@ -328,7 +330,17 @@ impl Filter {
         let noise = self.new_point_noise(k, &zc, log_depth_sigma);
         let none: SMatrix<f64, 3, 0> = SMatrix::zeros();
         let id = self.state.clones[ci].id;
-        self.insert_point(k, track_id, zc, depth.ln(), &[], &none, noise, Some(id));
+        self.insert_point(
+            k,
+            track_id,
+            zc,
+            depth.ln(),
+            &[],
+            &none,
+            noise,
+            Some(id),
+            false,
+        );
     }
 
     pub(crate) fn add_triangulated_point(
@@ -338,11 +350,12 @@ impl Filter {
         z: Vector2<f64>,
         t: TriangulatedPoint,
     ) {
-        self.insert_point(k, track_id, z, t.rho, &t.cols, &t.jx, t.noise, None);
+        self.insert_point(k, track_id, z, t.rho, &t.cols, &t.jx, t.noise, None, true);
     }
 
     /// Appends a point with parameters `(y0, ρ)` whose error is
-    /// `jx · δx[cols] + noise`, `noise` independent of the state.
+    /// `jx · δx[cols] + noise`, `noise` independent of the state;
+    /// `triangulated`, its rays have shown their parallax.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn insert_point<const C: usize>(
         &mut self,
@@ -354,6 +367,7 @@ impl Filter {
         jx: &SMatrix<f64, 3, C>,
         noise: Matrix3<f64>,
         anchor_clone: Option<u64>,
+        triangulated: bool,
     ) {
         let pss = self.state.cov.append(cols, jx, noise);
         let known = anchor_clone.is_none()
@@ -367,10 +381,74 @@ impl Filter {
             rho,
             first: known.then_some((y0, rho)),
             reference: false,
+            depth_seen: triangulated || !self.cfg.points.depth_waits_for_baseline,
             rejections: 0,
             updates: 0,
         });
         self.stats.points_added += 1;
+    }
+
+    /// Frees the log-depth of each of camera `k`'s points seen now (`seen`:
+    /// track id → normalised coordinates) whose baseline, the body's
+    /// estimated motion since the point's anchor across its ray, is
+    /// `points.depth_baseline_sigmas` of its own σ. Until then the
+    /// log-depth is a consider state: an observation's Jacobian on it is
+    /// that baseline, and while the baseline is no more than its own
+    /// error (at rest, in a turn on the spot) an EKF that updates the depth
+    /// through it learns the depth from the noise of the pose estimate (at
+    /// rest the log-depth σ fell from 1 to below 0.2), and then the
+    /// translation from those depths.
+    pub(crate) fn release_depths(&mut self, k: usize, seen: &HashMap<u64, [f64; 2]>) {
+        let cam = self.state.mounts[k].camera;
+        let now = self.state.world_from_camera(k, &[0.0; POSE_MOUNT]).rotation;
+        let needed = self.cfg.points.depth_baseline_sigmas;
+        let m = &self.state.mounts[k];
+        let (r_bc, parallax) = (m.r_bc, PARALLAX_SIGMAS * m.sigma_n());
+        let cb = self.state.clone_base();
+        let cov = self.state.cov.full();
+        let block =
+            |a: usize, b: usize| -> Matrix3<f64> { cov.fixed_view::<3, 3>(a, b).into_owned() };
+        let p_now = block(POS, POS);
+        let mut release = Vec::new();
+        for (i, pt) in self.state.points.iter().enumerate() {
+            if pt.depth_seen || pt.camera != cam {
+                continue;
+            }
+            let Some(z) = seen.get(&pt.track_id) else {
+                continue;
+            };
+            let (anchor, ci) = self.state.anchor_of(pt);
+            let ray = (now * Vector3::new(z[0], z[1], 1.0)).normalize();
+            let Some(ci) = ci else {
+                // Anchored at numbers, the anchor's error is in the
+                // point's parameters and the baseline has no σ of its own:
+                // the rays' parallax, as a triangulation wants it.
+                let d1 =
+                    (anchor.rotation * (r_bc * Vector3::new(pt.y0.x, pt.y0.y, 1.0))).normalize();
+                if d1.cross(&ray).norm().atan2(d1.dot(&ray)) >= parallax {
+                    release.push(i);
+                }
+                continue;
+            };
+            let delta = self.state.p - anchor.translation.vector;
+            let across = delta - ray * ray.dot(&delta);
+            let len = across.norm();
+            if len <= 0.0 {
+                continue;
+            }
+            let e = across / len;
+            // Relative to a clone: the two positions' covariances less
+            // twice their correlation.
+            let c = cb + CLONE * ci + 3;
+            let rel = p_now + block(c, c) - block(POS, c) - block(c, POS);
+            let sigma2 = (e.transpose() * rel * e)[(0, 0)];
+            if len >= needed * sigma2.max(0.0).sqrt() {
+                release.push(i);
+            }
+        }
+        for i in release {
+            self.state.points[i].depth_seen = true;
+        }
     }
 
     /// Removes points `idx` (indices into the points) from the state.
@@ -442,6 +520,30 @@ mod tests {
         g.add_points(0, &seen);
         assert_eq!(g.state.points.len(), before + 1);
         assert_eq!(g.state.points[before].anchor_clone, None);
+    }
+
+    #[test]
+    fn a_depth_prior_is_not_learnt_until_the_baseline_shows() {
+        let (mut f, z, zc, _) = filter_seeing_a_point_from_a_clone(Isometry3::identity());
+        f.add_point_at_clone(0, 7, 0, zc, 3.0, 1.0);
+        let i = f.state.points.len() - 1;
+        let rho = f.state.point_base() + 3 * i + 2;
+        assert!(!f.state.points[i].depth_seen);
+        assert!(f.state.consider_indices().contains(&rho));
+        let seen: HashMap<u64, [f64; 2]> = [(7, [z.x, z.y])].into_iter().collect();
+        // Back at the clone's position: no baseline at all.
+        let moved = f.state.p;
+        f.state.p = f.state.clones[0].p;
+        f.release_depths(0, &seen);
+        assert!(!f.state.points[i].depth_seen, "released without a baseline");
+        // Far across the ray, many times the relative position's σ.
+        f.state.p = f.state.clones[0].p + 50.0 * (moved - f.state.clones[0].p);
+        f.release_depths(0, &seen);
+        assert!(f.state.points[i].depth_seen, "held with a baseline");
+        assert!(!f.state.consider_indices().contains(&rho));
+        // A triangulated point's depth is free from the start.
+        let (g, _) = filter_with_a_triangulated_point(Isometry3::identity());
+        assert!(g.state.points.iter().all(|p| p.depth_seen));
     }
 
     #[test]

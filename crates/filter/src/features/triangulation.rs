@@ -39,6 +39,10 @@ pub(crate) enum Triangulation {
     Inconsistent,
 }
 
+/// The parallax, in units of the pixel noise (normalised), below which
+/// two rays give a depth no better than the prior: a few pixels.
+pub(crate) const PARALLAX_SIGMAS: f64 = 8.0;
+
 /// The depth along the current ray `z` (camera `world_from_camera`) of the
 /// point also seen along `first` (origin, direction in the world), by the
 /// midpoint of the two rays; `sigma_n`, the ray noise, sets what counts as
@@ -54,8 +58,7 @@ pub(crate) fn triangulate(
     let ray = Vector3::new(z.x, z.y, 1.0);
     let d2 = world_from_camera.rotation * ray.normalize();
     let parallax = d1.cross(&d2).norm().atan2(d1.dot(&d2));
-    // Below a few pixels of parallax the depth is no better than the prior.
-    if parallax < 8.0 * sigma_n {
+    if parallax < PARALLAX_SIGMAS * sigma_n {
         return Triangulation::NoParallax;
     }
     // Closest points of the two rays: o1 + s·d1 ≈ o2 + t·d2.

@@ -42,6 +42,8 @@ pub(crate) struct Mount {
     pub(crate) intrinsics: CameraIntrinsics,
     /// The tracker's pixel noise, 1σ, px.
     pub(crate) pixel_sigma_px: f64,
+    /// Frames the pixel noise has been learnt from.
+    pub(crate) pixel_frames_learnt: u32,
     /// Whether the translation is estimated yet; until then it is a
     /// Schmidt consider state (see [`MOUNT_LEVER_ARM_RELEASE_M`]).
     pub(crate) translation_free: bool,
@@ -104,6 +106,10 @@ pub(crate) struct Point {
     /// Jacobians are taken at the estimate.
     pub(crate) first: Option<(Vector2<f64>, f64)>,
     pub(crate) reference: bool,
+    /// Whether the point's rays have shown the parallax that makes its
+    /// depth observable (see `Filter::release_depths`); until then its
+    /// log-depth is a consider state.
+    pub(crate) depth_seen: bool,
     pub(crate) rejections: u32,
     pub(crate) updates: u32,
 }
@@ -215,7 +221,8 @@ impl State {
     pub(crate) fn point_base(&self) -> usize {
         self.clone_base() + CLONE * self.clones.len()
     }
-    /// Indices of the consider states (reference points' `y0`, mounting
+    /// Indices of the consider states (reference points' `y0`, the
+    /// log-depths of points no parallax has shown yet, mounting
     /// translations not yet released, a time offset not estimated).
     pub(crate) fn consider_indices(&self) -> Vec<usize> {
         let base = self.point_base();
@@ -233,6 +240,9 @@ impl State {
             if pt.reference {
                 out.push(base + POINT * i);
                 out.push(base + POINT * i + 1);
+            }
+            if !pt.depth_seen {
+                out.push(base + POINT * i + 2);
             }
         }
         out

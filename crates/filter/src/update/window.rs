@@ -49,6 +49,13 @@ pub struct WindowOptions {
     /// Nearer than this to any of its cameras, a triangulated point is
     /// taken for a track that slid, m.
     pub min_depth_m: f64,
+    /// The most a track's triangulated inverse depth may be uncertain,
+    /// relative to itself (1σ under the pixel noise): its Jacobians on the
+    /// clones' translations scale with the inverse depth. A track seen
+    /// from one place (at rest, in a turn on the spot) fits its depth to
+    /// the noise and to the clones' estimated motion, and would read a
+    /// baseline out of nothing.
+    pub max_depth_rel_sigma: f64,
     /// A track id that the first camera and another camera both see at
     /// one instant names one point: a stereo tracker matched it across
     /// the cameras (isfm's `StereoKltTracker`, `isfm sim
@@ -68,6 +75,7 @@ impl Default for WindowOptions {
             min_clones: 3,
             chi2_quantile: 0.95,
             min_depth_m: 0.2,
+            max_depth_rel_sigma: 0.1,
             stereo: false,
         }
     }
@@ -116,7 +124,7 @@ pub(crate) fn triangulate_rays(
     cams: &[Isometry3<f64>],
     zs: &[Vector2<f64>],
     min_depth: f64,
-) -> Option<Vector3<f64>> {
+) -> Option<RayPoint> {
     let anchor = cams.first()?;
     let ra = anchor.rotation.to_rotation_matrix().into_inner();
     let oa = anchor.translation.vector;
@@ -195,11 +203,38 @@ pub(crate) fn triangulate_rays(
     if !(x.z.is_finite() && x.z > 0.0) {
         return None;
     }
+    // How well the rays give the inverse depth: `(JᵀJ)⁻¹` at the solution
+    // is its covariance under unit noise on the normalised coordinates.
+    let mut jtj = Matrix3::zeros();
+    for (r, t) in &rel {
+        let q = r * Vector3::new(x.x, x.y, 1.0) + x.z * t;
+        let dq = Matrix3::from_columns(&[r.column(0).into_owned(), r.column(1).into_owned(), *t]);
+        let j = projection_jacobian(&q) * dq;
+        jtj += j.transpose() * j;
+    }
+    let rho_rel_sigma = jtj
+        .try_inverse()
+        .map_or(f64::INFINITY, |c| c[(2, 2)].max(0.0).sqrt() / x.z);
     let p = oa + ra * Vector3::new(x.x, x.y, 1.0) / x.z;
     cams.iter()
         .all(|c| (c.inverse() * nalgebra::Point3::from(p)).z > min_depth)
         .then_some(p)
         .filter(|p| p.iter().all(|v| v.is_finite()))
+        .map(|world| RayPoint {
+            world,
+            rho_rel_sigma,
+        })
+}
+
+/// A point triangulated from rays.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct RayPoint {
+    /// Where it is, in the world.
+    pub(crate) world: Vector3<f64>,
+    /// The σ of its inverse depth in the first camera, relative to the
+    /// inverse depth, per unit σ of the normalised coordinates: times the
+    /// pixel noise (normalised), how well the rays' parallax fixes it.
+    pub(crate) rho_rel_sigma: f64,
 }
 
 /// The `p` quantile of χ² with `dof` degrees of freedom (exact up to 2,
@@ -352,7 +387,14 @@ impl Filter {
             .collect();
         let zs: Vec<Vector2<f64>> = found.iter().map(|f| f.2).collect();
         let point = triangulate_rays(&cams, &zs, self.cfg.window.min_depth_m)?;
-        self.constraint_at(&found, &point)
+        let sn = found
+            .iter()
+            .map(|f| self.state.mounts[f.1].sigma_n())
+            .fold(0.0, f64::max);
+        if point.rho_rel_sigma * sn > self.cfg.window.max_depth_rel_sigma {
+            return None;
+        }
+        self.constraint_at(&found, &point.world)
     }
 
     /// The whitened, stacked observations `found` of a point at `point` in
@@ -593,7 +635,7 @@ mod tests {
                 })
                 .collect();
             let zs: Vec<_> = found.iter().map(|f| f.2).collect();
-            let p = triangulate_rays(&cams, &zs, 0.2).expect("in front");
+            let p = triangulate_rays(&cams, &zs, 0.2).expect("in front").world;
             assert!((p - x).norm() < 1e-6 * x.norm(), "{p} {x}");
             // Exact observations leave nothing to explain.
             assert!(c.r.amax() < 1e-6, "{}", c.r.amax());

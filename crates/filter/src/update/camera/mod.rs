@@ -55,9 +55,14 @@ impl Filter {
         // At a standstill the same patches are tracked from the same
         // viewpoint, and their errors repeat from frame to frame instead
         // of being white: the innovations would say the noise is smaller
-        // than it is, so the noise is learnt in motion only.
-        if self.cfg.adapt.pixel_noise && !self.stillness.is_still() {
-            self.learn_pixel_noise(k, &all);
+        // than it is (a real tracker at rest took it to the lower bound
+        // within the detector's window). While nothing has moved the noise
+        // is learnt upwards only: errors that repeat cannot make the
+        // innovations larger than white ones, and a start at rest with a
+        // prior far below the truth is otherwise over-confident for as
+        // long as it stands.
+        if self.cfg.adapt.pixel_noise {
+            self.learn_pixel_noise(k, &all, self.stillness.is_quiet());
         }
         report.pixel_sigma_px = self.state.mounts[k].pixel_sigma_px;
         let obs = all.obs.clone();
@@ -221,7 +226,7 @@ impl Filter {
 
     /// Camera `k`'s pixel noise from this frame's innovations, before any
     /// gate (see [`crate::adaptation`]); used from the next frame on.
-    fn learn_pixel_noise(&mut self, k: usize, all: &Linearised) {
+    fn learn_pixel_noise(&mut self, k: usize, all: &Linearised, upwards_only: bool) {
         let samples: Vec<(f64, f64)> = all
             .obs
             .iter()
@@ -234,11 +239,19 @@ impl Filter {
             })
             .collect();
         let a = &self.cfg.adapt;
-        let Some(step) = crate::adaptation::pixel_step(&samples, 1.0 / a.pixel_frames.max(1.0))
-        else {
+        // A running mean from the first frame on, then one over
+        // `pixel_frames`: the prior is a guess, and while it is far off
+        // (0.3 px for 1 px) every frame taken at its weight makes the state
+        // over-confident for good.
+        let m = &mut self.state.mounts[k];
+        let n = (f64::from(m.pixel_frames_learnt) + 1.0).min(a.pixel_frames.max(1.0));
+        let Some(step) = crate::adaptation::pixel_step(&samples, 1.0 / n) else {
             return;
         };
-        let m = &mut self.state.mounts[k];
+        if upwards_only && step <= 0.0 {
+            return;
+        }
+        m.pixel_frames_learnt = m.pixel_frames_learnt.saturating_add(1);
         let sigma = (m.pixel_sigma_px * (0.5 * step).exp())
             .clamp(a.pixel_sigma_min_px, a.pixel_sigma_max_px);
         m.pixel_sigma_px = sigma;
