@@ -62,7 +62,26 @@ impl ConfigFile {
         match self.table.get(name) {
             None => Ok(T::default()),
             Some(v) => v.clone().try_into().map_err(|e: toml::de::Error| {
-                Error::invalid(&self.path, format!("[{name}]: {}", e.message()))
+                // The deserialiser names the field but not the table under
+                // `name` it is in: find where the file sets it.
+                let field = e
+                    .message()
+                    .strip_prefix("unknown field `")
+                    .and_then(|m| m.split('`').next());
+                let at: Vec<String> = field.map_or_else(Vec::new, |f| {
+                    self.keys()
+                        .into_iter()
+                        .filter(|k| {
+                            k.starts_with(&format!("{name}.")) && k.rsplit('.').next() == Some(f)
+                        })
+                        .collect()
+                });
+                let at = if at.is_empty() {
+                    String::new()
+                } else {
+                    format!(" (at {})", at.join(", "))
+                };
+                Error::invalid(&self.path, format!("[{name}]: {}{at}", e.message()))
             }),
         }
     }
@@ -176,6 +195,18 @@ mod tests {
             e.contains("isfm.toml") && e.contains("[filter]") && e.contains('c'),
             "{e}"
         );
+        // A key of a nested table is named where the file sets it.
+        #[derive(Debug, Default, serde::Deserialize)]
+        #[serde(default, deny_unknown_fields)]
+        struct Outer {
+            inner: Part,
+        }
+        let e = file("[filter.inner]\nc = 1\n")
+            .unwrap()
+            .section::<Outer>("filter")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("(at filter.inner.c)"), "{e}");
         let e = file("[filter]\nb = -1\n")
             .unwrap()
             .section::<Part>("filter")
