@@ -157,8 +157,8 @@ fn zero_velocity_updates_only_while_standing_still() {
 
 /// At rest nothing shows a point's depth or a track's baseline: learnt
 /// from the noise of the pose estimate instead, they made the filter sure
-/// of a position it did not have (this seed: position NEES 5.8 before the
-/// depths waited for a baseline and the window for parallax).
+/// of a position it did not have (before the depths waited for a baseline
+/// and the window for parallax, this seed was well above the bound).
 #[test]
 fn standing_still_vision_does_not_make_the_position_over_confident() {
     let s = sim(Scenario::Still, 10.0, 7);

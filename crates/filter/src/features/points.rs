@@ -391,13 +391,13 @@ impl Filter {
     /// Frees the log-depth of each of camera `k`'s points seen now (`seen`:
     /// track id → normalised coordinates) whose baseline, the body's
     /// estimated motion since the point's anchor across its ray, is
-    /// `points.depth_baseline_sigmas` of its own σ. Until then the
-    /// log-depth is a consider state: an observation's Jacobian on it is
-    /// that baseline, and while the baseline is no more than its own
+    /// `points.depth_baseline_sigmas` of its own σ (for a point anchored
+    /// at numbers: whose rays show a triangulation's parallax). Until then
+    /// the log-depth is a consider state: an observation's Jacobian on it
+    /// is that baseline, and while the baseline is no more than its own
     /// error (at rest, in a turn on the spot) an EKF that updates the depth
-    /// through it learns the depth from the noise of the pose estimate (at
-    /// rest the log-depth σ fell from 1 to below 0.2), and then the
-    /// translation from those depths.
+    /// through it learns the depth from the noise of the pose estimate, and
+    /// then the translation from those depths.
     pub(crate) fn release_depths(&mut self, k: usize, seen: &HashMap<u64, [f64; 2]>) {
         let cam = self.state.mounts[k].camera;
         let now = self.state.world_from_camera(k, &[0.0; POSE_MOUNT]).rotation;

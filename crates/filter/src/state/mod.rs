@@ -106,9 +106,10 @@ pub(crate) struct Point {
     /// Jacobians are taken at the estimate.
     pub(crate) first: Option<(Vector2<f64>, f64)>,
     pub(crate) reference: bool,
-    /// Whether the point's rays have shown the parallax that makes its
-    /// depth observable (see `Filter::release_depths`); until then its
-    /// log-depth is a consider state.
+    /// Whether the point's depth is free: it was triangulated, or the
+    /// body has since moved enough for its depth to be observed (see
+    /// `Filter::release_depths`); until then its log-depth is a consider
+    /// state.
     pub(crate) depth_seen: bool,
     pub(crate) rejections: u32,
     pub(crate) updates: u32,
@@ -222,7 +223,7 @@ impl State {
         self.clone_base() + CLONE * self.clones.len()
     }
     /// Indices of the consider states (reference points' `y0`, the
-    /// log-depths of points no parallax has shown yet, mounting
+    /// log-depths of points whose depth is not free yet, mounting
     /// translations not yet released, a time offset not estimated).
     pub(crate) fn consider_indices(&self) -> Vec<usize> {
         let base = self.point_base();

@@ -55,8 +55,8 @@ impl Filter {
         // At a standstill the same patches are tracked from the same
         // viewpoint, and their errors repeat from frame to frame instead
         // of being white: the innovations would say the noise is smaller
-        // than it is (a real tracker at rest took it to the lower bound
-        // within the detector's window). While nothing has moved the noise
+        // than it is (a real tracker at rest drove it to the lower bound
+        // before the detector could say still). While nothing has moved the noise
         // is learnt upwards only: errors that repeat cannot make the
         // innovations larger than white ones, and a start at rest with a
         // prior far below the truth is otherwise over-confident for as
