@@ -2,7 +2,7 @@
 //! features file of the wrong shape stops the run and names the file and
 //! the line; damaged IMU rows are skipped and reported by line; the logs
 //! carry no colour codes when stderr is not a terminal; and `isfm eval`
-//! takes a dataset's own EuRoC ground truth.
+//! takes a dataset's own EuRoC ground truth and gates on `--max-ate`.
 
 mod common;
 
@@ -131,6 +131,34 @@ fn eval_takes_a_datasets_own_euroc_ground_truth() {
     assert!(
         (rmse(&from_csv) - rmse(&from_tum)).abs() < 1e-3,
         "{from_csv} against {from_tum}"
+    );
+
+    // --max-ate gates on the same RMSE: the report is still printed, and
+    // the exit says whether the ATE passed.
+    let gate = |max: f64| {
+        isfm(&[
+            "eval",
+            "--gt",
+            gt_csv.to_str().expect("utf-8 path"),
+            "--est",
+            est.to_str().expect("utf-8 path"),
+            "--max-ate",
+            &max.to_string(),
+        ])
+    };
+    let pass = gate(rmse(&from_csv) * 2.0);
+    assert!(pass.status.success(), "{}", text(&pass.stderr));
+    let fail = gate(rmse(&from_csv) / 2.0);
+    assert_eq!(fail.status.code(), Some(1), "{}", text(&fail.stderr));
+    assert!(
+        text(&fail.stdout).contains("APE trans"),
+        "{}",
+        text(&fail.stdout)
+    );
+    assert!(
+        text(&fail.stderr).contains("is over --max-ate"),
+        "{}",
+        text(&fail.stderr)
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

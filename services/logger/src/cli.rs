@@ -51,8 +51,12 @@ pub struct ExportArgs {
     pub input: PathBuf,
     /// Write the recorded state estimates here as a TUM trajectory
     /// (`t tx ty tz qx qy qz qw`, readable by evo).
+    #[arg(long, value_name = "OUT.tum", required_unless_present = "groundtruth")]
+    pub tum: Option<PathBuf>,
+    /// Write the recorded ground truth (what `isfm sim --publish` sends)
+    /// here as a TUM trajectory, the reference for `isfm eval`.
     #[arg(long, value_name = "OUT.tum")]
-    pub tum: PathBuf,
+    pub groundtruth: Option<PathBuf>,
 }
 
 /// Parses a message kind name (`imu`, `features`, …).
@@ -107,7 +111,14 @@ pub fn replay_cli(args: ReplayArgs) -> anyhow::Result<()> {
 /// `isfm export`: the recorded state estimates as a TUM file.
 pub fn export_cli(args: ExportArgs) -> anyhow::Result<()> {
     // Every error of export_tum already names the file at fault.
-    let n = crate::export_tum(&args.input, &args.tum)?;
-    tracing::info!(poses = n, file = %args.tum.display(), "trajectory written");
+    for (out, stream) in [
+        (&args.tum, crate::ExportStream::State),
+        (&args.groundtruth, crate::ExportStream::GroundTruth),
+    ] {
+        if let Some(out) = out {
+            let n = crate::export_tum(&args.input, out, stream)?;
+            tracing::info!(poses = n, file = %out.display(), "trajectory written");
+        }
+    }
     Ok(())
 }

@@ -9,7 +9,8 @@
 //! - [`replay()`]: republishes a recording with its original timing (× a
 //!   rate) or flat out, optionally only some message kinds and onto
 //!   another vehicle.
-//! - [`export_tum`]: the recorded state estimates as a TUM trajectory.
+//! - [`export_tum`]: the recorded state estimates (or ground truth) as a
+//!   TUM trajectory.
 #![deny(missing_docs)]
 
 pub mod cli;
@@ -246,45 +247,74 @@ fn record(
     Ok(())
 }
 
-/// Writes the state estimates of a recording as a TUM trajectory; returns
-/// how many poses were written. A recording cut short is used up to the
-/// cut (with a warning).
-pub fn export_tum(input: &Path, output: &Path) -> Result<usize, LoggerError> {
+/// Which recorded poses [`export_tum`] writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExportStream {
+    /// The filter's state estimates (its own stream, not the low-latency
+    /// predictions that repeat its stamps).
+    State,
+    /// The ground truth a simulator or a dataset source published.
+    GroundTruth,
+}
+
+impl ExportStream {
+    fn kind(self) -> MessageKind {
+        match self {
+            Self::State => MessageKind::State,
+            Self::GroundTruth => MessageKind::GroundTruth,
+        }
+    }
+
+    fn decode(self, data: &[u8]) -> Option<isfm_dataset::tum::StampedPose> {
+        let (stamp_ns, pose) = match self {
+            Self::State => {
+                let e = isfm_proto::decode::<isfm_proto::StateEstimate>(data).ok()?;
+                (e.payload.stamp_ns, e.payload.world_from_body)
+            }
+            Self::GroundTruth => {
+                let e = isfm_proto::decode::<isfm_proto::GroundTruth>(data).ok()?;
+                (e.payload.stamp_ns, e.payload.world_from_body)
+            }
+        };
+        Some(isfm_dataset::tum::StampedPose {
+            stamp_ns,
+            world_from_body: pose.to_nalgebra()?,
+        })
+    }
+}
+
+/// Writes the state estimates (or the ground truth) of a recording as a
+/// TUM trajectory; returns how many poses were written. A recording cut
+/// short is used up to the cut (with a warning).
+pub fn export_tum(input: &Path, output: &Path, stream: ExportStream) -> Result<usize, LoggerError> {
     let recording = read(input)?;
     if let Some(d) = &recording.damage {
         tracing::warn!(damage = %d, "recording cut short; exporting what it holds");
     }
-    let schema = MessageKind::State.schema_name();
+    let schema = stream.kind().schema_name();
     let mut poses = Vec::new();
     let mut bad = 0usize;
-    // The filter's own stream: the low-latency one repeats its stamps
-    // with predictions.
     let filtered = |key: &str| isfm_proto::topics::parse(key).is_none_or(|t| !t.fast);
     for m in recording
         .messages
         .iter()
         .filter(|m| m.schema == schema && filtered(&m.key))
     {
-        let pose = isfm_proto::decode::<isfm_proto::StateEstimate>(&m.data)
-            .ok()
-            .and_then(|e| {
-                let iso = e.payload.world_from_body.to_nalgebra()?;
-                Some(isfm_dataset::tum::StampedPose {
-                    stamp_ns: e.payload.stamp_ns,
-                    world_from_body: iso,
-                })
-            });
-        match pose {
+        match stream.decode(&m.data) {
             Some(p) => poses.push(p),
             None => bad += 1,
         }
     }
     if bad > 0 {
-        tracing::warn!(bad, "state messages that did not decode were skipped");
+        tracing::warn!(bad, "messages that did not decode were skipped");
     }
     if poses.is_empty() {
+        let what = match stream {
+            ExportStream::State => "state",
+            ExportStream::GroundTruth => "ground-truth",
+        };
         return Err(LoggerError::Empty(format!(
-            "{}: no state messages ({} messages in all){}",
+            "{}: no {what} messages ({} messages in all){}",
             input.display(),
             recording.messages.len(),
             recording

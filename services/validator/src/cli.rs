@@ -45,6 +45,10 @@ pub struct EvalArgs {
     /// Print JSON instead of tables.
     #[arg(long)]
     pub json: bool,
+    /// Exit with an error (after the report) when the ATE's translation
+    /// RMSE is larger than this, m: a gate for scripts and CI.
+    #[arg(long, value_name = "M")]
+    pub max_ate: Option<f64>,
 }
 
 /// Everything `isfm eval` computes, as its JSON output.
@@ -182,9 +186,19 @@ pub fn run_cli(args: EvalArgs) -> anyhow::Result<()> {
     };
     match std::io::stdout().lock().write_all(text.as_bytes()) {
         // `isfm eval … | head` closing the pipe early is not an error.
-        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
-        r => r.context("writing the report"),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {}
+        r => r.context("writing the report")?,
     }
+    if let Some(max) = args.max_ate {
+        let rmse = report.ate.translation_m.rmse;
+        // A NaN RMSE fails the gate too.
+        anyhow::ensure!(
+            rmse <= max,
+            "ATE {rmse:.4} m is over --max-ate {max} m ({} pose pairs)",
+            report.ate.pairs
+        );
+    }
+    Ok(())
 }
 
 /// Arguments of `isfm validator`.

@@ -210,6 +210,7 @@ fn eval_command_reports_the_evo_figures() {
         delta: 1,
         delta_m: None,
         json: true,
+        max_ate: None,
     };
     let report = evaluate(&args).unwrap();
     assert_pinned("eval ATE", &report.ate.translation_m, &APE_SE3);
