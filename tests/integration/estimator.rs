@@ -3,7 +3,8 @@
 //! rides out the death of its feature source.
 
 use crate::util::{
-    health_until, start_estimator, test_session, vehicle, within, write_dataset, Service, WARM_UP,
+    health_until, publish_sim, start_estimator, test_session, vehicle, within, write_dataset,
+    Service, WARM_UP,
 };
 use isfm_bus::{HealthCounters, TypedSubscriber};
 use isfm_proto::state::cov_index;
@@ -26,28 +27,6 @@ async fn next(
         }
     })
     .await
-}
-
-/// Starts `isfm sim --publish` of `duration` s with `seed`, plus `extra`
-/// arguments; it waits (up to 20 s) for a subscriber before it publishes.
-fn publish_sim(
-    ep: &str,
-    v: &isfm_proto::VehicleId,
-    duration: &str,
-    seed: &str,
-    extra: &[&str],
-) -> Service {
-    let base = [
-        "sim",
-        "--quiet",
-        "--duration",
-        duration,
-        "--seed",
-        seed,
-        "--publish",
-    ];
-    let args = [&base[..], extra, &["--wait-for-subscriber", "20"]].concat();
-    Service::start("sim", &args, ep, v)
 }
 
 fn pose(p: &isfm_proto::Pose) -> Isometry3<f64> {

@@ -12,6 +12,7 @@ mod util;
 
 mod estimator;
 mod logger;
+mod partition;
 mod pipeline;
 mod realdata;
 mod replay;

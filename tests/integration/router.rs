@@ -132,42 +132,20 @@ async fn a_router_restart_is_a_gap_the_estimator_rides_out() {
     .await
     .unwrap();
     let mut health = health_of(&session, &v, "estimator").await;
-    let ds = data.to_str().expect("utf-8 path");
-    let est = Service::start(
-        "estimator",
-        &[
-            "estimator",
-            "--mode",
-            "client",
-            "--dataset",
-            ds,
-            "--no-fast-state",
-        ],
+    let est = crate::util::start_estimator_with(
+        &session,
         &router_ep,
         &v,
-    );
-    health_until(&mut health, "the estimator's first health", |_| true).await;
-    let mut sim = Service::start(
-        "sim",
-        &[
-            "sim",
-            "--quiet",
-            "--mode",
-            "client",
-            "--duration",
-            "14",
-            "--seed",
-            "11",
-            "--publish",
-            "--only",
-            "imu",
-            "--only",
-            "features",
-            "--wait-for-subscriber",
-            "20",
-        ],
+        &data,
+        &["--mode", "client", "--no-fast-state"],
+    )
+    .await;
+    let mut sim = crate::util::publish_sim(
         &router_ep,
         &v,
+        "14",
+        "11",
+        &["--mode", "client", "--only", "imu", "--only", "features"],
     );
     // Five seconds of estimates through the router, then the router dies.
     let first = within("the first state", states.recv())

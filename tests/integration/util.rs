@@ -84,8 +84,21 @@ impl Service {
 
     /// Starts `isfm <args…>` with exactly these arguments.
     pub fn spawn(name: &str, args: &[&str]) -> Service {
-        let child = Command::new(isfm_bin())
-            .args(args)
+        Service::spawn_command(name, Command::new(isfm_bin()).args(args))
+    }
+
+    /// Starts `isfm <args…>` inside the network namespace `netns` (`ip
+    /// netns exec` execs it, so the process is isfm's own).
+    pub fn spawn_in_netns(netns: &str, name: &str, args: &[&str]) -> Service {
+        let mut cmd = Command::new("ip");
+        cmd.args(["netns", "exec", netns])
+            .arg(isfm_bin())
+            .args(args);
+        Service::spawn_command(name, &mut cmd)
+    }
+
+    fn spawn_command(name: &str, cmd: &mut Command) -> Service {
+        let child = cmd
             // Quiet unless asked: the children's stderr is not captured by
             // the test harness. ISFM_TEST_LOG=info shows what they do.
             .env(
@@ -247,4 +260,26 @@ pub async fn start_logger(
     let logger = Service::start("logger", &["logger", "--output", file], endpoint, v);
     health_until(&mut health, "the logger's first health", |_| true).await;
     (logger, health)
+}
+
+/// Starts `isfm sim --publish` of `duration` s with `seed`, plus `extra`
+/// arguments; it waits (up to 20 s) for a subscriber before it publishes.
+pub fn publish_sim(
+    ep: &str,
+    v: &isfm_proto::VehicleId,
+    duration: &str,
+    seed: &str,
+    extra: &[&str],
+) -> Service {
+    let base = [
+        "sim",
+        "--quiet",
+        "--duration",
+        duration,
+        "--seed",
+        seed,
+        "--publish",
+    ];
+    let args = [&base[..], extra, &["--wait-for-subscriber", "20"]].concat();
+    Service::start("sim", &args, ep, v)
 }

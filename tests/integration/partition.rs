@@ -1,0 +1,313 @@
+//! A partition between the vehicle and its base station, across a real
+//! network boundary: the base (a logger) runs in a network namespace of its
+//! own, joined to the vehicle's by a veth pair, and the link is cut for
+//! 10 s of sensor time by dropping every packet in the base's namespace (a
+//! radio outage: nothing is refused, everything vanishes).
+//!
+//! The vehicle has everything it needs on board, so its estimate must not
+//! notice; the base must record again after the heal and count what it
+//! missed. Needs root (namespaces, veth, iptables): skipped otherwise.
+
+use crate::util::{health_of, health_until, vehicle, within, Service};
+use isfm_bus::testing::free_endpoint;
+use isfm_bus::{HealthCounters, Mode, TypedSubscriber, ZenohArgs};
+use isfm_proto::{topics, MessageKind, StateEstimate};
+use std::process::Command;
+
+/// The cut starts at this sensor time and lasts [`CUT_NS`].
+const CUT_AT_NS: i64 = 6_000_000_000;
+const CUT_NS: i64 = 10_000_000_000;
+const DURATION: &str = "24";
+
+/// Runs a command that must succeed (test set-up, not the system under
+/// test).
+fn sh(args: &[&str]) -> Result<(), String> {
+    let out = Command::new(args[0])
+        .args(&args[1..])
+        .output()
+        .map_err(|e| format!("{}: {e}", args.join(" ")))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "{}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
+}
+
+/// The base station's namespace and the veth pair to it; removed when
+/// dropped, whatever the test did.
+struct BaseNetns {
+    name: String,
+    host_if: String,
+    vehicle_ip: String,
+}
+
+impl BaseNetns {
+    fn create() -> Result<Self, String> {
+        let id = std::process::id() % 10_000;
+        let subnet = id % 250;
+        let n = BaseNetns {
+            name: format!("isfm-base-{id}"),
+            host_if: format!("isfmv{id}"),
+            vehicle_ip: format!("10.231.{subnet}.1"),
+        };
+        // A namespace of an earlier, killed run of the same pid.
+        n.remove();
+        let base_if = format!("isfmb{id}");
+        let base_ip = format!("10.231.{subnet}.2/24");
+        sh(&["ip", "netns", "add", &n.name])?;
+        sh(&[
+            "ip", "link", "add", &n.host_if, "type", "veth", "peer", "name", &base_if,
+        ])?;
+        sh(&["ip", "link", "set", &base_if, "netns", &n.name])?;
+        sh(&[
+            "ip",
+            "addr",
+            "add",
+            &format!("{}/24", n.vehicle_ip),
+            "dev",
+            &n.host_if,
+        ])?;
+        sh(&["ip", "link", "set", &n.host_if, "up"])?;
+        n.exec(&["ip", "addr", "add", &base_ip, "dev", &base_if])?;
+        n.exec(&["ip", "link", "set", &base_if, "up"])?;
+        n.exec(&["ip", "link", "set", "lo", "up"])?;
+        // Rules can be set here, or the cut cannot be made.
+        n.exec(&["iptables", "-L", "INPUT"])?;
+        Ok(n)
+    }
+
+    fn exec(&self, args: &[&str]) -> Result<(), String> {
+        sh(&[&["ip", "netns", "exec", &self.name][..], args].concat())
+    }
+
+    /// Every packet in or out of the base is dropped from now on.
+    fn cut(&self) {
+        for chain in ["INPUT", "OUTPUT"] {
+            self.exec(&["iptables", "-A", chain, "-j", "DROP"])
+                .expect("cut the link");
+        }
+    }
+
+    fn heal(&self) {
+        self.exec(&["iptables", "-F"]).expect("heal the link");
+    }
+
+    fn remove(&self) {
+        let _ = sh(&["ip", "link", "del", &self.host_if]);
+        let _ = sh(&["ip", "netns", "del", &self.name]);
+    }
+}
+
+impl Drop for BaseNetns {
+    fn drop(&mut self) {
+        self.remove();
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_partition_leaves_the_vehicle_estimating_and_the_base_recording_again() {
+    // Real time: alone, so that the pace is the pace.
+    let _machine = crate::util::alone_on_the_machine().await;
+    let base = match BaseNetns::create() {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("SKIPPED: a network namespace for the base station cannot be made here ({e}); run as root with iproute2 and iptables");
+            return;
+        }
+    };
+    // The router is the vehicle's: its services reach it on loopback, the
+    // base over the veth.
+    let local = free_endpoint().unwrap();
+    let port = local.rsplit(':').next().expect("endpoint port");
+    let radio = format!("tcp/{}:{port}", base.vehicle_ip);
+    let mut router = Service::spawn(
+        "router",
+        &[
+            "router",
+            "--listen",
+            &local,
+            "--listen",
+            &radio,
+            "--no-multicast-scouting",
+        ],
+    );
+    let client = ZenohArgs {
+        mode: Some(Mode::Client),
+        connect: vec![local.clone()],
+        no_multicast_scouting: true,
+        cfg: vec!["connect/timeout_ms:20000".to_owned()],
+        ..ZenohArgs::default()
+    };
+    let session = within("a vehicle-side session", isfm_bus::open(&client))
+        .await
+        .expect("client session");
+
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("sim");
+    crate::util::write_dataset(&data, DURATION, "5").await;
+    let v = vehicle("partition");
+    let counters = HealthCounters::new("test");
+    let mut states = TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v), &counters)
+        .await
+        .unwrap();
+    let mut est_health = health_of(&session, &v, "estimator").await;
+    let mut logger_health = health_of(&session, &v, "logger").await;
+
+    // The base station: a logger in its namespace, a client of the
+    // vehicle's router over the veth.
+    let rec = dir.path().join("base.mcap");
+    let mut logger = Service::spawn_in_netns(
+        &base.name,
+        "logger",
+        &[
+            "logger",
+            "--mode",
+            "client",
+            "--connect",
+            &radio,
+            "--no-multicast-scouting",
+            "--vehicle",
+            v.as_str(),
+            "--output",
+            rec.to_str().expect("utf-8 path"),
+        ],
+    );
+    health_until(&mut logger_health, "the base's logger", |_| true).await;
+
+    let est = crate::util::start_estimator_with(
+        &session,
+        &local,
+        &v,
+        &data,
+        &["--mode", "client", "--no-fast-state"],
+    )
+    .await;
+    // The base is unreachable for part of the run: the sim's end waits
+    // for the estimator only as long as it takes.
+    let mut sim = crate::util::publish_sim(
+        &local,
+        &v,
+        DURATION,
+        "5",
+        &[
+            "--mode",
+            "client",
+            "--only",
+            "imu",
+            "--only",
+            "features",
+            "--drain-timeout",
+            "5",
+        ],
+    );
+
+    // Every state the vehicle publishes, as the vehicle sees them; the
+    // link is cut at CUT_AT_NS and healed CUT_NS later, in sensor time.
+    let end_ns = DURATION.parse::<i64>().unwrap() * 1_000_000_000;
+    let mut seen: Vec<(u64, StateEstimate)> = Vec::new();
+    let mut cut = false;
+    let mut healed = false;
+    within("the vehicle's states to the end", async {
+        loop {
+            let s = states.recv().await.expect("session open");
+            let t = s.payload.stamp_ns;
+            if !cut && t >= CUT_AT_NS {
+                base.cut();
+                cut = true;
+            }
+            if cut && !healed && t >= CUT_AT_NS + CUT_NS {
+                base.heal();
+                healed = true;
+            }
+            seen.push((s.header.seq, s.payload));
+            if t >= end_ns {
+                break;
+            }
+        }
+    })
+    .await;
+    assert!(sim.wait().await.success(), "the sim did not finish");
+    assert!(healed, "the run ended before the heal");
+
+    // The vehicle did not notice: every state, in order, at every IMU
+    // sample (5 ms apart), none dropped, nothing lost on its own side.
+    let gaps = seen
+        .windows(2)
+        .filter(|w| w[1].0 != w[0].0 + 1 || w[1].1.stamp_ns - w[0].1.stamp_ns > 5_500_000)
+        .count();
+    assert_eq!(gaps, 0, "the vehicle's state stream has holes");
+    est.signal("-INT");
+    let h = health_until(&mut est_health, "the estimator's last health", |h| {
+        h.status.starts_with("stopped")
+    })
+    .await;
+    assert!(h.dropped.is_empty(), "the estimator lost inputs: {h:?}");
+
+    // The base recorded again after the heal and counted what it missed.
+    logger.signal("-TERM");
+    let lh = health_until(&mut logger_health, "the logger's last health", |h| {
+        h.status.starts_with("stopped")
+    })
+    .await;
+    assert!(logger.wait().await.success());
+    let recording = isfm_logger::read(&rec).expect("the base's recording");
+    assert!(recording.damage.is_none(), "{:?}", recording.damage);
+    let schema = MessageKind::State.schema_name();
+    let key = topics::state(&v);
+    let recorded: Vec<_> = recording
+        .messages
+        .iter()
+        .filter(|m| m.schema == schema && m.key == key)
+        .map(|m| isfm_proto::decode::<StateEstimate>(&m.data).expect("recorded state"))
+        .collect();
+    let last = recorded.last().expect("recorded states").payload.stamp_ns;
+    let before = recorded
+        .iter()
+        .filter(|s| s.payload.stamp_ns < CUT_AT_NS)
+        .count();
+    let after = recorded
+        .iter()
+        .filter(|s| s.payload.stamp_ns > CUT_AT_NS + CUT_NS)
+        .count();
+    let lost = seen.len() - recorded.len();
+    let gap = lh
+        .dropped
+        .iter()
+        .find(|c| c.cause == "gap")
+        .map_or(0, |c| c.count);
+    eprintln!(
+        "partition: vehicle {} states, base {} ({before} before the cut, {after} after the heal, \
+         {lost} lost), logger counted gap={gap}",
+        seen.len(),
+        recorded.len()
+    );
+    assert!(
+        before > 0 && after > 0,
+        "the base recorded nothing on one side of the cut"
+    );
+    assert!(
+        last >= end_ns,
+        "the base's recording stops at {last} ns, not at the end"
+    );
+    // What reached the base is what the vehicle published.
+    for r in &recorded {
+        let i = seen
+            .binary_search_by_key(&r.header.seq, |(seq, _)| *seq)
+            .expect("a recorded state the vehicle never published");
+        assert_eq!(
+            seen[i].1, r.payload,
+            "a state changed on its way to the base"
+        );
+    }
+    // Every state the base missed is counted as a gap on its health.
+    assert!(
+        gap as usize >= lost,
+        "{lost} states lost, {gap} gaps counted"
+    );
+    router.signal("-TERM");
+    let _ = router.wait().await;
+}
