@@ -1,0 +1,10 @@
+# The isfm image: the debootstrap base (deploy/docker/build-images makes
+# it; no registry is needed) and the binary, run as an unprivileged user.
+FROM isfm-base:bookworm
+COPY isfm /usr/local/bin/isfm
+RUN useradd --system --uid 10001 --home-dir /work --create-home isfm \
+    && mkdir /state /rig && chown isfm /state /rig
+USER isfm
+WORKDIR /work
+ENV RUST_LOG=info,zenoh=warn NO_COLOR=1
+ENTRYPOINT ["/usr/local/bin/isfm"]
