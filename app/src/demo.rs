@@ -321,6 +321,8 @@ async fn run_bus(
         let cfg = isfm_logger::LoggerConfig {
             vehicle: vehicle.clone(),
             output: args.out.join("recording.mcap"),
+            // The demo's folder is its own: a second run replaces it.
+            overwrite: true,
             flush_every: Duration::from_secs(1),
         };
         async move { isfm_logger::run(&s, cfg, sd).await }

@@ -16,7 +16,7 @@ fn imu(i: u64) -> ImuSample {
 /// issue 6: kill -9 the logger; the recording so far is readable and lacks
 /// at most the last second.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn logger_killed_with_sigkill_leaves_a_readable_recording() {
+async fn logger_killed_with_sigkill_leaves_a_readable_recording_and_a_restart_keeps_it() {
     let _machine = crate::util::sharing_the_machine().await;
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("killed.mcap");
@@ -85,6 +85,39 @@ async fn logger_killed_with_sigkill_leaves_a_readable_recording() {
         imus.len(),
         recording.messages.len()
     );
+
+    // Restarted on the same --output, as a supervisor would: the killed
+    // run's file is kept as it was, and the new run records beside it.
+    let before = std::fs::read(&file).unwrap();
+    let (mut logger, mut health) = start_logger(&session, &ep, &v, &file).await;
+    assert!(
+        within("logger subscribed again", imu_pub.wait_for_subscriber(T))
+            .await
+            .unwrap()
+    );
+    for i in N..N + 10 {
+        within("put", imu_pub.put(&imu(i))).await.unwrap();
+    }
+    health_until(&mut health, "the restarted logger to write", |h| {
+        h.published >= 10
+    })
+    .await;
+    logger.signal("-TERM");
+    assert!(logger.wait().await.success());
+    assert_eq!(
+        std::fs::read(&file).unwrap(),
+        before,
+        "the restart touched the old file"
+    );
+    let next = isfm_logger::read(&dir.path().join("killed.1.mcap")).expect("the restart's file");
+    assert!(next.damage.is_none(), "{:?}", next.damage);
+    let seqs: Vec<u64> = next
+        .messages
+        .iter()
+        .filter(|m| m.schema == MessageKind::Imu.schema_name())
+        .map(|m| isfm_proto::decode_header(&m.data).expect("header").0.seq)
+        .collect();
+    assert_eq!(seqs, (N..N + 10).collect::<Vec<_>>());
 }
 
 /// issue 6: malformed payloads on the imu topic are dropped, counted on

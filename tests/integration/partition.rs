@@ -5,8 +5,10 @@
 //! radio outage: nothing is refused, everything vanishes).
 //!
 //! The vehicle has everything it needs on board, so its estimate must not
-//! notice; the base must record again after the heal and count what it
-//! missed. Needs root (namespaces, veth, iptables): skipped otherwise.
+//! notice; the base must record again after the heal, get back every
+//! state it missed from the estimator's publication cache, and count the
+//! loss of the streams that have none. Needs root (namespaces, veth,
+//! iptables): skipped otherwise.
 
 use crate::util::{health_of, health_until, vehicle, within, Service};
 use isfm_bus::testing::free_endpoint;
@@ -109,7 +111,7 @@ impl Drop for BaseNetns {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_partition_leaves_the_vehicle_estimating_and_the_base_recording_again() {
+async fn a_partition_leaves_the_vehicle_estimating_and_the_base_loses_no_state() {
     // Real time: alone, so that the pace is the pace.
     let _machine = crate::util::alone_on_the_machine().await;
     let base = match BaseNetns::create() {
@@ -273,7 +275,7 @@ async fn a_partition_leaves_the_vehicle_estimating_and_the_base_recording_again(
         .iter()
         .filter(|s| s.payload.stamp_ns > CUT_AT_NS + CUT_NS)
         .count();
-    let lost = seen.len() - recorded.len();
+    let lost = seen.len() as i64 - recorded.len() as i64;
     let gap = lh
         .dropped
         .iter()
@@ -303,11 +305,18 @@ async fn a_partition_leaves_the_vehicle_estimating_and_the_base_recording_again(
             "a state changed on its way to the base"
         );
     }
-    // Every state the base missed is counted as a gap on its health.
+    // None is missing: what the cut kept from the base, the logger asked
+    // back from the estimator's publication cache after the heal, and
+    // wrote in sequence order. The other streams (IMU, features, health)
+    // have no cache: their loss is counted.
+    assert_eq!(lost, 0, "the base lost states across the cut");
     assert!(
-        gap as usize >= lost,
-        "{lost} states lost, {gap} gaps counted"
+        recorded
+            .windows(2)
+            .all(|w| w[1].header.seq == w[0].header.seq + 1),
+        "the base's states are not in sequence order"
     );
+    assert!(gap > 0, "the uncached streams' loss is not counted");
     router.signal("-TERM");
     let _ = router.wait().await;
 }

@@ -20,6 +20,7 @@
 #![deny(missing_docs)]
 
 mod args;
+pub mod cache;
 pub mod drain;
 pub mod events;
 mod health;
@@ -31,6 +32,7 @@ mod shutdown;
 pub mod testing;
 
 pub use args::{Mode, OnOff, ZenohArgs};
+pub use cache::PublicationCache;
 pub use drain::{Behind, Drain, DrainWatch};
 pub use events::{Event, Events};
 pub use health::{

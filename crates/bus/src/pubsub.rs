@@ -25,6 +25,7 @@ pub struct TypedPublisher<T> {
     key: String,
     seq: u64,
     counters: Option<HealthCounters>,
+    cache: Option<crate::PublicationCache>,
     _type: PhantomData<fn(&T)>,
 }
 
@@ -72,6 +73,7 @@ impl<T: Message> TypedPublisher<T> {
             key,
             seq: 0,
             counters: None,
+            cache: None,
             _type: PhantomData,
         })
     }
@@ -97,6 +99,13 @@ impl<T: Message> TypedPublisher<T> {
     /// Counts every message put as `published` on `counters`.
     pub fn with_counters(mut self, counters: &HealthCounters) -> Self {
         self.counters = Some(counters.clone());
+        self
+    }
+
+    /// Keeps every message put in `cache` too (which
+    /// [`crate::PublicationCache::serve`] answers from).
+    pub fn with_cache(mut self, cache: &crate::PublicationCache) -> Self {
+        self.cache = Some(cache.clone());
         self
     }
 
@@ -128,6 +137,11 @@ impl<T: Message> TypedPublisher<T> {
             (Some(d), true) => d,
             _ => &self.publisher,
         };
+        if let Some(c) = &self.cache {
+            // Cached before the put: a reader that sees the gap at once
+            // must find the message.
+            c.push(self.seq, &bytes);
+        }
         publisher.put(bytes).await.map_err(|e| BusError::Put {
             key: self.key.clone(),
             reason: e.to_string(),

@@ -42,6 +42,17 @@ impl SequenceGaps {
     /// Takes in message `seq` of `key`; a gap is counted on `counters`
     /// (every lost message once) and a restart logged.
     pub fn observe(&mut self, key: &str, seq: u64, counters: &HealthCounters) -> Sequence {
+        let verdict = self.check(key, seq);
+        if let Sequence::Gap(n) = verdict {
+            count_lost(key, n, counters);
+        }
+        verdict
+    }
+
+    /// As [`SequenceGaps::observe`], but a gap is left for the caller to
+    /// count ([`count_lost`]) once it knows how much of it it could get
+    /// back (from a [`crate::PublicationCache`]).
+    pub fn check(&mut self, key: &str, seq: u64) -> Sequence {
         let expected = self.next.get(key).copied();
         let verdict = match expected {
             None => Sequence::InOrder,
@@ -49,30 +60,29 @@ impl SequenceGaps {
             Some(e) if seq > e => Sequence::Gap(seq - e),
             Some(_) => Sequence::Restarted,
         };
-        match verdict {
-            Sequence::Gap(n) => {
-                if counters.dropped_many(GAP, n) {
-                    tracing::warn!(
-                        key,
-                        lost = n,
-                        "sequence gap: messages lost on the way (logged once; counted as `gap`)"
-                    );
-                }
-            }
-            Sequence::Restarted => {
-                tracing::info!(
-                    key,
-                    seq,
-                    "sequence number went back: the publisher restarted"
-                );
-            }
-            Sequence::InOrder => {}
+        if verdict == Sequence::Restarted {
+            tracing::info!(
+                key,
+                seq,
+                "sequence number went back: the publisher restarted"
+            );
         }
         if expected.is_none() && self.next.len() >= MAX_KEYS {
             self.next.clear();
         }
         self.next.insert(key.to_owned(), seq.saturating_add(1));
         verdict
+    }
+}
+
+/// Counts `n` messages of `key` as lost ([`GAP`]), warning the first time.
+pub fn count_lost(key: &str, n: u64, counters: &HealthCounters) {
+    if n > 0 && counters.dropped_many(GAP, n) {
+        tracing::warn!(
+            key,
+            lost = n,
+            "sequence gap: messages lost on the way (logged once; counted as `gap`)"
+        );
     }
 }
 

@@ -474,6 +474,31 @@ async fn mutual_tls_and_the_acl_let_only_the_vehicle_publish_its_sensors() {
         .unwrap();
     assert!(imu_sub.try_recv().is_none(), "a base station published IMU");
 
+    // The vehicle's state cache answers a base station through the ACL,
+    // and a base station cannot pose as a cache.
+    let cache = isfm_bus::PublicationCache::new(10);
+    for seq in 0..5u64 {
+        cache.push(seq, &[seq as u8; 3]);
+    }
+    let _serving = cache.serve(&vehicle, &topics::state(&v)).await.unwrap();
+    let fake = isfm_bus::PublicationCache::new(10);
+    fake.push(2, b"forged");
+    let _forging = fake.serve(&base, &topics::state(&v)).await.unwrap();
+    let got = within("the cache's answer", async {
+        // The queryable's declaration travels as the subscriber's does:
+        // ask until it is there.
+        loop {
+            let got = isfm_bus::cache::recover(&listener, &topics::state(&v), 1, 3, T)
+                .await
+                .unwrap();
+            if !got.is_empty() {
+                break got;
+            }
+        }
+    })
+    .await;
+    assert_eq!(got, vec![vec![1u8; 3], vec![2u8; 3], vec![3u8; 3]]);
+
     // Without a certificate, or trusting another CA: refused at the
     // handshake, so a client cannot open.
     let unauthenticated = open("client without a certificate", client_args("ca.pem", None)).await;

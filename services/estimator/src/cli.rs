@@ -89,6 +89,10 @@ pub struct ServiceOptions {
     /// recording should be whole), drop while they come at their clock's
     /// pace (a vehicle).
     pub slow_readers: SlowReaders,
+    /// State messages kept for a reader that missed them (a base station
+    /// across a partition asks for them back by sequence number); 0
+    /// keeps none.
+    pub state_cache: usize,
 }
 
 impl Default for ServiceOptions {
@@ -99,6 +103,7 @@ impl Default for ServiceOptions {
             fast_state: true,
             calibration_period_s: 1.0,
             slow_readers: SlowReaders::Auto,
+            state_cache: crate::service::DEFAULT_STATE_CACHE,
         }
     }
 }
@@ -196,6 +201,7 @@ impl EstimatorArgs {
         config.calibration_period = period;
         config.startup = settings.startup;
         config.slow_readers = service.slow_readers;
+        config.state_cache = service.state_cache;
         Ok(config)
     }
 }

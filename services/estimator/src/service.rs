@@ -124,6 +124,9 @@ pub struct EstimatorConfig {
     /// What the state and calibration publishers do with a reader that
     /// cannot keep up.
     pub slow_readers: SlowReaders,
+    /// State messages kept for readers that missed them (a base station
+    /// cut off by a partition asks for them back): 0 keeps none.
+    pub state_cache: usize,
     /// Where to checkpoint the latest state, every 50 ms of sensor time
     /// ([`crate::resume`]).
     pub checkpoint: Option<PathBuf>,
@@ -136,6 +139,10 @@ pub struct EstimatorConfig {
     /// Where to send [`Diagnostic`]s, if anywhere (`isfm demo`'s plots).
     pub diagnostics: Option<std::sync::mpsc::Sender<Diagnostic>>,
 }
+
+/// [`EstimatorConfig::state_cache`]'s default: a minute of states at
+/// 200 Hz, a few megabytes.
+pub const DEFAULT_STATE_CACHE: usize = 12_000;
 
 impl EstimatorConfig {
     /// A configuration with the service defaults: 100 ms reorder window,
@@ -153,6 +160,7 @@ impl EstimatorConfig {
             fast_state: true,
             calibration_period: Duration::from_secs(1),
             slow_readers: SlowReaders::Auto,
+            state_cache: DEFAULT_STATE_CACHE,
             checkpoint: None,
             old_from_new: None,
             resumed_gravity: None,
@@ -637,6 +645,8 @@ pub async fn run(
     } else {
         None
     };
+    let state_cache = isfm_bus::PublicationCache::new(config.state_cache);
+    let _cache_server = AbortOnDrop(state_cache.serve(session, &topics::state(&v)).await?);
     let mut worker = Worker {
         predictor,
         filter: Worker::new_filter(&config),
@@ -644,7 +654,8 @@ pub async fn run(
         clock: ImuClock::new(jump_bound_ns()),
         states: TypedPublisher::adaptive(session, topics::state(&v))
             .await?
-            .with_counters(&counters),
+            .with_counters(&counters)
+            .with_cache(&state_cache),
         calibration: TypedPublisher::adaptive(session, topics::calibration(&v))
             .await?
             .with_counters(&counters),
@@ -754,6 +765,15 @@ async fn receive(worker: &mut Worker, mut events: Events<Input>) -> Result<(), E
     // that has not found the rotation yet goes on with the prior it has.
     worker.end_warmup(false).await?;
     worker.drain(true).await
+}
+
+/// A background task that ends with its owner.
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
 }
 
 #[cfg(test)]

@@ -10,9 +10,14 @@ use std::time::Duration;
 /// Arguments of `isfm logger`.
 #[derive(Clone, Debug, clap::Args)]
 pub struct LoggerArgs {
-    /// The MCAP file to write (created or truncated).
+    /// The MCAP file to write. If it already holds a recording (a
+    /// restarted logger), that one is kept and this run writes the first
+    /// free FILE.N.mcap beside it, unless --overwrite.
     #[arg(short, long, value_name = "FILE.mcap")]
     pub output: PathBuf,
+    /// Truncate an existing --output instead of keeping it.
+    #[arg(long)]
+    pub overwrite: bool,
     /// Flush to disk at least this often, s: a kill -9 loses at most this
     /// much.
     #[arg(long, default_value_t = 1.0, value_name = "S")]
@@ -83,6 +88,7 @@ pub fn run_cli(args: LoggerArgs) -> anyhow::Result<()> {
     let config = LoggerConfig {
         vehicle: args.zenoh.vehicle.clone(),
         output: args.output.clone(),
+        overwrite: args.overwrite,
         flush_every: seconds("--flush-every", args.flush_every)?,
     };
     let what = format!("recording to {}", args.output.display());

@@ -21,7 +21,7 @@ pub use cli::{export_cli, replay_cli, run_cli, ExportArgs, LoggerArgs, ReplayArg
 pub use mcap_file::{read, RecordedMessage, Recording, RecordingWriter};
 pub use replay::{replay, replay_recording, ReplayConfig, ReplayReport};
 
-use isfm_bus::{Event, Events, HealthCounters, SequenceGaps, Shutdown};
+use isfm_bus::{Event, Events, HealthCounters, Sequence, SequenceGaps, Shutdown};
 use isfm_proto::{DecodeError, Header, Message, MessageKind, VehicleId};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
@@ -86,15 +86,43 @@ impl LoggerError {
 pub struct LoggerConfig {
     /// Whose topics: everything under `isfm/{vehicle}/`.
     pub vehicle: VehicleId,
-    /// The MCAP file (created or truncated).
+    /// The MCAP file. When it exists and holds anything, and `overwrite`
+    /// is off, the recording goes to the first free `NAME.N.mcap` beside
+    /// it instead ([`output_path`]).
     pub output: PathBuf,
+    /// Truncate an existing `output` rather than keep it.
+    pub overwrite: bool,
     /// How often the file is flushed; a kill loses at most this much.
     pub flush_every: Duration,
+}
+
+/// Where a recording asked for at `output` goes: `output` itself when it
+/// is new (or empty, or `overwrite` says so), else the first of
+/// `NAME.1.mcap`, `NAME.2.mcap`, … that does not exist. A logger that a
+/// supervisor restarts after a crash thus never truncates the recording
+/// of the run before, which a reader can still read up to the crash.
+pub fn output_path(output: &Path, overwrite: bool) -> PathBuf {
+    let in_use = |p: &Path| std::fs::metadata(p).is_ok_and(|m| m.len() > 0);
+    if overwrite || !in_use(output) {
+        return output.to_owned();
+    }
+    let stem = output
+        .file_stem()
+        .map_or_else(|| "recording".into(), |s| s.to_string_lossy().into_owned());
+    let ext = output
+        .extension()
+        .map_or_else(|| "mcap".into(), |s| s.to_string_lossy().into_owned());
+    (1u32..)
+        .map(|n| output.with_file_name(format!("{stem}.{n}.{ext}")))
+        .find(|p| !p.exists())
+        .unwrap_or_else(|| output.to_owned())
 }
 
 /// What a recording run did.
 #[derive(Clone, Debug)]
 pub struct LoggerReport {
+    /// The file written (see [`output_path`]).
+    pub file: PathBuf,
     /// Messages written.
     pub written: u64,
     /// The final health counters.
@@ -105,8 +133,9 @@ impl std::fmt::Display for LoggerReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{} messages written; {}",
+            "{} messages written to {}; {}",
             self.written,
+            self.file.display(),
             self.health.summary()
         )
     }
@@ -159,9 +188,17 @@ pub async fn run(
             key: key.clone(),
             reason: e.to_string(),
         })?;
-    let mut writer = RecordingWriter::create(&config.output, config.flush_every)?;
-    tracing::info!(key, file = %config.output.display(), "recording");
-    counters.set_status(format!("recording to {}", config.output.display()));
+    let output = output_path(&config.output, config.overwrite);
+    if output != config.output {
+        tracing::warn!(
+            asked = %config.output.display(),
+            file = %output.display(),
+            "the output holds a recording already (a restart?): kept, recording beside it"
+        );
+    }
+    let mut writer = RecordingWriter::create(&output, config.flush_every)?;
+    tracing::info!(key, file = %output.display(), "recording");
+    counters.set_status(format!("recording to {}", output.display()));
 
     let mut events = Events::new(shutdown)
         .raw(subscriber, |sample| sample)
@@ -172,7 +209,9 @@ pub async fn run(
     let recording = async {
         while let Some(event) = events.next().await {
             match event {
-                Event::Input(sample) => record(&mut writer, &counters, &mut gaps, &sample)?,
+                Event::Input(sample) => {
+                    record(session, &mut writer, &counters, &mut gaps, &sample).await?
+                }
                 Event::Tick => writer.flush()?,
                 Event::Stop => {
                     // What was received before the signal is recorded: a
@@ -181,7 +220,7 @@ pub async fn run(
                     // a busy bus cannot keep the logger from stopping.
                     let backlog = events.backlog();
                     for sample in &backlog {
-                        record(&mut writer, &counters, &mut gaps, sample)?;
+                        record(session, &mut writer, &counters, &mut gaps, sample).await?;
                     }
                     tracing::info!(
                         backlog = backlog.len(),
@@ -200,20 +239,29 @@ pub async fn run(
         &counters,
         recording,
         |r: &Result<u64, LoggerError>| match r {
-            Ok(n) => format!("stopped, {n} messages in {}", config.output.display()),
+            Ok(n) => format!("stopped, {n} messages in {}", output.display()),
             Err(e) => format!("failed: {e}"),
         },
     )
     .await?;
-    tracing::info!(written, file = %config.output.display(), "recording closed");
+    tracing::info!(written, file = %output.display(), "recording closed");
     Ok(LoggerReport {
+        file: output,
         written,
         health: counters.snapshot(),
     })
 }
 
-/// Checks and writes one received sample.
-fn record(
+/// How long the logger waits for a publication cache's answer.
+const RECOVERY_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Checks and writes one received sample. A gap in the filter's state
+/// stream is first asked back from the estimator's publication cache
+/// ([`isfm_bus::cache`]), so that what a partition or a router restart
+/// kept from the base is recorded after all, in sequence order; only what
+/// the cache no longer had is counted as `gap`.
+async fn record(
+    session: &zenoh::Session,
     writer: &mut RecordingWriter,
     counters: &HealthCounters,
     gaps: &mut SequenceGaps,
@@ -232,7 +280,25 @@ fn record(
         Ok(header) => {
             // What the recording misses, it says: a gap on any key is
             // counted, so a recording that looks whole but is not shows it.
-            gaps.observe(key, header.seq, counters);
+            let cached = topic.kind == MessageKind::State && !topic.fast;
+            match gaps.check(key, header.seq) {
+                Sequence::Gap(n) if cached => {
+                    let from = header.seq - n;
+                    let got = recover(
+                        session,
+                        writer,
+                        counters,
+                        key,
+                        topic.kind,
+                        from,
+                        header.seq - 1,
+                    )
+                    .await?;
+                    isfm_bus::sequence::count_lost(key, n - got, counters);
+                }
+                Sequence::Gap(n) => isfm_bus::sequence::count_lost(key, n, counters),
+                Sequence::InOrder | Sequence::Restarted => {}
+            }
             writer.write(key, topic.kind, &header, unix_ns(), &bytes)?;
             counters.published();
             counters.stamp(header.stamp_ns);
@@ -245,6 +311,54 @@ fn record(
         }
     }
     Ok(())
+}
+
+/// Asks `key`'s publication cache for messages `from..=to` and writes the
+/// ones that come back, checked as any received message is, in sequence
+/// order; returns how many were written.
+async fn recover(
+    session: &zenoh::Session,
+    writer: &mut RecordingWriter,
+    counters: &HealthCounters,
+    key: &str,
+    kind: MessageKind,
+    from: u64,
+    to: u64,
+) -> Result<u64, LoggerError> {
+    let replies = match isfm_bus::cache::recover(session, key, from, to, RECOVERY_TIMEOUT).await {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::warn!(key, error = %e, "cannot ask the publication cache");
+            return Ok(0);
+        }
+    };
+    let mut good: Vec<_> = replies
+        .iter()
+        .filter_map(|bytes| match check_payload(kind, bytes) {
+            Ok(h) if (from..=to).contains(&h.seq) => Some((h, bytes)),
+            Ok(_) => None,
+            Err(e) => {
+                if counters.invalid(e.cause()) {
+                    tracing::warn!(key, cause = e.cause(), error = %e,
+                        "malformed recovered message not recorded (logged once per cause)");
+                }
+                None
+            }
+        })
+        .collect();
+    good.sort_by_key(|(h, _)| h.seq);
+    good.dedup_by_key(|(h, _)| h.seq);
+    for (h, bytes) in &good {
+        writer.write(key, kind, h, unix_ns(), bytes)?;
+        counters.published();
+    }
+    tracing::info!(
+        key,
+        missed = to - from + 1,
+        recovered = good.len(),
+        "asked the publication cache for a gap"
+    );
+    Ok(good.len() as u64)
 }
 
 /// Which recorded poses [`export_tum`] writes.
@@ -325,4 +439,27 @@ pub fn export_tum(input: &Path, output: &Path, stream: ExportStream) -> Result<u
     }
     isfm_dataset::tum::write(output, &poses)?;
     Ok(poses.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::output_path;
+
+    #[test]
+    fn an_existing_recording_is_never_the_output_unless_asked() {
+        let dir = tempfile::tempdir().unwrap();
+        let rec = dir.path().join("rec.mcap");
+        assert_eq!(output_path(&rec, false), rec);
+        std::fs::write(&rec, b"").unwrap();
+        assert_eq!(
+            output_path(&rec, false),
+            rec,
+            "an empty file is not a recording"
+        );
+        std::fs::write(&rec, b"MCAP").unwrap();
+        assert_eq!(output_path(&rec, false), dir.path().join("rec.1.mcap"));
+        std::fs::write(dir.path().join("rec.1.mcap"), b"MCAP").unwrap();
+        assert_eq!(output_path(&rec, false), dir.path().join("rec.2.mcap"));
+        assert_eq!(output_path(&rec, true), rec);
+    }
 }
