@@ -56,11 +56,12 @@ pub fn calibration_yaml(est: &StateEstimate, cameras: &[(u8, CameraSensor)]) -> 
         })
         .collect();
     let (g, gs) = (cal.gravity_world_m_s2, cal.gravity_sigma_m_s2);
+    // Top-level keys, at column 0: a continued string literal would keep
+    // its source indentation and make the file invalid YAML.
     let extra = format!(
-        "# gravity in the filter's world (the IMU frame at the first sample)
-         isfm_gravity_world_m_s2: [{:.9}, {:.9}, {:.9}]
-         isfm_gravity_sigma_m_s2: [{:.6}, {:.6}, {:.6}]
-",
+        "# gravity in the filter's world (the IMU frame at the first sample)\n\
+         isfm_gravity_world_m_s2: [{:.9}, {:.9}, {:.9}]\n\
+         isfm_gravity_sigma_m_s2: [{:.6}, {:.6}, {:.6}]\n",
         g[0], g[1], g[2], gs[0], gs[1], gs[2]
     );
     camchain_yaml(&entries, "isfm estimated calibration", &extra)

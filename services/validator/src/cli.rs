@@ -204,9 +204,11 @@ pub fn run_cli(args: EvalArgs) -> anyhow::Result<()> {
 /// Arguments of `isfm validator`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ValidatorArgs {
-    /// Reference camera mounting: an EuRoC `sensor.yaml` (its `T_BS`) per
-    /// camera, camera 0 first; without it no calibration error is given.
-    #[arg(long = "reference-calib", value_name = "SENSOR_YAML")]
+    /// Reference camera mounting: a calibration file (an EuRoC
+    /// `sensor.yaml`, a Kalibr or OpenVINS camchain with all its cameras,
+    /// or isfm's own `calibration.yaml`); repeat for more, camera 0 first.
+    /// Without it no calibration error is given.
+    #[arg(long = "reference-calib", value_name = "FILE")]
     pub reference_calib: Vec<PathBuf>,
     /// Shortest interval between two metrics messages, seconds.
     #[arg(long, default_value_t = 0.2, value_name = "S")]
@@ -223,6 +225,15 @@ impl ValidatorArgs {
     /// The service configuration these arguments describe (reads the
     /// reference calibration files).
     pub fn config(&self) -> anyhow::Result<crate::service::ValidatorConfig> {
+        // Any calibration file isfm reads (a EuRoC sensor.yaml, a Kalibr
+        // or OpenVINS camchain, isfm's own calibration.yaml), its cameras
+        // in order, file after file.
+        let mut reference_body_from_camera = Vec::new();
+        for p in &self.reference_calib {
+            let cams = isfm_dataset::calibration::read_cameras(p, 0.0)
+                .with_context(|| format!("reading the reference calibration {}", p.display()))?;
+            reference_body_from_camera.extend(cams.into_iter().map(|c| c.sensor.body_from_camera));
+        }
         let period = std::time::Duration::try_from_secs_f64(self.period)
             .with_context(|| format!("--period {} is not a duration", self.period))?;
         if period.is_zero() {
@@ -231,15 +242,6 @@ impl ValidatorArgs {
         if !(self.max_gt_gap_ms.is_finite() && self.max_gt_gap_ms > 0.0) {
             bail!("--max-gt-gap-ms must be a positive number");
         }
-        let reference_body_from_camera = self
-            .reference_calib
-            .iter()
-            .map(|p| {
-                isfm_dataset::yaml::read_camera_sensor(p)
-                    .map(|s| s.body_from_camera)
-                    .with_context(|| format!("reading the reference calibration {}", p.display()))
-            })
-            .collect::<anyhow::Result<Vec<_>>>()?;
         Ok(crate::service::ValidatorConfig {
             vehicle: self.zenoh.vehicle.clone(),
             running: crate::running::RunningConfig {

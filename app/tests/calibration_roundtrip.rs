@@ -1,0 +1,106 @@
+//! Every calibration isfm writes, it reads back: `isfm run`'s
+//! `calibration.yaml` (a Kalibr camchain with isfm's σ and gravity beside)
+//! is a prior for the next run (`--calib-prior file:`), a camchain for
+//! the tracker (`track --camchain`) and the validator's reference
+//! (`--reference-calib`).
+
+mod common;
+
+use common::{isfm, simulate, text};
+
+#[test]
+fn a_runs_calibration_is_the_next_runs_prior() {
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let data = dir.path().join("data");
+    simulate(&data, "6", "4");
+    let first = dir.path().join("first");
+    let out = isfm(&[
+        "run",
+        "--dataset",
+        data.to_str().expect("utf-8 path"),
+        "--calib-prior",
+        "perturbed:3,0.05",
+        "--out",
+        first.to_str().expect("utf-8 path"),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let yaml = first.join("calibration.yaml");
+    let written = std::fs::read_to_string(&yaml).expect("calibration.yaml");
+
+    // From isfm's own file, the run starts where the first one ended: its
+    // summary's starting calibration error is the first run's final one.
+    let second = dir.path().join("second");
+    let prior = format!("file:{}", yaml.display());
+    let out = isfm(&[
+        "run",
+        "--dataset",
+        data.to_str().expect("utf-8 path"),
+        "--calib-prior",
+        &prior,
+        "--out",
+        second.to_str().expect("utf-8 path"),
+    ]);
+    assert!(
+        out.status.success(),
+        "run --calib-prior {prior}: {}\n{written}",
+        text(&out.stderr)
+    );
+    let summary = |d: &std::path::Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(d.join("summary.json")).expect("summary.json"))
+            .expect("summary JSON")
+    };
+    let (a, b) = (summary(&first), summary(&second));
+    let num = |v: &serde_json::Value, k: &str| {
+        v[k].as_f64()
+            .unwrap_or_else(|| panic!("no {k} in the summary: {v}"))
+    };
+    // The first run moved the mounting away from its 3° prior; the second
+    // starts where it ended (to the writer's rounding and the summary's
+    // last-frame sampling).
+    assert!(num(&a, "calib_rot_err_start_deg") > 2.5, "{a}");
+    assert!(
+        (num(&b, "calib_rot_err_start_deg") - num(&a, "calib_rot_err_deg")).abs() < 0.01,
+        "the second run started {}° off, the first ended {}°",
+        num(&b, "calib_rot_err_start_deg"),
+        num(&a, "calib_rot_err_deg")
+    );
+    assert!(
+        (num(&b, "calib_trans_err_start_m") - num(&a, "calib_trans_err_m")).abs() < 1e-3,
+        "{a}\n{b}"
+    );
+
+    // The same file as the tracker's camchain.
+    let features = dir.path().join("features.csv");
+    let out = isfm(&[
+        "track",
+        "--dataset",
+        data.to_str().expect("utf-8 path"),
+        "--camchain",
+        yaml.to_str().expect("utf-8 path"),
+        "--out",
+        features.to_str().expect("utf-8 path"),
+    ]);
+    // The simulated dataset has no images: the camchain is read first, so
+    // failing on the image listing means it was taken.
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("listing the images") && !err.contains("camchain"),
+        "track --camchain on isfm's own file: {err}"
+    );
+
+    // And as the validator's reference: it reads the files before it
+    // checks its other flags, so a refusal of --period (and not of the
+    // file) means the file was taken, without starting the service.
+    let out = isfm(&[
+        "validator",
+        "--reference-calib",
+        yaml.to_str().expect("utf-8 path"),
+        "--period",
+        "0",
+    ]);
+    let err = text(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--period must be positive"),
+        "validator --reference-calib on isfm's own file: {err}"
+    );
+}
