@@ -113,6 +113,8 @@ services:
 
   tracker:
     <<: *isfm
+    # The one service that links OpenCV.
+    image: isfm-tracker:latest
     profiles: [dataset]
     command: >-
       tracker --dataset /data --cam 0 --wait-for-subscriber 30

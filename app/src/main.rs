@@ -41,18 +41,20 @@ enum Command {
     Eval(isfm_validator::cli::EvalArgs),
     /// Compare isfm/{vehicle}/state with isfm/{vehicle}/groundtruth live and
     /// publish running ATE, NEES, calibration and gravity error on
-    /// isfm/{vehicle}/metrics; --reference-calib sensor.yaml for the
+    /// isfm/{vehicle}/metrics; --reference-calib FILE for the
     /// calibration error.
     Validator(isfm_validator::cli::ValidatorArgs),
     /// Track features in one camera's images of an EuRoC dataset (OpenCV
     /// KLT: bucketed corners, forward-backward and epipolar checks) and
     /// write mav0/cam<N>/features.csv or --out FILE; unreadable images are
     /// skipped and counted. --camchain takes a Kalibr calibration.
+    #[cfg(feature = "opencv")]
     Track(isfm_tracker::cli::TrackArgs),
     /// The tracker service: images of camera --cam from --dataset DIR (paced
     /// at dataset time × --rate, or --flat-out) or --from-bus, through
     /// --tracker klt|replay, as features on isfm/{vehicle}/cam/N/features;
     /// bad images are counted by cause on isfm/{vehicle}/health/tracker.
+    #[cfg(feature = "opencv")]
     Tracker(isfm_tracker::service::TrackerServiceArgs),
     /// Record every isfm/{vehicle}/** topic to an MCAP file (a channel per
     /// key, schema = message type and version), flushed every second so a
@@ -121,7 +123,9 @@ fn run() -> anyhow::Result<()> {
         Command::ImuIngest(args) => isfm_imu_ingest::run_cli(args),
         Command::Eval(args) => isfm_validator::cli::run_cli(args),
         Command::Validator(args) => isfm_validator::cli::run_validator(args),
+        #[cfg(feature = "opencv")]
         Command::Track(args) => isfm_tracker::cli::run_cli(args),
+        #[cfg(feature = "opencv")]
         Command::Tracker(args) => isfm_tracker::service::run_cli(args),
         Command::Logger(args) => isfm_logger::run_cli(args),
         Command::Replay(args) => isfm_logger::replay_cli(args),

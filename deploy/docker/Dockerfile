@@ -1,5 +1,6 @@
-# The isfm image: the debootstrap base (deploy/docker/build-images makes
-# it; no registry is needed) and the binary, run as an unprivileged user.
+# An isfm image: a debootstrap base (deploy/docker/build-images makes it
+# and sets FROM: isfm-base, or isfm-opencv for the tracker; no registry is
+# needed) and the binary, run as an unprivileged user.
 FROM isfm-base:bookworm
 COPY isfm /usr/local/bin/isfm
 RUN useradd --system --uid 10001 --home-dir /work --create-home isfm \

@@ -89,16 +89,8 @@ pub fn load_dataset(
         && !ds.has_features(0)
         && !ds.has_features(1);
     if pair {
-        tracing::info!("no features.csv: tracking cameras 0 and 1 as a stereo pair");
-        let tracked = isfm_tracker::track_dataset_stereo(
-            &ds,
-            &isfm_tracker::KltConfig::default(),
-            &mut |_| {},
-        )
-        .context("stereo tracking")?;
-        for (c, t) in tracked.into_iter().enumerate() {
-            log_tracked(c, &t.summary);
-            frames.extend(t.frames);
+        for frames_of in crate::tracking::stereo(&ds)? {
+            frames.extend(frames_of);
         }
     }
     for &c in cams {
@@ -134,16 +126,7 @@ pub fn load_dataset(
             }
             frames.extend(f.rows);
         } else {
-            tracing::info!(camera = c, "no features.csv: tracking the images");
-            let tracked = isfm_tracker::track_dataset(
-                &ds,
-                c,
-                &isfm_tracker::KltConfig::default(),
-                &mut |_| {},
-            )
-            .with_context(|| format!("camera {c}: tracking"))?;
-            log_tracked(usize::from(c), &tracked.summary);
-            frames.extend(tracked.frames);
+            frames.extend(crate::tracking::mono(&ds, c)?);
         }
     }
     frames.sort_by_key(|f| (f.stamp_ns, f.camera));
@@ -183,19 +166,4 @@ pub fn load_dataset(
         points,
         time_offset_s: None,
     })
-}
-
-/// One line per tracked camera: how many images became frames and why the
-/// others did not.
-fn log_tracked(camera: usize, s: &isfm_tracker::TrackSummary) {
-    tracing::info!(
-        camera,
-        images = s.images,
-        tracked = s.tracked,
-        unreadable = s.unreadable,
-        wrong_size = s.wrong_size,
-        failed = s.failed,
-        listing_rejected = s.listing_rejected,
-        "tracked"
-    );
 }

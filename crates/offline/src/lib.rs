@@ -20,6 +20,7 @@ pub mod input;
 pub mod montecarlo;
 pub mod outputs;
 pub mod run;
+pub mod tracking;
 mod truth;
 
 pub use input::RunInput;
