@@ -17,6 +17,11 @@ pub struct RunArgs {
     /// Cameras to use, by index.
     #[arg(long, value_delimiter = ',', default_value = "0")]
     pub cams: Vec<u8>,
+    /// Every camera's intrinsics and mounting from this Kalibr or OpenVINS
+    /// camchain (or isfm's own calibration.yaml) instead of the dataset's
+    /// `mav0/cam<N>/sensor.yaml` (TUM-VI ships its calibration so).
+    #[arg(long, value_name = "FILE")]
+    pub camchain: Option<PathBuf>,
     /// Where the camera-IMU calibration starts, relative to the dataset's
     /// `sensor.yaml`: truth | identity | perturbed:DEG,M | file:PATH. A
     /// rotation prior wider than 5° is first refined by hand-eye
@@ -60,6 +65,7 @@ pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
         &args.cams,
         !args.no_vision,
         settings.filter.window.stereo,
+        args.camchain.as_deref(),
     )?;
     if !args.all_imu {
         if let (Some(a), Some(b)) = (input.frames.first(), input.frames.last()) {

@@ -103,4 +103,51 @@ fn a_runs_calibration_is_the_next_runs_prior() {
         !out.status.success() && err.contains("--period must be positive"),
         "validator --reference-calib on isfm's own file: {err}"
     );
+
+    // TUM-VI's layout: no sensor.yaml (the calibration is a camchain
+    // beside the data) and motion capture (`mocap0`, the IMU's pose) as
+    // the ground truth. The same simulation in that shape runs with
+    // --camchain and is scored against the mocap poses.
+    let mav0 = data.join("mav0");
+    std::fs::remove_file(mav0.join("cam0/sensor.yaml")).expect("cam0/sensor.yaml");
+    let gt = mav0.join("state_groundtruth_estimate0");
+    let mut mocap = String::from("#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z []\n");
+    for line in std::fs::read_to_string(gt.join("data.csv"))
+        .expect("ground truth")
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+    {
+        mocap += &line.split(',').take(8).collect::<Vec<_>>().join(",");
+        mocap.push('\n');
+    }
+    std::fs::create_dir_all(mav0.join("mocap0")).expect("mocap0");
+    std::fs::write(mav0.join("mocap0/data.csv"), mocap).expect("mocap0/data.csv");
+    std::fs::remove_dir_all(&gt).expect("state_groundtruth_estimate0");
+    let run_tumvi = |extra: &[&str]| {
+        let out = dir.path().join("tumvi");
+        let mut args = vec![
+            "run",
+            "--dataset",
+            data.to_str().expect("utf-8 path"),
+            "--out",
+            out.to_str().expect("utf-8 path"),
+        ];
+        args.extend_from_slice(extra);
+        (isfm(&args), out)
+    };
+    let (refused, _) = run_tumvi(&[]);
+    assert!(
+        !refused.status.success() && text(&refused.stderr).contains("sensor.yaml"),
+        "no calibration, yet: {}",
+        text(&refused.stderr)
+    );
+    let (ok, out) = run_tumvi(&["--camchain", yaml.to_str().expect("utf-8 path")]);
+    assert!(ok.status.success(), "{}", text(&ok.stderr));
+    let s = summary(&out);
+    let ate = num(&s, "ate_rmse_m");
+    // Scored against mocap0: the same millimetres as against EuRoC's file.
+    assert!(
+        ate < 0.05 && num(&a, "ate_rmse_m") < 0.05,
+        "ATE {ate} m: {s}"
+    );
 }

@@ -7,6 +7,7 @@
 //! DIR/mav0/cam{n}/data.csv + data/*.png          images, or
 //! DIR/mav0/cam{n}/features.csv                   #timestamp [ns],feature_id,u [px],v [px]
 //! DIR/mav0/state_groundtruth_estimate0/data.csv  17 columns: p, q (w x y z), v, b_w, b_a
+//! DIR/mav0/mocap0/data.csv                       8 columns: p, q (TUM-VI; where there is no state_groundtruth)
 //! DIR/mav0/points0/data.csv                      #point_id,p_W_x [m],p_W_y [m],p_W_z [m] (simulator)
 //! DIR/mav0/cam{n}/tracks.csv                     #feature_id,point_id (simulator; -1 = outlier track)
 //! ```
@@ -135,11 +136,20 @@ impl Dataset {
         self.camera_dir(n).join("features.csv")
     }
 
-    /// `mav0/state_groundtruth_estimate0/data.csv`.
+    /// The ground truth: `mav0/state_groundtruth_estimate0/data.csv`
+    /// (EuRoC), else `mav0/mocap0/data.csv` (TUM-VI's motion capture, the
+    /// IMU's pose) when only that is there.
     pub fn groundtruth_csv(&self) -> PathBuf {
-        self.mav0
+        let euroc = self
+            .mav0
             .join("state_groundtruth_estimate0")
-            .join("data.csv")
+            .join("data.csv");
+        let mocap = self.mav0.join("mocap0").join("data.csv");
+        if !euroc.is_file() && mocap.is_file() {
+            mocap
+        } else {
+            euroc
+        }
     }
 
     /// `mav0/points0/data.csv`.
@@ -383,15 +393,25 @@ pub fn read_images(camera_dir: &Path) -> Result<Loaded<ImageEntry>> {
     Ok(Loaded { rows, rejected })
 }
 
-/// Reads EuRoC ground truth (17 columns). The file has no angular velocity;
-/// it is derived from consecutive orientations (central differences), and
-/// gravity is EuRoC's (z up).
+/// Reads ground truth in the ASL layout: EuRoC's
+/// `state_groundtruth_estimate0` (17 columns: pose, velocity, biases), or
+/// a pose-only motion-capture file such as TUM-VI's `mocap0` (8 columns:
+/// the IMU's pose), told apart by the first row. Neither has angular
+/// velocity; it is derived from consecutive orientations (central
+/// differences), as a mocap file's velocity is from its positions, and its
+/// biases are left at zero (unknown; nothing compares them). Gravity is
+/// the room's (z up).
 pub fn read_groundtruth(path: &Path) -> Result<Loaded<GroundTruth>> {
     let text = read_text(path)?;
     let mut rows: Vec<GroundTruth> = Vec::new();
     let mut rejected = Vec::new();
+    // 16 numbers after the stamp (EuRoC state) or 7 (pose only).
+    let pose_only = data_lines(&text, false)
+        .next()
+        .is_some_and(|(_, f)| f.len() == 8);
+    let width = if pose_only { 7 } else { 16 };
     for (line, f) in data_lines(&text, false) {
-        let Some((t, v)) = stamped_row(&f, 16, line, &mut rejected) else {
+        let Some((t, v)) = stamped_row(&f, width, line, &mut rejected) else {
             continue;
         };
         if let Some(last) = rows.last() {
@@ -401,18 +421,43 @@ pub fn read_groundtruth(path: &Path) -> Result<Loaded<GroundTruth>> {
             }
         }
         let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(v[3], v[4], v[5], v[6]));
+        let (velocity, gyro_bias, accel_bias) = if pose_only {
+            ([0.0; 3], [0.0; 3], [0.0; 3])
+        } else {
+            (
+                [v[7], v[8], v[9]],
+                [v[10], v[11], v[12]],
+                [v[13], v[14], v[15]],
+            )
+        };
         rows.push(GroundTruth {
             stamp_ns: t,
             world_from_body: Pose {
                 translation: [v[0], v[1], v[2]],
                 rotation: Quat::from_nalgebra(&q),
             },
-            velocity_world_m_s: [v[7], v[8], v[9]],
+            velocity_world_m_s: velocity,
             angular_velocity_body_rad_s: [0.0; 3],
-            gyro_bias_rad_s: [v[10], v[11], v[12]],
-            accel_bias_m_s2: [v[13], v[14], v[15]],
+            gyro_bias_rad_s: gyro_bias,
+            accel_bias_m_s2: accel_bias,
             gravity_world_m_s2: EUROC_GRAVITY_M_S2,
         });
+    }
+    if pose_only {
+        let n = rows.len();
+        let p: Vec<Vector3<f64>> = rows
+            .iter()
+            .map(|r| Vector3::from(r.world_from_body.translation))
+            .collect();
+        for i in 0..n {
+            let (a, b) = (i.saturating_sub(1), (i + 1).min(n - 1));
+            if a == b {
+                continue;
+            }
+            let dt = (rows[b].stamp_ns - rows[a].stamp_ns) as f64 * 1e-9;
+            let v = (p[b] - p[a]) / dt;
+            rows[i].velocity_world_m_s = [v.x, v.y, v.z];
+        }
     }
     let n = rows.len();
     if n >= 2 {
@@ -751,6 +796,58 @@ mod tests {
     fn missing_dataset_is_a_clear_error() {
         let err = Dataset::open(Path::new("/nonexistent/isfm")).unwrap_err();
         assert!(err.to_string().contains("missing"), "{err}");
+    }
+
+    #[test]
+    fn tum_vi_mocap_is_the_ground_truth_where_there_is_no_state_estimate() {
+        let dir = tempfile::tempdir().unwrap();
+        let mav0 = dir.path().join("mav0");
+        std::fs::create_dir_all(mav0.join("imu0")).unwrap();
+        std::fs::create_dir_all(mav0.join("mocap0")).unwrap();
+        // TUM-VI's header and rows: the IMU moving +x at 2 m/s, turned 90°
+        // about z, 100 Hz; one row with a word in it.
+        let mut csv = String::from(
+            "#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z []\n",
+        );
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        for i in 0..5i64 {
+            let t = 1_520_530_308_199_447_626 + i * 10_000_000;
+            csv += &format!("{t},{},0.5,1.0,{h},0,0,{h}\n", 0.02 * i as f64);
+        }
+        csv += "1520530308249447626,x,0,0,1,0,0,0\n";
+        std::fs::write(mav0.join("mocap0/data.csv"), csv).unwrap();
+        let ds = Dataset::open(dir.path()).unwrap();
+        assert_eq!(ds.groundtruth_csv(), mav0.join("mocap0/data.csv"));
+        let gt = ds.read_groundtruth().unwrap().expect("mocap ground truth");
+        assert_eq!(gt.rows.len(), 5);
+        assert_eq!(gt.rejected.len(), 1, "{:?}", gt.rejected);
+        let r = &gt.rows[2];
+        assert!((r.world_from_body.translation[0] - 0.04).abs() < 1e-12);
+        assert!(
+            (r.velocity_world_m_s[0] - 2.0).abs() < 1e-6,
+            "{:?}",
+            r.velocity_world_m_s
+        );
+        let yaw = r
+            .world_from_body
+            .rotation
+            .to_nalgebra()
+            .unwrap()
+            .euler_angles()
+            .2;
+        assert!((yaw - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+        assert_eq!(r.gyro_bias_rad_s, [0.0; 3]);
+
+        // With EuRoC's own file beside it, that one is the ground truth.
+        std::fs::create_dir_all(mav0.join("state_groundtruth_estimate0")).unwrap();
+        write_groundtruth(&mav0.join("state_groundtruth_estimate0/data.csv"), &gt.rows).unwrap();
+        assert_eq!(
+            ds.groundtruth_csv(),
+            mav0.join("state_groundtruth_estimate0/data.csv")
+        );
+        let euroc = ds.read_groundtruth().unwrap().expect("EuRoC ground truth");
+        assert_eq!(euroc.rows.len(), 5);
+        assert!(euroc.rejected.is_empty());
     }
 
     #[test]

@@ -62,13 +62,38 @@ impl RunInput {
 /// `features.csv`. With `stereo`, cameras 0 and 1 without one are tracked
 /// as a stereo pair (camera 1's features under camera 0's ids, for the
 /// filter's `window.stereo`); otherwise each camera alone.
+///
+/// `camchain` (a Kalibr or OpenVINS camchain, or isfm's own
+/// `calibration.yaml`) gives every camera's intrinsics and mounting
+/// instead of the dataset's `mav0/cam<N>/sensor.yaml`: TUM-VI ships its
+/// calibration that way, and it is what a user's Kalibr run gives.
 pub fn load_dataset(
     dir: &std::path::Path,
     cams: &[u8],
     vision: bool,
     stereo: bool,
+    camchain: Option<&std::path::Path>,
 ) -> anyhow::Result<RunInput> {
-    let ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
+    let mut ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
+    if let Some(path) = camchain {
+        let read = isfm_dataset::calibration::read_cameras(path, 0.0)
+            .with_context(|| format!("reading the camchain {}", path.display()))?;
+        // A camchain has no rate; the dataset's sensor.yaml may.
+        let rate = |c: u8| ds.camera(c).map_or(0.0, |s| s.rate_hz);
+        ds.cameras = read
+            .into_iter()
+            .map(|c| {
+                let rate_hz = rate(c.camera);
+                (
+                    c.camera,
+                    CameraSensor {
+                        rate_hz,
+                        ..c.sensor
+                    },
+                )
+            })
+            .collect();
+    }
     let imu = ds.read_imu().context("reading the IMU")?;
     let imu_skipped = imu.rejected_report(&ds.imu_csv());
     if imu.rows.len() < 2 {
