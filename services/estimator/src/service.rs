@@ -140,9 +140,11 @@ pub struct EstimatorConfig {
     pub diagnostics: Option<std::sync::mpsc::Sender<Diagnostic>>,
 }
 
-/// [`EstimatorConfig::state_cache`]'s default: a minute of states at
-/// 200 Hz, a few megabytes.
-pub const DEFAULT_STATE_CACHE: usize = 12_000;
+/// [`EstimatorConfig::state_cache`]'s default: 20 s of states at 200 Hz,
+/// enough for a 10 s cut and the reconnection after it. Each state carries
+/// its full covariance (27 × 27 with one camera), so the cache is tens of
+/// megabytes, not a few.
+pub const DEFAULT_STATE_CACHE: usize = 4_000;
 
 impl EstimatorConfig {
     /// A configuration with the service defaults: 100 ms reorder window,
