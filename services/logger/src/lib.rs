@@ -14,6 +14,7 @@
 #![deny(missing_docs)]
 
 pub mod cli;
+pub mod foxglove;
 pub mod mcap_file;
 pub mod replay;
 

@@ -9,7 +9,9 @@
 //! were on the wire (envelope included), so replay republishes them
 //! unchanged. `log_time` is the wall-clock time of reception (UNIX ns),
 //! `publish_time` the envelope's sensor stamp, `sequence` its sequence
-//! number (truncated to 32 bits).
+//! number (truncated to 32 bits). Beside the states and the ground truth,
+//! the same poses in Foxglove's schemas, JSON-encoded
+//! ([`crate::foxglove`]); [`read`] leaves those out.
 //!
 //! Crash safety: the mcap crate's `Writer::flush` ends the current chunk
 //! and flushes the file, so everything before a flush is on disk as whole
@@ -43,6 +45,9 @@ pub struct RecordingWriter {
     path: PathBuf,
     schemas: HashMap<MessageKind, u16>,
     channels: HashMap<String, u16>,
+    /// Foxglove's schemas and channels, by name and by topic.
+    json_schemas: HashMap<&'static str, u16>,
+    json_channels: HashMap<String, u16>,
     flush_every: Duration,
     last_flush: Instant,
     unflushed: u64,
@@ -70,6 +75,8 @@ impl RecordingWriter {
             path: path.to_owned(),
             schemas: HashMap::new(),
             channels: HashMap::new(),
+            json_schemas: HashMap::new(),
+            json_channels: HashMap::new(),
             flush_every,
             last_flush: Instant::now(),
             unflushed: 0,
@@ -129,12 +136,80 @@ impl RecordingWriter {
         self.writer
             .write_to_known_channel(&header, data)
             .map_err(|e| LoggerError::mcap(&self.path, e))?;
+        self.write_foxglove(key, kind, data, log_time_ns)?;
         self.written += 1;
         self.unflushed += 1;
         if self.last_flush.elapsed() >= self.flush_every {
             self.flush()?;
         }
         Ok(())
+    }
+
+    /// Beside a state estimate (the filter's stream) or a ground-truth
+    /// sample, the same pose in Foxglove's schemas ([`crate::foxglove`]).
+    /// A payload that does not decode has none (the logger checked it).
+    fn write_foxglove(
+        &mut self,
+        key: &str,
+        kind: MessageKind,
+        data: &[u8],
+        log_time_ns: u64,
+    ) -> Result<(), LoggerError> {
+        let Some(topic) = isfm_proto::topics::parse(key) else {
+            return Ok(());
+        };
+        let vehicle = topic.vehicle.as_str();
+        let derived = match kind {
+            MessageKind::State if !topic.fast => {
+                isfm_proto::decode::<isfm_proto::StateEstimate>(data)
+                    .map(|e| crate::foxglove::from_state(vehicle, &e.payload))
+                    .unwrap_or_default()
+            }
+            MessageKind::GroundTruth => isfm_proto::decode::<isfm_proto::GroundTruth>(data)
+                .map(|e| crate::foxglove::from_groundtruth(vehicle, &e.payload))
+                .unwrap_or_default(),
+            _ => return Ok(()),
+        };
+        for d in derived {
+            let channel_id = self.json_channel(&d.topic, d.schema)?;
+            let header = mcap::records::MessageHeader {
+                channel_id,
+                sequence: 0,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
+            };
+            self.writer
+                .write_to_known_channel(&header, &d.data)
+                .map_err(|e| LoggerError::mcap(&self.path, e))?;
+        }
+        Ok(())
+    }
+
+    fn json_channel(
+        &mut self,
+        topic: &str,
+        (name, schema): (&'static str, &'static str),
+    ) -> Result<u16, LoggerError> {
+        if let Some(id) = self.json_channels.get(topic) {
+            return Ok(*id);
+        }
+        let schema_id = match self.json_schemas.get(name) {
+            Some(id) => *id,
+            None => {
+                let id = self
+                    .writer
+                    .add_schema(name, "jsonschema", schema.as_bytes())
+                    .map_err(|e| LoggerError::mcap(&self.path, e))?;
+                self.json_schemas.insert(name, id);
+                id
+            }
+        };
+        let id = self
+            .writer
+            .add_channel(schema_id, topic, "json", &BTreeMap::new())
+            .map_err(|e| LoggerError::mcap(&self.path, e))?;
+        self.json_channels.insert(topic.to_owned(), id);
+        Ok(id)
     }
 
     /// Ends the current chunk and flushes it to the file, if anything was
@@ -202,9 +277,12 @@ pub fn read(path: &Path) -> Result<Recording, LoggerError> {
             found.messages.len()
         )
     });
+    // isfm's own messages only: the Foxglove copies beside them are for
+    // other tools, and replay or export would only have to skip them.
     let messages = found
         .messages
         .into_iter()
+        .filter(|m| m.schema.starts_with("isfm."))
         .map(|m| RecordedMessage {
             key: m.topic,
             schema: m.schema,
