@@ -225,7 +225,10 @@ async fn estimator_survives_the_feature_source_being_killed() {
     let feature_args: Vec<&str> = feature_args.iter().map(String::as_str).collect();
     // Features first: they follow the IMU on the bus, so they wait for it.
     let mut features = Service::start("features", &feature_args, &ep, &v);
-    let imu_args = args("imu", &["--rate", "2", "--wait-for-subscriber", "20"]);
+    // At the IMU's own pace: twice as fast, the 40 s of IMU lasted 20 s of
+    // wall time, little slack on a loaded machine for the restarted
+    // feature source to come up before the IMU (its clock) ends.
+    let imu_args = args("imu", &["--rate", "1", "--wait-for-subscriber", "20"]);
     let imu_args: Vec<&str> = imu_args.iter().map(String::as_str).collect();
     let _imu = Service::start("imu", &imu_args, &ep, &v);
 
