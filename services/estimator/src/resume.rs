@@ -93,9 +93,13 @@ pub struct ResumedGravity {
 }
 
 /// The longest sensor time between the checkpoint and the first sample
-/// after it over which the checkpoint's gravity is used, ns: beyond, the
-/// body may have turned by anything.
-pub const GRAVITY_FOR_NS: i64 = 1_000_000_000;
+/// after it over which the checkpoint's gravity is used, ns: two
+/// checkpoint periods, so that an estimator restarted while its input
+/// waited (a paused source) resumes with it. Beyond, the body turned
+/// while nobody estimated and the turned gravity, with a σ widened to
+/// cover it, let a moving filter diverge (a compose restart with the sim
+/// running on); the accelerometer's window finds it again instead.
+pub const GRAVITY_FOR_NS: i64 = 100_000_000;
 
 impl ResumedGravity {
     /// The prior for a first sample at `stamp_ns`, or `None` when it is
@@ -294,11 +298,11 @@ mod tests {
             Some(isfm_filter::GravityPrior::Known { sigma_m_s2, .. }) => Some(sigma_m_s2),
             _ => None,
         };
-        // 5 ms on: about the checkpoint's σ; 0.5 s on, widened by the
-        // turn (9.81 × 0.5 × 0.5); over a second on, or before it: none.
+        // 5 ms on: about the checkpoint's σ; 80 ms on, widened by the
+        // turn (9.81 × 0.5 × 0.08); past 100 ms on, or before it: none.
         assert!((sigma(1_005_000_000).unwrap() - 0.027).abs() < 0.002);
-        assert!((sigma(1_500_000_000).unwrap() - 2.45).abs() < 0.01);
-        assert!(sigma(2_500_000_000).is_none());
+        assert!((sigma(1_080_000_000).unwrap() - 0.392).abs() < 0.002);
+        assert!(sigma(1_500_000_000).is_none());
         assert!(sigma(900_000_000).is_none());
     }
 
