@@ -619,6 +619,45 @@ async fn a_gap_in_the_input_restarts_the_motion_on_the_bus() {
 /// the origin and its prior.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_estimator_resumes_from_its_checkpoint() {
+    let r = kill_and_resume("resume", 0).await;
+    assert!(
+        r.first_err < 0.1,
+        "first state after the restart {} m off",
+        r.first_err
+    );
+    assert!(r.last_err < 0.5, "last state {} m off", r.last_err);
+}
+
+/// The same kill, but the sensors go on while no estimator listens (a
+/// supervisor's restart takes half a second; the sim of a compose
+/// deployment does not wait): the half second is lost, the body turned
+/// meanwhile, and the new estimator must not diverge.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estimator_restarted_while_the_input_runs_on_does_not_diverge() {
+    let r = kill_and_resume("resume-running", 500_000_000).await;
+    // It starts again with gravity found anew (a few seconds of moving
+    // window), from where it was at the kill: the body went on for the
+    // lost half second and the window, about 1 m at the generic motion's
+    // speed. What matters is that it then follows the truth; diverged,
+    // it ended tens of metres off.
+    assert!(
+        r.first_err < 2.0,
+        "first state after the restart {} m off",
+        r.first_err
+    );
+    assert!(r.last_err < 0.5, "last state {} m off", r.last_err);
+}
+
+/// What [`kill_and_resume`] measured, m, in the old estimator's world.
+struct Resumed {
+    first_err: f64,
+    last_err: f64,
+}
+
+/// Feeds 6 s, SIGKILLs the estimator, drops `lost_ns` of sensor time (what
+/// was published while none listened), restarts it on its checkpoint and
+/// feeds the rest; checks that the calibration carried over.
+async fn kill_and_resume(name: &str, lost_ns: i64) -> Resumed {
     let _machine = crate::util::sharing_the_machine().await;
     let ck_dir = tempfile::tempdir().unwrap();
     let ck = ck_dir.path().join("estimator.ck");
@@ -631,7 +670,7 @@ async fn a_killed_estimator_resumes_from_its_checkpoint() {
         "--resume",
         ck_arg.as_str(),
     ];
-    let mut t = hand_fed("resume", 12.0, 10, &args).await;
+    let mut t = hand_fed(name, 12.0, 10, &args).await;
     const KILL_AT_NS: i64 = 6_000_000_000;
     t.feed(|s| s < KILL_AT_NS).await;
     let last_fed = t
@@ -659,7 +698,7 @@ async fn a_killed_estimator_resumes_from_its_checkpoint() {
     ] {
         assert!(ready.unwrap(), "the new estimator's {what} subscription");
     }
-    t.feed(|s| s >= KILL_AT_NS).await;
+    t.feed(|s| s >= KILL_AT_NS + lost_ns).await;
     let first_new = next(&mut t.states, "the first state after the restart", |_| true).await;
     let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
     let last_new = next(&mut t.states, "the last state", |s| {
@@ -673,7 +712,7 @@ async fn a_killed_estimator_resumes_from_its_checkpoint() {
     let last_err = t.position_error(&first_old, &last_new);
     let from_origin = pose(&last_old.world_from_body).translation.vector.norm();
     eprintln!(
-        "resume: error before the kill {before_err:.3} m, first state after {first_err:.3} m \
+        "{name}: error before the kill {before_err:.3} m, first state after {first_err:.3} m \
          ({:.2} s later), last {last_err:.3} m; the vehicle was {from_origin:.2} m from the origin",
         (first_new.stamp_ns - last_old.stamp_ns) as f64 * 1e-9
     );
@@ -681,11 +720,6 @@ async fn a_killed_estimator_resumes_from_its_checkpoint() {
         from_origin > 1.0,
         "the test needs a vehicle away from the origin"
     );
-    assert!(
-        first_err < 0.1,
-        "first state after the restart {first_err} m off"
-    );
-    assert!(last_err < 0.5, "last state {last_err} m off");
     // The calibration carried over: the new run starts from what the old
     // one learnt, not from its prior 3° off.
     let truth = t.sim.cameras[0].body_from_camera;
@@ -699,9 +733,13 @@ async fn a_killed_estimator_resumes_from_its_checkpoint() {
             .to_degrees()
     };
     let (old_off, new_off) = (off(&last_old), off(&first_new));
-    eprintln!("resume: mounting {old_off:.3}° off before the kill, {new_off:.3}° after");
+    eprintln!("{name}: mounting {old_off:.3}° off before the kill, {new_off:.3}° after");
     assert!(
         new_off < 0.5,
         "the mounting starts {new_off}° off after the restart"
     );
+    Resumed {
+        first_err,
+        last_err,
+    }
 }
