@@ -140,10 +140,10 @@ pub struct EstimatorConfig {
     pub diagnostics: Option<std::sync::mpsc::Sender<Diagnostic>>,
 }
 
-/// [`EstimatorConfig::state_cache`]'s default: 20 s of states at 200 Hz,
-/// enough for a 10 s cut and the reconnection after it. Each state carries
-/// its full covariance (27 × 27 with one camera), so the cache is tens of
-/// megabytes, not a few.
+/// [`EstimatorConfig::state_cache`]'s default, in states: at the IMU's
+/// rate, long enough for a partition of several seconds and the
+/// reconnection after it. Each state carries its full covariance, so the
+/// cache's memory is this many times a whole state message.
 pub const DEFAULT_STATE_CACHE: usize = 4_000;
 
 impl EstimatorConfig {
