@@ -145,8 +145,10 @@ pub struct GravityOptions {
     pub prior: GravityPrior,
     /// Norm of gravity, m/s² (the pseudo-measurement `‖γ‖`).
     pub norm_m_s2: f64,
-    /// 1σ of that pseudo-measurement at each IMU sample, m/s² (see the IMU
-    /// update for why not smaller).
+    /// 1σ of that pseudo-measurement, m/s²: how well the local gravity's
+    /// norm is known. Measured at the start, and again only when the
+    /// filter's σ of the norm grows past twice this (see the IMU update for
+    /// why not at every sample).
     pub norm_sigma_m_s2: f64,
     /// Random walk of gravity, m/s²/√s.
     pub random_walk: f64,

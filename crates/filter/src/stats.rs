@@ -60,6 +60,9 @@ pub struct FilterStats {
     /// Zero-velocity updates made (frames of the first camera found
     /// standing still).
     pub zero_velocity_updates: u64,
+    /// Times the norm of gravity was measured (`‖γ‖ = g`): at the start,
+    /// and whenever the filter's σ of it grew or the estimate left it.
+    pub gravity_norm_updates: u64,
     /// Reference points designated after the first three.
     pub reference_handovers: u64,
     /// Inputs refused: IMU or frames older than the filter's time.

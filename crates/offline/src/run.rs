@@ -174,6 +174,9 @@ pub struct Summary {
     /// Frames at which the body was found standing still and its velocity
     /// updated to zero.
     pub zero_velocity_updates: u64,
+    /// Times the norm of gravity was measured (at the start, and when the
+    /// filter's σ of it grew or the estimate left it).
+    pub gravity_norm_updates: u64,
     /// Tracks that jumped between two frames (a tracker catching a
     /// neighbouring point) and were started over.
     pub tracks_restarted: u64,
@@ -514,6 +517,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         path_length_m: path_len(&trajectory),
         reference_handovers: filter.stats().reference_handovers,
         zero_velocity_updates: filter.stats().zero_velocity_updates,
+        gravity_norm_updates: filter.stats().gravity_norm_updates,
         tracks_restarted: filter.stats().tracks_restarted,
         features_used: filter.stats().features_used,
         features_rejected: filter.stats().features_rejected,

@@ -73,8 +73,9 @@ fn take_off_ns(gt: &[GroundTruth]) -> i64 {
         .stamp_ns
 }
 
-/// At rest before take-off the filter aligns gravity from the IMU alone
-/// and detects the standstill; in flight it does not claim one.
+/// At rest before take-off the filter finds the tilt (gravity in the body
+/// frame) from the IMU alone and detects the standstill; in flight it does
+/// not claim one.
 #[test]
 fn a_real_imu_at_rest_finds_gravity_and_the_standstill() {
     let Some((imu, gt, cfg)) = recording("a_real_imu_at_rest_finds_gravity_and_the_standstill")
@@ -83,10 +84,7 @@ fn a_real_imu_at_rest_finds_gravity_and_the_standstill() {
     };
     let t0 = imu[0].stamp_ns;
     let lift = take_off_ns(&gt);
-    // The filter's world is the IMU frame at the first sample; the body
-    // stands still until take-off, so the ground truth's first attitude
-    // (it starts a second after the IMU) is that frame's.
-    let g_true = rotation(&gt[0]).inverse() * Vector3::from(gt[0].gravity_world_m_s2);
+    let g_world = Vector3::from(gt[0].gravity_world_m_s2);
     let mut f = Filter::new(cfg, Vec::new());
     let (mut err_2s, mut still_before, mut still_in_flight, mut flight_checks) =
         (None, false, 0usize, 0usize);
@@ -94,8 +92,21 @@ fn a_real_imu_at_rest_finds_gravity_and_the_standstill() {
         assert!(f.process_imu(s));
         let t = s.stamp_ns;
         if err_2s.is_none() && t - t0 >= 2_000_000_000 {
-            let g = Vector3::from(f.estimate().gravity_world_m_s2);
-            err_2s = Some(g.angle(&g_true).to_degrees());
+            // Gravity in the body frame: the tilt, what the IMU measures.
+            // Gravity in the filter's world (the IMU frame at the first
+            // sample) is off, besides, by the attitude the gyro's bias
+            // turned before the standstill was seen, which nothing at rest
+            // can correct: pinning it there would put that error into the
+            // accelerometer's bias and the tilt.
+            let e = f.estimate();
+            let q = e
+                .world_from_body
+                .rotation
+                .to_nalgebra()
+                .expect("a finite attitude");
+            let g = q.inverse() * Vector3::from(e.gravity_world_m_s2);
+            let (_, q_true, _) = truth_at(&gt, t);
+            err_2s = Some(g.angle(&(q_true.inverse() * g_world)).to_degrees());
         }
         if t < lift {
             still_before |= f.is_still();
@@ -108,13 +119,13 @@ fn a_real_imu_at_rest_finds_gravity_and_the_standstill() {
     // The accelerometer's bias tilts what the IMU alone can see of
     // gravity: at rest, bias and tilt are one and the same to it.
     let ba = Vector3::from(gt[0].accel_bias_m_s2);
-    let g_dir = g_true.normalize();
+    let g_dir = (rotation(&gt[0]).inverse() * g_world).normalize();
     let bias_tilt_deg = (ba - g_dir * ba.dot(&g_dir))
         .norm()
         .atan2(9.81)
         .to_degrees();
     eprintln!(
-        "real IMU: gravity {err_2s:.3}° off after 2 s (the accelerometer bias alone tilts it \
+        "real IMU: tilt {err_2s:.3}° off after 2 s (the accelerometer bias alone tilts it \
          {bias_tilt_deg:.3}°), standstill before take-off {still_before}, still in {still_in_flight} \
          of {flight_checks} flight samples, {} zero-velocity updates",
         f.stats().zero_velocity_updates
@@ -124,7 +135,7 @@ fn a_real_imu_at_rest_finds_gravity_and_the_standstill() {
     // start's own noise.
     assert!(
         err_2s < bias_tilt_deg + 0.4,
-        "gravity {err_2s}° off, more than the bias explains ({bias_tilt_deg}°)"
+        "tilt {err_2s}° off, more than the bias explains ({bias_tilt_deg}°)"
     );
     assert!(still_before, "the standstill before take-off was not seen");
     assert!(f.stats().zero_velocity_updates > 0);

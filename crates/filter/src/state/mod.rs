@@ -172,6 +172,20 @@ pub(crate) struct State {
     pub(crate) cov: Covariance,
 }
 
+/// γ̂ moved by the error-state step `d`: its component along γ̂ changes
+/// the norm, the rest turns it. The same step to first order as `γ̂ + d`,
+/// but a step across γ̂ no longer lengthens it by `|d⊥|²/2‖γ̂‖`: the norm
+/// is measured only now and then (`Filter::hold_gravity_norm`), and a
+/// sum of such steps would creep up between two measurements.
+fn step_gravity(g: &Vector3<f64>, d: &Vector3<f64>) -> Vector3<f64> {
+    let n = g.norm();
+    if n < 1e-6 {
+        return g + d;
+    }
+    let len = n + g.dot(d) / n;
+    (g + d).normalize() * len
+}
+
 impl State {
     /// Brings the passive blocks of the covariance up to date and applies
     /// the passive states' share of the IMU updates since the last flush.
@@ -248,6 +262,7 @@ impl State {
         }
         out
     }
+    /// Applies an error-state correction.
     pub(crate) fn inject(&mut self, dx: &DVector<f64>) {
         self.inject_core(&dx.as_slice()[..CORE]);
         self.inject_passive(&dx.as_slice()[CORE..]);
@@ -261,7 +276,7 @@ impl State {
         self.ang_acc += v3(ANG_ACC);
         self.acc += v3(ACC);
         self.jerk += v3(JERK);
-        self.gravity += v3(GRAV);
+        self.gravity = step_gravity(&self.gravity, &v3(GRAV));
         self.bg += v3(BG);
         self.ba += v3(BA);
     }

@@ -1,13 +1,21 @@
 //! The IMU update: each sample measures the state (the paper's eq. 4), it
 //! is not integrated. The gyro reads `ω + b_g`, the accelerometer the
-//! specific force `Rᵀ(α − γ) + b_a`; the norm of gravity rides along as a
-//! pseudo-measurement `‖γ‖ = g`.
+//! specific force `Rᵀ(α − γ) + b_a`. The norm of gravity is a
+//! pseudo-measurement `‖γ‖ = g`, applied when the filter's own σ of it has
+//! grown (at the start, after a restart) or when the estimate has left it,
+//! not at every sample: see [`Filter::hold_gravity_norm`].
 
 use crate::filter::Filter;
 use crate::model::predict_imu;
 use crate::state::layout::*;
 use isfm_proto::ImuSample;
 use nalgebra::{Matrix3, SMatrix, SVector};
+
+/// The norm is measured again once the filter's σ of it has grown past
+/// this many times the pseudo-measurement's.
+const NORM_SIGMA_GROWTH: f64 = 2.0;
+/// ... or once the estimate is this many σ off it.
+const NORM_RESIDUAL_SIGMAS: f64 = 3.0;
 
 impl Filter {
     /// Updates the state with one IMU sample (the state already
@@ -21,15 +29,13 @@ impl Filter {
             &self.state.bg,
             &self.state.ba,
         );
-        let mut h = SMatrix::<f64, 7, CORE>::zeros();
-        let mut r = SVector::<f64, 7>::zeros();
+        let mut h = SMatrix::<f64, 6, CORE>::zeros();
+        let mut r = SVector::<f64, 6>::zeros();
         for d in 0..3 {
             r[d] = s.gyro_rad_s[d] - pred.h[d];
             r[3 + d] = s.accel_m_s2[d] - pred.h[3 + d];
         }
-        for d in 0..6 {
-            self.last_imu_innovation[d] = r[d];
-        }
+        self.last_imu_innovation.copy_from_slice(r.as_slice());
         h.fixed_view_mut::<3, 3>(0, OMEGA)
             .copy_from(&Matrix3::identity());
         h.fixed_view_mut::<3, 3>(0, BG)
@@ -42,38 +48,66 @@ impl Filter {
             .copy_from(&(-pred.r_transpose));
         h.fixed_view_mut::<3, 3>(3, BA)
             .copy_from(&Matrix3::identity());
-        // The norm of gravity rides along as a seventh row: `‖γ‖ = g`.
-        // It is linearised afresh at every sample, along the current
-        // direction of γ̂; each application with a near-zero variance
-        // therefore also pins γ across that direction a little, and as γ̂
-        // turns, at every sample, the filter grew sure of a gravity
-        // direction it had not measured. A per-sample σ of
-        // `gravity.norm_sigma_m_s2` still holds the norm to under a mm/s²
-        // within a second.
-        let gn = self.state.gravity.norm().max(1e-9);
-        h.fixed_view_mut::<1, 3>(6, GRAV)
-            .copy_from(&(self.state.gravity.transpose() / gn));
-        r[6] = self.cfg.gravity.norm_m_s2 - gn;
         let sg = self.cfg.imu.gyro_noise_density.powi(2)
             * self.cfg.imu.rate_hz
             * self.imu_scale[0].variance_scale();
         let sa = self.cfg.imu.accel_noise_density.powi(2)
             * self.cfg.imu.rate_hz
             * self.imu_scale[1].variance_scale();
-        let sn = self.cfg.gravity.norm_sigma_m_s2.powi(2);
-        let noise = SVector::<f64, 7>::from([sg, sg, sg, sa, sa, sa, sn]);
+        let noise = SVector::<f64, 6>::from([sg, sg, sg, sa, sa, sa]);
         let Some(s) = self.core_update(&h, &r, &noise) else {
             return;
         };
         if self.cfg.adapt.imu_noise {
             self.learn_imu_noise(&r, &s, [sg, sa]);
         }
+        self.hold_gravity_norm();
+    }
+
+    /// The pseudo-measurement `‖γ‖ = g` with 1σ `gravity.norm_sigma_m_s2`,
+    /// when the filter's σ of the norm exceeds twice that or the estimate
+    /// is more than three σ off it.
+    ///
+    /// Not at every sample. It is linearised along the current direction
+    /// of γ̂, and as γ̂ turns (every accelerometer reading turns it a
+    /// little) each application pins γ across its direction too: applied
+    /// at every sample, the filter grew sure of a gravity direction, hence
+    /// of its attitude, that nothing had measured, and the more so the
+    /// higher the IMU rate. The norm of a constant is known once; what the
+    /// readings do to it after that is second order in the turn.
+    pub(crate) fn hold_gravity_norm(&mut self) {
+        let g = self.state.gravity;
+        let gn = g.norm().max(1e-9);
+        let dir = g / gn;
+        let p = self
+            .state
+            .cov
+            .core()
+            .fixed_view::<3, 3>(GRAV, GRAV)
+            .into_owned();
+        let var = (dir.transpose() * p * dir)[(0, 0)];
+        let sn = self.cfg.gravity.norm_sigma_m_s2.powi(2);
+        let r = self.cfg.gravity.norm_m_s2 - gn;
+        let sure = var <= NORM_SIGMA_GROWTH.powi(2) * sn;
+        let on = r * r <= NORM_RESIDUAL_SIGMAS.powi(2) * (var + sn);
+        if sure && on {
+            return;
+        }
+        let mut h = SMatrix::<f64, 1, CORE>::zeros();
+        h.fixed_view_mut::<1, 3>(0, GRAV)
+            .copy_from(&dir.transpose());
+        if self
+            .core_update(&h, &SVector::<f64, 1>::new(r), &SVector::<f64, 1>::new(sn))
+            .is_some()
+        {
+            self.stats.gravity_norm_updates += 1;
+        }
     }
 
     /// The IMU noise's scales from this sample's innovation `r` and its
     /// covariance `s` (gyro rows 0–2, accelerometer 3–5; `r_var` each's
     /// noise variance), see [`crate::adaptation`].
-    fn learn_imu_noise(&mut self, r: &SVector<f64, 7>, s: &SMatrix<f64, 7, 7>, r_var: [f64; 2]) {
+    fn learn_imu_noise(&mut self, r: &SVector<f64, 6>, s: &SMatrix<f64, 6, 6>, r_var: [f64; 2]) {
         let a = &self.cfg.adapt;
         let batch = (a.imu_window_s * self.cfg.imu.rate_hz / 10.0).max(1.0) as usize;
         let gain = 0.1;
@@ -104,6 +138,8 @@ mod tests {
             accel_m_s2: [0.0, 0.0, 9.81],
         };
         f.process_imu(&rest);
+        // Taken off the sphere after the start (as a wrong update could):
+        // the estimate is brought back to within the residual's bound.
         f.state.gravity = Vector3::new(0.3, 0.2, -9.5);
         for i in 1..=20 {
             f.process_imu(&ImuSample {
@@ -112,10 +148,50 @@ mod tests {
                 accel_m_s2: [0.0, 0.0, 9.81],
             });
         }
-        assert!(
-            (f.state.gravity.norm() - 9.81).abs() < 1e-3,
-            "{}",
-            f.state.gravity.norm()
-        );
+        let sigma = f.cfg.gravity.norm_sigma_m_s2;
+        let off = (f.state.gravity.norm() - 9.81).abs();
+        assert!(off < 4.0 * sigma, "{off}");
+    }
+
+    /// `n` samples at `rate` Hz of a body turning at a constant rate in
+    /// place, with the configured white noise (seeded).
+    fn turning(rate: f64, n: i64) -> Filter {
+        use rand::{rngs::StdRng, Rng, SeedableRng};
+        use rand_distr::StandardNormal;
+        let mut rng = StdRng::seed_from_u64(3);
+        let mut c = crate::tests::fixtures::started_at_once();
+        let sg = c.imu.gyro_noise_density * rate.sqrt();
+        let sa = c.imu.accel_noise_density * rate.sqrt();
+        c.imu.rate_hz = rate;
+        let mut f = Filter::new(c, vec![]);
+        let w = Vector3::new(0.4, -0.3, 0.6);
+        let step = (1e9 / rate) as i64;
+        for k in 0..n {
+            let t = (k * step) as f64 * 1e-9;
+            let up = exp(&(w * t)).inverse() * Vector3::new(0.0, 0.0, 9.81);
+            let mut noise =
+                |s: f64| Vector3::from_fn(|_, _| s * rng.sample::<f64, _>(StandardNormal));
+            f.process_imu(&ImuSample {
+                stamp_ns: k * step,
+                gyro_rad_s: (w + noise(sg)).into(),
+                accel_m_s2: (up + noise(sa)).into(),
+            });
+        }
+        f
+    }
+
+    #[test]
+    fn the_norm_of_gravity_is_not_measured_at_every_sample() {
+        // Measured at every sample, the norm pinned γ across its turning
+        // direction too, the more so the higher the rate (see
+        // docs/experiments.md). Now it is measured at the start and when
+        // it is needed, at any rate.
+        for rate in [200.0, 800.0] {
+            let held = turning(rate, (4.0 * rate) as i64);
+            let n = held.stats.gravity_norm_updates;
+            assert!((1..=5).contains(&n), "{rate} Hz: {n} norm updates");
+            let off = (held.state.gravity.norm() - 9.81).abs();
+            assert!(off < 0.04, "{rate} Hz: norm {off} off");
+        }
     }
 }
