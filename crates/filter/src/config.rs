@@ -256,6 +256,14 @@ pub struct InitialUncertainty {
     pub gyro_bias_sigma_rad_s: f64,
     /// 1σ of the initial accelerometer bias, m/s², per axis.
     pub accel_bias_sigma_m_s2: f64,
+    /// When gravity's initial window shows the body still (neither the
+    /// accelerometer nor the gyro scatter beyond five times their noise)
+    /// and the gyro's mean there is within five `gyro_bias_sigma_rad_s`,
+    /// that mean is the gyro bias's start instead of `gyro_bias_rad_s`
+    /// (its σ unchanged), as a static start reads it. Off for a start that
+    /// may turn at a steady rate with a steady specific force (a
+    /// turntable).
+    pub gyro_bias_from_still_start: bool,
 }
 
 impl Default for InitialUncertainty {
@@ -268,6 +276,7 @@ impl Default for InitialUncertainty {
             accel_sigma_m_s2: 1.0,
             gyro_bias_sigma_rad_s: 0.02,
             accel_bias_sigma_m_s2: 0.2,
+            gyro_bias_from_still_start: true,
         }
     }
 }

@@ -263,8 +263,15 @@ impl Filter {
     }
 
     /// Starts the filter at its first IMU sample: R(0) = I, T(0) = 0 held
-    /// with zero covariance, gravity from the accelerometer (or known).
-    fn initialize(&mut self, s: &ImuSample, mean_force: Option<(Vector3<f64>, f64)>) {
+    /// with zero covariance, gravity from the accelerometer (or known), the
+    /// gyro bias from `still_gyro` (the gyro's mean over a still initial
+    /// window) where the configuration allows it.
+    fn initialize(
+        &mut self,
+        s: &ImuSample,
+        mean_force: Option<(Vector3<f64>, f64)>,
+        still_gyro: Option<Vector3<f64>>,
+    ) {
         let cfg = &self.cfg;
         let a = Vector3::from(s.accel_m_s2);
         let (gravity, g_sigma) = match cfg.gravity.prior {
@@ -288,6 +295,18 @@ impl Filter {
         let init = &cfg.initial;
         self.state.v = Vector3::from(init.velocity_m_s);
         self.state.bg = Vector3::from(init.gyro_bias_rad_s);
+        // Standing still, the gyro reads its bias: EuRoC's ADIS16448 starts
+        // at 0.08 rad/s, four σ of the default prior, and read as a turn it
+        // tilted the attitude by degrees before the standstill was seen
+        // (docs/experiments.md). A mean beyond five σ of the prior is more
+        // likely a steady turn than a bias.
+        if let Some(w) = still_gyro.filter(|w| {
+            init.gyro_bias_from_still_start
+                && (w - self.state.bg).amax() <= 5.0 * init.gyro_bias_sigma_rad_s
+        }) {
+            self.state.bg = w;
+            self.stats.gyro_bias_from_still_start = true;
+        }
         self.state.ba = Vector3::from(init.accel_bias_m_s2);
         self.state.omega = Vector3::from(s.gyro_rad_s) - self.state.bg;
         // The accelerometer gives α − γ (plus its bias); with γ as above α
@@ -397,7 +416,12 @@ impl Filter {
         let mean_force = (held.len() > 1).then(|| mean_specific_force(&held, accel_sigma));
         match self.restart_gap_s.take() {
             Some(gap_s) => self.restart_motion(&first, gap_s, mean_force),
-            None => self.initialize(&first, mean_force),
+            None => {
+                let gyro_sigma =
+                    self.cfg.imu.gyro_noise_density * self.cfg.imu.rate_hz.max(1.0).sqrt();
+                let still_gyro = still_gyro_mean(&held, accel_sigma, gyro_sigma);
+                self.initialize(&first, mean_force, still_gyro)
+            }
         }
         self.stats.imu_updates += 1;
         // What was held, in the order `runner::replay` gives.
@@ -692,19 +716,34 @@ fn moving(samples: &[ImuSample], accel_sigma: f64) -> bool {
     if samples.len() < 2 {
         return false;
     }
-    let n = samples.len() as f64;
-    let mean = samples
-        .iter()
-        .map(|s| Vector3::from(s.accel_m_s2))
-        .sum::<Vector3<f64>>()
-        / n;
-    let spread = (samples
-        .iter()
-        .map(|s| (Vector3::from(s.accel_m_s2) - mean).norm_squared())
-        .sum::<f64>()
-        / n)
-        .sqrt();
+    let (_, spread) = mean_and_spread(samples.iter().map(|s| Vector3::from(s.accel_m_s2)));
     spread > 5.0 * accel_sigma * 3f64.sqrt()
+}
+
+/// The mean of 3-vectors and their RMS distance from it.
+fn mean_and_spread(v: impl Iterator<Item = Vector3<f64>> + Clone) -> (Vector3<f64>, f64) {
+    let n = v.clone().count().max(1) as f64;
+    let mean = v.clone().sum::<Vector3<f64>>() / n;
+    let spread = (v.map(|x| (x - mean).norm_squared()).sum::<f64>() / n).sqrt();
+    (mean, spread)
+}
+
+/// The gyro's mean over a window in which the body stood still: neither
+/// the accelerometer nor the gyro scattered beyond five times their white
+/// noise. `None` for a window of one sample or one that moved.
+///
+/// A steady turn with a steady specific force passes the test; the caller
+/// bounds the mean by the bias's prior.
+fn still_gyro_mean(
+    samples: &[ImuSample],
+    accel_sigma: f64,
+    gyro_sigma: f64,
+) -> Option<Vector3<f64>> {
+    if samples.len() < 2 || moving(samples, accel_sigma) {
+        return None;
+    }
+    let (mean, spread) = mean_and_spread(samples.iter().map(|s| Vector3::from(s.gyro_rad_s)));
+    (spread <= 5.0 * gyro_sigma * 3f64.sqrt()).then_some(mean)
 }
 
 /// The mean of the accelerometer's readings in the first sample's frame,
@@ -780,6 +819,75 @@ mod tests {
             (at - wait).abs() < 0.01,
             "started after {at} s, not {wait} s"
         );
+    }
+
+    /// Two seconds of 200 Hz readings of a body standing level, its gyro
+    /// reading `rate` plus white noise at the configured density (seeded).
+    fn standing(cfg: &FilterConfig, rate: Vector3<f64>) -> Vec<ImuSample> {
+        use rand::{rngs::StdRng, Rng, SeedableRng};
+        use rand_distr::StandardNormal;
+        let mut rng = StdRng::seed_from_u64(11);
+        let sg = cfg.imu.gyro_noise_density * 200f64.sqrt();
+        let sa = cfg.imu.accel_noise_density * 200f64.sqrt();
+        let mut noise = |s: f64| Vector3::from_fn(|_, _| s * rng.sample::<f64, _>(StandardNormal));
+        (0..400)
+            .map(|k| ImuSample {
+                stamp_ns: k * 5_000_000,
+                gyro_rad_s: (rate + noise(sg)).into(),
+                accel_m_s2: (Vector3::new(0.0, 0.0, 9.81) + noise(sa)).into(),
+            })
+            .collect()
+    }
+
+    /// How far the attitude turned after `samples`, rad.
+    fn turned(cfg: FilterConfig, samples: &[ImuSample]) -> (f64, Filter) {
+        let mut f = Filter::new(cfg, Vec::new());
+        for s in samples {
+            f.process_imu(s);
+        }
+        (f.state.r.angle(), f)
+    }
+
+    #[test]
+    fn a_still_start_reads_the_gyro_bias_from_its_window() {
+        // EuRoC's bias, four σ of the default prior: read as a turn, it
+        // turned the attitude by degrees.
+        let bias = Vector3::new(-0.002, 0.021, 0.076);
+        let cfg = FilterConfig::default();
+        let samples = standing(&cfg, bias);
+        let (angle, f) = turned(cfg.clone(), &samples);
+        assert!(f.stats.gyro_bias_from_still_start);
+        assert!((f.state.bg - bias).amax() < 1e-3, "{:?}", f.state.bg);
+        assert!(
+            angle < 0.1f64.to_radians(),
+            "turned {}°",
+            angle.to_degrees()
+        );
+        let mut off = cfg;
+        off.initial.gyro_bias_from_still_start = false;
+        let (angle_off, f_off) = turned(off, &samples);
+        assert!(!f_off.stats.gyro_bias_from_still_start);
+        assert!(angle_off > 10.0 * angle, "{angle_off} rad against {angle}");
+    }
+
+    #[test]
+    fn a_steady_turn_at_the_start_is_not_taken_for_a_bias() {
+        // Beyond five σ of the bias's prior: a turn (a turntable), whatever
+        // the still accelerometer says. Just after the start: without
+        // images, a longer steady turn is later taken for a standstill.
+        let cfg = FilterConfig::default();
+        let rate = Vector3::new(0.0, 0.0, 6.0 * cfg.initial.gyro_bias_sigma_rad_s);
+        let samples = standing(&cfg, rate);
+        let (_, f) = turned(cfg, &samples[..60]);
+        assert!(f.is_initialized());
+        assert!(!f.stats.gyro_bias_from_still_start);
+        assert!(f.state.bg.amax() < 0.2 * rate.z, "{:?}", f.state.bg);
+    }
+
+    #[test]
+    fn a_start_in_motion_keeps_the_gyro_bias_prior() {
+        let (_, f) = turned(FilterConfig::default(), &shaken(4.0));
+        assert!(!f.stats.gyro_bias_from_still_start);
     }
 
     #[test]

@@ -63,6 +63,9 @@ pub struct FilterStats {
     /// Times the norm of gravity was measured (`‖γ‖ = g`): at the start,
     /// and whenever the filter's σ of it grew or the estimate left it.
     pub gravity_norm_updates: u64,
+    /// Whether the gyro bias started from the gyro's mean over a still
+    /// initial window (`initial.gyro_bias_from_still_start`).
+    pub gyro_bias_from_still_start: bool,
     /// Reference points designated after the first three.
     pub reference_handovers: u64,
     /// Inputs refused: IMU or frames older than the filter's time.

@@ -177,6 +177,9 @@ pub struct Summary {
     /// Times the norm of gravity was measured (at the start, and when the
     /// filter's σ of it grew or the estimate left it).
     pub gravity_norm_updates: u64,
+    /// Whether the gyro bias started from the gyro's mean over a still
+    /// first window rather than from its prior.
+    pub gyro_bias_from_still_start: bool,
     /// Tracks that jumped between two frames (a tracker catching a
     /// neighbouring point) and were started over.
     pub tracks_restarted: u64,
@@ -518,6 +521,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         reference_handovers: filter.stats().reference_handovers,
         zero_velocity_updates: filter.stats().zero_velocity_updates,
         gravity_norm_updates: filter.stats().gravity_norm_updates,
+        gyro_bias_from_still_start: filter.stats().gyro_bias_from_still_start,
         tracks_restarted: filter.stats().tracks_restarted,
         features_used: filter.stats().features_used,
         features_rejected: filter.stats().features_rejected,

@@ -130,12 +130,18 @@ fn a_real_imu_at_rest_finds_gravity_and_the_standstill() {
          of {flight_checks} flight samples, {} zero-velocity updates",
         f.stats().zero_velocity_updates
     );
-    // The rest: the gyro's bias turning the window's readings (the rotors
-    // idle, so they scatter beyond the noise and count as moving) and the
-    // start's own noise.
+    // Issue 21's target. At rest the tilt and the accelerometer's bias
+    // are one to the IMU, so less than the bias's tilt is what the start
+    // can do; the rotors' spin-up, 0.8 s in, scatters the gyro twenty
+    // times beyond its noise before the standstill is seen, and that
+    // turns the attitude, the world's gravity with it.
     assert!(
-        err_2s < bias_tilt_deg + 0.4,
-        "tilt {err_2s}° off, more than the bias explains ({bias_tilt_deg}°)"
+        err_2s < 0.5 && err_2s < bias_tilt_deg,
+        "tilt {err_2s}° off (the bias's alone: {bias_tilt_deg}°)"
+    );
+    assert!(
+        f.stats().gyro_bias_from_still_start,
+        "the still start did not give the gyro bias"
     );
     assert!(still_before, "the standstill before take-off was not seen");
     assert!(f.stats().zero_velocity_updates > 0);

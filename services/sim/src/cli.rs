@@ -93,6 +93,22 @@ pub struct SimKnobs {
         allow_negative_numbers = true
     )]
     pub time_offset: f64,
+    /// 1σ per axis of the gyro's bias, rad/s, drawn once per seed (real
+    /// MEMS gyros reach 0.08: EuRoC's ADIS16448).
+    #[arg(long, value_name = "RAD_S", default_value_t = crate::GYRO_BIAS_SIGMA_RAD_S, value_parser = parse_sigma)]
+    pub gyro_bias: f64,
+    /// 1σ per axis of the accelerometer's bias, m/s², drawn once per seed.
+    #[arg(long, value_name = "M_S2", default_value_t = crate::ACCEL_BIAS_SIGMA_M_S2, value_parser = parse_sigma)]
+    pub accel_bias: f64,
+}
+
+/// A σ: finite and not negative.
+fn parse_sigma(s: &str) -> std::result::Result<f64, String> {
+    s.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite() && *v >= 0.0)
+        .ok_or_else(|| format!("{s:?} is not a non-negative number"))
 }
 
 impl Default for SimKnobs {
@@ -111,6 +127,8 @@ impl Default for SimKnobs {
             max_features: 150,
             start: 0.0,
             time_offset: 0.0,
+            gyro_bias: crate::GYRO_BIAS_SIGMA_RAD_S,
+            accel_bias: crate::ACCEL_BIAS_SIGMA_M_S2,
         }
     }
 }
@@ -132,6 +150,19 @@ impl SimKnobs {
             c = c.with_stereo();
         }
         c.matched_cameras = self.stereo_matched;
+        // The same draw as the default's, scaled: a seed's bias keeps its
+        // direction whatever its size.
+        let scale = |b: [f64; 3], sigma: f64, default: f64| b.map(|x| x * sigma / default);
+        c.gyro_bias_rad_s = scale(
+            c.gyro_bias_rad_s,
+            self.gyro_bias,
+            crate::GYRO_BIAS_SIGMA_RAD_S,
+        );
+        c.accel_bias_m_s2 = scale(
+            c.accel_bias_m_s2,
+            self.accel_bias,
+            crate::ACCEL_BIAS_SIGMA_M_S2,
+        );
         if self.no_bias {
             c = c.without_bias();
         }

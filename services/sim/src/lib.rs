@@ -330,6 +330,12 @@ pub fn circle_body_from_camera() -> Isometry3<f64> {
     )
 }
 
+/// 1σ per axis of the gyro bias a seed draws, rad/s (`--gyro-bias`).
+pub const GYRO_BIAS_SIGMA_RAD_S: f64 = 0.003;
+/// 1σ per axis of the accelerometer bias a seed draws, m/s²
+/// (`--accel-bias`).
+pub const ACCEL_BIAS_SIGMA_M_S2: f64 = 0.03;
+
 /// Downward tilt of the circle's camera, degrees.
 pub const CIRCLE_CAMERA_TILT_DEG: f64 = 15.0;
 
@@ -345,8 +351,8 @@ impl SimConfig {
             ];
             [v[0] * s, v[1] * s, v[2] * s]
         };
-        let gyro_bias_rad_s = draw(0.003);
-        let accel_bias_m_s2 = draw(0.03);
+        let gyro_bias_rad_s = draw(GYRO_BIAS_SIGMA_RAD_S);
+        let accel_bias_m_s2 = draw(ACCEL_BIAS_SIGMA_M_S2);
         let body_from_camera = match scenario {
             Scenario::Circle => circle_body_from_camera(),
             _ => euroc_cam0_body_from_camera(),
