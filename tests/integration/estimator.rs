@@ -8,7 +8,7 @@ use crate::util::{
 };
 use isfm_bus::{HealthCounters, TypedSubscriber};
 use isfm_proto::state::cov_index;
-use isfm_proto::{topics, GroundTruth, StateEstimate, StatusFlags};
+use isfm_proto::{topics, FeatureFrame, GroundTruth, StateEstimate, StatusFlags};
 use nalgebra::Isometry3;
 use std::collections::HashMap;
 
@@ -742,4 +742,152 @@ async fn kill_and_resume(name: &str, lost_ns: i64) -> Resumed {
         first_err,
         last_err,
     }
+}
+
+/// issue 26: a feature source killed and started again numbers its tracks
+/// from 0 again, so an id it sends next names another point than the one
+/// the estimator holds under it. The estimator sees the restart in the
+/// sequence numbers and forgets that camera's tracks: the run after it
+/// follows the ground truth as one without a restart does.
+///
+/// The test publishes the simulated dataset's features itself, half
+/// through one publisher and half through a second one (its numbers from
+/// 0, as a restarted process's), the second half's track ids renumbered
+/// from 0 in the order they appear, as a restarted tracker gives them.
+///
+/// Without the forgetting this run ends as well: a renumbered track's
+/// pixel jumps, and the filter's jump check starts it over (`isfm run` on
+/// these features renumbered: 93 tracks restarted for 92 reused ids).
+/// What the restart makes certain, the jump check makes likely: a new
+/// track that lands near the old one of its id passes it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_feature_source_is_not_taken_for_its_old_tracks() {
+    let _machine = crate::util::sharing_the_machine().await;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("sim");
+    write_dataset(&data, "20", "6").await;
+    let ds = isfm_dataset::Dataset::open(&data).expect("the simulated dataset");
+    let frames = ds.read_features(0).expect("its features").rows;
+    let gt: HashMap<i64, Isometry3<f64>> = ds
+        .read_groundtruth()
+        .expect("its ground truth")
+        .expect("ground truth")
+        .rows
+        .iter()
+        .map(|g| (g.stamp_ns, pose(&g.world_from_body)))
+        .collect();
+    let (session, ep) = test_session().await;
+    let v = vehicle("feature-restart");
+    let counters = HealthCounters::new("test");
+    let mut states = TypedSubscriber::<StateEstimate>::new(&session, topics::state(&v), &counters)
+        .await
+        .unwrap();
+    let mut health = crate::util::health_of(&session, &v, "estimator").await;
+    // A reorder window longer than the run: every frame waits for the IMU,
+    // which comes after them all.
+    let mut est = crate::util::start_estimator_with(
+        &session,
+        &ep,
+        &v,
+        &data,
+        &["--reorder-window-ms", "30000"],
+    )
+    .await;
+
+    // Early, while the old source's ids are still low (a tracker in a
+    // crash loop): later, its live ids are above any a new one gives out
+    // before the old tracks have ended.
+    let half = 30;
+    let mut first =
+        isfm_bus::TypedPublisher::<FeatureFrame>::new(&session, topics::features(&v, 0))
+            .await
+            .unwrap();
+    assert!(first
+        .wait_for_subscriber(std::time::Duration::from_secs(20))
+        .await
+        .unwrap());
+    for f in &frames[..half] {
+        first.put(f).await.unwrap();
+    }
+    drop(first);
+    let mut second =
+        isfm_bus::TypedPublisher::<FeatureFrame>::new(&session, topics::features(&v, 0))
+            .await
+            .unwrap();
+    let mut renumbered: HashMap<u64, u64> = HashMap::new();
+    let old_ids: std::collections::HashSet<u64> = frames[half - 1]
+        .features
+        .iter()
+        .map(|x| x.track_id)
+        .collect();
+    for f in &frames[half..] {
+        let mut f = f.clone();
+        for x in &mut f.features {
+            let n = renumbered.len() as u64;
+            x.track_id = *renumbered.entry(x.track_id).or_insert(n);
+        }
+        second.put(&f).await.unwrap();
+    }
+    // Ids of the new source's first frame that the old one's last had,
+    // now naming other points.
+    let collisions = frames[half]
+        .features
+        .iter()
+        .filter(|x| {
+            let now = renumbered[&x.track_id];
+            now != x.track_id && old_ids.contains(&now)
+        })
+        .count();
+    assert!(collisions > 20, "only {collisions} reused ids: no test");
+    let received = health_until(&mut health, "the estimator to receive every frame", |h| {
+        h.received >= frames.len() as u64
+    })
+    .await;
+    assert_eq!(count(&received.dropped, "gap"), 0, "{received:?}");
+
+    let mut sim = publish_sim(&ep, &v, "20", "6", &["--only", "imu", "--flat-out"]);
+    let last_imu = *gt.keys().max().expect("ground truth rows");
+    let mut out: Vec<StateEstimate> = Vec::new();
+    within("the state at the last IMU sample", async {
+        while out.last().is_none_or(|s| s.stamp_ns < last_imu) {
+            out.push(states.recv().await.expect("session open").payload);
+        }
+    })
+    .await;
+    assert!(sim.wait().await.success());
+    est.signal("-INT");
+    assert!(est.wait().await.success());
+    let h = health_until(&mut health, "the estimator's last health", |h| {
+        h.status == "stopped"
+    })
+    .await;
+    assert_eq!(count(&h.dropped, "feature_source_restart"), 1, "{h:?}");
+    assert_eq!(count(&h.dropped, "late"), 0, "{h:?}");
+
+    // The estimator's world is the IMU frame at its first sample.
+    let est_from_gt = gt[&out[0].stamp_ns].inverse();
+    let restart_ns = frames[half].stamp_ns;
+    let (mut before, mut after): (f64, f64) = (0.0, 0.0);
+    for s in &out {
+        let t = est_from_gt * gt[&s.stamp_ns];
+        let e = (pose(&s.world_from_body).translation.vector - t.translation.vector).norm();
+        if s.stamp_ns < restart_ns {
+            before = before.max(e);
+        } else {
+            after = after.max(e);
+        }
+    }
+    let last = out.last().unwrap();
+    eprintln!(
+        "feature source restarted at {:.1} s ({collisions} ids reused): worst position error \
+         {before:.3} m before, {after:.3} m after; {} points at the end",
+        (restart_ns - out[0].stamp_ns) as f64 * 1e-9,
+        last.num_points
+    );
+    assert!(
+        after < 0.25,
+        "worst position error after the restart {after} m"
+    );
+    assert!(!last.flags.contains(StatusFlags::VISION_LOST));
+    assert!(last.num_points > 0);
 }

@@ -631,6 +631,34 @@ impl Filter {
         self.stats.visual_restarts += 1;
     }
 
+    /// Forgets camera `camera`'s tracks and the points they held: its
+    /// feature source started over (its publisher's sequence numbers went
+    /// back), and a restarted tracker numbers its tracks from 0 again, so
+    /// an id it sends next names another point than the one the filter
+    /// holds under it. Calibration, gravity, the biases and the other
+    /// cameras' points stay.
+    pub fn forget_tracks(&mut self, camera: u8) {
+        self.state.flush();
+        let drop: Vec<usize> = self
+            .state
+            .points
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p.camera == camera)
+            .map(|(i, _)| i)
+            .collect();
+        if !drop.is_empty() {
+            self.remove_points(&drop);
+        }
+        self.tracks.retain(|(cam, _), _| *cam != camera);
+        for m in &mut self.state.mounts {
+            if m.camera == camera {
+                m.last_rotation = None;
+            }
+        }
+        self.stats.feature_source_restarts += 1;
+    }
+
     /// Sensor time without a camera update so far (gaps longer than
     /// `health.vision_lost_after_s`, the start and a gap still open
     /// included), s.
@@ -888,6 +916,27 @@ mod tests {
     fn a_start_in_motion_keeps_the_gyro_bias_prior() {
         let (_, f) = turned(FilterConfig::default(), &shaken(4.0));
         assert!(!f.stats.gyro_bias_from_still_start);
+    }
+
+    #[test]
+    fn a_restarted_feature_source_leaves_no_point_under_its_old_ids() {
+        use crate::tests::{add_three_points, first_camera, moving_filter_with, second_camera};
+        let mut f = moving_filter_with(vec![first_camera(), second_camera()]);
+        add_three_points(&mut f);
+        f.add_point(1, 1, nalgebra::Vector2::new(0.05, 0.1), 3.0, 1.0);
+        let (cam0, cam1) = (f.state.mounts[0].camera, f.state.mounts[1].camera);
+        for cam in [cam0, cam1] {
+            for id in 1..=3 {
+                f.tracks.insert((cam, id), Default::default());
+            }
+        }
+        f.forget_tracks(cam0);
+        assert!(f.state.point_tracks(cam0).is_empty());
+        assert_eq!(f.state.point_tracks(cam1).len(), 1);
+        assert!(f.tracks.keys().all(|(cam, _)| *cam == cam1));
+        assert_eq!(f.tracks.len(), 3);
+        assert_eq!(f.state.cov.dim(), f.state.dim());
+        assert_eq!(f.stats.feature_source_restarts, 1);
     }
 
     #[test]

@@ -89,6 +89,9 @@ pub struct FilterStats {
     /// velocity's uncertainty widened) because frames with tracks kept
     /// coming while no update took them.
     pub visual_restarts: u64,
+    /// Times a camera's feature source started over and its tracks were
+    /// forgotten ([`crate::Filter::forget_tracks`]).
+    pub feature_source_restarts: u64,
     /// Times the motion part was started over after an IMU gap longer
     /// than `health.input_gap_restart_s`.
     pub motion_restarts: u64,

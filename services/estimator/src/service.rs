@@ -37,8 +37,11 @@
 //! started over), `input_gap` (an IMU gap longer than the filter's
 //! `input_gap_restart_s`: the motion part started over, calibration,
 //! gravity and biases kept), `imu_gap` (a frame after such a gap, which
-//! nothing can place), `gap` (messages lost on the way, from the
-//! sequence numbers).
+//! nothing can place), `feature_source_restart` (a camera's feature
+//! source started over, its sequence numbers back to an earlier one: a
+//! restarted tracker numbers its tracks from 0 again, so the filter
+//! forgets that camera's tracks and points before its first frame),
+//! `gap` (messages lost on the way, from the sequence numbers).
 
 pub use crate::cli::{run_cli, EstimatorArgs, ServiceOptions};
 use crate::clock::{ClockStep, ImuClock};
@@ -55,6 +58,7 @@ use isfm_proto::{
     topics, CalibrationEstimate, CameraIntrinsics, FeatureFrame, ImuSample, StateEstimate,
     VehicleId,
 };
+use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
@@ -254,6 +258,19 @@ struct Worker {
     /// How fast the inputs come, for [`SlowReaders::Auto`].
     pace: PaceMeter,
     checkpoint: Option<crate::resume::Checkpoint>,
+    /// The last sequence number of each camera's feature frames.
+    feature_seq: HashMap<u8, u64>,
+    /// Cameras whose feature source started over, and the stamp of its
+    /// first frame: the filter forgets their tracks at the first frame
+    /// from then on (the old source's frames still held come first).
+    forget_from: HashMap<u8, i64>,
+}
+
+/// An input as it comes off the bus: a frame with its publisher's
+/// sequence number, which tells a restarted feature source.
+enum Received {
+    Imu(ImuSample),
+    Frame(FeatureFrame, u64),
 }
 
 impl Worker {
@@ -286,9 +303,9 @@ impl Worker {
 
     /// Takes an input from the bus, refusing a stamp far from the IMU's
     /// clock that nothing confirms (see [`crate::clock`]).
-    fn take(&mut self, input: Input) {
+    fn take(&mut self, input: Received) {
         let frame = match input {
-            Input::Imu(s) => {
+            Received::Imu(s) => {
                 self.resume_gravity(s.stamp_ns);
                 let pass = match self.clock.take(s) {
                     ClockStep::Pass(pass) => pass,
@@ -303,7 +320,10 @@ impl Worker {
                 }
                 return;
             }
-            Input::Frame(f) => f,
+            Received::Frame(f, seq) => {
+                self.note_feature_seq(&f, seq);
+                f
+            }
         };
         // Only a frame ahead is refused here: one behind is late, and the
         // reorderer counts it so.
@@ -315,6 +335,22 @@ impl Worker {
             self.refuse_stamp(true);
         } else {
             self.take_in_order(Input::Frame(frame));
+        }
+    }
+
+    /// A frame whose publisher's number went back comes from a feature
+    /// source that started over (a tracker killed and started again):
+    /// it numbers its tracks from 0 again, and an id the filter holds
+    /// would name another point.
+    fn note_feature_seq(&mut self, f: &FeatureFrame, seq: u64) {
+        let last = self.feature_seq.insert(f.camera, seq);
+        if last.is_some_and(|last| seq <= last) {
+            tracing::warn!(
+                camera = f.camera,
+                seq,
+                "the feature source started over: its tracks are forgotten"
+            );
+            self.forget_from.entry(f.camera).or_insert(f.stamp_ns);
         }
     }
 
@@ -581,6 +617,16 @@ impl Worker {
                 self.counters.stamp(s.stamp_ns);
             }
             Input::Frame(f) => {
+                if self
+                    .forget_from
+                    .get(&f.camera)
+                    .is_some_and(|&from| f.stamp_ns >= from)
+                {
+                    self.forget_from.remove(&f.camera);
+                    self.filter.forget_tracks(f.camera);
+                    // What the old source's tracks had still to give.
+                    self.counters.dropped("feature_source_restart");
+                }
                 if !self.filter.process_frame(&f) {
                     self.count_refusal(&before);
                     return Ok(());
@@ -638,8 +684,8 @@ pub async fn run(
             .validated();
     let idle = config.reorder_window.max(Duration::from_millis(20));
     let events = Events::new(shutdown)
-        .input(imu, |e| Input::Imu(e.payload))
-        .input(features, |e| Input::Frame(e.payload))
+        .input(imu, |e| Received::Imu(e.payload))
+        .input(features, |e| Received::Frame(e.payload, e.header.seq))
         .every(idle);
     let predictor = Arc::new(Mutex::new(Predictor::new(config.filter.imu)));
     let _fast = if config.fast_state {
@@ -672,6 +718,8 @@ pub async fn run(
         last_calibration_ns: None,
         last: None,
         warmup: None,
+        feature_seq: HashMap::new(),
+        forget_from: HashMap::new(),
     };
     counters.set_status("waiting for IMU");
     worker.warmup = Warmup::new(&worker.config);
@@ -739,7 +787,7 @@ async fn fast_state(
 
 /// The receive loop: every input into the reorderer and on to the filter
 /// as soon as it may go.
-async fn receive(worker: &mut Worker, mut events: Events<Input>) -> Result<(), EstimatorError> {
+async fn receive(worker: &mut Worker, mut events: Events<Received>) -> Result<(), EstimatorError> {
     // When the inputs stop (a paced source at its end, or killed), what
     // waits for a frame that will not come must still be used: after a
     // window of wall time without input, everything is released (the
