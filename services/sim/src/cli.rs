@@ -100,6 +100,12 @@ pub struct SimKnobs {
     /// 1σ per axis of the accelerometer's bias, m/s², drawn once per seed.
     #[arg(long, value_name = "M_S2", default_value_t = crate::ACCEL_BIAS_SIGMA_M_S2, value_parser = parse_sigma)]
     pub accel_bias: f64,
+    /// Low-pass a recorded trajectory's positions at this frequency, Hz,
+    /// before the spline (0: through the recorded poses). The recording's
+    /// own noise, differenced twice, otherwise makes an accelerometer
+    /// rougher than a real IMU's on the same flight.
+    #[arg(long, value_name = "HZ", default_value_t = crate::TRAJECTORY_LOWPASS_HZ, value_parser = parse_sigma)]
+    pub trajectory_lowpass: f64,
 }
 
 /// A σ: finite and not negative.
@@ -129,6 +135,7 @@ impl Default for SimKnobs {
             time_offset: 0.0,
             gyro_bias: crate::GYRO_BIAS_SIGMA_RAD_S,
             accel_bias: crate::ACCEL_BIAS_SIGMA_M_S2,
+            trajectory_lowpass: crate::TRAJECTORY_LOWPASS_HZ,
         }
     }
 }
@@ -175,6 +182,7 @@ impl SimKnobs {
         c.max_features = self.max_features;
         c.start_s = self.start;
         c.time_offset_s = self.time_offset * 1e-3;
+        c.trajectory_lowpass_hz = self.trajectory_lowpass;
         Ok(c)
     }
 }

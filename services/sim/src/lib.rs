@@ -243,6 +243,10 @@ pub struct SimConfig {
     /// `StereoKltTracker`); off, each camera tracks on its own, with ids of
     /// its own.
     pub matched_cameras: bool,
+    /// A recorded trajectory's positions low-passed at this frequency, Hz
+    /// (0: the spline passes through them; see
+    /// [`spline::Se3Spline::from_tum_lowpassed`]).
+    pub trajectory_lowpass_hz: f64,
 }
 
 /// EuRoC MAV cam0's `T_BS` (V1_01 calibration), the default mounting of
@@ -336,6 +340,11 @@ pub const GYRO_BIAS_SIGMA_RAD_S: f64 = 0.003;
 /// (`--accel-bias`).
 pub const ACCEL_BIAS_SIGMA_M_S2: f64 = 0.03;
 
+/// Where a recorded trajectory's positions are low-passed by default, Hz
+/// (`--trajectory-lowpass`): on EuRoC V1_02 the simulated accelerometer
+/// then matches the real one's spectrum below 30 Hz (`docs/experiments.md`).
+pub const TRAJECTORY_LOWPASS_HZ: f64 = 25.0;
+
 /// Downward tilt of the circle's camera, degrees.
 pub const CIRCLE_CAMERA_TILT_DEG: f64 = 15.0;
 
@@ -386,6 +395,7 @@ impl SimConfig {
             start_s: 0.0,
             time_offset_s: 0.0,
             matched_cameras: false,
+            trajectory_lowpass_hz: TRAJECTORY_LOWPASS_HZ,
         }
     }
 
@@ -519,7 +529,9 @@ fn stream(seed: u64, purpose: u64) -> ChaCha8Rng {
 pub fn motion(config: &SimConfig) -> Result<Motion> {
     let kind = match &config.scenario {
         Scenario::Trajectory(path) => {
-            return Ok(Motion::Spline(Box::new(spline::Se3Spline::from_tum(path)?)))
+            return Ok(Motion::Spline(Box::new(
+                spline::Se3Spline::from_tum_lowpassed(path, config.trajectory_lowpass_hz)?,
+            )))
         }
         Scenario::Circle => {
             return Ok(Motion::Analytic {

@@ -1,4 +1,6 @@
-//! A C2 spline on SE(3) that passes exactly through a recorded trajectory.
+//! A C2 spline on SE(3) that passes exactly through a recorded trajectory
+//! (or through its positions low-passed, [`Se3Spline::from_tum_lowpassed`],
+//! which the simulator does by default).
 //!
 //! Position: the natural cubic spline through the samples (C2, zero
 //! acceleration at the two ends). Of all C2 curves through the samples it
@@ -181,6 +183,63 @@ fn knot_derivatives(offsets: &[(f64, Vector3<f64>)]) -> (Vector3<f64>, Vector3<f
     (v, c * 2.0)
 }
 
+/// The poses of a TUM file, refused where a gap longer than a second and
+/// ten times the typical spacing leaves nothing to interpolate.
+fn read_checked(path: &Path) -> Result<Vec<StampedPose>> {
+    let rows = tum::read(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .rows;
+    let mut dts: Vec<i64> = rows
+        .windows(2)
+        .map(|w| w[1].stamp_ns - w[0].stamp_ns)
+        .collect();
+    dts.sort_unstable();
+    if let Some(&median) = dts.get(dts.len() / 2) {
+        let limit = (10 * median).max(1_000_000_000);
+        if let Some(w) = rows
+            .windows(2)
+            .find(|w| w[1].stamp_ns - w[0].stamp_ns > limit)
+        {
+            bail!(
+                "{}: gap of {:.3} s after t = {} (typical spacing {:.3} s); split the file",
+                path.display(),
+                (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9,
+                tum::format_seconds(w[0].stamp_ns),
+                median as f64 * 1e-9
+            );
+        }
+    }
+    Ok(rows)
+}
+
+/// Replaces each position by its Gaussian-weighted mean over the samples
+/// within 4σ of its time (`sigma_s`), the weights renormalised where the
+/// window passes an end.
+fn lowpass_positions(rows: &mut [StampedPose], sigma_s: f64) {
+    let t: Vec<f64> = rows.iter().map(|p| p.stamp_ns as f64 * 1e-9).collect();
+    let p: Vec<Vector3<f64>> = rows
+        .iter()
+        .map(|r| r.world_from_body.translation.vector)
+        .collect();
+    let reach = 4.0 * sigma_s;
+    let (mut lo, mut hi) = (0usize, 0usize);
+    for i in 0..rows.len() {
+        while t[i] - t[lo] > reach {
+            lo += 1;
+        }
+        while hi + 1 < t.len() && t[hi + 1] - t[i] <= reach {
+            hi += 1;
+        }
+        let (mut sum, mut wsum) = (Vector3::zeros(), 0.0);
+        for j in lo..=hi {
+            let w = (-0.5 * ((t[j] - t[i]) / sigma_s).powi(2)).exp();
+            sum += p[j] * w;
+            wsum += w;
+        }
+        rows[i].world_from_body.translation.vector = sum / wsum;
+    }
+}
+
 impl Se3Spline {
     /// Builds the spline through `poses` (at least two, strictly
     /// increasing in time).
@@ -262,29 +321,32 @@ impl Se3Spline {
     /// longer than a second and ten times the typical spacing is refused,
     /// since no spline can say what happened in it.
     pub fn from_tum(path: &Path) -> Result<Se3Spline> {
-        let loaded = tum::read(path).with_context(|| format!("reading {}", path.display()))?;
-        let rows = &loaded.rows;
-        let mut dts: Vec<i64> = rows
-            .windows(2)
-            .map(|w| w[1].stamp_ns - w[0].stamp_ns)
-            .collect();
-        dts.sort_unstable();
-        if let Some(&median) = dts.get(dts.len() / 2) {
-            let limit = (10 * median).max(1_000_000_000);
-            if let Some(w) = rows
-                .windows(2)
-                .find(|w| w[1].stamp_ns - w[0].stamp_ns > limit)
-            {
-                bail!(
-                    "{}: gap of {:.3} s after t = {} (typical spacing {:.3} s); split the file",
-                    path.display(),
-                    (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9,
-                    tum::format_seconds(w[0].stamp_ns),
-                    median as f64 * 1e-9
-                );
-            }
+        let rows = read_checked(path)?;
+        Se3Spline::through(&rows).with_context(|| format!("{}", path.display()))
+    }
+
+    /// As [`Se3Spline::from_tum`], the positions first low-passed at
+    /// `lowpass_hz` (none at 0).
+    ///
+    /// A recorded trajectory is an estimate: its millimetres of noise,
+    /// differenced twice at 200 Hz, are accelerations of metres per second
+    /// squared that no body made. On EuRoC V1_02 the curve through the
+    /// poses gives an accelerometer two to four times rougher above 30 Hz
+    /// than the real ADIS16448 on the same flight, while the gyro matches it
+    /// below 30 Hz (`docs/experiments.md`). The filter is a Gaussian of
+    /// σ = 0.1325 / `lowpass_hz` s (half power at `lowpass_hz`) over the
+    /// samples' times, renormalised at the ends; rotations are kept as
+    /// recorded.
+    pub fn from_tum_lowpassed(path: &Path, lowpass_hz: f64) -> Result<Se3Spline> {
+        if !(lowpass_hz.is_finite() && lowpass_hz >= 0.0) {
+            bail!("a trajectory's low-pass must be a frequency ≥ 0 Hz, not {lowpass_hz}");
         }
-        Se3Spline::through(rows).with_context(|| format!("{}", path.display()))
+        if lowpass_hz == 0.0 {
+            return Se3Spline::from_tum(path);
+        }
+        let mut rows = read_checked(path)?;
+        lowpass_positions(&mut rows, 0.1325 / lowpass_hz);
+        Se3Spline::through(&rows).with_context(|| format!("{}", path.display()))
     }
 
     /// Seconds from the first to the last sample.

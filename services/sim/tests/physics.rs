@@ -563,3 +563,126 @@ fn the_real_trajectory_splines_have_consistent_derivatives() {
         assert!(max_w < 10.0 && max_a < 40.0, "{name}: {max_w} {max_a}");
     }
 }
+
+/// The simulated accelerometer on a real flight's ground truth against the
+/// real one (`euroc-v102-imu-gt`: EuRoC V1_02's ADIS16448 and its ground
+/// truth at 200 Hz), over the last 25 s of the recording, in flight.
+/// Through the recorded poses the simulated readings are rougher than the
+/// real ones (the ground truth's millimetres of noise, differenced twice);
+/// low-passed at the default, no rougher, and the same below a few hertz.
+#[test]
+fn a_simulated_flight_is_no_rougher_than_the_real_imu_on_it() {
+    let data = std::env::var("ISFM_DATA").unwrap_or_else(|_| "../../../shared/data".into());
+    let dir = Path::new(&data).join("euroc-v102-imu-gt");
+    if !dir.join("mav0").is_dir() {
+        eprintln!("SKIPPED: {} not found (set ISFM_DATA)", dir.display());
+        return;
+    }
+    let ds = euroc::Dataset::open(&dir).unwrap();
+    let real = ds.read_imu().unwrap().rows;
+    let gt = ds.read_groundtruth().unwrap().unwrap().rows;
+    let poses: Vec<isfm_dataset::tum::StampedPose> = gt
+        .iter()
+        .map(|g| isfm_dataset::tum::StampedPose {
+            stamp_ns: g.stamp_ns,
+            world_from_body: pose(g),
+        })
+        .collect();
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("v102.tum");
+    isfm_dataset::tum::write(&path, &poses).unwrap();
+    let end = real
+        .last()
+        .unwrap()
+        .stamp_ns
+        .min(gt.last().unwrap().stamp_ns);
+    let from = end - 25_000_000_000;
+    // The real readings less the ground truth's biases, at the real
+    // stamps; the simulated ones (noiseless, unbiased) at the same.
+    let bias_at = |t: i64| {
+        let i = gt.partition_point(|g| g.stamp_ns < t).min(gt.len() - 1);
+        Vector3::from(gt[i].accel_bias_m_s2)
+    };
+    let real: Vec<(i64, Vector3<f64>)> = real
+        .iter()
+        .filter(|s| (from..=end).contains(&s.stamp_ns))
+        .map(|s| {
+            (
+                s.stamp_ns,
+                Vector3::from(s.accel_m_s2) - bias_at(s.stamp_ns),
+            )
+        })
+        .collect();
+    let simulated = |lowpass_hz: f64| -> Vec<Vector3<f64>> {
+        let start_s = (from - gt[0].stamp_ns) as f64 * 1e-9 - 1.0;
+        let mut c = SimConfig::new(Scenario::Trajectory(path.clone()), 27.0, 1).without_bias();
+        c.noiseless = true;
+        c.start_s = start_s;
+        c.trajectory_lowpass_hz = lowpass_hz;
+        let sim = simulate(&c).unwrap();
+        let at: HashMap<i64, Vector3<f64>> = sim
+            .imu
+            .iter()
+            .map(|s| (s.stamp_ns, Vector3::from(s.accel_m_s2)))
+            .collect();
+        // The simulator samples at the ground truth's stamps, which are
+        // the IMU's to within a microsecond.
+        real.iter()
+            .map(|(t, _)| {
+                let k = (t - sim.imu[0].stamp_ns + 2_500_000) / 5_000_000;
+                let s = sim.imu[k.clamp(0, sim.imu.len() as i64 - 1) as usize];
+                assert!((s.stamp_ns - t).abs() < 100_000, "{} vs {t}", s.stamp_ns);
+                at[&s.stamp_ns]
+            })
+            .collect()
+    };
+    let roughness = |x: &[Vector3<f64>]| {
+        let n = (x.len() - 2) as f64;
+        let sq = x
+            .windows(3)
+            .map(|w| (w[2] - 2.0 * w[1] + w[0]).component_mul(&(w[2] - 2.0 * w[1] + w[0])))
+            .sum::<Vector3<f64>>();
+        (sq / n).map(f64::sqrt)
+    };
+    let slow = |x: &[Vector3<f64>]| -> Vec<Vector3<f64>> {
+        x.windows(50)
+            .step_by(10)
+            .map(|w| w.iter().sum::<Vector3<f64>>() / 50.0)
+            .collect()
+    };
+    let real_a: Vec<Vector3<f64>> = real.iter().map(|r| r.1).collect();
+    let (raw, smooth) = (simulated(0.0), simulated(isfm_sim::TRAJECTORY_LOWPASS_HZ));
+    let (r_real, r_raw, r_smooth) = (roughness(&real_a), roughness(&raw), roughness(&smooth));
+    let slow_real = slow(&real_a);
+    let slow_err = slow(&smooth)
+        .iter()
+        .zip(&slow_real)
+        .map(|(a, b)| (a - b).norm_squared())
+        .sum::<f64>()
+        / slow_real.len() as f64;
+    let spread = slow_real
+        .iter()
+        .map(|a| {
+            (a - slow_real.iter().sum::<Vector3<f64>>() / slow_real.len() as f64).norm_squared()
+        })
+        .sum::<f64>()
+        / slow_real.len() as f64;
+    eprintln!(
+        "accelerometer roughness (RMS second difference, m/s²): real {r_real:.2?}, \
+         through the poses {r_raw:.2?}, low-passed {r_smooth:.2?}; 0.25 s means \
+         {:.3} m/s² RMS apart (real spread {:.3})",
+        slow_err.sqrt(),
+        spread.sqrt()
+    );
+    for d in 0..3 {
+        assert!(
+            r_raw[d] > 1.5 * r_real[d],
+            "axis {d}: {r_raw} against {r_real}"
+        );
+        assert!(
+            r_smooth[d] < r_real[d],
+            "axis {d}: {r_smooth} against {r_real}"
+        );
+    }
+    assert!(slow_err.sqrt() < 0.2 * spread.sqrt());
+}
