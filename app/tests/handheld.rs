@@ -82,6 +82,13 @@ fn check(name: &str, s: &serde_json::Value, max_rot_deg: f64) {
         t.abs() < 0.1 && sigma > 0.0 && sigma < 0.005,
         "{name}: offset {t} ± {sigma} s"
     );
+    // The recording's accelerometer density (0.18 m/s²/√Hz, from its
+    // camchain) is far above what its readings allow; the gyro's is not.
+    let (gyro, accel) = (num(s, "gyro_noise_bound"), num(s, "accel_noise_bound"));
+    assert!(
+        accel > 1e-4 && accel < 0.01 && gyro > 3.7e-5,
+        "{name}: noise bounds {gyro} rad/s/√Hz, {accel} m/s²/√Hz"
+    );
 }
 
 #[test]

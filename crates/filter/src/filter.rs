@@ -88,6 +88,8 @@ pub struct Filter {
     /// The jerk density the motion model uses, measured from the
     /// accelerometer.
     pub(crate) jerk_density: JerkDensity,
+    /// What the readings say of the IMU's white noise.
+    noise_bound: crate::noise_bound::ImuNoiseBound,
     /// Whether the body stands still, from the first camera and the IMU.
     pub(crate) stillness: Stillness,
     /// The learnt scales on the gyro's and the accelerometer's
@@ -135,6 +137,7 @@ impl Filter {
             })
             .collect();
         let rng = cfg.seed ^ 0x5DEE_CE66;
+        let noise_bound = crate::noise_bound::ImuNoiseBound::new(cfg.imu.rate_hz);
         let jerk_density = JerkDensity::new(
             cfg.motion.jerk_random_walk,
             cfg.motion.jerk_random_walk_max,
@@ -179,6 +182,7 @@ impl Filter {
             accel_lowpass: Vector3::zeros(),
             accel_energy: 0.0,
             jerk_density,
+            noise_bound,
             stillness,
             imu_scale: Default::default(),
         }
@@ -254,6 +258,12 @@ impl Filter {
     /// Number of points in the state.
     pub fn num_points(&self) -> usize {
         self.state.points.len()
+    }
+
+    /// Upper bounds on the IMU's white-noise densities from its readings
+    /// so far (see [`crate::noise_bound`]); `None` until enough came.
+    pub fn imu_noise_bounds(&self) -> Option<crate::noise_bound::ImuNoiseBounds> {
+        self.noise_bound.bounds()
     }
 
     /// Whether the first camera and the IMU found the body standing still
@@ -465,6 +475,11 @@ impl Filter {
             self.restart_gap_s = Some(dt);
             return self.start(s);
         }
+        self.noise_bound.push(
+            s.stamp_ns,
+            Vector3::from(s.gyro_rad_s),
+            Vector3::from(s.accel_m_s2),
+        );
         self.predict_to(s.stamp_ns);
         // Rotated by the predicted attitude: its error changes little
         // from one sample to the next, and a second difference drops what

@@ -39,6 +39,7 @@ mod dense;
 pub mod features;
 pub mod filter;
 pub mod model;
+pub mod noise_bound;
 mod numeric;
 pub mod output;
 pub mod predictor;

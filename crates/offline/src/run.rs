@@ -180,6 +180,11 @@ pub struct Summary {
     /// Whether the gyro bias started from the gyro's mean over a still
     /// first window rather than from its prior.
     pub gyro_bias_from_still_start: bool,
+    /// Upper bound on the gyro's white-noise density from the readings'
+    /// second differences, rad/s/√Hz (see `isfm_filter::noise_bound`).
+    pub gyro_noise_bound: Option<f64>,
+    /// The same for the accelerometer, m/s²/√Hz.
+    pub accel_noise_bound: Option<f64>,
     /// Tracks that jumped between two frames (a tracker catching a
     /// neighbouring point) and were started over.
     pub tracks_restarted: u64,
@@ -522,6 +527,8 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         zero_velocity_updates: filter.stats().zero_velocity_updates,
         gravity_norm_updates: filter.stats().gravity_norm_updates,
         gyro_bias_from_still_start: filter.stats().gyro_bias_from_still_start,
+        gyro_noise_bound: filter.imu_noise_bounds().map(|b| b.gyro_density),
+        accel_noise_bound: filter.imu_noise_bounds().map(|b| b.accel_density),
         tracks_restarted: filter.stats().tracks_restarted,
         features_used: filter.stats().features_used,
         features_rejected: filter.stats().features_rejected,
@@ -539,6 +546,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
             .collect(),
         ..Summary::default()
     };
+    warn_if_noise_contradicted(&filter);
     // A run that was to use the cameras but never updated on one is
     // inertial dead reckoning: its ATE would read as a result.
     let blind_run = !opts.no_vision && summary.camera_updates == 0;
@@ -614,4 +622,25 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         cameras,
         consistency,
     })
+}
+
+/// Warns where a configured IMU noise density exceeds what the readings
+/// allow: the filter then trusts that sensor less than its readings
+/// deserve (the handheld recording's accelerometer density is 180 times
+/// its bound, and the mounting translation it gives is 30 cm off).
+fn warn_if_noise_contradicted(filter: &Filter) {
+    let Some(b) = filter.imu_noise_bounds() else {
+        return;
+    };
+    for c in b.contradictions(&filter.config().imu) {
+        tracing::warn!(
+            sensor = c.sensor,
+            configured = c.configured,
+            bound = c.bound,
+            unit = c.unit,
+            "the configured white-noise density is above what the readings' second \
+             differences allow (an interpolated stream is smoother than its sensor): \
+             check the IMU noise values"
+        );
+    }
 }

@@ -264,7 +264,13 @@ struct Worker {
     /// first frame: the filter forgets their tracks at the first frame
     /// from then on (the old source's frames still held come first).
     forget_from: HashMap<u8, i64>,
+    /// Sensors whose configured noise was found contradicted (warned once).
+    noise_warned: std::collections::HashSet<&'static str>,
 }
+
+/// IMU samples between two checks of the noise densities against the
+/// readings (10 s at 200 Hz).
+const NOISE_CHECK_EVERY: u64 = 2000;
 
 /// An input as it comes off the bus: a frame with its publisher's
 /// sequence number, which tells a restarted feature source.
@@ -335,6 +341,26 @@ impl Worker {
             self.refuse_stamp(true);
         } else {
             self.take_in_order(Input::Frame(frame));
+        }
+    }
+
+    /// Warns, once per sensor, where a configured IMU noise density is
+    /// above what the readings allow (see `isfm_filter::noise_bound`).
+    fn check_imu_noise(&mut self) {
+        let Some(b) = self.filter.imu_noise_bounds() else {
+            return;
+        };
+        for c in b.contradictions(&self.config.filter.imu) {
+            if self.noise_warned.insert(c.sensor) {
+                tracing::warn!(
+                    sensor = c.sensor,
+                    configured = c.configured,
+                    bound = c.bound,
+                    unit = c.unit,
+                    "the configured white-noise density is above what the readings' \
+                     second differences allow: check the IMU noise values"
+                );
+            }
         }
     }
 
@@ -575,6 +601,9 @@ impl Worker {
                     });
                 }
                 self.imu_used += 1;
+                if self.imu_used.is_multiple_of(NOISE_CHECK_EVERY) {
+                    self.check_imu_noise();
+                }
                 self.pace.imu(s.stamp_ns);
                 let due_state = self
                     .imu_used
@@ -720,6 +749,7 @@ pub async fn run(
         warmup: None,
         feature_seq: HashMap::new(),
         forget_from: HashMap::new(),
+        noise_warned: Default::default(),
     };
     counters.set_status("waiting for IMU");
     worker.warmup = Warmup::new(&worker.config);
