@@ -106,6 +106,18 @@ pub struct SimKnobs {
     /// rougher than a real IMU's on the same flight.
     #[arg(long, value_name = "HZ", default_value_t = crate::TRAJECTORY_LOWPASS_HZ, value_parser = parse_sigma)]
     pub trajectory_lowpass: f64,
+    /// Rotor vibration on the IMU, RMS per axis, high frequency only:
+    /// ACCEL_M_S2,GYRO_RAD_S (EuRoC's MAV in flight: about 1,0.03).
+    #[arg(long, value_name = "ACCEL,GYRO", value_parser = parse_vibration)]
+    pub vibration: Option<(f64, f64)>,
+}
+
+/// An `ACCEL,GYRO` pair of RMS values.
+fn parse_vibration(s: &str) -> std::result::Result<(f64, f64), String> {
+    let (a, g) = s
+        .split_once(',')
+        .ok_or_else(|| format!("{s:?}: expected ACCEL_M_S2,GYRO_RAD_S"))?;
+    Ok((parse_sigma(a)?, parse_sigma(g)?))
 }
 
 /// A σ: finite and not negative.
@@ -136,6 +148,7 @@ impl Default for SimKnobs {
             gyro_bias: crate::GYRO_BIAS_SIGMA_RAD_S,
             accel_bias: crate::ACCEL_BIAS_SIGMA_M_S2,
             trajectory_lowpass: crate::TRAJECTORY_LOWPASS_HZ,
+            vibration: None,
         }
     }
 }
@@ -183,6 +196,10 @@ impl SimKnobs {
         c.start_s = self.start;
         c.time_offset_s = self.time_offset * 1e-3;
         c.trajectory_lowpass_hz = self.trajectory_lowpass;
+        if let Some((accel, gyro)) = self.vibration {
+            c.vibration_accel_m_s2 = accel;
+            c.vibration_gyro_rad_s = gyro;
+        }
         Ok(c)
     }
 }

@@ -40,6 +40,29 @@ pub struct ImuSpec {
     pub accel_bias: Vector3<f64>,
     /// Added to every stamp, ns.
     pub start_stamp_ns: i64,
+    /// Vibration the IMU feels (see [`Vibration`]).
+    pub vibration: Vibration,
+}
+
+/// What a multicopter's rotors add to its IMU's readings: far more than
+/// the datasheet's white noise (EuRoC's ADIS16448 in flight: 0.5–1.1 m/s²
+/// and 0.02–0.04 rad/s per axis above 30 Hz), and at high frequency only.
+///
+/// Each axis gets `rms · (w_k − w_{k−1}) / √2` with `w` white and of unit
+/// variance: high-passed (its spectrum rises as `sin(πf/f_s)`: half its
+/// power above a third of the Nyquist frequency), zero-mean, and its sum
+/// over any span bounded, so it moves no bias and integrates to no drift.
+/// The body's own motion at that frequency is micrometres: the ground
+/// truth does not carry it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Vibration {
+    /// RMS per axis added to the accelerometer, m/s².
+    pub accel_rms_m_s2: f64,
+    /// RMS per axis added to the gyro, rad/s.
+    pub gyro_rms_rad_s: f64,
+    /// Its own random stream, apart from the white noise's, so that a
+    /// seed's other draws do not change with it.
+    pub seed: u64,
 }
 
 /// Samples the IMU and the ground truth (same stamps, the true biases of
@@ -64,12 +87,34 @@ pub fn synthesize(
     let mut imu = Vec::with_capacity(spec.count as usize);
     let mut gt = Vec::with_capacity(spec.count as usize);
     let every = (spec.count / 100).max(1);
+    let vib = spec.vibration;
+    let shaking = vib.accel_rms_m_s2 > 0.0 || vib.gyro_rms_rad_s > 0.0;
+    let mut vib_rng = {
+        use rand::SeedableRng;
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(vib.seed);
+        r.set_stream(7);
+        r
+    };
+    let mut last_w = (gaussian3(&mut vib_rng), gaussian3(&mut vib_rng));
+    let mut shake = || {
+        if !shaking {
+            return (Vector3::zeros(), Vector3::zeros());
+        }
+        let w = (gaussian3(&mut vib_rng), gaussian3(&mut vib_rng));
+        let d = (
+            (w.0 - last_w.0) * (vib.gyro_rms_rad_s / std::f64::consts::SQRT_2),
+            (w.1 - last_w.1) * (vib.accel_rms_m_s2 / std::f64::consts::SQRT_2),
+        );
+        last_w = w;
+        d
+    };
     for k in 0..spec.count {
         let rel = stamp_ns(k, spec.rate_hz);
         let t = rel as f64 * 1e-9;
         let m = motion.eval(t);
-        let gyro = m.angular_velocity_body + bg + gaussian3(rng) * sg;
-        let accel = m.rotation.inverse() * (m.acceleration - g) + ba + gaussian3(rng) * sa;
+        let (vg, va) = shake();
+        let gyro = m.angular_velocity_body + bg + gaussian3(rng) * sg + vg;
+        let accel = m.rotation.inverse() * (m.acceleration - g) + ba + gaussian3(rng) * sa + va;
         let stamp = spec.start_stamp_ns + rel;
         imu.push(ImuSample {
             stamp_ns: stamp,

@@ -247,6 +247,11 @@ pub struct SimConfig {
     /// (0: the spline passes through them; see
     /// [`spline::Se3Spline::from_tum_lowpassed`]).
     pub trajectory_lowpass_hz: f64,
+    /// Rotor vibration added to the accelerometer, RMS per axis, m/s²
+    /// (see [`imu::Vibration`]; default 0).
+    pub vibration_accel_m_s2: f64,
+    /// The same for the gyro, rad/s.
+    pub vibration_gyro_rad_s: f64,
 }
 
 /// EuRoC MAV cam0's `T_BS` (V1_01 calibration), the default mounting of
@@ -396,6 +401,8 @@ impl SimConfig {
             time_offset_s: 0.0,
             matched_cameras: false,
             trajectory_lowpass_hz: TRAJECTORY_LOWPASS_HZ,
+            vibration_accel_m_s2: 0.0,
+            vibration_gyro_rad_s: 0.0,
         }
     }
 
@@ -611,6 +618,15 @@ pub fn simulate_with_progress(
         gyro_bias: Vector3::from(config.gyro_bias_rad_s),
         accel_bias: Vector3::from(config.accel_bias_m_s2),
         start_stamp_ns,
+        vibration: if config.noiseless {
+            imu::Vibration::default()
+        } else {
+            imu::Vibration {
+                accel_rms_m_s2: config.vibration_accel_m_s2,
+                gyro_rms_rad_s: config.vibration_gyro_rad_s,
+                seed: config.seed,
+            }
+        },
     };
     // The IMU is about a tenth of the work, the cameras the rest.
     let (imu, groundtruth) =

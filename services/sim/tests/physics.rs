@@ -686,3 +686,49 @@ fn a_simulated_flight_is_no_rougher_than_the_real_imu_on_it() {
     }
     assert!(slow_err.sqrt() < 0.2 * spread.sqrt());
 }
+
+/// The rotors' vibration: what it adds to the readings has the RMS asked
+/// for, sums to a bounded amount over any span (no bias, no drift), is
+/// high-passed (neighbouring samples anti-correlated), and leaves every
+/// other draw of the seed as it was.
+#[test]
+fn vibration_is_high_frequency_and_changes_nothing_else() {
+    let base = SimConfig::new(Scenario::Generic, 10.0, 21);
+    let mut shaken = base.clone();
+    shaken.vibration_accel_m_s2 = 1.0;
+    shaken.vibration_gyro_rad_s = 0.03;
+    let (a, b) = (simulate(&base).unwrap(), simulate(&shaken).unwrap());
+    assert_eq!(a.groundtruth, b.groundtruth);
+    assert_eq!(a.frames, b.frames);
+    for (reading, rms) in [(0usize, 0.03), (1, 1.0)] {
+        let d: Vec<Vector3<f64>> = a
+            .imu
+            .iter()
+            .zip(&b.imu)
+            .map(|(x, y)| {
+                let (x, y) = if reading == 0 {
+                    (x.gyro_rad_s, y.gyro_rad_s)
+                } else {
+                    (x.accel_m_s2, y.accel_m_s2)
+                };
+                Vector3::from(y) - Vector3::from(x)
+            })
+            .collect();
+        let n = d.len() as f64;
+        let got = (d.iter().map(|v| v.norm_squared()).sum::<f64>() / (3.0 * n)).sqrt();
+        assert!((got / rms - 1.0).abs() < 0.05, "RMS {got} for {rms}");
+        let mut sum = Vector3::zeros();
+        let mut worst: f64 = 0.0;
+        for v in &d {
+            sum += v;
+            worst = worst.max(sum.amax());
+        }
+        assert!(
+            worst < 4.0 * rms,
+            "a running sum of {worst} for an RMS of {rms}"
+        );
+        let lag1 = d.windows(2).map(|w| w[0].dot(&w[1])).sum::<f64>()
+            / d.iter().map(|v| v.norm_squared()).sum::<f64>();
+        assert!((lag1 + 0.5).abs() < 0.05, "lag-1 correlation {lag1}");
+    }
+}
