@@ -54,7 +54,8 @@ fn num(s: &serde_json::Value, key: &str) -> f64 {
 fn check(name: &str, s: &serde_json::Value, max_rot_deg: f64) {
     eprintln!(
         "handheld from {name}: rotation {:.3}° off Kalibr's, translation {:.3} m, time offset \
-         {:.2} ± {:.2} ms, pixel noise {:.2} px, path {:.1} m, {} camera updates, blind {} s",
+         {:.2} ± {:.2} ms, pixel noise {:.2} px, path {:.1} m, {} camera updates, blind {} s, \
+         {} hand-eye estimates refused",
         num(s, "calib_rot_err_deg"),
         num(s, "calib_trans_err_m"),
         1e3 * num(s, "time_offset_s"),
@@ -63,6 +64,7 @@ fn check(name: &str, s: &serde_json::Value, max_rot_deg: f64) {
         num(s, "path_length_m"),
         num(s, "camera_updates"),
         num(s, "blind_s"),
+        num(s, "handeye_refused"),
     );
     assert_eq!(num(s, "blind_s"), 0.0, "{name}: vision lost");
     assert_eq!(num(s, "vision_gaps"), 0.0, "{name}: a vision gap");

@@ -111,6 +111,13 @@ pub struct Summary {
     /// prior was too wide for the filter, degrees (worst camera).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub handeye_rot_err_deg: Option<f64>,
+    /// Hand-eye estimates refused for fitting worse than
+    /// `startup.max_residual_rad`, and the best of their residuals,
+    /// degrees.
+    pub handeye_refused: u32,
+    /// See `handeye_refused`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub handeye_best_refused_deg: Option<f64>,
     /// Camera-IMU rotation error at the end, degrees (worst camera).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calib_rot_err_deg: Option<f64>,
@@ -263,6 +270,8 @@ pub struct Prepared {
     /// The worst camera's rotation error after the hand-eye start-up,
     /// degrees, when there was one.
     pub handeye_err_deg: Option<f64>,
+    /// Hand-eye estimates refused, and the best refused residual, degrees.
+    pub handeye_refused: (u32, Option<f64>),
     /// The filter's world (the IMU frame at the first sample) from the
     /// ground truth's, where there is ground truth then.
     pub world_from_gt: Option<Isometry3<f64>>,
@@ -321,6 +330,7 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
     // window instead would start in motion, where the accelerometer no
     // longer gives gravity).
     let mut handeye_err: Option<f64> = None;
+    let mut handeye_refused = (0, None);
     let startup = (!opts.no_vision)
         .then(|| {
             HandEyeStartup::new(
@@ -332,6 +342,12 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
         .flatten();
     if let Some(mut startup) = startup {
         let mut outcome = StartupStep::GaveUp;
+        let refused = |s: &HandEyeStartup| {
+            (
+                s.refused(),
+                s.best_refused_residual_rad().map(f64::to_degrees),
+            )
+        };
         for next in merged(&input.imu, &input.frames) {
             let step = match next {
                 Merged::Imu(_, s) => startup.imu(s),
@@ -342,6 +358,7 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
                 break;
             }
         }
+        handeye_refused = refused(&startup);
         match outcome {
             StartupStep::Found(found) => {
                 for f in &found {
@@ -372,6 +389,13 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
                     cfg.time_offset.initial_s = t;
                 }
             }
+            _ if startup.refused() > 0 => tracing::warn!(
+                refused = startup.refused(),
+                best_residual_deg = startup.best_refused_residual_rad().map(f64::to_degrees),
+                max_residual_deg = opts.startup.max_residual_rad.to_degrees(),
+                "hand-eye: every estimate fitted worse than the bound and was refused; the \
+                 filter starts from the prior"
+            ),
             _ => tracing::warn!(
                 "hand-eye: too little rotation for the start-up; the filter starts from the prior"
             ),
@@ -381,6 +405,7 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
         filter: Filter::new(cfg, priors),
         cameras,
         handeye_err_deg: handeye_err,
+        handeye_refused,
         world_from_gt,
         gravity_truth,
     })
@@ -392,6 +417,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         mut filter,
         cameras,
         handeye_err_deg: handeye_err,
+        handeye_refused,
         world_from_gt,
         gravity_truth,
     } = prepare(input, opts)?;
@@ -579,6 +605,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         summary.calib_trans_err_start_m = Some(t);
     }
     summary.handeye_rot_err_deg = handeye_err;
+    (summary.handeye_refused, summary.handeye_best_refused_deg) = handeye_refused;
     summary.pixel_sigma_px = cameras
         .iter()
         .filter_map(|(c, _)| filter.pixel_sigma_px(*c))

@@ -294,3 +294,32 @@ fn an_imu_gap_restarts_the_motion_and_does_not_diverge() {
     let a_end = fig(a.summary.final_position_error_m, "final error");
     assert!(a_end > 10.0 * end, "{a_end} against {end}");
 }
+
+/// From an identity prior the hand-eye start-up finds the rotation; held
+/// to a bound no estimate can meet, it refuses each, says how close the
+/// best came, and the filter starts from the prior.
+#[test]
+fn a_hand_eye_estimate_that_fits_worse_than_the_bound_is_refused_and_counted() {
+    let s = sim(Scenario::Generic, 30.0, 8);
+    let mut opts = known(&s, FilterConfig::default());
+    opts.calib_prior = CalibPrior::Identity;
+    opts.gravity = isfm_offline::run::GravityStart::Accel;
+    let found = isfm_offline::run::prepare(&s, &opts).expect("prepared");
+    assert_eq!(found.handeye_refused, (0, None));
+    assert!(
+        found.handeye_err_deg.is_some_and(|e| e < 2.0),
+        "{:?}",
+        found.handeye_err_deg
+    );
+
+    opts.startup.max_residual_rad = 1e-9;
+    opts.startup.give_up_s = 25.0;
+    let refused = isfm_offline::run::prepare(&s, &opts).expect("prepared");
+    let (n, best) = refused.handeye_refused;
+    assert!(n >= 2, "{n} refused");
+    assert!(
+        best.is_some_and(|b| b > 0.0 && b < 5.0),
+        "best refused residual {best:?}°"
+    );
+    assert_eq!(refused.handeye_err_deg, None);
+}

@@ -517,10 +517,22 @@ impl Worker {
                 self.end_warmup(true).await
             }
             StartupStep::GaveUp => {
-                tracing::warn!(
-                    "hand-eye: too little rotation in {} s; starting from the prior",
-                    self.config.startup.give_up_s
-                );
+                let refused = w.startup.refused();
+                if refused > 0 {
+                    tracing::warn!(
+                        refused,
+                        best_residual_deg =
+                            w.startup.best_refused_residual_rad().map(f64::to_degrees),
+                        "hand-eye: every estimate in {} s fitted worse than the bound and was \
+                         refused; starting from the prior",
+                        self.config.startup.give_up_s
+                    );
+                } else {
+                    tracing::warn!(
+                        "hand-eye: too little rotation in {} s; starting from the prior",
+                        self.config.startup.give_up_s
+                    );
+                }
                 self.counters.dropped("handeye_failed");
                 self.end_warmup(false).await
             }

@@ -100,6 +100,7 @@ pub struct HandEyeStartup {
     next_try_ns: i64,
     done: bool,
     refused: u32,
+    best_refused_rad: Option<f64>,
 }
 
 /// Nanoseconds of a span in seconds (saturating).
@@ -133,6 +134,7 @@ impl HandEyeStartup {
             next_try_ns: i64::MAX,
             done: false,
             refused: 0,
+            best_refused_rad: None,
         })
     }
 
@@ -146,6 +148,12 @@ impl HandEyeStartup {
     /// [`HandEyeOptions::max_residual_rad`].
     pub fn refused(&self) -> u32 {
         self.refused
+    }
+
+    /// The smallest residual (RMS, rad) of the estimates refused so far:
+    /// how far from the bound the start-up came.
+    pub fn best_refused_residual_rad(&self) -> Option<f64> {
+        self.best_refused_rad
     }
 
     /// The camera-IMU time offset the estimates found (their mean), s,
@@ -224,6 +232,10 @@ impl HandEyeStartup {
             )?;
             if estimate.residual_rad > o.max_residual_rad {
                 self.refused += 1;
+                self.best_refused_rad = Some(
+                    self.best_refused_rad
+                        .map_or(estimate.residual_rad, |b| b.min(estimate.residual_rad)),
+                );
                 return None;
             }
             found.push((k, estimate));
