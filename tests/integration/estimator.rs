@@ -756,9 +756,8 @@ async fn kill_and_resume(name: &str, lost_ns: i64) -> Resumed {
 /// from 0 in the order they appear, as a restarted tracker gives them.
 ///
 /// Without the forgetting this run ends as well: a renumbered track's
-/// pixel jumps, and the filter's jump check starts it over (`isfm run` on
-/// these features renumbered: 93 tracks restarted for 92 reused ids).
-/// What the restart makes certain, the jump check makes likely: a new
+/// pixel jumps, and the filter's jump check starts it over
+/// (`docs/experiments.md`). What the restart makes certain, the jump check makes likely: a new
 /// track that lands near the old one of its id passes it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_restarted_feature_source_is_not_taken_for_its_old_tracks() {

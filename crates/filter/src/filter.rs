@@ -305,11 +305,11 @@ impl Filter {
         let init = &cfg.initial;
         self.state.v = Vector3::from(init.velocity_m_s);
         self.state.bg = Vector3::from(init.gyro_bias_rad_s);
-        // Standing still, the gyro reads its bias: EuRoC's ADIS16448 starts
-        // at 0.08 rad/s, four σ of the default prior, and read as a turn it
-        // tilted the attitude by degrees before the standstill was seen
-        // (docs/experiments.md). A mean beyond five σ of the prior is more
-        // likely a steady turn than a bias.
+        // Standing still, the gyro reads its bias: a real one can be
+        // several σ of the default prior, and read as a turn it tilts the
+        // attitude before the standstill is seen (docs/experiments.md). A
+        // mean beyond five σ of the prior is more likely a steady turn
+        // than a bias.
         if let Some(w) = still_gyro.filter(|w| {
             init.gyro_bias_from_still_start
                 && (w - self.state.bg).amax() <= 5.0 * init.gyro_bias_sigma_rad_s
@@ -893,8 +893,7 @@ mod tests {
 
     #[test]
     fn a_still_start_reads_the_gyro_bias_from_its_window() {
-        // EuRoC's bias, four σ of the default prior: read as a turn, it
-        // turned the attitude by degrees.
+        // A bias the size of EuRoC's, several σ of the default prior.
         let bias = Vector3::new(-0.002, 0.021, 0.076);
         let cfg = FilterConfig::default();
         let samples = standing(&cfg, bias);

@@ -5,8 +5,8 @@
 //! motion puts in it, so `E[d²] / 6` bounds σ² from above. A configured
 //! noise density above that bound is one the readings contradict: a
 //! datasheet value for another part, or a value inflated for another
-//! estimator (the handheld recording's accelerometer density is 180 times
-//! its bound). A bound far above the datasheet says nothing (vibration
+//! estimator (`docs/experiments.md` has a recording's). A bound far above
+//! the datasheet says nothing (vibration
 //! and fast motion fill the second differences), and a stream that was
 //! interpolated (merged gyro and accelerometer streams) is smoother than
 //! its sensor: the bound is reported, not applied.
@@ -45,6 +45,18 @@ pub struct Contradiction {
     pub bound: f64,
     /// Their unit.
     pub unit: &'static str,
+}
+
+impl std::fmt::Display for Contradiction {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the configured {} white-noise density, {:.3e} {}, is above what the readings' \
+             second differences allow ({:.3e}; an interpolated stream is smoother than its \
+             sensor): check the IMU noise values",
+            self.sensor, self.configured, self.unit, self.bound
+        )
+    }
 }
 
 impl ImuNoiseBounds {

@@ -342,12 +342,6 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
         .flatten();
     if let Some(mut startup) = startup {
         let mut outcome = StartupStep::GaveUp;
-        let refused = |s: &HandEyeStartup| {
-            (
-                s.refused(),
-                s.best_refused_residual_rad().map(f64::to_degrees),
-            )
-        };
         for next in merged(&input.imu, &input.frames) {
             let step = match next {
                 Merged::Imu(_, s) => startup.imu(s),
@@ -358,7 +352,10 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
                 break;
             }
         }
-        handeye_refused = refused(&startup);
+        handeye_refused = (
+            startup.refused(),
+            startup.best_refused_residual_rad().map(f64::to_degrees),
+        );
         match outcome {
             StartupStep::Found(found) => {
                 for f in &found {
@@ -389,9 +386,9 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
                     cfg.time_offset.initial_s = t;
                 }
             }
-            _ if startup.refused() > 0 => tracing::warn!(
-                refused = startup.refused(),
-                best_residual_deg = startup.best_refused_residual_rad().map(f64::to_degrees),
+            _ if handeye_refused.0 > 0 => tracing::warn!(
+                refused = handeye_refused.0,
+                best_residual_deg = handeye_refused.1,
                 max_residual_deg = opts.startup.max_residual_rad.to_degrees(),
                 "hand-eye: every estimate fitted worse than the bound and was refused; the \
                  filter starts from the prior"
@@ -531,6 +528,7 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
             })
             .sum::<f64>()
     };
+    let noise_bounds = filter.imu_noise_bounds();
     let mut summary = Summary {
         duration_s,
         distance_m: if gt_traj.is_empty() {
@@ -553,8 +551,8 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         zero_velocity_updates: filter.stats().zero_velocity_updates,
         gravity_norm_updates: filter.stats().gravity_norm_updates,
         gyro_bias_from_still_start: filter.stats().gyro_bias_from_still_start,
-        gyro_noise_bound: filter.imu_noise_bounds().map(|b| b.gyro_density),
-        accel_noise_bound: filter.imu_noise_bounds().map(|b| b.accel_density),
+        gyro_noise_bound: noise_bounds.map(|b| b.gyro_density),
+        accel_noise_bound: noise_bounds.map(|b| b.accel_density),
         tracks_restarted: filter.stats().tracks_restarted,
         features_used: filter.stats().features_used,
         features_rejected: filter.stats().features_rejected,
@@ -572,7 +570,11 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
             .collect(),
         ..Summary::default()
     };
-    warn_if_noise_contradicted(&filter);
+    if let Some(b) = noise_bounds {
+        for c in b.contradictions(&filter.config().imu) {
+            tracing::warn!("{c}");
+        }
+    }
     // A run that was to use the cameras but never updated on one is
     // inertial dead reckoning: its ATE would read as a result.
     let blind_run = !opts.no_vision && summary.camera_updates == 0;
@@ -649,25 +651,4 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
         cameras,
         consistency,
     })
-}
-
-/// Warns where a configured IMU noise density exceeds what the readings
-/// allow: the filter then trusts that sensor less than its readings
-/// deserve (the handheld recording's accelerometer density is 180 times
-/// its bound, and the mounting translation it gives is 30 cm off).
-fn warn_if_noise_contradicted(filter: &Filter) {
-    let Some(b) = filter.imu_noise_bounds() else {
-        return;
-    };
-    for c in b.contradictions(&filter.config().imu) {
-        tracing::warn!(
-            sensor = c.sensor,
-            configured = c.configured,
-            bound = c.bound,
-            unit = c.unit,
-            "the configured white-noise density is above what the readings' second \
-             differences allow (an interpolated stream is smoother than its sensor): \
-             check the IMU noise values"
-        );
-    }
 }

@@ -132,9 +132,9 @@ fn a_real_imu_at_rest_finds_gravity_and_the_standstill() {
     );
     // Issue 21's target. At rest the tilt and the accelerometer's bias
     // are one to the IMU, so less than the bias's tilt is what the start
-    // can do; the rotors' spin-up, 0.8 s in, scatters the gyro twenty
-    // times beyond its noise before the standstill is seen, and that
-    // turns the attitude, the world's gravity with it.
+    // can do; the rotors' spin-up scatters the gyro far beyond its noise
+    // before the standstill is seen, and that turns the attitude, the
+    // world's gravity with it.
     assert!(
         err_2s < 0.5 && err_2s < bias_tilt_deg,
         "tilt {err_2s}° off (the bias's alone: {bias_tilt_deg}°)"

@@ -352,14 +352,7 @@ impl Worker {
         };
         for c in b.contradictions(&self.config.filter.imu) {
             if self.noise_warned.insert(c.sensor) {
-                tracing::warn!(
-                    sensor = c.sensor,
-                    configured = c.configured,
-                    bound = c.bound,
-                    unit = c.unit,
-                    "the configured white-noise density is above what the readings' \
-                     second differences allow: check the IMU noise values"
-                );
+                tracing::warn!("{c}");
             }
         }
     }

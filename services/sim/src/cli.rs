@@ -94,7 +94,7 @@ pub struct SimKnobs {
     )]
     pub time_offset: f64,
     /// 1σ per axis of the gyro's bias, rad/s, drawn once per seed (real
-    /// MEMS gyros reach 0.08: EuRoC's ADIS16448).
+    /// MEMS gyros' are many times the default).
     #[arg(long, value_name = "RAD_S", default_value_t = crate::GYRO_BIAS_SIGMA_RAD_S, value_parser = parse_sigma)]
     pub gyro_bias: f64,
     /// 1σ per axis of the accelerometer's bias, m/s², drawn once per seed.
@@ -107,7 +107,7 @@ pub struct SimKnobs {
     #[arg(long, value_name = "HZ", default_value_t = crate::TRAJECTORY_LOWPASS_HZ, value_parser = parse_sigma)]
     pub trajectory_lowpass: f64,
     /// Rotor vibration on the IMU, RMS per axis, high frequency only:
-    /// ACCEL_M_S2,GYRO_RAD_S (EuRoC's MAV in flight: about 1,0.03).
+    /// ACCEL_M_S2,GYRO_RAD_S (a real MAV's: `docs/experiments.md`).
     #[arg(long, value_name = "ACCEL,GYRO", value_parser = parse_vibration)]
     pub vibration: Option<(f64, f64)>,
 }

@@ -45,8 +45,8 @@ pub struct ImuSpec {
 }
 
 /// What a multicopter's rotors add to its IMU's readings: far more than
-/// the datasheet's white noise (EuRoC's ADIS16448 in flight: 0.5–1.1 m/s²
-/// and 0.02–0.04 rad/s per axis above 30 Hz), and at high frequency only.
+/// the datasheet's white noise, and at high frequency only (a real
+/// flight's is measured in `docs/experiments.md`).
 ///
 /// Each axis gets `rms · (w_k − w_{k−1}) / √2` with `w` white and of unit
 /// variance: high-passed (its spectrum rises as `sin(πf/f_s)`: half its

@@ -346,8 +346,8 @@ pub const GYRO_BIAS_SIGMA_RAD_S: f64 = 0.003;
 pub const ACCEL_BIAS_SIGMA_M_S2: f64 = 0.03;
 
 /// Where a recorded trajectory's positions are low-passed by default, Hz
-/// (`--trajectory-lowpass`): on EuRoC V1_02 the simulated accelerometer
-/// then matches the real one's spectrum below 30 Hz (`docs/experiments.md`).
+/// (`--trajectory-lowpass`): chosen against a real IMU on the same flight
+/// (`docs/experiments.md`).
 pub const TRAJECTORY_LOWPASS_HZ: f64 = 25.0;
 
 /// Downward tilt of the circle's camera, degrees.

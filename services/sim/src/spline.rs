@@ -328,12 +328,11 @@ impl Se3Spline {
     /// As [`Se3Spline::from_tum`], the positions first low-passed at
     /// `lowpass_hz` (none at 0).
     ///
-    /// A recorded trajectory is an estimate: its millimetres of noise,
-    /// differenced twice at 200 Hz, are accelerations of metres per second
-    /// squared that no body made. On EuRoC V1_02 the curve through the
-    /// poses gives an accelerometer two to four times rougher above 30 Hz
-    /// than the real ADIS16448 on the same flight, while the gyro matches it
-    /// below 30 Hz (`docs/experiments.md`). The filter is a Gaussian of
+    /// A recorded trajectory is an estimate: its noise, differenced twice
+    /// at a motion-capture rate, is acceleration no body made, and the
+    /// curve through the poses gives an accelerometer rougher than the
+    /// real one on the same flight (`docs/experiments.md`). The filter is
+    /// a Gaussian of
     /// σ = 0.1325 / `lowpass_hz` s (half power at `lowpass_hz`) over the
     /// samples' times, renormalised at the ends; rotations are kept as
     /// recorded.
