@@ -175,7 +175,8 @@ impl Filter {
             // the prior's value, and the filter then measured the speed
             // by that wrong scale). Expanding to second order in
             // the log-depth adds, for the rows a, b of this observation,
-            // `σ²_ρ·mₐᵀPm_b + (mₐᵀP·ρ)(m_bᵀP·ρ) + ½h″ₐh″_bσ⁴_ρ` to `S`
+            // `σ²_ρ·mₐᵀPm_b + (mₐᵀP·ρ)(m_bᵀP·ρ) + σ²_ρ·(h″ₐ·m_bᵀP·ρ +
+            // h″_b·mₐᵀP·ρ) + ½h″ₐh″_bσ⁴_ρ` to `S`
             // (mₐ the mixed derivatives of row a by ρ and the other
             // columns, h″ₐ its second derivative by ρ), and
             // `mₐᵀP·ρ + ½h″ₐσ²_ρ` to the predicted measurement.
@@ -215,6 +216,7 @@ impl Filter {
                         let mpm: f64 = (0..used).map(|c| m[a][c] * pm[b][c]).sum();
                         extra[(a, b)] = var_rho * mpm
                             + mp_rho[a] * mp_rho[b]
+                            + var_rho * (h2[a] * mp_rho[b] + h2[b] * mp_rho[a])
                             + 0.5 * h2[a] * h2[b] * var_rho * var_rho;
                     }
                     innovation[a] -= mp_rho[a] + 0.5 * h2[a] * var_rho;
@@ -363,6 +365,15 @@ mod tests {
         f.state.p += Vector3::new(0.03, -0.01, 0.02);
         for d in 0..3 {
             f.state.cov.full_mut()[(POS + d, POS + d)] += 0.05 * 0.05;
+        }
+        // And a log-depth correlated with the position, as updates leave
+        // it: the terms that pair the mixed and the pure second
+        // derivatives vanish without it.
+        let rho = f.state.point_base() + 2;
+        for d in 0..3 {
+            let c = 0.5 * (f.state.cov.get(POS + d, POS + d) * f.state.cov.get(rho, rho)).sqrt();
+            f.state.cov.full_mut()[(POS + d, rho)] = c;
+            f.state.cov.full_mut()[(rho, POS + d)] = c;
         }
         f.state.cov.sync_core();
         let second = f.observe(0, 0, z, None).expect("in front");
