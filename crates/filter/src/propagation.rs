@@ -11,7 +11,53 @@
 use crate::filter::Filter;
 use crate::so3::{exp, renorm, right_jacobian};
 use crate::state::layout::*;
-use nalgebra::{Matrix3, SMatrix};
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
+
+/// The states the motion model moves (the rest of the core is constant
+/// between measurements): body rotation and position, velocity, angular
+/// velocity and acceleration in the body, acceleration and jerk in the
+/// world.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotionStates {
+    /// `world_from_body` rotation.
+    pub r: UnitQuaternion<f64>,
+    /// Position in the world, m.
+    pub p: Vector3<f64>,
+    /// Velocity in the world, m/s.
+    pub v: Vector3<f64>,
+    /// Angular velocity in the body, rad/s.
+    pub omega: Vector3<f64>,
+    /// Angular acceleration in the body, rad/s².
+    pub ang_acc: Vector3<f64>,
+    /// Acceleration in the world (gravity not included), m/s².
+    pub acc: Vector3<f64>,
+    /// Jerk in the world, m/s³.
+    pub jerk: Vector3<f64>,
+}
+
+impl MotionStates {
+    /// Moves the states `dt` on by the model (angular acceleration and
+    /// jerk constant over the step) and returns the error-state
+    /// transition of that step, linearised where the step started.
+    pub(crate) fn advance(&mut self, dt: f64) -> Transition {
+        let dt2 = dt * dt;
+        let dt3 = dt2 * dt;
+        let phi = self.omega * dt + 0.5 * self.ang_acc * dt2;
+        let jr = right_jacobian(&phi);
+        let t = Transition {
+            a: exp(&phi).inverse().to_rotation_matrix().into_inner(),
+            b: jr * dt,
+            c: jr * (0.5 * dt2),
+            dt,
+        };
+        self.r = renorm(self.r * exp(&phi));
+        self.p += self.v * dt + 0.5 * self.acc * dt2 + self.jerk * (dt3 / 6.0);
+        self.v += self.acc * dt + 0.5 * self.jerk * dt2;
+        self.acc += self.jerk * dt;
+        self.omega += self.ang_acc * dt;
+        t
+    }
+}
 
 /// The error-state transition of one prediction step. It differs from the
 /// identity only in a few 3×3 blocks of the core, so it is applied as row
@@ -56,14 +102,10 @@ impl Filter {
         }
         let dt2 = dt * dt;
         let dt3 = dt2 * dt;
-        let phi = self.state.omega * dt + 0.5 * self.state.ang_acc * dt2;
+        let mut motion = self.state.motion();
         // Error-state transition, applied as row then column operations:
         // F differs from the identity only in a few 3×3 blocks of the core.
-        let a = exp(&phi).inverse().to_rotation_matrix().into_inner();
-        let jr = right_jacobian(&phi);
-        let b = jr * dt;
-        let c = jr * (0.5 * dt2);
-        let t = Transition { a, b, c, dt };
+        let t = motion.advance(dt);
         // Process noise: white w-dot and ξ-dot integrated over the step,
         // bias random walks.
         let qw = self.cfg.motion.angular_accel_random_walk.powi(2);
@@ -91,13 +133,7 @@ impl Filter {
                 }
             },
         );
-        // Nominal state.
-        self.state.r = renorm(self.state.r * exp(&phi));
-        self.state.p +=
-            self.state.v * dt + 0.5 * self.state.acc * dt2 + self.state.jerk * (dt3 / 6.0);
-        self.state.v += self.state.acc * dt + 0.5 * self.state.jerk * dt2;
-        self.state.acc += self.state.jerk * dt;
-        self.state.omega += self.state.ang_acc * dt;
+        self.state.set_motion(&motion);
         self.stamp_ns = stamp_ns;
     }
 

@@ -14,6 +14,7 @@ pub use covariance::Covariance;
 use layout::*;
 
 use crate::model::{point_world, predict_point, PointPrediction};
+use crate::propagation::MotionStates;
 use crate::so3::{exp, renorm};
 use isfm_proto::camera::CameraIntrinsics;
 use nalgebra::{DVector, Isometry3, Matrix2, Translation3, UnitQuaternion, Vector2, Vector3};
@@ -187,6 +188,25 @@ fn step_gravity(g: &Vector3<f64>, d: &Vector3<f64>) -> Vector3<f64> {
 }
 
 impl State {
+    /// The states the motion model moves.
+    pub(crate) fn motion(&self) -> MotionStates {
+        MotionStates {
+            r: self.r,
+            p: self.p,
+            v: self.v,
+            omega: self.omega,
+            ang_acc: self.ang_acc,
+            acc: self.acc,
+            jerk: self.jerk,
+        }
+    }
+
+    /// Sets the states the motion model moves.
+    pub(crate) fn set_motion(&mut self, m: &MotionStates) {
+        (self.r, self.p, self.v, self.omega) = (m.r, m.p, m.v, m.omega);
+        (self.ang_acc, self.acc, self.jerk) = (m.ang_acc, m.acc, m.jerk);
+    }
+
     /// Brings the passive blocks of the covariance up to date and applies
     /// the passive states' share of the IMU updates since the last flush.
     pub(crate) fn flush(&mut self) {

@@ -16,8 +16,7 @@ pub(crate) mod fixtures {
     pub(crate) use crate::features::track::Track;
     pub(crate) use crate::filter::Filter;
     pub(crate) use crate::model::{point_world, predict_imu};
-    pub(crate) use crate::propagation::Transition;
-    pub(crate) use crate::so3::{exp, right_jacobian};
+    pub(crate) use crate::so3::exp;
     pub(crate) use crate::state::layout::*;
     pub(crate) use isfm_proto::camera::CameraIntrinsics;
     pub(crate) use isfm_proto::ImuSample;
@@ -107,14 +106,7 @@ pub(crate) mod fixtures {
     /// The analytic F of one step from `base`, by applying the row
     /// operations to the identity.
     pub(crate) fn analytic_transition(base: &Filter, dt: f64) -> SMatrix<f64, CORE, CORE> {
-        let phi = base.state.omega * dt + 0.5 * base.state.ang_acc * dt * dt;
-        let jr = right_jacobian(&phi);
-        let t = Transition {
-            a: exp(&phi).inverse().to_rotation_matrix().into_inner(),
-            b: jr * dt,
-            c: jr * (0.5 * dt * dt),
-            dt,
-        };
+        let t = base.state.motion().advance(dt);
         let mut f = SMatrix::<f64, CORE, CORE>::identity();
         t.apply_rows(&mut f);
         f

@@ -6,16 +6,45 @@
 //! not at every sample: see [`Filter::hold_gravity_norm`].
 
 use crate::filter::Filter;
-use crate::model::predict_imu;
+use crate::model::{predict_imu, ImuPrediction};
 use crate::state::layout::*;
 use isfm_proto::ImuSample;
-use nalgebra::{Matrix3, SMatrix, SVector};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// The norm is measured again once the filter's σ of it has grown past
 /// this many times the pseudo-measurement's.
 const NORM_SIGMA_GROWTH: f64 = 2.0;
 /// ... or once the estimate is this many σ off it.
 const NORM_RESIDUAL_SIGMAS: f64 = 3.0;
+
+/// The IMU reading's Jacobian on the core: the gyro rows on ω and its
+/// bias, the accelerometer rows on δθ, α, γ and its bias. A function of
+/// its own so that an analysis of the model can use the rows the update
+/// uses.
+pub(crate) fn imu_jacobian(pred: &ImuPrediction) -> SMatrix<f64, 6, CORE> {
+    let mut h = SMatrix::<f64, 6, CORE>::zeros();
+    h.fixed_view_mut::<3, 3>(0, OMEGA)
+        .copy_from(&Matrix3::identity());
+    h.fixed_view_mut::<3, 3>(0, BG)
+        .copy_from(&Matrix3::identity());
+    h.fixed_view_mut::<3, 3>(3, TH)
+        .copy_from(&pred.accel_by_theta);
+    h.fixed_view_mut::<3, 3>(3, ACC)
+        .copy_from(&pred.r_transpose);
+    h.fixed_view_mut::<3, 3>(3, GRAV)
+        .copy_from(&(-pred.r_transpose));
+    h.fixed_view_mut::<3, 3>(3, BA)
+        .copy_from(&Matrix3::identity());
+    h
+}
+
+/// The Jacobian of `‖γ‖` on the core, at gravity `g` (a function of its own likewise).
+pub(crate) fn gravity_norm_jacobian(g: &Vector3<f64>) -> SMatrix<f64, 1, CORE> {
+    let mut h = SMatrix::<f64, 1, CORE>::zeros();
+    h.fixed_view_mut::<1, 3>(0, GRAV)
+        .copy_from(&(g / g.norm().max(1e-9)).transpose());
+    h
+}
 
 impl Filter {
     /// Updates the state with one IMU sample (the state already
@@ -29,25 +58,13 @@ impl Filter {
             &self.state.bg,
             &self.state.ba,
         );
-        let mut h = SMatrix::<f64, 6, CORE>::zeros();
+        let h = imu_jacobian(&pred);
         let mut r = SVector::<f64, 6>::zeros();
         for d in 0..3 {
             r[d] = s.gyro_rad_s[d] - pred.h[d];
             r[3 + d] = s.accel_m_s2[d] - pred.h[3 + d];
         }
         self.last_imu_innovation.copy_from_slice(r.as_slice());
-        h.fixed_view_mut::<3, 3>(0, OMEGA)
-            .copy_from(&Matrix3::identity());
-        h.fixed_view_mut::<3, 3>(0, BG)
-            .copy_from(&Matrix3::identity());
-        h.fixed_view_mut::<3, 3>(3, TH)
-            .copy_from(&pred.accel_by_theta);
-        h.fixed_view_mut::<3, 3>(3, ACC)
-            .copy_from(&pred.r_transpose);
-        h.fixed_view_mut::<3, 3>(3, GRAV)
-            .copy_from(&(-pred.r_transpose));
-        h.fixed_view_mut::<3, 3>(3, BA)
-            .copy_from(&Matrix3::identity());
         let sg = self.cfg.imu.gyro_noise_density.powi(2)
             * self.cfg.imu.rate_hz
             * self.imu_scale[0].variance_scale();
@@ -93,11 +110,12 @@ impl Filter {
         if sure && on {
             return;
         }
-        let mut h = SMatrix::<f64, 1, CORE>::zeros();
-        h.fixed_view_mut::<1, 3>(0, GRAV)
-            .copy_from(&dir.transpose());
         if self
-            .core_update(&h, &SVector::<f64, 1>::new(r), &SVector::<f64, 1>::new(sn))
+            .core_update(
+                &gravity_norm_jacobian(&g),
+                &SVector::<f64, 1>::new(r),
+                &SVector::<f64, 1>::new(sn),
+            )
             .is_some()
         {
             self.stats.gravity_norm_updates += 1;
