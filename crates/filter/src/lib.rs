@@ -28,6 +28,7 @@
 //! | `output` | the estimate, its covariance and the status flags |
 //! | [`model`] | the measurement models and their Jacobians, as pure functions |
 //! | [`startup`] | what comes before the filter: hand-eye calibration of a wide prior |
+//! | [`observability`] | the paper's §3 as a rank test of the filter's own linearised model |
 //! | [`predictor`] | the low-latency prediction ahead of the filter (`state/fast`) |
 //! | [`runner`] | feeding recorded streams in time order |
 #![deny(missing_docs)]
@@ -41,6 +42,7 @@ pub mod filter;
 pub mod model;
 pub mod noise_bound;
 mod numeric;
+pub mod observability;
 pub mod output;
 pub mod predictor;
 pub mod propagation;

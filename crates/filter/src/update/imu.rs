@@ -18,9 +18,9 @@ const NORM_SIGMA_GROWTH: f64 = 2.0;
 const NORM_RESIDUAL_SIGMAS: f64 = 3.0;
 
 /// The IMU reading's Jacobian on the core: the gyro rows on ω and its
-/// bias, the accelerometer rows on δθ, α, γ and its bias. A function of
-/// its own so that an analysis of the model can use the rows the update
-/// uses.
+/// bias, the accelerometer rows on δθ, α, γ and its bias. One function
+/// for the update and for the rank test ([`crate::observability`]), so
+/// that the test is of the rows the filter uses.
 pub(crate) fn imu_jacobian(pred: &ImuPrediction) -> SMatrix<f64, 6, CORE> {
     let mut h = SMatrix::<f64, 6, CORE>::zeros();
     h.fixed_view_mut::<3, 3>(0, OMEGA)
@@ -38,7 +38,7 @@ pub(crate) fn imu_jacobian(pred: &ImuPrediction) -> SMatrix<f64, 6, CORE> {
     h
 }
 
-/// The Jacobian of `‖γ‖` on the core, at gravity `g` (a function of its own likewise).
+/// The Jacobian of `‖γ‖` on the core, at gravity `g` (shared likewise).
 pub(crate) fn gravity_norm_jacobian(g: &Vector3<f64>) -> SMatrix<f64, 1, CORE> {
     let mut h = SMatrix::<f64, 1, CORE>::zeros();
     h.fixed_view_mut::<1, 3>(0, GRAV)
