@@ -118,11 +118,42 @@ impl Sensors {
     }
 }
 
+/// The true motion over a window.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Trajectory {
+    /// The motion at `t_0`, moved on by the model, noise-free: what the
+    /// analysis is for.
+    Model(MotionStates),
+    /// The motion at every IMU sample from `t_0` on, from elsewhere (the
+    /// simulator). Not a solution of the model, so `Φ` along it does not
+    /// carry the unobservable directions: for showing what that does.
+    Sampled(Vec<MotionStates>),
+}
+
+impl Trajectory {
+    /// The motion at the `steps + 1` IMU samples of the window.
+    fn states(&self, steps: usize, dt: f64) -> Result<Vec<MotionStates>, Error> {
+        match self {
+            Trajectory::Model(start) => {
+                let mut x = *start;
+                let mut out = vec![x];
+                for _ in 0..steps {
+                    x.advance(dt);
+                    out.push(x);
+                }
+                Ok(out)
+            }
+            Trajectory::Sampled(v) if v.len() > steps => Ok(v[..=steps].to_vec()),
+            Trajectory::Sampled(_) => Err(Error::ShortTrajectory),
+        }
+    }
+}
+
 /// One analysis: a trajectory, what measures it, and which states are in.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Setup {
-    /// The true motion at `t_0`; the model moves it on, noise-free.
-    pub start: MotionStates,
+    /// The true motion.
+    pub trajectory: Trajectory,
     /// Gravity in the world, m/s².
     pub gravity: Vector3<f64>,
     /// The camera's true mounting.
@@ -239,6 +270,8 @@ pub enum Error {
     Rates,
     /// The gauge needs three points.
     TooFewPoints,
+    /// A sampled trajectory shorter than the window.
+    ShortTrajectory,
 }
 
 impl fmt::Display for Error {
@@ -249,6 +282,9 @@ impl fmt::Display for Error {
             }
             Error::Rates => f.write_str("the IMU rate must be a positive multiple of the camera's"),
             Error::TooFewPoints => f.write_str("the gauge needs three points"),
+            Error::ShortTrajectory => {
+                f.write_str("the sampled trajectory is shorter than the window")
+            }
         }
     }
 }
@@ -273,28 +309,35 @@ struct Stacked {
     min_depth: f64,
 }
 
+/// IMU samples per frame, and the IMU period.
+fn frames(sn: &Sensors) -> Result<(usize, f64), Error> {
+    let ratio = sn.imu_rate_hz / sn.camera_rate_hz;
+    let every = ratio.round() as usize;
+    if !(sn.imu_rate_hz > 0.0 && every >= 1) || (ratio - every as f64).abs() > 1e-9 {
+        return Err(Error::Rates);
+    }
+    Ok((every, 1.0 / sn.imu_rate_hz))
+}
+
 /// Builds the stacked, whitened `O` over the window, columns as in the
 /// module's layout (core, mounting, time offset, points), and the body's
 /// angular velocities on the way.
-fn stack(s: &Setup, anchor: &Isometry3<f64>, points: &[AnchoredPoint]) -> Result<Stacked, Error> {
+fn stack(
+    s: &Setup,
+    states: &[MotionStates],
+    anchor: &Isometry3<f64>,
+    points: &[AnchoredPoint],
+) -> Result<Stacked, Error> {
     let sn = &s.sensors;
-    let ratio = sn.imu_rate_hz / sn.camera_rate_hz;
-    let every = ratio.round() as usize;
-    if !(sn.imu_rate_hz > 0.0 && s.duration_s > 0.0 && every >= 1)
-        || (ratio - every as f64).abs() > 1e-9
-    {
-        return Err(Error::Rates);
-    }
+    let (every, dt) = frames(sn)?;
+    let steps = states.len() - 1;
     let n = POINTS + POINT * points.len();
-    let dt = 1.0 / sn.imu_rate_hz;
-    let steps = (s.duration_s * sn.imu_rate_hz).round() as usize;
     let mut rows: Vec<f64> = Vec::new();
     let mut push = |row: &[f64], sigma: f64| rows.extend(row.iter().map(|x| x / sigma));
     let (r_bc, p_bc) = (
         s.body_from_camera.rotation,
         s.body_from_camera.translation.vector,
     );
-    let mut x = s.start;
     let mut phi = SMatrix::<f64, CORE, CORE>::identity();
     let mut omegas = Vec::with_capacity(steps + 1);
     let mut min_depth = f64::INFINITY;
@@ -304,7 +347,7 @@ fn stack(s: &Setup, anchor: &Isometry3<f64>, points: &[AnchoredPoint]) -> Result
         row[..CORE].copy_from_slice(h.as_slice());
         push(&row, sigma);
     }
-    for k in 0..=steps {
+    for (k, &x) in states.iter().enumerate() {
         omegas.push(x.omega);
         let pred = predict_imu(
             &x.r,
@@ -349,7 +392,10 @@ fn stack(s: &Setup, anchor: &Isometry3<f64>, points: &[AnchoredPoint]) -> Result
             }
         }
         if k < steps {
-            x.advance(dt).apply_rows(&mut phi);
+            // The transition of the step from where it starts; a
+            // sampled trajectory's next state is not where it ends.
+            let mut step = x;
+            step.advance(dt).apply_rows(&mut phi);
         }
     }
     let m = rows.len() / n;
@@ -399,12 +445,12 @@ struct Candidate {
 /// coordinates.
 fn candidates(
     s: &Setup,
+    x: &MotionStates,
     anchor: &Isometry3<f64>,
     points: &[AnchoredPoint],
     axis: Option<Vector3<f64>>,
 ) -> Vec<Candidate> {
     let n = POINTS + POINT * points.len();
-    let x = &s.start;
     let (r_bc, p_bc) = (
         s.body_from_camera.rotation,
         s.body_from_camera.translation.vector,
@@ -583,8 +629,16 @@ pub fn analyse(s: &Setup) -> Result<Report, Error> {
         s.body_from_camera.rotation,
         s.body_from_camera.translation.vector,
     );
+    let (_, dt) = frames(&s.sensors)?;
+    if s.duration_s.is_nan() || s.duration_s <= 0.0 {
+        return Err(Error::Rates);
+    }
+    let states = s
+        .trajectory
+        .states((s.duration_s / dt).round() as usize, dt)?;
+    let start = states[0];
     // The filter anchors a point at the body pose it was first seen from.
-    let anchor = Isometry3::from_parts(s.start.p.into(), s.start.r);
+    let anchor = Isometry3::from_parts(start.p.into(), start.r);
     let mut points = Vec::with_capacity(s.points.len());
     for (j, w) in s.points.iter().enumerate() {
         let xc = s.body_from_camera.inverse() * (anchor.inverse() * Point3::from(*w));
@@ -600,7 +654,7 @@ pub fn analyse(s: &Setup) -> Result<Report, Error> {
         o,
         omegas,
         min_depth,
-    } = stack(s, &anchor, &points)?;
+    } = stack(s, &states, &anchor, &points)?;
     // The states in the analysis: without vision the passive ones have
     // no rows; known gravity and the gauge take theirs out.
     let n_all = o.ncols();
@@ -688,7 +742,7 @@ pub fn analyse(s: &Setup) -> Result<Report, Error> {
     let mut taken: Vec<DVector<f64>> = Vec::new();
     let mut null: Vec<Named> = Vec::new();
     let mut in_null = Vec::new();
-    for c in candidates(s, &anchor, &points, axis) {
+    for c in candidates(s, &start, &anchor, &points, axis) {
         // A direction that moves a state held fixed is none of the
         // analysed state's; without the camera, one of the camera's own
         // states is not in the model.
@@ -945,7 +999,7 @@ impl MotionClass {
             MotionClass::InertialOnly | MotionClass::InertialOnlyKnownGravity
         );
         Setup {
-            start,
+            trajectory: Trajectory::Model(start),
             gravity: Vector3::new(0.0, 0.0, -9.81),
             body_from_camera,
             points,
@@ -1198,6 +1252,60 @@ mod tests {
         let r = &rows()[2].report;
         assert_eq!(r.nullity(), 6);
         assert!(r.singular_values[r.rank] < 1e-14 * r.singular_values[0]);
+    }
+
+    #[test]
+    fn along_a_trajectory_the_model_does_not_follow_the_gauge_looks_observed() {
+        // The simulator's generic motion (after its fade-in), sampled at
+        // the IMU rate: not a solution of the constant-jerk model, so Φ
+        // along it does not carry the turns of the world, and the rank
+        // test finds information in them. Why the classes use the model's
+        // own trajectories.
+        use isfm_sim::{motion, Scenario, SimConfig};
+        let cfg = SimConfig::new(Scenario::Generic, 10.0, 1);
+        let m = motion(&cfg).expect("an analytic scenario");
+        let mount = cfg.cameras[0].body_from_camera;
+        let focal = cfg.cameras[0].intrinsics.fx;
+        let sensors = Sensors::from_config(&FilterConfig::default(), 100.0, 10.0, focal);
+        let rest = m.eval(3.0).rotation;
+        let mut s = MotionClass::GenericNoGauge.setup(mount, rest, sensors);
+        let h = 1e-5;
+        let states = (0..=500)
+            .map(|k| {
+                let t = 3.0 + k as f64 * 0.01;
+                let e = m.eval(t);
+                let dw = (m.eval(t + h).angular_velocity_body
+                    - m.eval(t - h).angular_velocity_body)
+                    / (2.0 * h);
+                MotionStates {
+                    r: e.rotation,
+                    p: e.position - m.eval(3.0).position,
+                    v: e.velocity,
+                    omega: e.angular_velocity_body,
+                    ang_acc: dw,
+                    acc: e.acceleration,
+                    jerk: e.jerk,
+                }
+            })
+            .collect();
+        s.trajectory = Trajectory::Sampled(states);
+        let r = analyse(&s).expect("the points stay in front");
+        eprintln!(
+            "sampled generic, no gauge: {} states, rank {}, null: {}\n{}",
+            r.dim(),
+            r.rank,
+            r.null_names(),
+            r.singular_values
+                .iter()
+                .rev()
+                .take(8)
+                .map(|x| format!("{x:.1e}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+        assert!(r.nullity() < 6, "{}", r.null_names());
+        assert!(r.in_null.contains(&"world translation"));
+        assert!(!r.in_null.contains(&"turn of the world about gravity"));
     }
 
     #[test]
