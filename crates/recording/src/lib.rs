@@ -45,6 +45,9 @@ pub struct RawMessage {
     pub topic: String,
     /// Its channel's schema name (empty for a channel without schema).
     pub schema: String,
+    /// Its channel's message encoding (`cdr` for ROS 2, `json`, …; what
+    /// the writer declared, unchecked).
+    pub encoding: String,
     /// `log_time`, ns.
     pub log_time: u64,
     /// `publish_time`, ns.
@@ -149,8 +152,8 @@ fn split_record(bytes: &[u8]) -> Option<(u8, &[u8], usize)> {
 #[derive(Default)]
 struct Reader {
     schemas: HashMap<u16, String>,
-    /// Channel id → (topic, schema id).
-    channels: HashMap<u16, (String, u16)>,
+    /// Channel id → (topic, schema id, message encoding).
+    channels: HashMap<u16, (String, u16, String)>,
     out: Messages,
 }
 
@@ -174,24 +177,26 @@ impl Reader {
                 let id = c.u16()?;
                 let schema = c.u16()?;
                 let topic = c.string()?;
+                let encoding = c.string()?;
                 if schema != 0 && !self.schemas.contains_key(&schema) {
                     return Err(format!(
                         "channel {id} ({topic}) uses undeclared schema {schema}"
                     ));
                 }
-                self.channels.insert(id, (topic, schema));
+                self.channels.insert(id, (topic, schema, encoding));
             }
             OP_MESSAGE => {
                 let channel = c.u16()?;
                 let _sequence = c.u32()?;
                 let log_time = c.u64()?;
                 let publish_time = c.u64()?;
-                let Some((topic, schema)) = self.channels.get(&channel) else {
+                let Some((topic, schema, encoding)) = self.channels.get(&channel) else {
                     return Err(format!("a message on undeclared channel {channel}"));
                 };
                 self.out.messages.push(RawMessage {
                     topic: topic.clone(),
                     schema: self.schemas.get(schema).cloned().unwrap_or_default(),
+                    encoding: encoding.clone(),
                     log_time,
                     publish_time,
                     data: c.0.to_vec(),
@@ -399,6 +404,7 @@ mod tests {
         assert_eq!(good.messages.len(), 3);
         assert_eq!(good.messages[2].topic, "isfm/v/imu");
         assert_eq!(good.messages[2].schema, "isfm.ImuSample");
+        assert_eq!(good.messages[2].encoding, "x");
         assert_eq!(
             (good.messages[2].log_time, good.messages[2].publish_time),
             (1002, 10)
