@@ -10,6 +10,9 @@
 //! - [`config`]: the configuration file (`--config FILE`, TOML).
 //! - [`prior`]: where the camera-IMU calibration starts (`--calib-prior`).
 //! - [`tum`]: TUM trajectories (`t tx ty tz qx qy qz qw`, seconds).
+//! - [`gray`]: images (PNG, JPEG, BMP bytes, raw colour) to 8-bit grey.
+//! - [`ros2`]: ROS 2 bags (MCAP, CDR `sensor_msgs/Imu`, `Image`,
+//!   `CompressedImage`).
 //!
 //! Readers never stop at the first bad row: a malformed, non-finite or
 //! out-of-order row is skipped and recorded in [`Loaded::rejected`] with its
@@ -20,7 +23,9 @@
 pub mod calibration;
 pub mod config;
 pub mod euroc;
+pub mod gray;
 pub mod prior;
+pub mod ros2;
 pub mod tum;
 pub mod yaml;
 
