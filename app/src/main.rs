@@ -86,7 +86,8 @@ enum Command {
     /// calibration.yaml, recording.mcap and PNG plots to --out.
     Demo(isfm::demo::DemoArgs),
     /// Run the filter over an EuRoC dataset (features.csv where a camera has
-    /// one, else its images through the KLT tracker): writes
+    /// one, else its images through the KLT tracker) or a ROS 2 bag (MCAP,
+    /// with --camchain; --imu-topic, --image-topic): writes
     /// trajectory.tum, calibration.yaml, states.csv and summary.json (and
     /// with ground truth groundtruth.tum and consistency.csv) to --out. --calib-prior truth|identity|perturbed:DEG,M|file:PATH says
     /// where the camera-IMU calibration starts (wider than 5°: hand-eye

@@ -1,9 +1,10 @@
 //! `isfm run`: the filter over a dataset, its outputs and its summary.
 
 use anyhow::bail;
+use isfm_dataset::ros2::TopicChoice;
 use isfm_dataset::CalibPrior;
 use isfm_estimator::ConfigArgs;
-use isfm_offline::input::load_dataset;
+use isfm_offline::input::{load_input, Source};
 use isfm_offline::outputs;
 use isfm_offline::run::{run, GravityStart, RunOptions};
 use std::path::PathBuf;
@@ -11,9 +12,19 @@ use std::path::PathBuf;
 /// `isfm run` arguments.
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
-    /// A dataset in the EuRoC layout (the folder holding `mav0`, or `mav0`).
+    /// A dataset in the EuRoC layout (the folder holding `mav0`, or
+    /// `mav0`), or a ROS 2 bag in MCAP storage (an `.mcap` file, or the
+    /// folder `ros2 bag record` writes), which needs --camchain.
     #[arg(long)]
     pub dataset: PathBuf,
+    /// A ROS 2 bag's sensor_msgs/msg/Imu topic [default: its only one].
+    #[arg(long, value_name = "TOPIC")]
+    pub imu_topic: Option<String>,
+    /// A ROS 2 bag's image topic (sensor_msgs/msg/Image or
+    /// CompressedImage) of camera 0, then 1, … (repeat the flag or separate
+    /// by commas) [default: its only one, for camera 0].
+    #[arg(long, value_name = "TOPIC", value_delimiter = ',')]
+    pub image_topic: Vec<String>,
     /// Cameras to use, by index.
     #[arg(long, value_delimiter = ',', default_value = "0")]
     pub cams: Vec<u8>,
@@ -60,13 +71,17 @@ pub struct RunArgs {
 /// `isfm run`.
 pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
     let settings = args.config.settings()?;
-    let mut input = load_dataset(
-        &args.dataset,
-        &args.cams,
-        !args.no_vision,
-        settings.filter.window.stereo,
-        args.camchain.as_deref(),
-    )?;
+    let mut input = load_input(&Source {
+        path: &args.dataset,
+        cams: &args.cams,
+        vision: !args.no_vision,
+        stereo: settings.filter.window.stereo,
+        camchain: args.camchain.as_deref(),
+        topics: &TopicChoice {
+            imu: args.imu_topic.clone(),
+            images: args.image_topic.clone(),
+        },
+    })?;
     if !args.all_imu {
         if let (Some(a), Some(b)) = (input.frames.first(), input.frames.last()) {
             let (lo, hi) = (a.stamp_ns - 100_000_000, b.stamp_ns + 100_000_000);

@@ -1,9 +1,10 @@
 //! What a run reads: the IMU, the feature frames, the reference
 //! calibration and, where there is one, the truth — from a dataset in the
-//! EuRoC layout or from a simulation in memory.
+//! EuRoC layout, a ROS 2 bag or a simulation in memory.
 
 use anyhow::{bail, Context};
 use isfm_dataset::euroc::WorldPoint;
+use isfm_dataset::ros2::TopicChoice;
 use isfm_dataset::{CameraSensor, Dataset, ImuNoise};
 use isfm_proto::{FeatureFrame, GroundTruth, ImuSample};
 use isfm_sim::SimOutput;
@@ -190,5 +191,154 @@ pub fn load_dataset(
         noise: ds.imu_noise,
         points,
         time_offset_s: None,
+    })
+}
+
+/// What of a run's input to read, and with which calibration.
+#[derive(Clone, Copy, Debug)]
+pub struct Source<'a> {
+    /// A ROS 2 bag or a dataset in the EuRoC layout.
+    pub path: &'a std::path::Path,
+    /// The cameras to read.
+    pub cams: &'a [u8],
+    /// Whether to read (and track) the images.
+    pub vision: bool,
+    /// Cameras 0 and 1 tracked as a stereo pair (the filter's
+    /// `window.stereo`).
+    pub stereo: bool,
+    /// The cameras' calibration from this file instead of the dataset's.
+    pub camchain: Option<&'a std::path::Path>,
+    /// A bag's topics.
+    pub topics: &'a TopicChoice,
+}
+
+/// Reads a run's input: a ROS 2 bag ([`load_bag`]) or a dataset in the
+/// EuRoC layout ([`load_dataset`]), told by its content rather than by a
+/// flag of its own, since both are where a run's sensor data comes from.
+/// Topics named for a dataset that is not a bag are an error, not
+/// ignored.
+pub fn load_input(src: &Source<'_>) -> anyhow::Result<RunInput> {
+    if isfm_dataset::ros2::is_bag(src.path) {
+        return load_bag(src);
+    }
+    if src.topics.imu.is_some() || !src.topics.images.is_empty() {
+        bail!(
+            "--imu-topic and --image-topic are for a ROS 2 bag; {} is not one",
+            src.path.display()
+        );
+    }
+    load_dataset(src.path, src.cams, src.vision, src.stereo, src.camchain)
+}
+
+/// Reads a ROS 2 bag (an `.mcap` file, or the folder `ros2 bag record`
+/// writes) into memory, tracking its images as [`load_dataset`] tracks a
+/// dataset's. A bag carries no calibration: `camchain` must give every
+/// camera's, and the IMU noise comes from the configuration (`--imu`).
+/// Stamps are the messages' sensor stamps. Messages that do not decode
+/// are skipped and reported with their file, topic and index; a bag left
+/// with fewer than two IMU samples, or a camera without a usable image, is
+/// an error.
+pub fn load_bag(src: &Source<'_>) -> anyhow::Result<RunInput> {
+    let Source {
+        path,
+        cams,
+        vision,
+        stereo,
+        camchain,
+        topics,
+    } = *src;
+    let Some(camchain) = camchain else {
+        bail!(
+            "{}: a ROS 2 bag carries no calibration: give the cameras' with --camchain FILE \
+             (Kalibr, OpenVINS, isfm's calibration.yaml or a EuRoC sensor.yaml)",
+            path.display()
+        );
+    };
+    let calibrated = isfm_dataset::calibration::read_cameras(camchain, 0.0)
+        .with_context(|| format!("reading the camchain {}", camchain.display()))?;
+    let needed = if vision {
+        cams.iter().max().map_or(0, |&c| usize::from(c) + 1)
+    } else {
+        0
+    };
+    let bag = isfm_dataset::ros2::read_bag(path, topics, needed)
+        .with_context(|| format!("reading the ROS 2 bag {}", path.display()))?;
+    for d in &bag.damage {
+        tracing::warn!("{d}; using the messages before it");
+    }
+    let skipped = bag.bad_report();
+    if let Some(r) = &skipped {
+        tracing::warn!("{r}");
+    }
+    if bag.imu.len() < 2 {
+        bail!(
+            "{}: fewer than two usable IMU samples on {} ({} message(s) in the bag){}",
+            path.display(),
+            bag.imu_topic,
+            bag.messages,
+            skipped.map_or(String::new(), |r| format!("; {r}"))
+        );
+    }
+    let mut cameras = Vec::new();
+    for &c in cams {
+        let Some(found) = calibrated.iter().find(|k| k.camera == c) else {
+            bail!("camera {c}: not in the camchain {}", camchain.display());
+        };
+        let images = bag
+            .cameras
+            .get(usize::from(c))
+            .map(|(t, i)| (t, i.as_slice()));
+        if let Some((topic, [])) = images {
+            bail!(
+                "camera {c}: no usable image on {topic}{}",
+                skipped.as_ref().map_or(String::new(), |r| format!("; {r}"))
+            );
+        }
+        // A camchain has no rate; the images' stamps give it.
+        let rate_hz = images.map_or(0.0, |(_, i)| match (i.first(), i.last()) {
+            (Some(a), Some(b)) if i.len() > 1 && b.stamp_ns > a.stamp_ns => {
+                (i.len() - 1) as f64 * 1e9 / (b.stamp_ns - a.stamp_ns) as f64
+            }
+            _ => 0.0,
+        });
+        cameras.push((
+            c,
+            CameraSensor {
+                rate_hz,
+                ..found.sensor.clone()
+            },
+        ));
+    }
+    tracing::info!(
+        imu = bag.imu.len(),
+        imu_topic = bag.imu_topic,
+        cameras = ?bag.cameras.iter().map(|(t, i)| (t.as_str(), i.len())).collect::<Vec<_>>(),
+        skipped = bag.bad.len(),
+        "ROS 2 bag read"
+    );
+    let mut frames = Vec::new();
+    if vision {
+        let sensor = |c: u8| cameras.iter().find(|(i, _)| *i == c).map(|(_, s)| s);
+        let pair = match (stereo, sensor(0), sensor(1)) {
+            (true, Some(s0), Some(s1)) => Some([s0, s1]),
+            _ => None,
+        };
+        if let Some(sensors) = pair {
+            for frames_of in crate::tracking::bag_stereo(&bag, sensors)? {
+                frames.extend(frames_of);
+            }
+        }
+        for (c, s) in &cameras {
+            if pair.is_none() || *c > 1 {
+                frames.extend(crate::tracking::bag_mono(&bag, *c, s)?);
+            }
+        }
+        frames.sort_by_key(|f| (f.stamp_ns, f.camera));
+    }
+    Ok(RunInput {
+        imu: bag.imu,
+        frames,
+        cameras,
+        ..RunInput::default()
     })
 }

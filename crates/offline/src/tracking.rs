@@ -1,10 +1,11 @@
-//! A dataset's images turned into feature frames when it has no
-//! `features.csv`: OpenCV's KLT through `isfm-tracker`, in a build with
+//! A dataset's images (or a ROS 2 bag's) turned into feature frames
+//! when it has no `features.csv`: OpenCV's KLT through `isfm-tracker`, in a build with
 //! the `opencv` feature (the default). Without it (a base station, or a
 //! vehicle that receives features), such a dataset is refused with a
 //! message that says what to do, rather than run inertial-only.
 
-use isfm_dataset::Dataset;
+use isfm_dataset::ros2::Bag;
+use isfm_dataset::{CameraSensor, Dataset};
 use isfm_proto::FeatureFrame;
 
 /// Cameras 0 and 1 tracked as a stereo pair (camera 1's features under
@@ -29,6 +30,52 @@ pub fn mono(ds: &Dataset, c: u8) -> anyhow::Result<Vec<FeatureFrame>> {
     let tracked =
         isfm_tracker::track_dataset(ds, c, &isfm_tracker::KltConfig::default(), &mut |_| {})
             .with_context(|| format!("camera {c}: tracking"))?;
+    log_tracked(usize::from(c), &tracked.summary);
+    Ok(tracked.frames)
+}
+
+/// A ROS 2 bag's cameras 0 and 1 tracked as a stereo pair, with the
+/// calibrations `sensors`: the frames of each.
+#[cfg(feature = "opencv")]
+pub fn bag_stereo(
+    bag: &Bag,
+    sensors: [&CameraSensor; 2],
+) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
+    use anyhow::Context;
+    let (Some((_, l0)), Some((_, l1))) = (bag.cameras.first(), bag.cameras.get(1)) else {
+        anyhow::bail!("stereo tracking needs the images of cameras 0 and 1");
+    };
+    tracing::info!("tracking the bag's cameras 0 and 1 as a stereo pair");
+    let [a, b] = isfm_tracker::track_stereo(
+        sensors,
+        [l0.as_slice(), l1.as_slice()],
+        &bag.imu,
+        &isfm_tracker::KltConfig::default(),
+        &mut |_| {},
+    )
+    .context("stereo tracking")?;
+    log_tracked(0, &a.summary);
+    log_tracked(1, &b.summary);
+    Ok([a.frames, b.frames])
+}
+
+/// A ROS 2 bag's camera `c` tracked alone, with the calibration `sensor`.
+#[cfg(feature = "opencv")]
+pub fn bag_mono(bag: &Bag, c: u8, sensor: &CameraSensor) -> anyhow::Result<Vec<FeatureFrame>> {
+    use anyhow::Context;
+    let Some((topic, images)) = bag.cameras.get(usize::from(c)) else {
+        anyhow::bail!("camera {c}: no image topic read from the bag");
+    };
+    tracing::info!(camera = c, topic, "tracking the bag's images");
+    let tracked = isfm_tracker::track_camera(
+        images,
+        c,
+        sensor,
+        &bag.imu,
+        &isfm_tracker::KltConfig::default(),
+        &mut |_| {},
+    )
+    .with_context(|| format!("camera {c} ({topic}): tracking"))?;
     log_tracked(usize::from(c), &tracked.summary);
     Ok(tracked.frames)
 }
@@ -59,6 +106,26 @@ pub fn stereo(ds: &Dataset) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
 #[cfg(not(feature = "opencv"))]
 pub fn mono(ds: &Dataset, c: u8) -> anyhow::Result<Vec<FeatureFrame>> {
     Err(without_opencv(ds, c))
+}
+
+/// Without OpenCV: refused, naming the way out.
+#[cfg(not(feature = "opencv"))]
+pub fn bag_stereo(_: &Bag, _: [&CameraSensor; 2]) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
+    Err(bag_without_opencv())
+}
+
+/// Without OpenCV: refused, naming the way out.
+#[cfg(not(feature = "opencv"))]
+pub fn bag_mono(_: &Bag, _: u8, _: &CameraSensor) -> anyhow::Result<Vec<FeatureFrame>> {
+    Err(bag_without_opencv())
+}
+
+#[cfg(not(feature = "opencv"))]
+fn bag_without_opencv() -> anyhow::Error {
+    anyhow::anyhow!(
+        "a ROS 2 bag's images need the tracker, and this isfm is built without OpenCV (the \
+         `opencv` feature): run with an isfm built with it, or with --no-vision"
+    )
 }
 
 #[cfg(not(feature = "opencv"))]

@@ -32,7 +32,8 @@ pub mod stereo;
 
 pub use klt::{Detection, Equalize, GeometricCheck, KltConfig, KltStats, KltTracker, Mask};
 pub use offline::{
-    track_dataset, track_dataset_stereo, track_images, Progress, TrackSummary, Tracked,
+    track_camera, track_dataset, track_dataset_stereo, track_images, track_stereo, ImageSource,
+    Progress, TrackSummary, Tracked,
 };
 pub use replay::CsvReplay;
 

@@ -9,6 +9,8 @@ use crate::stereo::StereoKltTracker;
 use crate::Tracker as _;
 use crate::{GrayImage, ImageInput, KltConfig, KltStats, KltTracker, Mask, Result, TrackError};
 use isfm_dataset::euroc::ImageEntry;
+pub use isfm_dataset::gray::{decode_gray_bytes, decode_gray_scaled_bytes, reduce};
+use isfm_dataset::ros2::BagImage;
 use isfm_dataset::Dataset;
 use isfm_proto::{CameraIntrinsics, FeatureFrame, ImuSample};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -86,17 +88,59 @@ fn camera_sensor(dataset: &Dataset, cam: u8) -> Result<&isfm_dataset::CameraSens
     })
 }
 
-/// Counts and logs why the image at `path` gave no frame.
-fn count_failure(summary: &mut TrackSummary, path: &Path, e: &TrackError) {
+/// Counts and logs why the image `label` gave no frame.
+fn count_failure(summary: &mut TrackSummary, label: &str, e: &TrackError) {
     if matches!(
         e,
         TrackError::ImageSize { .. } | TrackError::ImageData { .. }
     ) {
-        tracing::warn!(path = %path.display(), cause = %e, "image skipped");
+        tracing::warn!(image = label, cause = %e, "image skipped");
         summary.wrong_size += 1;
     } else {
-        tracing::warn!(path = %path.display(), cause = %e, "frame not tracked");
+        tracing::warn!(image = label, cause = %e, "frame not tracked");
         summary.failed += 1;
+    }
+}
+
+/// An image to track, wherever it is kept: a file of a EuRoC folder
+/// ([`ImageEntry`]) or a message of a ROS 2 bag ([`BagImage`]).
+pub trait ImageSource {
+    /// When it was taken, ns.
+    fn stamp_ns(&self) -> i64;
+    /// What to call it in a log line (its file, or its bag topic and
+    /// index).
+    fn label(&self) -> String;
+    /// Its pixels as 8-bit grey at 1/`factor` of its size, as
+    /// [`decode_gray_scaled`] gives them; an error with the reason when it
+    /// cannot be decoded.
+    fn gray_scaled(&self, factor: u32) -> std::result::Result<(u32, u32, Vec<u8>), String>;
+}
+
+impl ImageSource for ImageEntry {
+    fn stamp_ns(&self) -> i64 {
+        self.stamp_ns
+    }
+
+    fn label(&self) -> String {
+        self.path.display().to_string()
+    }
+
+    fn gray_scaled(&self, factor: u32) -> std::result::Result<(u32, u32, Vec<u8>), String> {
+        decode_gray_scaled(&self.path, factor)
+    }
+}
+
+impl ImageSource for BagImage {
+    fn stamp_ns(&self) -> i64 {
+        self.stamp_ns
+    }
+
+    fn label(&self) -> String {
+        format!("{} message {}", self.topic, self.index)
+    }
+
+    fn gray_scaled(&self, factor: u32) -> std::result::Result<(u32, u32, Vec<u8>), String> {
+        BagImage::gray_scaled(self, factor)
     }
 }
 
@@ -111,14 +155,28 @@ pub fn track_dataset(
     progress: &mut dyn FnMut(Progress),
 ) -> Result<Tracked> {
     let sensor = camera_sensor(dataset, cam)?;
-    let intrinsics = sensor.intrinsics;
     let listing = dataset.read_images(cam)?;
-    let tracker = KltTracker::new(cam, intrinsics, config.clone())?
-        .with_body_from_camera(sensor.body_from_camera.rotation);
     let imu = read_gyro(dataset);
-    let mut tracked = track_images_with_gyro(&listing.rows, tracker, &imu, progress)?;
+    let mut tracked = track_camera(&listing.rows, cam, sensor, &imu, config, progress)?;
     tracked.summary.listing_rejected = listing.rejected.len();
     Ok(tracked)
+}
+
+/// Tracks camera `cam`'s `images` (time order) with the calibration
+/// `sensor`, each frame predicted from the gyro of `imu` (time order;
+/// see [`track_images_with_gyro`]): [`track_dataset`] for images from
+/// elsewhere, a ROS 2 bag's.
+pub fn track_camera<S: ImageSource>(
+    images: &[S],
+    cam: u8,
+    sensor: &isfm_dataset::CameraSensor,
+    imu: &[ImuSample],
+    config: &KltConfig,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<Tracked> {
+    let tracker = KltTracker::new(cam, sensor.intrinsics, config.clone())?
+        .with_body_from_camera(sensor.body_from_camera.rotation);
+    track_images_with_gyro(images, tracker, imu, progress)
 }
 
 /// Tracks cameras 0 and 1 of `dataset` as a stereo pair
@@ -133,39 +191,53 @@ pub fn track_dataset_stereo(
     progress: &mut dyn FnMut(Progress),
 ) -> Result<[Tracked; 2]> {
     let (c0, c1) = (camera_sensor(dataset, 0)?, camera_sensor(dataset, 1)?);
-    let mut tracker = StereoKltTracker::new(c0, c1, config.clone())?;
     let (l0, l1) = (dataset.read_images(0)?, dataset.read_images(1)?);
-    let right: std::collections::HashMap<i64, &ImageEntry> =
-        l1.rows.iter().map(|e| (e.stamp_ns, e)).collect();
     let imu = read_gyro(dataset);
-    let mut gyro = GyroIntegrator::new(&imu);
-    let mut last_stamp: Option<i64> = None;
-    let mut out = [Tracked::empty(l0.rows.len()), Tracked::empty(l1.rows.len())];
+    let mut out = track_stereo([c0, c1], [&l0.rows, &l1.rows], &imu, config, progress)?;
     out[0].summary.listing_rejected = l0.rejected.len();
     out[1].summary.listing_rejected = l1.rejected.len();
+    Ok(out)
+}
+
+/// [`track_dataset_stereo`] for images from elsewhere (a ROS 2 bag's):
+/// cameras 0 and 1 with calibrations `sensors` and images `images` (each
+/// in time order), predicted from the gyro of `imu`.
+pub fn track_stereo<S: ImageSource>(
+    sensors: [&isfm_dataset::CameraSensor; 2],
+    images: [&[S]; 2],
+    imu: &[ImuSample],
+    config: &KltConfig,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<[Tracked; 2]> {
+    let mut tracker = StereoKltTracker::new(sensors[0], sensors[1], config.clone())?;
+    let [l0, l1] = images;
+    let right: std::collections::HashMap<i64, &S> = l1.iter().map(|e| (e.stamp_ns(), e)).collect();
+    let mut gyro = GyroIntegrator::new(imu);
+    let mut last_stamp: Option<i64> = None;
+    let mut out = [Tracked::empty(l0.len()), Tracked::empty(l1.len())];
     let reduction = tracker.left_mut().reduction();
-    for (i, e0) in l0.rows.iter().enumerate() {
-        let decoded0 = decode_gray_scaled(&e0.path, reduction);
-        let partner = right.get(&e0.stamp_ns).copied();
-        let decoded1 = partner.map(|e1| (e1, decode_gray_scaled(&e1.path, reduction)));
+    for (i, e0) in l0.iter().enumerate() {
+        let decoded0 = e0.gray_scaled(reduction);
+        let partner = right.get(&e0.stamp_ns()).copied();
+        let decoded1 = partner.map(|e1| (e1, e1.gray_scaled(reduction)));
         progress(Progress {
             done: i + 1,
-            total: l0.rows.len(),
+            total: l0.len(),
         });
         let (w0, h0, px0) = match decoded0 {
             Ok(d) => d,
             Err(cause) => {
-                tracing::warn!(path = %e0.path.display(), %cause, "image skipped");
+                tracing::warn!(image = e0.label(), %cause, "image skipped");
                 out[0].summary.unreadable += 1;
                 continue;
             }
         };
-        if let Some(r) = last_stamp.and_then(|t0| gyro.body_rotation(t0, e0.stamp_ns)) {
+        if let Some(r) = last_stamp.and_then(|t0| gyro.body_rotation(t0, e0.stamp_ns())) {
             tracker.left_mut().predict_body_rotation(r);
         }
-        last_stamp = Some(e0.stamp_ns);
+        last_stamp = Some(e0.stamp_ns());
         let i0 = ImageInput {
-            stamp_ns: e0.stamp_ns,
+            stamp_ns: e0.stamp_ns(),
             camera: 0,
             image: Some(GrayImage {
                 width: w0,
@@ -176,7 +248,7 @@ pub fn track_dataset_stereo(
         let result = match &decoded1 {
             Some((e1, Ok((w1, h1, px1)))) => {
                 let i1 = ImageInput {
-                    stamp_ns: e1.stamp_ns,
+                    stamp_ns: e1.stamp_ns(),
                     camera: 1,
                     image: Some(GrayImage {
                         width: *w1,
@@ -187,7 +259,7 @@ pub fn track_dataset_stereo(
                 tracker.track_synchronized(&[i0, i1])
             }
             Some((e1, Err(cause))) => {
-                tracing::warn!(path = %e1.path.display(), %cause, "image skipped");
+                tracing::warn!(image = e1.label(), %cause, "image skipped");
                 out[1].summary.unreadable += 1;
                 tracker.track(&i0).map(|f| vec![f])
             }
@@ -201,14 +273,13 @@ pub fn track_dataset_stereo(
                     out[k].summary.tracked += 1;
                 }
             }
-            Err(e) => count_failure(&mut out[0].summary, &e0.path, &e),
+            Err(e) => count_failure(&mut out[0].summary, &e0.label(), &e),
         }
     }
-    let stamps0: std::collections::HashSet<i64> = l0.rows.iter().map(|e| e.stamp_ns).collect();
+    let stamps0: std::collections::HashSet<i64> = l0.iter().map(|e| e.stamp_ns()).collect();
     out[1].summary.failed += l1
-        .rows
         .iter()
-        .filter(|e| !stamps0.contains(&e.stamp_ns))
+        .filter(|e| !stamps0.contains(&e.stamp_ns()))
         .count();
     out[0].summary.klt = tracker.left_mut().stats();
     let st = tracker.stats();
@@ -239,8 +310,8 @@ pub fn track_images(
 /// the tracker needs its mounting, [`KltTracker::with_body_from_camera`]).
 /// `imu` in time order; frames it does not cover are tracked without a
 /// prediction.
-pub fn track_images_with_gyro(
-    images: &[ImageEntry],
+pub fn track_images_with_gyro<S: ImageSource>(
+    images: &[S],
     mut tracker: KltTracker,
     imu: &[ImuSample],
     progress: &mut dyn FnMut(Progress),
@@ -256,10 +327,10 @@ pub fn track_images_with_gyro(
     for (i, entry) in images.iter().enumerate() {
         // Decoded straight at the size the tracker works at: a JPEG's DCT
         // scaling skips most of the decoder's work for a reduced tracker.
-        match decode_gray_scaled(&entry.path, tracker.reduction()) {
+        match entry.gray_scaled(tracker.reduction()) {
             Ok((width, height, pixels)) => {
                 let input = ImageInput {
-                    stamp_ns: entry.stamp_ns,
+                    stamp_ns: entry.stamp_ns(),
                     camera,
                     image: Some(GrayImage {
                         width,
@@ -267,20 +338,21 @@ pub fn track_images_with_gyro(
                         data: &pixels,
                     }),
                 };
-                if let Some(r) = last_stamp.and_then(|t0| gyro.body_rotation(t0, entry.stamp_ns)) {
+                if let Some(r) = last_stamp.and_then(|t0| gyro.body_rotation(t0, entry.stamp_ns()))
+                {
                     tracker.predict_body_rotation(r);
                 }
-                last_stamp = Some(entry.stamp_ns);
+                last_stamp = Some(entry.stamp_ns());
                 match tracker.track(&input) {
                     Ok(frame) => {
                         frames.push(frame);
                         summary.tracked += 1;
                     }
-                    Err(e) => count_failure(&mut summary, &entry.path, &e),
+                    Err(e) => count_failure(&mut summary, &entry.label(), &e),
                 }
             }
             Err(cause) => {
-                tracing::warn!(path = %entry.path.display(), %cause, "image skipped");
+                tracing::warn!(image = entry.label(), %cause, "image skipped");
                 summary.unreadable += 1;
             }
         }
@@ -326,98 +398,28 @@ pub fn read_gray(path: &Path) -> std::result::Result<Mat, String> {
 }
 
 /// Decodes a PNG, JPEG or BMP file (told by its content, not its name) to
-/// 8-bit grey, row-major: width, height, pixels.
-///
-/// The decoders are the Rust `image` crate's, not OpenCV's `imgcodecs`:
-/// that module links GDAL and with it some 120 shared libraries, which
-/// took 90 ms to load at every start of every isfm command, and which a
-/// vehicle would otherwise have to carry. Conversions follow OpenCV's
-/// `IMREAD_GRAYSCALE`: 16-bit grey keeps its high byte, colour is weighted
-/// 0.299 R + 0.587 G + 0.114 B.
+/// 8-bit grey, row-major: width, height, pixels (see
+/// [`isfm_dataset::gray`] for why these decoders and conversions).
 pub fn decode_gray(path: &Path) -> std::result::Result<(u32, u32, Vec<u8>), String> {
-    use image::DynamicImage;
     if !path.is_file() {
         return Err("no such file".into());
     }
-    let decoded = image::io::Reader::open(path)
-        .and_then(|r| r.with_guessed_format())
-        .map_err(|e| e.to_string())?
-        .decode()
-        .map_err(|e| format!("not a decodable image: {e}"))?;
-    let (w, h) = (decoded.width(), decoded.height());
-    let bt601 = |r: u8, g: u8, b: u8| {
-        (0.299 * f64::from(r) + 0.587 * f64::from(g) + 0.114 * f64::from(b)).round() as u8
-    };
-    let pixels = match decoded {
-        DynamicImage::ImageLuma8(img) => img.into_raw(),
-        DynamicImage::ImageLuma16(img) => img.into_raw().iter().map(|&v| (v >> 8) as u8).collect(),
-        DynamicImage::ImageRgb8(img) => img.pixels().map(|p| bt601(p[0], p[1], p[2])).collect(),
-        DynamicImage::ImageRgba8(img) => img.pixels().map(|p| bt601(p[0], p[1], p[2])).collect(),
-        other => {
-            let rgb = other.to_rgb8();
-            rgb.pixels().map(|p| bt601(p[0], p[1], p[2])).collect()
-        }
-    };
-    Ok((w, h, pixels))
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    decode_gray_bytes(&bytes)
 }
 
 /// Decodes an image file to 8-bit grey at 1/`factor` of its size
-/// (`factor` 1, 2, 4 or 8; width and height rounded up), as
-/// [`decode_gray`] does at full size. A JPEG is decoded straight at the
-/// reduced size (DCT scaling), which costs a fraction of a full decode and
-/// gives the block average a tracker working at that size would compute
-/// anyway; other formats are decoded whole and averaged over
-/// `factor × factor` blocks.
+/// (`factor` 1, 2, 4 or 8), as [`decode_gray_scaled_bytes`] does its
+/// bytes.
 pub fn decode_gray_scaled(
     path: &Path,
     factor: u32,
 ) -> std::result::Result<(u32, u32, Vec<u8>), String> {
-    use image::codecs::jpeg::JpegDecoder;
-    use image::ImageDecoder as _;
     if !matches!(factor, 1 | 2 | 4 | 8) {
         return Err(format!("reduction factor {factor} is not 1, 2, 4 or 8"));
     }
     let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
-    let is_jpeg = bytes.starts_with(&[0xff, 0xd8, 0xff]);
-    if is_jpeg {
-        let mut dec = JpegDecoder::new(std::io::Cursor::new(&bytes))
-            .map_err(|e| format!("not a decodable image: {e}"))?;
-        let (w, h) = dec.dimensions();
-        if factor > 1 {
-            let (rw, rh) = (w.div_ceil(factor), h.div_ceil(factor));
-            let (Ok(rw16), Ok(rh16)) = (u16::try_from(rw), u16::try_from(rh)) else {
-                return Err("too large".into());
-            };
-            dec.scale(rw16, rh16)
-                .map_err(|e| format!("not a decodable image: {e}"))?;
-        }
-        if dec.color_type() == image::ColorType::L8 {
-            let (w, h) = dec.dimensions();
-            let mut px = vec![0u8; w as usize * h as usize];
-            dec.read_image(&mut px)
-                .map_err(|e| format!("not a decodable image: {e}"))?;
-            return Ok((w, h, px));
-        }
-    }
-    let (w, h, px) = decode_gray(path)?;
-    if factor == 1 {
-        return Ok((w, h, px));
-    }
-    let (rw, rh) = (w.div_ceil(factor), h.div_ceil(factor));
-    let mut out = vec![0u8; rw as usize * rh as usize];
-    for y in 0..rh {
-        for x in 0..rw {
-            let (mut sum, mut n) = (0u32, 0u32);
-            for yy in y * factor..((y + 1) * factor).min(h) {
-                for xx in x * factor..((x + 1) * factor).min(w) {
-                    sum += u32::from(px[(yy * w + xx) as usize]);
-                    n += 1;
-                }
-            }
-            out[(y * rw + x) as usize] = ((sum + n / 2) / n.max(1)) as u8;
-        }
-    }
-    Ok((rw, rh, out))
+    decode_gray_scaled_bytes(&bytes, factor)
 }
 
 /// The body's rotation between two instants from the gyro: the product of
