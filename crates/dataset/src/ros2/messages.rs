@@ -1,8 +1,10 @@
 //! The ROS 2 messages isfm reads, decoded from CDR ([`super::cdr`]), with
 //! their fields in the order of their `.msg` definitions (ROS 2 Humble and
-//! later; these layouts have not changed since Foxy).
+//! later; these layouts have not changed since Foxy). The header types
+//! write themselves too, for the messages isfm publishes
+//! ([`super::odometry`]).
 
-use super::cdr::{CdrError, CdrReader};
+use super::cdr::{CdrError, CdrReader, CdrWriter};
 use crate::gray::luma_bt601;
 use isfm_proto::ImuSample;
 
@@ -22,6 +24,28 @@ impl Time {
             sec: r.i32("stamp.sec")?,
             nanosec: r.u32("stamp.nanosec")?,
         })
+    }
+
+    /// The time `ns` nanoseconds after the epoch; an error for a negative
+    /// time (rclcpp refuses one) or one past `int32` seconds (2038).
+    pub fn from_ns(ns: i64) -> Result<Time, CdrError> {
+        let sec = i32::try_from(ns.div_euclid(1_000_000_000))
+            .ok()
+            .filter(|&s| s >= 0)
+            .ok_or_else(|| {
+                CdrError::Invalid(format!(
+                    "stamp {ns} ns is not a ROS time (0 to 2^31 s after the epoch)"
+                ))
+            })?;
+        // In 0..1e9 by `rem_euclid`, so the conversion cannot fail.
+        let nanosec = u32::try_from(ns.rem_euclid(1_000_000_000)).unwrap_or(0);
+        Ok(Time { sec, nanosec })
+    }
+
+    /// Writes it.
+    pub fn write(&self, w: &mut CdrWriter) {
+        w.i32(self.sec);
+        w.u32(self.nanosec);
     }
 
     /// Nanoseconds; an error for `nanosec` of a second or more, which no
@@ -53,6 +77,12 @@ impl Header {
             stamp: Time::read(r)?,
             frame_id: r.string("header.frame_id")?.to_owned(),
         })
+    }
+
+    /// Writes it.
+    pub fn write(&self, w: &mut CdrWriter) {
+        self.stamp.write(w);
+        w.string(&self.frame_id);
     }
 }
 
@@ -235,7 +265,6 @@ impl CompressedImage {
 
 #[cfg(test)]
 mod tests {
-    use super::super::cdr::CdrWriter;
     use super::*;
 
     fn header(w: &mut CdrWriter, sec: i32, nanosec: u32, frame: &str) {
@@ -287,6 +316,20 @@ mod tests {
         for cut in 0..le.len() {
             assert!(Imu::decode(&le[..cut]).is_err(), "cut at {cut}");
         }
+    }
+
+    #[test]
+    fn a_time_from_ns_is_a_ros_time_or_an_error() {
+        assert_eq!(
+            Time::from_ns(1_403_715_273_262_142_976),
+            Ok(Time {
+                sec: 1_403_715_273,
+                nanosec: 262_142_976
+            })
+        );
+        assert_eq!(Time::from_ns(0), Ok(Time::default()));
+        assert!(Time::from_ns(-1).is_err());
+        assert!(Time::from_ns((i64::from(i32::MAX) + 1) * 1_000_000_000).is_err());
     }
 
     #[test]

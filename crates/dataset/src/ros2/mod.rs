@@ -1,9 +1,12 @@
 //! ROS 2 bags as input: CDR ([`cdr`]), the sensor messages isfm reads
-//! ([`messages`]) and bags in MCAP storage ([`bag`]).
+//! ([`messages`]) and bags in MCAP storage ([`bag`]); and as output, the
+//! state as `nav_msgs/Odometry` and TF ([`odometry`]).
 
 pub mod bag;
 pub mod cdr;
 pub mod messages;
+pub mod odometry;
 
 pub use bag::{is_bag, read_bag, BadMessage, Bag, BagFiles, BagImage, ImageMessage, TopicChoice};
 pub use cdr::{CdrError, CdrReader, CdrWriter};
+pub use odometry::{Frames, Odometry, TfMessage, TransformStamped};
