@@ -65,6 +65,12 @@ enum Command {
     /// or --flat-out; --only imu,features and --as-vehicle ID select what and
     /// where. A recording cut short is replayed up to the cut.
     Replay(isfm_logger::ReplayArgs),
+    /// Publish isfm/{vehicle}/state for ROS 2: nav_msgs/Odometry on Zenoh
+    /// key `odom` and TF on `tf` and `tf_static` (CDR, the keys
+    /// zenoh-bridge-ros2dds maps to /odom, /tf, /tf_static); --namespace,
+    /// --odom-frame, --body-frame move them. States that cannot be
+    /// published are counted on isfm/{vehicle}/health/ros2-bridge.
+    Ros2Bridge(isfm_ros2_bridge::Ros2BridgeArgs),
     /// Export the state estimates of a recording: --tum OUT.tum.
     Export(isfm_logger::ExportArgs),
     /// Simulate a rig (IMU + cameras) with ground truth and write it as an
@@ -131,6 +137,7 @@ fn run() -> anyhow::Result<()> {
         Command::Logger(args) => isfm_logger::run_cli(args),
         Command::Replay(args) => isfm_logger::replay_cli(args),
         Command::Export(args) => isfm_logger::export_cli(args),
+        Command::Ros2Bridge(args) => isfm_ros2_bridge::run_cli(args),
         Command::Sim(args) => isfm_sim::cli::run_cli(args),
         Command::Estimator(args) => isfm_estimator::service::run_cli(args),
         Command::Demo(args) => isfm::demo::run_cli(args),
