@@ -6,8 +6,7 @@
 
 mod common;
 
-use common::{isfm, text};
-use std::path::PathBuf;
+use common::{isfm, python_with, text};
 use std::process::Command;
 
 /// What the reference reader prints: every channel's topic, message
@@ -30,29 +29,9 @@ with open(sys.argv[1], "rb") as f:
               p["x"], p["y"], p["z"], q["x"], q["y"], q["z"], q["w"])
 "#;
 
-/// A Python that imports `mcap`: `$ISFM_PYTHON`, the venv of
-/// `.ci/install-deps`, or `python3`.
-fn python_with_mcap() -> Option<PathBuf> {
-    let venv = std::env::var_os("ISFM_PYENV")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/isfm/pyenv")))
-        .map(|d| d.join("bin/python"));
-    std::env::var_os("ISFM_PYTHON")
-        .map(PathBuf::from)
-        .into_iter()
-        .chain(venv)
-        .chain([PathBuf::from("python3")])
-        .find(|py| {
-            Command::new(py)
-                .args(["-c", "import mcap"])
-                .output()
-                .is_ok_and(|o| o.status.success())
-        })
-}
-
 #[test]
 fn the_demo_recording_opens_in_foxglove_s_reader_with_the_trajectory_s_poses() {
-    let Some(python) = python_with_mcap() else {
+    let Some(python) = python_with("mcap") else {
         eprintln!(
             "SKIPPED: no Python with the `mcap` package (run .ci/install-deps, or set \
              ISFM_PYTHON to a python that has `pip install mcap`)"

@@ -4,23 +4,13 @@
 //! truth), from a perturbed calibration and from nothing. Skips, saying
 //! so, without the data.
 
+mod common;
+
 use std::path::PathBuf;
 use std::process::Command;
 
 fn recording(test: &str) -> Option<PathBuf> {
-    let root = std::env::var_os("ISFM_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"));
-    let dir = root.join("realsense-handheld-40s");
-    if dir.join("mav0").is_dir() {
-        Some(dir)
-    } else {
-        eprintln!(
-            "SKIPPED {test}: no handheld recording at {} (set ISFM_DATA)",
-            dir.display()
-        );
-        None
-    }
+    common::real_data("realsense-handheld-40s", test)
 }
 
 /// The run's summary.json.

@@ -148,3 +148,117 @@ async fn replaying_a_recording_into_a_fresh_estimator_reproduces_its_states() {
         assert!(a == b, "state {i} differs:\nrecorded {a:?}\nreplayed {b:?}");
     }
 }
+
+/// The data rows of a EuRoC csv, split at commas.
+fn csv_rows(path: &std::path::Path) -> Vec<Vec<String>> {
+    std::fs::read_to_string(path)
+        .expect("read csv")
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| l.split(',').map(|c| c.trim().to_owned()).collect())
+        .collect()
+}
+
+/// issue 24: a ROS 2 bag written by `rosbags` replays as isfm messages:
+/// every IMU row and every image of the micro set, on the vehicle's keys,
+/// with the bag's header stamps and the dataset's values and pixels (it
+/// once published nothing and exited 0).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_ros2_bag_replays_every_imu_sample_and_image_of_the_micro_set() {
+    use isfm_proto::{CameraImage, ImuSample};
+    let _machine = crate::util::sharing_the_machine().await;
+    let root = std::env::var_os("ISFM_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| {
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data")
+        });
+    let data = root.join("euroc-v101-micro");
+    if !data.join("mav0/cam0/data.csv").is_file() {
+        eprintln!(
+            "SKIPPED: no euroc-v101-micro at {} (set ISFM_DATA)",
+            data.display()
+        );
+        return;
+    }
+    let Some(python) = crate::util::python_with("rosbags, PIL") else {
+        eprintln!(
+            "SKIPPED: no Python with `rosbags` (run .ci/install-deps, or set ISFM_PYTHON to a \
+             python that has `pip install rosbags pillow`)"
+        );
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("bag");
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/euroc_to_ros2bag.py");
+    let o = std::process::Command::new(&python)
+        .arg(script)
+        .arg("--dataset")
+        .arg(&data)
+        .arg("--out")
+        .arg(&bag)
+        .output()
+        .expect("python runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let imu_rows = csv_rows(&data.join("mav0/imu0/data.csv"));
+    let image_rows = csv_rows(&data.join("mav0/cam0/data.csv"));
+    let (session, ep) = test_session().await;
+    let counters = HealthCounters::new("test");
+    let v = vehicle("replay-ros2");
+    let mut imu = TypedSubscriber::<ImuSample>::new(&session, topics::imu(&v), &counters)
+        .await
+        .unwrap();
+    let mut images = TypedSubscriber::<CameraImage>::new(&session, topics::image(&v, 0), &counters)
+        .await
+        .unwrap();
+    let b = bag.to_str().expect("utf-8 temp path");
+    let mut replay = Service::start(
+        "replay",
+        &[
+            "replay",
+            b,
+            "--as-vehicle",
+            v.as_str(),
+            "--flat-out",
+            "--wait-for-subscriber",
+            "20",
+        ],
+        &ep,
+        &v,
+    );
+    let mut got_imu = Vec::with_capacity(imu_rows.len());
+    let mut got_images = Vec::with_capacity(image_rows.len());
+    within("every IMU sample and image of the bag", async {
+        while got_imu.len() < imu_rows.len() || got_images.len() < image_rows.len() {
+            tokio::select! {
+                m = imu.recv() => got_imu.push(m.expect("session open").payload),
+                m = images.recv() => got_images.push(m.expect("session open").payload),
+            }
+        }
+    })
+    .await;
+    assert!(replay.wait().await.success());
+
+    for (i, (s, row)) in got_imu.iter().zip(&imu_rows).enumerate() {
+        let want: Vec<f64> = row[1..7]
+            .iter()
+            .map(|c| c.parse().expect("number"))
+            .collect();
+        assert_eq!(s.stamp_ns.to_string(), row[0], "IMU sample {i}: stamp");
+        assert_eq!(s.gyro_rad_s.as_slice(), &want[..3], "IMU sample {i}: gyro");
+        assert_eq!(s.accel_m_s2.as_slice(), &want[3..], "IMU sample {i}: accel");
+    }
+    for (i, (image, row)) in got_images.iter().zip(&image_rows).enumerate() {
+        assert_eq!(image.stamp_ns.to_string(), row[0], "image {i}: stamp");
+        if i == 0 || i + 1 == image_rows.len() {
+            let png = std::fs::read(data.join("mav0/cam0/data").join(&row[1])).expect("the PNG");
+            let (w, h, pixels) = isfm_dataset::gray::decode_gray_bytes(&png).expect("decodes");
+            assert_eq!((image.width, image.height), (w, h), "image {i}: size");
+            assert!(
+                image.data == pixels,
+                "image {i}: pixels differ from the PNG's"
+            );
+        }
+    }
+}

@@ -8,6 +8,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
+#[path = "../support/python.rs"]
+mod python;
+// The latency bench includes this file too and looks for no Python.
+#[allow(unused_imports)]
+pub use python::python_with;
+
 /// The IMU samples that give no state: the filter starts once gravity's
 /// initial window (`[filter.gravity] initial_window_s`, 0.25 s) has
 /// filled, at 200 Hz the 51st sample.

@@ -2,7 +2,7 @@
 //! simulated dataset made with it.
 #![allow(dead_code)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// Runs `isfm` with `args`; the log level is the default (`info`: the
@@ -35,4 +35,28 @@ pub fn simulate(out: &Path, duration: &str, seed: &str) {
         out.to_str().expect("utf-8 path"),
     ]);
     assert!(sim.status.success(), "{}", text(&sim.stderr));
+}
+
+#[path = "../../../tests/support/python.rs"]
+mod python;
+// Not every test binary that includes this module looks for a Python.
+#[allow(unused_imports)]
+pub use python::python_with;
+
+/// The real data set `name` under `$ISFM_DATA` (default `shared/data`
+/// beside the repository), or `None`, saying that `test` is skipped.
+pub fn real_data(name: &str, test: &str) -> Option<PathBuf> {
+    let root = std::env::var_os("ISFM_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"));
+    let dir = root.join(name);
+    if dir.join("mav0").is_dir() {
+        Some(dir)
+    } else {
+        eprintln!(
+            "SKIPPED {test}: no {name} at {} (set ISFM_DATA)",
+            dir.display()
+        );
+        None
+    }
 }

@@ -17,6 +17,7 @@ pub mod cli;
 pub mod foxglove;
 pub mod mcap_file;
 pub mod replay;
+pub mod ros2;
 
 pub use cli::{export_cli, replay_cli, run_cli, ExportArgs, LoggerArgs, ReplayArgs};
 pub use mcap_file::{read, RecordedMessage, Recording, RecordingWriter};

@@ -107,7 +107,22 @@ pub async fn replay(
 /// no message. (A command line reads it before it joins the bus, so that
 /// a bad file fails at once.)
 pub fn open(input: &Path) -> Result<Recording, LoggerError> {
+    // A ROS 2 bag: its sensor messages as isfm's (the folder form is not
+    // an MCAP file at all; the file form holds no isfm message).
+    if input.is_dir() && isfm_dataset::ros2::is_bag(input) {
+        return crate::ros2::recording(input)?.ok_or_else(|| {
+            LoggerError::Empty(format!(
+                "{}: a ROS 2 bag without an IMU or image topic to replay",
+                input.display()
+            ))
+        });
+    }
     let recording = read(input)?;
+    if recording.messages.is_empty() {
+        if let Some(bag) = crate::ros2::recording(input)? {
+            return Ok(bag);
+        }
+    }
     // Garbage after a valid start is a recording of nothing: that is a
     // failure to report, not a replay that succeeded.
     if recording.messages.is_empty() {
