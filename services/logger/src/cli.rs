@@ -56,12 +56,18 @@ pub struct ExportArgs {
     pub input: PathBuf,
     /// Write the recorded state estimates here as a TUM trajectory
     /// (`t tx ty tz qx qy qz qw`, readable by evo).
-    #[arg(long, value_name = "OUT.tum", required_unless_present = "groundtruth")]
+    #[arg(long, value_name = "OUT.tum", required_unless_present_any = ["groundtruth", "ros2_bag"])]
     pub tum: Option<PathBuf>,
     /// Write the recorded ground truth (what `isfm sim --publish` sends)
     /// here as a TUM trajectory, the reference for `isfm eval`.
     #[arg(long, value_name = "OUT.tum")]
     pub groundtruth: Option<PathBuf>,
+    /// Write the recorded state estimates here as a ROS 2 bag (one MCAP
+    /// file, CDR): `/odom` as nav_msgs/Odometry, `/tf` (odom → imu) and
+    /// `/tf_static` (imu → cam<n>), what `isfm ros2-bridge` publishes, for
+    /// rosbags, `ros2 bag play` or `evo_traj bag2`.
+    #[arg(long, value_name = "OUT.mcap")]
+    pub ros2_bag: Option<PathBuf>,
 }
 
 /// Parses a message kind name (`imu`, `features`, …).
@@ -114,7 +120,8 @@ pub fn replay_cli(args: ReplayArgs) -> anyhow::Result<()> {
     })
 }
 
-/// `isfm export`: the recorded state estimates as a TUM file.
+/// `isfm export`: the recorded state estimates as a TUM file or a ROS 2
+/// bag, the ground truth as a TUM file.
 pub fn export_cli(args: ExportArgs) -> anyhow::Result<()> {
     // Every error of export_tum already names the file at fault.
     for (out, stream) in [
@@ -126,5 +133,57 @@ pub fn export_cli(args: ExportArgs) -> anyhow::Result<()> {
             tracing::info!(poses = n, file = %out.display(), "trajectory written");
         }
     }
+    if let Some(out) = &args.ros2_bag {
+        export_ros2_bag(&args.input, out)?;
+    }
+    Ok(())
+}
+
+/// The filter's own state stream of a recording (not `state/fast`, which
+/// no replay reproduces) as a ROS 2 bag in the default frames.
+fn export_ros2_bag(input: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
+    use isfm_proto::StateEstimate;
+    let recording = crate::read(input)?;
+    if let Some(d) = &recording.damage {
+        tracing::warn!(damage = %d, "recording cut short; exporting what it holds");
+    }
+    let schema = MessageKind::State.schema_name();
+    let mut undecodable = 0usize;
+    let states: Vec<StateEstimate> = recording
+        .messages
+        .iter()
+        .filter(|m| m.schema == schema && isfm_proto::topics::parse(&m.key).is_none_or(|t| !t.fast))
+        .filter_map(|m| match isfm_proto::decode::<StateEstimate>(&m.data) {
+            Ok(e) => Some(e.payload),
+            Err(_) => {
+                undecodable += 1;
+                None
+            }
+        })
+        .collect();
+    if undecodable > 0 {
+        tracing::warn!(
+            undecodable,
+            "state messages that did not decode were skipped"
+        );
+    }
+    anyhow::ensure!(
+        !states.is_empty(),
+        "{}: no state messages ({} messages in all)",
+        input.display(),
+        recording.messages.len()
+    );
+    let frames = isfm_dataset::ros2::Frames::default();
+    let report = isfm_dataset::ros2::write_state_bag(out, &states, &frames)?;
+    if let Some((stamp, e)) = report.skipped.first() {
+        tracing::warn!(skipped = report.skipped.len(), first_stamp_ns = stamp, cause = %e,
+            "states that are no ROS message were left out");
+    }
+    tracing::info!(
+        odometry = report.odometry,
+        tf_static = report.tf_static,
+        file = %out.display(),
+        "ROS 2 bag written"
+    );
     Ok(())
 }
