@@ -63,12 +63,13 @@ pub struct Derived {
 
 /// A sensor time in ns as Foxglove's `{sec, nsec}` (times before the
 /// epoch, which no sensor of ours has, clamp to 0).
-fn time(stamp_ns: i64) -> serde_json::Value {
+pub fn time(stamp_ns: i64) -> serde_json::Value {
     let t = stamp_ns.max(0);
     json!({ "sec": t / 1_000_000_000, "nsec": t % 1_000_000_000 })
 }
 
-fn pose(p: &Pose) -> serde_json::Value {
+/// A pose as Foxglove's `foxglove.Pose` (`position`, `orientation`).
+pub fn pose(p: &Pose) -> serde_json::Value {
     let [x, y, z] = p.translation;
     let q = p.rotation;
     json!({
@@ -79,16 +80,21 @@ fn pose(p: &Pose) -> serde_json::Value {
 
 /// The Foxglove messages of a state estimate recorded on `isfm/{v}/state`.
 pub fn from_state(vehicle: &str, s: &StateEstimate) -> Vec<Derived> {
-    let p = &s.world_from_body;
+    from_body_pose(vehicle, s.stamp_ns, &s.world_from_body)
+}
+
+/// The pose and the world → IMU transform of the body at `stamp_ns`
+/// (what [`from_state`] writes, for a caller that has only the pose).
+pub fn from_body_pose(vehicle: &str, stamp_ns: i64, p: &Pose) -> Vec<Derived> {
     let pose_msg = json!({
-        "timestamp": time(s.stamp_ns),
+        "timestamp": time(stamp_ns),
         "frame_id": WORLD_FRAME,
         "pose": pose(p),
     });
     let [x, y, z] = p.translation;
     let q = p.rotation;
     let tf = json!({
-        "timestamp": time(s.stamp_ns),
+        "timestamp": time(stamp_ns),
         "parent_frame_id": WORLD_FRAME,
         "child_frame_id": BODY_FRAME,
         "translation": { "x": x, "y": y, "z": z },
