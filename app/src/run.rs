@@ -6,8 +6,10 @@ use isfm_dataset::CalibPrior;
 use isfm_estimator::ConfigArgs;
 use isfm_offline::input::{load_input, Source};
 use isfm_offline::outputs;
-use isfm_offline::run::{run, GravityStart, RunOptions};
+use isfm_offline::run::{run, run_observed, GravityStart, Observed, RunOptions, RunResult};
+use isfm_offline::RunInput;
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 /// `isfm run` arguments.
 #[derive(Debug, clap::Args)]
@@ -66,6 +68,76 @@ pub struct RunArgs {
     /// where there is ground truth).
     #[arg(long)]
     pub out: PathBuf,
+    /// The live view (--live IP:PORT), on vehicle `run`'s topics. A run
+    /// with it is paced at the data's real time, so that it can be
+    /// watched, unless --flat-out.
+    #[command(flatten)]
+    pub live: isfm_live::LiveArgs,
+    /// With --live: run as fast as the filter goes; a client sees it
+    /// fast (and the slower channels as often per data second).
+    #[arg(long, requires = "live")]
+    pub flat_out: bool,
+}
+
+/// The vehicle name of `isfm run`'s live view.
+const LIVE_VEHICLE: &str = "run";
+
+/// Runs the filter with a live view on `addr`: every state to the view,
+/// and the loop held to the data's clock unless `flat_out`.
+fn run_live(
+    input: &RunInput,
+    opts: &RunOptions,
+    addr: std::net::SocketAddr,
+    flat_out: bool,
+) -> anyhow::Result<RunResult> {
+    let live = isfm_live::BlockingLive::start(addr, LIVE_VEHICLE)?;
+    let reference = isfm_live::Reference {
+        body_from_camera: input
+            .cameras
+            .iter()
+            .filter(|(c, _)| opts.cams.contains(c))
+            .map(|(c, s)| (*c, s.body_from_camera))
+            .collect(),
+        time_offset_s: input.time_offset_s,
+    };
+    let mut view = isfm_live::LiveView::new(live.handle(), LIVE_VEHICLE, reference);
+    // The data's clock: its first state at the wall time it came.
+    let mut clock: Option<(Instant, i64)> = None;
+    let result = run_observed(input, opts, &mut |o: Observed<'_>| {
+        match o.estimate {
+            Some(e) => {
+                view.state(e);
+                let points: Vec<([f64; 3], f64)> = o
+                    .filter
+                    .points()
+                    .into_iter()
+                    .map(|(_, _, p, sigma)| (p.into(), sigma))
+                    .collect();
+                view.points(o.stamp_ns, &points);
+            }
+            None => view.pose(o.stamp_ns, o.world_from_body),
+        }
+        if let Some(g) = o.truth_world_from_body {
+            view.groundtruth(o.stamp_ns, &g, true);
+        }
+        if flat_out {
+            return;
+        }
+        let (wall0, data0) = *clock.get_or_insert((Instant::now(), o.stamp_ns));
+        let due = wall0 + Duration::from_nanos(u64::try_from(o.stamp_ns - data0).unwrap_or(0));
+        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+    });
+    let handle = live.handle();
+    live.close();
+    if handle.dropped() > 0 {
+        tracing::warn!(
+            dropped = handle.dropped(),
+            "live view: messages dropped for clients that did not keep up"
+        );
+    }
+    result
 }
 
 /// `isfm run`.
@@ -113,7 +185,10 @@ pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
     if let Some(n) = args.max_points {
         opts.filter.points.max_points = n;
     }
-    let result = run(&input, &opts)?;
+    let result = match args.live.live {
+        Some(addr) => run_live(&input, &opts, addr, args.flat_out)?,
+        None => run(&input, &opts)?,
+    };
     outputs::write_all(&args.out, &result)?;
     settings.write_effective(&args.out, &result.config, &[])?;
     println!("{}", serde_json::to_string_pretty(&result.summary)?);

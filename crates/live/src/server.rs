@@ -377,3 +377,16 @@ async fn serve(
     tracing::info!(client = %peer, "live view: client disconnected");
     Ok(())
 }
+
+/// The HTTP request with which a Foxglove client opens `ws://{addr}`:
+/// the WebSocket upgrade asking for [`protocol::SUBPROTOCOL`] (for tests
+/// and tools that watch a live view without Foxglove).
+pub fn client_request(addr: SocketAddr) -> Result<Request, tokio_tungstenite::tungstenite::Error> {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut req = format!("ws://{addr}").into_client_request()?;
+    req.headers_mut().insert(
+        "sec-websocket-protocol",
+        HeaderValue::from_static(protocol::SUBPROTOCOL),
+    );
+    Ok(req)
+}

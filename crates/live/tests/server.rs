@@ -4,10 +4,8 @@
 
 use futures_util::{SinkExt, StreamExt};
 use isfm_live::protocol::{parse_message_data, Channel, SUBPROTOCOL};
-use isfm_live::server::{LiveServer, CLIENT_QUEUE};
+use isfm_live::server::{client_request, LiveServer, CLIENT_QUEUE};
 use std::time::Duration;
-use tokio_tungstenite::tungstenite::client::IntoClientRequest;
-use tokio_tungstenite::tungstenite::http::HeaderValue;
 use tokio_tungstenite::tungstenite::Message;
 
 type Ws =
@@ -40,13 +38,7 @@ async fn server() -> LiveServer {
 }
 
 async fn connect(server: &LiveServer) -> Ws {
-    let mut req = format!("ws://{}", server.local_addr())
-        .into_client_request()
-        .unwrap();
-    req.headers_mut().insert(
-        "sec-websocket-protocol",
-        HeaderValue::from_static(SUBPROTOCOL),
-    );
+    let req = client_request(server.local_addr()).unwrap();
     let (ws, resp) = within("the handshake", tokio_tungstenite::connect_async(req))
         .await
         .expect("handshake");

@@ -408,8 +408,34 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
     })
 }
 
+/// What [`run_observed`] shows its observer after each IMU sample that
+/// gave a state.
+pub struct Observed<'a> {
+    /// The filter, after the sample.
+    pub filter: &'a Filter,
+    /// The sample's time, ns.
+    pub stamp_ns: i64,
+    /// The IMU pose then (what `trajectory.tum` gets).
+    pub world_from_body: &'a Isometry3<f64>,
+    /// The ground truth then, in the filter's world, where there is one.
+    pub truth_world_from_body: Option<Isometry3<f64>>,
+    /// The whole estimate, at the samples the run records it (every
+    /// tenth).
+    pub estimate: Option<&'a StateEstimate>,
+}
+
 /// Runs the filter over `input`.
 pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
+    run_observed(input, opts, &mut |_| {})
+}
+
+/// [`run`], calling `observe` after every IMU sample that gave a state
+/// (a live view, pacing): what it does there the filter waits for.
+pub fn run_observed(
+    input: &RunInput,
+    opts: &RunOptions,
+    observe: &mut dyn FnMut(Observed<'_>),
+) -> anyhow::Result<RunResult> {
     let Prepared {
         mut filter,
         cameras,
@@ -472,20 +498,30 @@ pub fn run(input: &RunInput, opts: &RunOptions) -> anyhow::Result<RunResult> {
             stamp_ns: stamp,
             world_from_body: r,
         });
-        if let (Some(w), Some(g)) = (world_from_gt, truth.pose(stamp)) {
+        let truth_now = world_from_gt.zip(truth.pose(stamp)).map(|(w, g)| w * g);
+        if let Some(g) = truth_now {
             gt_traj.push(StampedPose {
                 stamp_ns: stamp,
-                world_from_body: w * g,
+                world_from_body: g,
             });
             est_paired.push(StampedPose {
                 stamp_ns: stamp,
                 world_from_body: r,
             });
         }
+        let observed = |estimate| Observed {
+            filter: f,
+            stamp_ns: stamp,
+            world_from_body: &r,
+            truth_world_from_body: truth_now,
+            estimate,
+        };
         if index % 10 != 0 {
+            observe(observed(None));
             return;
         }
         let est = f.estimate();
+        observe(observed(Some(&est)));
         if start_calib.is_none() {
             start_calib = Some(calib_err(&est));
         }
