@@ -66,6 +66,14 @@ pub struct DemoArgs {
     /// The filter's configuration (--config FILE, --imu FILE).
     #[command(flatten)]
     pub settings: isfm_estimator::ConfigArgs,
+    /// The live view (--live IP:PORT) of vehicle `demo`. With it the
+    /// simulator publishes at real time, so that the flight can be
+    /// watched, unless --flat-out.
+    #[command(flatten)]
+    pub live: isfm_live::LiveArgs,
+    /// With --live: keep the demo flat out; a client sees it fast.
+    #[arg(long, requires = "live")]
+    pub flat_out: bool,
 }
 
 /// The vehicle name on the demo's (private, loopback) bus.
@@ -361,11 +369,19 @@ async fn run_bus(
         bail!("the services did not come up within {STALL:?}");
     }
 
+    let live = match args.live.live {
+        Some(addr) => Some(start_live(addr, sim, &me, &vehicle, shutdown.clone()).await?),
+        None => None,
+    };
+
     let progress = Arc::new(AtomicI64::new(i64::MIN));
     let started = Instant::now();
     let publisher = tokio::spawn({
         let (s, sd, sim) = (sim_s.clone(), shutdown.clone(), Arc::clone(sim));
         let mut cfg = PublishConfig::flat_out(vehicle.clone());
+        if live.is_some() && !args.flat_out {
+            cfg.pacing = isfm_bus::Pacing::Rate(1.0);
+        }
         cfg.progress = Some(Arc::clone(&progress));
         async move { isfm_sim::service::publish(&s, &sim, cfg, sd).await }
     });
@@ -463,6 +479,11 @@ async fn run_bus(
         .await
         .map_err(|e| joined("validator", e))?
         .context("validator")?;
+    if let Some((server, view)) = live {
+        let view = view.await.map_err(|e| joined("live view", e))?;
+        server.close(isfm_live::CLOSE_GRACE).await;
+        view.context("live view")?;
+    }
     for s in [est_s, log_s, val_s, sim_s, me] {
         // Closing is best effort: the results are already in memory.
         let _ = s.close().await;
@@ -491,6 +512,45 @@ async fn run_bus(
             val_report.health,
         ],
     })
+}
+
+/// A running live view task.
+type LiveTask = (
+    isfm_live::LiveServer,
+    tokio::task::JoinHandle<Result<isfm_live::LiveView, isfm_bus::BusError>>,
+);
+
+/// Starts the live view on `addr`, fed from the bus through the demo's
+/// own session: the simulation's cameras are the calibration's truth,
+/// and its first pose puts the ground truth in the estimator's world.
+async fn start_live(
+    addr: std::net::SocketAddr,
+    sim: &SimOutput,
+    session: &zenoh::Session,
+    vehicle: &VehicleId,
+    shutdown: Shutdown,
+) -> anyhow::Result<LiveTask> {
+    let server = isfm_live::start(addr, vehicle.as_str()).await?;
+    let reference = isfm_live::Reference {
+        body_from_camera: sim
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(n, c)| (u8::try_from(n).unwrap_or(u8::MAX), c.body_from_camera))
+            .collect(),
+        time_offset_s: None,
+    };
+    let view = isfm_live::LiveView::new(server.handle(), vehicle.as_str(), reference);
+    let est_from_gt = sim
+        .groundtruth
+        .first()
+        .and_then(|g| g.world_from_body.to_nalgebra())
+        .map(|g| g.inverse());
+    let task = tokio::spawn({
+        let (session, vehicle) = (session.clone(), vehicle.clone());
+        async move { isfm_live::bus::show(&session, &vehicle, view, est_from_gt, shutdown).await }
+    });
+    Ok((server, task))
 }
 
 /// The camera-0 calibration errors of a state, (degrees, metres).

@@ -6,3 +6,4 @@ pub mod demo;
 pub mod montecarlo;
 pub mod plots;
 pub mod run;
+pub mod validator;

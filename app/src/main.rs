@@ -42,8 +42,9 @@ enum Command {
     /// Compare isfm/{vehicle}/state with isfm/{vehicle}/groundtruth live and
     /// publish running ATE, NEES, calibration and gravity error on
     /// isfm/{vehicle}/metrics; --reference-calib FILE for the
-    /// calibration error.
-    Validator(isfm_validator::cli::ValidatorArgs),
+    /// calibration error. --live IP:PORT shows the vehicle and the
+    /// metrics in Foxglove.
+    Validator(isfm::validator::ValidatorCmd),
     /// Track features in one camera's images of an EuRoC dataset (OpenCV
     /// KLT: bucketed corners, forward-backward and epipolar checks) and
     /// write mav0/cam<N>/features.csv or --out FILE; unreadable images are
@@ -129,7 +130,7 @@ fn run() -> anyhow::Result<()> {
         Command::Router(args) => isfm_bus::router::run_cli(args),
         Command::ImuIngest(args) => isfm_imu_ingest::run_cli(args),
         Command::Eval(args) => isfm_validator::cli::run_cli(args),
-        Command::Validator(args) => isfm_validator::cli::run_validator(args),
+        Command::Validator(args) => isfm::validator::run_cli(args),
         #[cfg(feature = "opencv")]
         Command::Track(args) => isfm_tracker::cli::run_cli(args),
         #[cfg(feature = "opencv")]

@@ -129,14 +129,7 @@ fn run_live(
             std::thread::sleep(wait);
         }
     });
-    let handle = live.handle();
     live.close();
-    if handle.dropped() > 0 {
-        tracing::warn!(
-            dropped = handle.dropped(),
-            "live view: messages dropped for clients that did not keep up"
-        );
-    }
     result
 }
 

@@ -129,27 +129,12 @@ async fn next_json(ws: &mut Ws) -> serde_json::Value {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn run_live_serves_the_run_s_poses_to_a_foxglove_client() {
-    let dir = tempfile::tempdir().expect("a temporary folder");
-    let data = dir.path().join("sim");
-    simulate(&data, "4", "3");
-    let out = dir.path().join("run");
-    let mut run = Running::start(&[
-        "run",
-        "--dataset",
-        data.to_str().expect("utf-8 path"),
-        "--out",
-        out.to_str().expect("utf-8 path"),
-        "--live",
-        "127.0.0.1:0",
-    ]);
-    let addr = run.live_addr();
-    let mut ws = connect(&addr).await;
-
-    let info = next_json(&mut ws).await;
+/// The advertised channels by topic, each checked to be JSON with a JSON
+/// schema titled as its schema name.
+async fn channels(ws: &mut Ws) -> HashMap<String, serde_json::Value> {
+    let info = next_json(ws).await;
     assert_eq!(info["op"], "serverInfo", "{info}");
-    let adv = next_json(&mut ws).await;
+    let adv = next_json(ws).await;
     assert_eq!(adv["op"], "advertise", "{adv}");
     let channels: HashMap<String, serde_json::Value> = adv["channels"]
         .as_array()
@@ -157,80 +142,91 @@ async fn run_live_serves_the_run_s_poses_to_a_foxglove_client() {
         .iter()
         .map(|c| (c["topic"].as_str().expect("topic").to_owned(), c.clone()))
         .collect();
-    for (topic, schema) in [
-        ("/isfm/run/pose", "foxglove.PoseInFrame"),
-        ("/isfm/run/tf", "foxglove.FrameTransform"),
-        ("/isfm/run/trajectory", "foxglove.SceneUpdate"),
-        ("/isfm/run/covariance", "foxglove.SceneUpdate"),
-        ("/isfm/run/points", "foxglove.PointCloud"),
-        ("/isfm/run/calibration", "isfm.CalibrationConvergence"),
-        ("/isfm/run/groundtruth/pose", "foxglove.PoseInFrame"),
-    ] {
-        let c = channels
-            .get(topic)
-            .unwrap_or_else(|| panic!("{topic} not advertised: {adv}"));
-        assert_eq!(c["schemaName"], schema, "{topic}");
+    for (topic, c) in &channels {
         assert_eq!(c["encoding"], "json", "{topic}");
         assert_eq!(c["schemaEncoding"], "jsonschema", "{topic}");
         let s: serde_json::Value =
             serde_json::from_str(c["schema"].as_str().expect("schema string"))
                 .expect("JSON schema");
-        assert_eq!(s["title"], schema, "{topic}");
+        assert_eq!(s["title"], c["schemaName"], "{topic}");
     }
-    let id = |topic: &str| channels[topic]["id"].as_u64().expect("channel id");
-    ws.send(Message::text(
-        serde_json::json!({
-            "op": "subscribe",
-            "subscriptions": [
-                { "id": 10, "channelId": id("/isfm/run/pose") },
-                { "id": 11, "channelId": id("/isfm/run/calibration") },
-            ],
-        })
-        .to_string(),
-    ))
-    .await
-    .expect("subscribe");
+    channels
+}
 
-    // Until the run ends and the server closes.
-    let mut poses: Vec<(i64, [f64; 3])> = Vec::new();
-    let mut calibrations = 0;
+/// Subscribes to `topics` (subscription ids 0, 1, … in that order) and
+/// reads until the server closes: each message's subscription, stamp
+/// (checked to be the frame's) and JSON.
+async fn watch(
+    ws: &mut Ws,
+    channels: &HashMap<String, serde_json::Value>,
+    topics: &[&str],
+) -> Vec<(u32, i64, serde_json::Value)> {
+    let subs: Vec<serde_json::Value> = topics
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let c = channels
+                .get(*t)
+                .unwrap_or_else(|| panic!("{t} not advertised"));
+            serde_json::json!({ "id": i, "channelId": c["id"] })
+        })
+        .collect();
+    let sub = serde_json::json!({ "op": "subscribe", "subscriptions": subs });
+    ws.send(Message::text(sub.to_string()))
+        .await
+        .expect("subscribe");
+    let mut got = Vec::new();
     loop {
         match within("a frame or the close", ws.next()).await {
             Some(Ok(Message::Binary(b))) => {
                 let (sub, stamp, payload) = parse_message_data(&b).expect("a message-data frame");
+                assert!(
+                    (sub as usize) < topics.len(),
+                    "subscription {sub} never asked for"
+                );
                 let m: serde_json::Value = serde_json::from_slice(payload).expect("JSON message");
-                let ts = &m["timestamp"];
+                // A scene update's time is its entities'.
+                let ts = if m["timestamp"].is_object() {
+                    &m["timestamp"]
+                } else {
+                    &m["entities"][0]["timestamp"]
+                };
                 let stamp_ns = ts["sec"].as_i64().expect("sec") * 1_000_000_000
                     + ts["nsec"].as_i64().expect("nsec");
                 assert_eq!(stamp, stamp_ns as u64, "frame and message times differ");
-                match sub {
-                    10 => {
-                        assert_eq!(m["frame_id"], "isfm_world");
-                        let p = &m["pose"]["position"];
-                        let xyz = ["x", "y", "z"].map(|k| p[k].as_f64().expect("coordinate"));
-                        poses.push((stamp_ns, xyz));
-                    }
-                    11 => {
-                        calibrations += 1;
-                        let cam = &m["cameras"][0];
-                        assert!(cam["rotation_error_deg"].as_f64().is_some(), "{m}");
-                        assert!(cam["rotation_sigma_deg"].as_f64().is_some(), "{m}");
-                    }
-                    other => panic!("a frame of subscription {other}, never asked for"),
-                }
+                got.push((sub, stamp_ns, m));
             }
-            Some(Ok(Message::Close(_))) | None => break,
+            Some(Ok(Message::Close(_))) | None => return got,
             Some(Ok(_)) => {}
             Some(Err(e)) => panic!("the connection failed: {e}"),
         }
     }
-    run.succeeds().await;
+}
 
-    let tum = isfm_dataset::tum::read(&out.join("trajectory.tum")).expect("trajectory.tum");
+/// Checks that the poses of subscription `sub` are rows of
+/// `trajectory.tum`, in order, at least half of it, to the last.
+fn poses_are_the_trajectory(
+    got: &[(u32, i64, serde_json::Value)],
+    sub: u32,
+    tum: &std::path::Path,
+) {
+    let tum = isfm_dataset::tum::read(tum).expect("trajectory.tum");
     let by_stamp: HashMap<i64, [f64; 3]> = tum
         .rows
         .iter()
         .map(|p| (p.stamp_ns, p.world_from_body.translation.vector.into()))
+        .collect();
+    let poses: Vec<(i64, [f64; 3])> = got
+        .iter()
+        .filter(|(s, _, _)| *s == sub)
+        .map(|(_, stamp, m)| {
+            assert_eq!(m["frame_id"], "isfm_world");
+            let p = &m["pose"]["position"];
+            (
+                *stamp,
+                ["x", "y", "z"].map(|k| p[k].as_f64().expect("coordinate")),
+            )
+        })
         .collect();
     assert!(
         poses.len() * 2 >= tum.rows.len(),
@@ -238,7 +234,6 @@ async fn run_live_serves_the_run_s_poses_to_a_foxglove_client() {
         poses.len(),
         tum.rows.len()
     );
-    assert!(calibrations > 0, "no calibration message");
     assert!(
         poses.windows(2).all(|w| w[0].0 < w[1].0),
         "poses out of order"
@@ -255,10 +250,103 @@ async fn run_live_serves_the_run_s_poses_to_a_foxglove_client() {
             );
         }
     }
-    // The last pose of the run came live too: the close waited for the
-    // queue.
+    // The last pose came live too: the close waited for the queue.
     assert_eq!(
         poses.last().map(|p| p.0),
         tum.rows.last().map(|p| p.stamp_ns)
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn run_live_serves_the_run_s_poses_to_a_foxglove_client() {
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let data = dir.path().join("sim");
+    simulate(&data, "4", "3");
+    let out = dir.path().join("run");
+    let mut run = Running::start(&[
+        "run",
+        "--dataset",
+        data.to_str().expect("utf-8 path"),
+        "--out",
+        out.to_str().expect("utf-8 path"),
+        "--live",
+        "127.0.0.1:0",
+    ]);
+    let mut ws = connect(&run.live_addr()).await;
+    let channels = channels(&mut ws).await;
+    for (topic, schema) in [
+        ("/isfm/run/pose", "foxglove.PoseInFrame"),
+        ("/isfm/run/tf", "foxglove.FrameTransform"),
+        ("/isfm/run/trajectory", "foxglove.SceneUpdate"),
+        ("/isfm/run/covariance", "foxglove.SceneUpdate"),
+        ("/isfm/run/points", "foxglove.PointCloud"),
+        ("/isfm/run/calibration", "isfm.CalibrationConvergence"),
+        ("/isfm/run/groundtruth/pose", "foxglove.PoseInFrame"),
+    ] {
+        let c = channels
+            .get(topic)
+            .unwrap_or_else(|| panic!("{topic} not advertised"));
+        assert_eq!(c["schemaName"], schema, "{topic}");
+    }
+    let got = watch(
+        &mut ws,
+        &channels,
+        &[
+            "/isfm/run/pose",
+            "/isfm/run/calibration",
+            "/isfm/run/points",
+        ],
+    )
+    .await;
+    run.succeeds().await;
+    poses_are_the_trajectory(&got, 0, &out.join("trajectory.tum"));
+    let calib: Vec<_> = got.iter().filter(|g| g.0 == 1).collect();
+    assert!(!calib.is_empty(), "no calibration message");
+    for (_, _, m) in &calib {
+        let cam = &m["cameras"][0];
+        assert!(cam["rotation_error_deg"].as_f64().is_some(), "{m}");
+        assert!(cam["rotation_sigma_deg"].as_f64().is_some(), "{m}");
+    }
+    let points = got.iter().filter(|g| g.0 == 2).count();
+    assert!(points > 0, "no point cloud");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn demo_live_serves_the_poses_and_the_validator_s_metrics() {
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let out = dir.path().join("demo");
+    let mut demo = Running::start(&[
+        "demo",
+        "--duration",
+        "4",
+        "--quiet",
+        "--out",
+        out.to_str().expect("utf-8 path"),
+        "--live",
+        "127.0.0.1:0",
+    ]);
+    let mut ws = connect(&demo.live_addr()).await;
+    let channels = channels(&mut ws).await;
+    let got = watch(
+        &mut ws,
+        &channels,
+        &[
+            "/isfm/demo/pose",
+            "/isfm/demo/metrics",
+            "/isfm/demo/covariance",
+        ],
+    )
+    .await;
+    demo.succeeds().await;
+    poses_are_the_trajectory(&got, 0, &out.join("trajectory.tum"));
+    let metrics: Vec<_> = got.iter().filter(|g| g.0 == 1).collect();
+    assert!(!metrics.is_empty(), "no metrics");
+    assert!(
+        metrics
+            .iter()
+            .any(|(_, _, m)| m["ate_rmse_m"].as_f64().is_some()),
+        "no ATE in {metrics:?}"
+    );
+    let ellipsoids = got.iter().filter(|g| g.0 == 2).count();
+    assert!(ellipsoids > 0, "no covariance ellipsoid");
 }

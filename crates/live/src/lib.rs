@@ -97,13 +97,7 @@ impl BlockingLive {
     /// Lets the clients receive what is queued, closes them and stops.
     pub fn close(self) {
         let BlockingLive { runtime, server } = self;
-        let handle = server.handle();
         runtime.block_on(server.close(CLOSE_GRACE));
-        tracing::info!(
-            sent = handle.sent(),
-            dropped = handle.dropped(),
-            "live view closed"
-        );
     }
 }
 

@@ -200,7 +200,7 @@ impl LiveServer {
 
     /// Stops accepting, lets every client receive what is queued for it
     /// and a close frame, waiting at most `grace` for them, then drops
-    /// the rest.
+    /// the rest; says how many messages slow clients lost.
     pub async fn close(self, grace: Duration) {
         self.handle.shared.closing.store(true, Ordering::Relaxed);
         self.accept.abort();
@@ -215,6 +215,15 @@ impl LiveServer {
                 "live view: clients still receiving at the end were cut off"
             );
         }
+        let dropped = self.handle.dropped();
+        if dropped > 0 {
+            tracing::warn!(
+                dropped,
+                sent = self.handle.sent(),
+                "live view: messages dropped for clients that did not keep up"
+            );
+        }
+        tracing::info!(sent = self.handle.sent(), dropped, "live view closed");
     }
 }
 
