@@ -1,7 +1,6 @@
 //! `isfm montecarlo`: seeded simulations of a scenario through the
 //! filter, and a table of their summaries.
 
-use anyhow::Context;
 use isfm_dataset::CalibPrior;
 use isfm_estimator::ConfigArgs;
 use isfm_offline::montecarlo::{
@@ -9,6 +8,7 @@ use isfm_offline::montecarlo::{
 };
 use isfm_offline::run::GravityStart;
 use isfm_sim::cli::SimKnobs;
+use std::io::Write;
 use std::path::PathBuf;
 
 /// `isfm montecarlo` arguments.
@@ -55,9 +55,10 @@ pub struct MonteCarloArgs {
     /// ROT_DEG,TRANS_M.
     #[arg(long, default_value = "0.5,0.02", value_parser = parse_pair)]
     pub converged: (f64, f64),
-    /// Write every run's summary and the statistics here as JSON.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
+    /// Every run's summary and the statistics as JSON: `--json` on stdout
+    /// instead of the table, `--json FILE` into FILE as well.
+    #[command(flatten)]
+    pub json: isfm_bus::JsonArgs,
     /// Sweep one factor at a time around these options: camera rate 10 /
     /// 20 / 30 Hz, IMU rate 100 / 200 / 400 / 800 Hz, pixel noise 0.3 /
     /// 1.0 / 1.5 px, and a start --sweep-start seconds into the motion;
@@ -93,7 +94,9 @@ pub fn run_cli(args: MonteCarloArgs) -> anyhow::Result<()> {
         return sweep_cli(&args);
     }
     let report = sweep(&args.options()?)?;
-    println!(
+    let mut out = args.json.table();
+    writeln!(
+        out,
         "{} runs of {} ({} s each), calibration prior {:?}, gravity {:?}{}",
         report.seeds.len(),
         report.scenario,
@@ -105,23 +108,26 @@ pub fn run_cli(args: MonteCarloArgs) -> anyhow::Result<()> {
         } else {
             ""
         }
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "{:<26} {:>5} {:>12} {:>12} {:>12}",
         "field", "runs", "mean", "median", "max"
-    );
+    )?;
     for s in &report.stats {
-        println!(
+        writeln!(
+            out,
             "{:<26} {:>5} {:>12.5} {:>12.5} {:>12.5}",
             s.field, s.runs, s.mean, s.median, s.max
-        );
+        )?;
     }
-    println!(
+    writeln!(
+        out,
         "converged (calibration within {}°, {} m): {:.0} %",
         args.converged.0,
         args.converged.1,
         100.0 * report.converged_fraction
-    );
+    )?;
     // The flags the runs ended with, from the state: what a user would
     // have been told not to trust.
     let mut flagged: std::collections::BTreeMap<&str, usize> = Default::default();
@@ -136,15 +142,12 @@ pub fn run_cli(args: MonteCarloArgs) -> anyhow::Result<()> {
             .iter()
             .map(|(name, n)| format!("{name} {n}/{}", finished.len()))
             .collect();
-        println!("flagged at the end: {}", list.join(", "));
+        writeln!(out, "flagged at the end: {}", list.join(", "))?;
     }
     for f in &report.failures {
-        println!("failed: {f}");
+        writeln!(out, "failed: {f}")?;
     }
-    if let Some(p) = &args.json {
-        std::fs::write(p, serde_json::to_string_pretty(&report)? + "\n")
-            .with_context(|| format!("writing {}", p.display()))?;
-    }
+    args.json.write(&report)?;
     if !report.failures.is_empty() {
         anyhow::bail!(
             "{} of {} runs failed",
@@ -187,7 +190,10 @@ fn sweep_cli(args: &MonteCarloArgs) -> anyhow::Result<()> {
     let cells = standard_sweep(&args.options()?, args.sweep_start);
     let results = run_sweep(&cells)?;
     let base = &cells[0].options;
-    println!(
+    let mut out = args.json.table();
+    writeln!(
+        out,
+
         "sweep of {} around: camera {} Hz, IMU {} Hz, pixel noise {} px, {} features, {} runs of {} s per cell, prior {}",
         base.trajectory
             .as_ref()
@@ -199,18 +205,20 @@ fn sweep_cli(args: &MonteCarloArgs) -> anyhow::Result<()> {
         base.trials,
         base.duration,
         base.calib_prior
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "{:<22} {:>10} {:>10} {:>9} {:>9} {:>10} {:>8}",
         "cell", "ATE med m", "ATE max m", "NEES pos", "NEES rot", "pixel σ px", "failed"
-    );
+    )?;
     let get = |r: &MonteCarloReport, f: &str, median: bool| {
         r.field(f)
             .map_or(f64::NAN, |s| if median { s.median } else { s.mean })
     };
     for r in &results {
         let rep = &r.report;
-        println!(
+        writeln!(
+            out,
             "{:<22} {:>10.4} {:>10.4} {:>9.2} {:>9.2} {:>10.2} {:>8}",
             r.name,
             get(rep, "ate_rmse_m", true),
@@ -219,11 +227,8 @@ fn sweep_cli(args: &MonteCarloArgs) -> anyhow::Result<()> {
             get(rep, "nees_rot", false),
             get(rep, "pixel_sigma_px", true),
             rep.failures.len()
-        );
+        )?;
     }
-    if let Some(p) = &args.json {
-        std::fs::write(p, serde_json::to_string_pretty(&results)? + "\n")
-            .with_context(|| format!("writing {}", p.display()))?;
-    }
+    args.json.write(&results)?;
     Ok(())
 }

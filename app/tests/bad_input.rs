@@ -18,15 +18,7 @@ fn simulated(name: &str) -> (PathBuf, PathBuf) {
     (dir, data)
 }
 
-fn run(data: &Path, out: &Path) -> std::process::Output {
-    isfm(&[
-        "run",
-        "--dataset",
-        data.to_str().expect("utf-8 path"),
-        "--out",
-        out.to_str().expect("utf-8 path"),
-    ])
-}
+use common::run_into as run;
 
 #[test]
 fn a_features_file_of_the_wrong_shape_stops_the_run_and_says_where() {

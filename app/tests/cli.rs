@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{isfm, simulate};
+use common::{isfm, run_into, simulate};
 
 #[test]
 fn help_lists_the_subcommands() {
@@ -31,13 +31,7 @@ fn a_run_with_ground_truth_writes_the_samples_its_nees_averages() {
     let data = dir.join("data");
     let out = dir.join("out");
     simulate(&data, "3", "3");
-    let run = isfm(&[
-        "run",
-        "--dataset",
-        data.to_str().expect("utf-8 path"),
-        "--out",
-        out.to_str().expect("utf-8 path"),
-    ]);
+    let run = run_into(&data, &out);
     assert!(
         run.status.success(),
         "{}",
@@ -127,4 +121,65 @@ fn completions_name_every_subcommand_and_refuse_an_unknown_shell() {
         assert!(script.contains(sub), "{sub} missing from the bash script");
     }
     assert_eq!(isfm(&["completions", "tcsh"]).status.code(), Some(2));
+}
+
+/// One `--json` convention: alone, the report as JSON on stdout and
+/// nothing else there; with FILE, the JSON in FILE and the table on
+/// stdout as without the flag. The same on `eval` and `montecarlo`.
+#[test]
+fn json_alone_is_stdout_json_and_json_file_keeps_the_table() {
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let data = dir.path().join("data");
+    let out = dir.path().join("out");
+    simulate(&data, "3", "4");
+    let run = run_into(&data, &out);
+    assert!(run.status.success(), "{}", common::text(&run.stderr));
+    let gt = out.join("groundtruth.tum");
+    let est = out.join("trajectory.tum");
+    let eval = [
+        "eval",
+        "--gt",
+        gt.to_str().expect("utf-8 path"),
+        "--est",
+        est.to_str().expect("utf-8 path"),
+    ];
+    let file = dir.path().join("eval.json");
+    let mc_file = dir.path().join("mc.json");
+    let mc = [
+        "montecarlo",
+        "--trials",
+        "1",
+        "--duration",
+        "3",
+        "--first-seed",
+        "4",
+    ];
+    for (args, key, table_word) in [(&eval[..], "ate", "pairs"), (&mc[..], "stats", "median")] {
+        let target = if args[0] == "eval" { &file } else { &mc_file };
+        let alone = isfm(&[args, &["--json"]].concat());
+        assert!(alone.status.success(), "{}", common::text(&alone.stderr));
+        let v: serde_json::Value =
+            serde_json::from_slice(&alone.stdout).expect("stdout is JSON and only JSON");
+        assert!(
+            v.get(key).is_some(),
+            "{} --json: no `{key}` in {v}",
+            args[0]
+        );
+
+        let with_file = isfm(&[args, &["--json", target.to_str().expect("utf-8 path")]].concat());
+        assert!(
+            with_file.status.success(),
+            "{}",
+            common::text(&with_file.stderr)
+        );
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(target).expect("the JSON file")).expect("JSON");
+        assert!(v.get(key).is_some(), "{} --json FILE: no `{key}`", args[0]);
+        let table = common::text(&with_file.stdout);
+        assert!(
+            table.contains(table_word),
+            "{} --json FILE: no table:\n{table}",
+            args[0]
+        );
+    }
 }

@@ -60,3 +60,14 @@ pub fn real_data(name: &str, test: &str) -> Option<PathBuf> {
         None
     }
 }
+
+/// `isfm run` over `data` into `out`.
+pub fn run_into(data: &Path, out: &Path) -> std::process::Output {
+    isfm(&[
+        "run",
+        "--dataset",
+        data.to_str().expect("utf-8 path"),
+        "--out",
+        out.to_str().expect("utf-8 path"),
+    ])
+}

@@ -290,3 +290,52 @@ mod tests {
         assert!(Cli::try_parse_from(["x", "--no-multicast-scouting", "--scouting", "on"]).is_err());
     }
 }
+
+/// `--json [FILE]`, the one JSON convention of every command that prints
+/// a report (`eval`, `montecarlo`): `--json` alone prints the report as
+/// JSON on stdout in place of its table (the table goes to stderr, so a
+/// pipe gets JSON only); `--json FILE` writes the JSON into FILE and
+/// prints the table as without it.
+#[derive(clap::Args, Debug, Clone, Default, PartialEq)]
+pub struct JsonArgs {
+    /// The report as JSON: on stdout instead of the table (`--json`), or
+    /// into FILE with the table still printed (`--json FILE`).
+    #[arg(long, value_name = "FILE", num_args = 0..=1)]
+    pub json: Option<Option<PathBuf>>,
+}
+
+impl JsonArgs {
+    /// Whether stdout carries the JSON, so that the table must not.
+    pub fn on_stdout(&self) -> bool {
+        matches!(self.json, Some(None))
+    }
+
+    /// Writes `report` where the flag says (nothing without it). A closed
+    /// pipe (`| head`) is not an error.
+    pub fn write<T: serde::Serialize>(&self, report: &T) -> anyhow::Result<()> {
+        use anyhow::Context;
+        use std::io::Write;
+        let Some(target) = &self.json else {
+            return Ok(());
+        };
+        let text = serde_json::to_string_pretty(report)? + "\n";
+        match target {
+            Some(path) => {
+                std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+            }
+            None => match std::io::stdout().lock().write_all(text.as_bytes()) {
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+                r => r.context("writing the JSON report"),
+            },
+        }
+    }
+
+    /// Where the table goes: stdout, or stderr when stdout has the JSON.
+    pub fn table(&self) -> Box<dyn std::io::Write> {
+        if self.on_stdout() {
+            Box::new(std::io::stderr())
+        } else {
+            Box::new(std::io::stdout())
+        }
+    }
+}

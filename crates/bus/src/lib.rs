@@ -31,7 +31,7 @@ pub mod sequence;
 mod shutdown;
 pub mod testing;
 
-pub use args::{Mode, OnOff, ZenohArgs};
+pub use args::{JsonArgs, Mode, OnOff, ZenohArgs};
 pub use cache::PublicationCache;
 pub use drain::{Behind, Drain, DrainWatch};
 pub use events::{Event, Events};

@@ -42,9 +42,10 @@ pub struct EvalArgs {
     /// RPE spacing in metres of path instead (evo's `--delta_unit m`).
     #[arg(long)]
     pub delta_m: Option<f64>,
-    /// Print JSON instead of tables.
-    #[arg(long)]
-    pub json: bool,
+    /// `--json`: the report as JSON on stdout instead of the table;
+    /// `--json FILE`: into FILE as well as the table.
+    #[command(flatten)]
+    pub json: isfm_bus::JsonArgs,
     /// Exit with an error (after the report) when the ATE's translation
     /// RMSE is larger than this, m: a gate for scripts and CI.
     #[arg(long, value_name = "M")]
@@ -179,16 +180,16 @@ pub fn format_report(r: &EvalReport) -> String {
 pub fn run_cli(args: EvalArgs) -> anyhow::Result<()> {
     use std::io::Write;
     let report = evaluate(&args)?;
-    let text = if args.json {
-        serde_json::to_string_pretty(&report)? + "\n"
-    } else {
-        format_report(&report)
-    };
-    match std::io::stdout().lock().write_all(text.as_bytes()) {
+    match args
+        .json
+        .table()
+        .write_all(format_report(&report).as_bytes())
+    {
         // `isfm eval … | head` closing the pipe early is not an error.
         Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {}
         r => r.context("writing the report")?,
     }
+    args.json.write(&report)?;
     if let Some(max) = args.max_ate {
         let rmse = report.ate.translation_m.rmse;
         // A NaN RMSE fails the gate too.

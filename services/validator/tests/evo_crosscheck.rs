@@ -209,7 +209,7 @@ fn eval_command_reports_the_evo_figures() {
         offset: 0.0,
         delta: 1,
         delta_m: None,
-        json: true,
+        json: isfm_bus::JsonArgs { json: Some(None) },
         max_ate: None,
     };
     let report = evaluate(&args).unwrap();
