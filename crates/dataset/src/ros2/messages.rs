@@ -176,6 +176,14 @@ impl Image {
         let is_bigendian = r.u8("is_bigendian")?;
         let step = r.u32("step")?;
         let data = r.bytes("data")?;
+        // An image of no pixels is nothing to track, and one of 0 × 2³²
+        // rows of no bytes adds up (`0 = 0 × h`) while its conversion
+        // would walk four billion empty rows (found by `decode_ros2`).
+        if width == 0 || height == 0 {
+            return Err(CdrError::Invalid(format!(
+                "an image of {width} × {height} pixels holds nothing"
+            )));
+        }
         let need = u64::from(step) * u64::from(height);
         if data.len() as u64 != need {
             return Err(CdrError::Invalid(format!(
@@ -396,6 +404,13 @@ mod tests {
         let bayer = Image::decode(&image_payload("bayer_rggb8", 1, 1, 1, &[0])).expect("decodes");
         let e = bayer.gray8().expect_err("bayer").to_string();
         assert!(e.contains("bayer_rggb8") && e.contains("mono8"), "{e}");
+        // No pixels: refused at once, not walked row by empty row.
+        for (w, h, step) in [(0, u32::MAX, 0), (4, 0, 4), (0, 0, 0)] {
+            let e = Image::decode(&image_payload("mono8", w, h, step, &[]))
+                .expect_err("an empty image")
+                .to_string();
+            assert!(e.contains("holds nothing"), "{e}");
+        }
         let p = image_payload("mono8", 3, 1, 3, &[1, 2, 3]);
         for cut in 0..p.len() {
             assert!(Image::decode(&p[..cut]).is_err(), "cut at {cut}");
