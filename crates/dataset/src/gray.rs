@@ -4,9 +4,9 @@
 //! the same picture gives the same pixels.
 //!
 //! The decoders are the Rust `image` crate's, not OpenCV's `imgcodecs`:
-//! that module links GDAL and with it some 120 shared libraries, which
-//! took 90 ms to load at every start of every isfm command, and which a
-//! vehicle would otherwise have to carry. Conversions follow OpenCV's
+//! that module links GDAL and with it over a hundred shared libraries,
+//! loaded at every start of every isfm command (commit 01273fe measured
+//! the cost), and which a vehicle would otherwise have to carry. Conversions follow OpenCV's
 //! `IMREAD_GRAYSCALE`: 16-bit grey keeps its high byte, colour is
 //! [`luma_bt601`].
 
