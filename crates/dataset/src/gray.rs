@@ -5,8 +5,9 @@
 //!
 //! The decoders are the Rust `image` crate's, not OpenCV's `imgcodecs`:
 //! that module links GDAL and with it over a hundred shared libraries,
-//! loaded at every start of every isfm command (commit 01273fe measured
-//! the cost), and which a vehicle would otherwise have to carry. Conversions follow OpenCV's
+//! loaded at every start of every isfm command (the cost is in
+//! `docs/experiments.md`, "imgcodecs at start-up"), and which a vehicle
+//! would otherwise have to carry. Conversions follow OpenCV's
 //! `IMREAD_GRAYSCALE`: 16-bit grey keeps its high byte, colour is
 //! [`luma_bt601`].
 
