@@ -319,6 +319,11 @@ pub struct CameraOptions {
     /// second-order filter's terms
     /// ([`crate::update::camera::observation`]).
     pub depth_second_order: bool,
+    /// With `depth_second_order`, integrate the log-depth by Gauss–Hermite
+    /// quadrature (five points along it, the rest of the state moved with
+    /// it) instead of the second-order Taylor terms
+    /// ([`crate::update::camera::depth`]).
+    pub depth_sigma_points: bool,
 }
 
 impl Default for CameraOptions {
@@ -333,6 +338,7 @@ impl Default for CameraOptions {
             inlier_gate_below_updates: 10,
             max_consecutive_rejections: 3,
             depth_second_order: true,
+            depth_sigma_points: false,
         }
     }
 }

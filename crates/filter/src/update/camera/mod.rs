@@ -14,6 +14,7 @@
 //! 5. Each point's run of rejections is kept: one that keeps failing is
 //!    dropped by the point management ([`crate::features`]).
 
+pub(crate) mod depth;
 pub mod observation;
 
 use crate::filter::Filter;

@@ -4,6 +4,7 @@
 //! needs (`P·Hᵀ`, `S`), arranged so that nearly all of their work is one
 //! `gemm`.
 
+use super::depth;
 use crate::filter::Filter;
 use crate::model::{first_estimate_blocks, predict_point, PointPrediction};
 use crate::so3::exp;
@@ -158,7 +159,7 @@ impl Filter {
                 *col = a + c;
             }
         }
-        let h = obs_rows(&pred, ab.is_some(), &omega, &vel);
+        let mut h = obs_rows(&pred, ab.is_some(), &omega, &vel);
         let mut innovation = z - pred.h;
         let mut extra = Matrix2::zeros();
         let var_rho = self.state.cov.get(j + 2, j + 2);
@@ -166,61 +167,34 @@ impl Filter {
             && pt.first.is_none()
             && var_rho > self.cfg.points.first_estimate_log_depth_sigma.powi(2)
         {
-            // The Gaussian second-order terms of the depth. The
-            // projection depends on the baseline times the inverse depth:
-            // near zero estimated baseline, and while both are uncertain,
-            // the linearisation finds depth information that is not there
-            // (at a start from rest, with the velocity known to about
-            // 1 m/s, a few frames made the points' depths look known at
-            // the prior's value, and the filter then measured the speed
-            // by that wrong scale). Expanding to second order in
-            // the log-depth adds, for the rows a, b of this observation,
-            // `σ²_ρ·mₐᵀPm_b + (mₐᵀP·ρ)(m_bᵀP·ρ) + σ²_ρ·(h″ₐ·m_bᵀP·ρ +
-            // h″_b·mₐᵀP·ρ) + ½h″ₐh″_bσ⁴_ρ` to `S`
-            // (mₐ the mixed derivatives of row a by ρ and the other
-            // columns, h″ₐ its second derivative by ρ), and
-            // `mₐᵀP·ρ + ½h″ₐσ²_ρ` to the predicted measurement.
-            const EPS: f64 = 1e-3;
-            let at = |rho: f64| predict_point(&r, &p, &r_bc, &p_bc, &anchor, &y0, rho);
-            if let (Some(up), Some(down)) = (at(rho + EPS), at(rho - EPS)) {
-                let hu = obs_rows(&up, ab.is_some(), &omega, &vel);
-                let hd = obs_rows(&down, ab.is_some(), &omega, &vel);
-                let used = if ab.is_some() {
-                    OBS_COLS
-                } else {
-                    OBS_COLS_NO_CLONE
-                };
-                let mut mp_rho = [0.0; 2];
-                let mut m = [[0.0; OBS_COLS]; 2];
-                for row in 0..2 {
-                    for c in 0..used {
-                        if c != OBS_RHO {
-                            m[row][c] = (hu[row][c] - hd[row][c]) / (2.0 * EPS);
-                        }
-                    }
-                    mp_rho[row] = (0..used)
-                        .map(|c| m[row][c] * self.state.cov.get(cols[c], j + 2))
-                        .sum();
+            let at = depth::At {
+                r,
+                p,
+                r_bc,
+                p_bc,
+                anchor,
+                y0,
+                rho,
+                with_clone: ab.is_some(),
+                omega,
+                velocity: vel,
+            };
+            let used = at.used();
+            let mut local = [[0.0; OBS_COLS]; OBS_COLS];
+            for a in 0..used {
+                for b in 0..used {
+                    local[a][b] = self.state.cov.get(cols[a], cols[b]);
                 }
-                let h2 = (up.h - 2.0 * pred.h + down.h) / (EPS * EPS);
-                let mut pm = [[0.0; OBS_COLS]; 2];
-                for row in 0..2 {
-                    for a in 0..used {
-                        pm[row][a] = (0..used)
-                            .map(|c| self.state.cov.get(cols[a], cols[c]) * m[row][c])
-                            .sum();
-                    }
+            }
+            if self.cfg.camera.depth_sigma_points {
+                if let Some(sp) = depth::sigma_points(&at, &local) {
+                    h = sp.h;
+                    innovation = z - sp.mean;
+                    extra = sp.extra;
                 }
-                for a in 0..2 {
-                    for b in 0..2 {
-                        let mpm: f64 = (0..used).map(|c| m[a][c] * pm[b][c]).sum();
-                        extra[(a, b)] = var_rho * mpm
-                            + mp_rho[a] * mp_rho[b]
-                            + var_rho * (h2[a] * mp_rho[b] + h2[b] * mp_rho[a])
-                            + 0.5 * h2[a] * h2[b] * var_rho * var_rho;
-                    }
-                    innovation[a] -= mp_rho[a] + 0.5 * h2[a] * var_rho;
-                }
+            } else if let Some((shift, more)) = depth::taylor(&at, &pred, &local) {
+                innovation -= shift;
+                extra = more;
             }
         }
         Some(Obs {
