@@ -29,6 +29,7 @@ mod pubsub;
 pub mod router;
 pub mod sequence;
 mod shutdown;
+mod state_file;
 pub mod testing;
 
 pub use args::{JsonArgs, Mode, OnOff, ZenohArgs};
@@ -47,6 +48,7 @@ pub use pubsub::{
 pub type CallbackSubscriber = zenoh::pubsub::Subscriber<()>;
 pub use sequence::{Sequence, SequenceGaps};
 pub use shutdown::{Shutdown, ShutdownTrigger};
+pub use state_file::StateFile;
 pub use zenoh::Session;
 
 use std::path::PathBuf;

@@ -33,8 +33,7 @@ pub const PERIOD_NS: i64 = 50_000_000;
 /// The checkpoint file of a running estimator.
 #[derive(Clone, Debug)]
 pub struct Checkpoint {
-    path: PathBuf,
-    failed: bool,
+    file: isfm_bus::StateFile,
     last_ns: Option<i64>,
 }
 
@@ -42,8 +41,7 @@ impl Checkpoint {
     /// Checkpoints to `path`.
     pub fn new(path: PathBuf) -> Checkpoint {
         Checkpoint {
-            path,
-            failed: false,
+            file: isfm_bus::StateFile::new(path),
             last_ns: None,
         }
     }
@@ -54,26 +52,16 @@ impl Checkpoint {
             .is_none_or(|t| stamp_ns.saturating_sub(t) >= PERIOD_NS)
     }
 
-    /// Replaces the file with `est`; a failure is logged once and the
+    /// Replaces the file with `est`; a failure is logged and the
     /// estimator goes on.
     pub fn write(&mut self, est: &StateEstimate) {
         self.last_ns = Some(est.stamp_ns);
-        let result = isfm_proto::encode(0, est)
-            .map_err(|e| e.to_string())
-            .and_then(|bytes| {
-                let tmp = self.path.with_extension("tmp");
-                std::fs::write(&tmp, bytes)
-                    .and_then(|()| std::fs::rename(&tmp, &self.path))
-                    .map_err(|e| e.to_string())
-            });
-        match result {
-            Ok(()) => self.failed = false,
-            Err(e) if !self.failed => {
-                self.failed = true;
-                tracing::warn!(file = %self.path.display(), error = %e,
-                    "cannot write the checkpoint (logged until it works again)");
+        match isfm_proto::encode(0, est) {
+            Ok(bytes) => {
+                // Logged by the file; the estimator runs on without it.
+                let _ = self.file.replace(&bytes);
             }
-            Err(_) => {}
+            Err(e) => tracing::warn!(error = %e, "cannot encode the checkpoint"),
         }
     }
 }
