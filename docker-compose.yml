@@ -46,6 +46,15 @@ volumes:
   # The estimator's checkpoint: a restarted estimator container resumes
   # from it (`docker-compose restart estimator`); `down -v` forgets it.
   estimator-state:
+  # How far imu-ingest has published (`--resume`): a restarted ingest
+  # goes on after it instead of sending the dataset from its start again.
+  imu-ingest-state:
+  # The validator's running sums (`--resume`): a restarted validator goes
+  # on with the run's metrics instead of starting them over. An `up`
+  # after a finished run without `down -v` finds these files: the ingest
+  # then publishes nothing and says so (the validator sees the new run's
+  # time start over and starts afresh).
+  validator-state:
 
 services:
   router:
@@ -106,9 +115,10 @@ services:
     profiles: [dataset]
     command: >-
       imu-ingest /data --wait-for-subscriber 30 ${ISFM_IMU_WINDOW:-}
+      --resume /state/imu-ingest.resume
       --mode client --connect tcp/router:7447
     networks: [vehicle]
-    volumes: ["${ISFM_DATASET:-./no-dataset-given}:/data:ro"]
+    volumes: ["imu-ingest-state:/state", "${ISFM_DATASET:-./no-dataset-given}:/data:ro"]
     depends_on: [estimator-dataset, logger, validator, tracker]
 
   tracker:
@@ -134,6 +144,9 @@ services:
 
   validator:
     <<: *isfm
-    command: validator --mode client --connect tcp/router:7447
+    command: >-
+      validator --resume /state/validator.resume
+      --mode client --connect tcp/router:7447
     networks: [base]
+    volumes: ["validator-state:/state"]
     depends_on: [router]

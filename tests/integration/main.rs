@@ -16,4 +16,5 @@ mod partition;
 mod pipeline;
 mod realdata;
 mod replay;
+mod restart;
 mod router;

@@ -27,6 +27,12 @@ pub struct ImuIngestArgs {
     /// Publish only the samples stamped at or before this time, ns.
     #[arg(long, value_name = "NS", allow_negative_numbers = true)]
     pub end_ns: Option<i64>,
+    /// Note in FILE how far the ingest has published (every 50 ms of
+    /// sensor time), and go on after the stamp in it when it is there: a
+    /// restarted ingest resumes where the killed one stopped instead of
+    /// sending the estimator the source from its start again.
+    #[arg(long, value_name = "FILE")]
+    pub resume: Option<PathBuf>,
     /// How to reach the bus.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -50,6 +56,7 @@ impl ImuIngestArgs {
             drain_timeout: self.pacing.drain_timeout()?,
             start_ns: self.start_ns,
             end_ns: self.end_ns,
+            resume: self.resume.clone(),
         })
     }
 }

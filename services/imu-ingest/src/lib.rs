@@ -18,10 +18,15 @@
 //!
 //! An optional time window ([`IngestConfig::start_ns`], `end_ns`) keeps
 //! only the samples inside it; the others are simply not part of the run.
+//!
+//! A restart reads the source from its start again, unless a resume file
+//! ([`IngestConfig::resume`], `--resume FILE`) says how far the killed
+//! process had got: then it goes on from there ([`resume`]).
 #![deny(missing_docs)]
 
 mod check;
 mod cli;
+pub mod resume;
 
 pub use check::{ImuChecker, Verdict};
 pub use cli::{run_cli, ImuIngestArgs};
@@ -61,6 +66,10 @@ pub struct IngestConfig {
     /// handled the last sample, giving up on one that has not moved for
     /// this long ([`isfm_bus::Drain`]); `None` closes at once.
     pub drain_timeout: Option<Duration>,
+    /// Where the ingest notes how far it has published, and, when the
+    /// file is there at the start, after which stamp it goes on
+    /// ([`resume`]); `None`: from the start of the source.
+    pub resume: Option<PathBuf>,
 }
 
 impl IngestConfig {
@@ -156,11 +165,28 @@ pub async fn run(
     // images of a short EuRoC excerpt whose IMU file is the whole flight).
     // Samples outside it are not part of the run: not received, not
     // counted as bad.
+    let resumed_ns = match &config.resume {
+        Some(p) => resume::read(p).map_err(IngestError::Config)?,
+        None => None,
+    };
     let samples: Vec<ImuSample> = loaded
         .rows
         .into_iter()
         .filter(|s| config.in_window(s.stamp_ns))
+        .filter(|s| resumed_ns.is_none_or(|r| s.stamp_ns > r))
         .collect();
+    if let (Some(p), Some(r)) = (&config.resume, resumed_ns) {
+        if samples.is_empty() {
+            // A finished run's file, or another source's: say so rather
+            // than end as if a run had been published.
+            tracing::warn!(file = %p.display(), after_ns = r,
+                "nothing in the source after the stamp in the resume file: nothing to \
+                 publish (delete the file to publish the source from its start)");
+        } else {
+            tracing::info!(file = %p.display(), after_ns = r, kept = samples.len(),
+                "resuming after the stamp in the resume file");
+        }
+    }
     if config.start_ns.is_some() || config.end_ns.is_some() {
         tracing::info!(
             start_ns = ?config.start_ns,
@@ -212,6 +238,7 @@ async fn publish(
     let mut last_stamp = i64::MIN;
     let mut checker = ImuChecker::new(config.max_gap);
     let mut pacer = Pacer::new(config.pacing);
+    let mut progress = config.resume.clone().map(resume::Progress::new);
     for sample in samples {
         if shutdown.is_shutdown() {
             return Ok(true);
@@ -245,8 +272,14 @@ async fn publish(
         publisher.put(sample).await?;
         counters.stamp(sample.stamp_ns);
         last_stamp = last_stamp.max(sample.stamp_ns);
+        if let Some(p) = &mut progress {
+            p.published(sample.stamp_ns);
+        }
     }
     counters.set_status("waiting for the consumers to drain");
     drain.finish(last_stamp).await;
+    if let (Some(p), Some(last)) = (&mut progress, samples.last()) {
+        p.finished(last.stamp_ns);
+    }
     Ok(false)
 }

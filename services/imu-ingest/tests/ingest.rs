@@ -66,6 +66,7 @@ async fn bad_samples_are_dropped_and_counted() {
         end_ns: None,
         // No service here publishes health to wait for.
         drain_timeout: None,
+        resume: None,
     };
     let report = tokio::time::timeout(
         T,
@@ -152,6 +153,7 @@ async fn a_time_window_keeps_only_the_samples_inside() {
         start_ns: Some(1_005_000_000),
         end_ns: Some(1_030_000_000),
         drain_timeout: None,
+        resume: None,
     };
     let report = tokio::time::timeout(
         T,
@@ -179,4 +181,87 @@ async fn a_time_window_keeps_only_the_samples_inside() {
     assert_eq!(count(&h.invalid, "implausible"), Some(1), "{h:?}");
     // 1.5 s is outside: no gap is counted.
     assert_eq!(count(&h.dropped, "time_gap"), None, "{h:?}");
+}
+
+/// `--resume FILE`: a run started on a resume file publishes only what
+/// comes after its stamp, and one that reached the source's end leaves the
+/// last stamp in it, so that a third start publishes nothing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_resume_file_skips_what_was_published() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("data.csv");
+    // 200 Hz for a second: the file is written as the run goes.
+    let mut text = String::from(CSV.lines().next().unwrap());
+    text.push('\n');
+    for i in 0..200i64 {
+        text.push_str(&format!(
+            "{},0,0,0,0,0,9.81\n",
+            1_000_000_000 + i * 5_000_000
+        ));
+    }
+    std::fs::write(&csv, text).unwrap();
+    let resume = dir.path().join("ingest.resume");
+    std::fs::write(&resume, "1500000000\n").unwrap();
+
+    let ep = free_endpoint().unwrap();
+    let open = |listen: Vec<String>, connect: Vec<String>| async move {
+        tokio::time::timeout(
+            T,
+            isfm_bus::open(&ZenohArgs::loopback_peer(&listen, &connect)),
+        )
+        .await
+        .expect("open in time")
+        .expect("open")
+    };
+    let ingest_session = open(vec![ep.clone()], vec![]).await;
+    let test_session = open(vec![], vec![ep]).await;
+    let v = VehicleId::new("ingest-resume-test").unwrap();
+    let counters = HealthCounters::new("test");
+    let mut imu = TypedSubscriber::<ImuSample>::new(&test_session, topics::imu(&v), &counters)
+        .await
+        .unwrap();
+    let config = IngestConfig {
+        vehicle: v.clone(),
+        source: csv,
+        pacing: Pacing::FlatOut,
+        max_gap: Duration::from_millis(50),
+        wait_for_subscriber: Some(T),
+        start_ns: None,
+        end_ns: None,
+        drain_timeout: None,
+        resume: Some(resume.clone()),
+    };
+    let run = |config: IngestConfig| {
+        let session = &ingest_session;
+        async move {
+            tokio::time::timeout(T, isfm_imu_ingest::run(session, config, Shutdown::never()))
+                .await
+                .expect("ingest in time")
+                .expect("ingest")
+        }
+    };
+    let report = run(config.clone()).await;
+    // 1.505 s to 1.995 s.
+    assert_eq!(report.published, 99, "{report:?}");
+    let first = tokio::time::timeout(T, imu.recv()).await.unwrap().unwrap();
+    assert_eq!(first.payload.stamp_ns, 1_505_000_000);
+    assert_eq!(
+        isfm_imu_ingest::resume::read(&resume),
+        Ok(Some(1_995_000_000))
+    );
+    let again = run(config.clone()).await;
+    assert_eq!(again.published, 0, "{again:?}");
+    assert!(!again.interrupted);
+
+    // Not a stamp: refused, the file left as it was.
+    std::fs::write(&resume, "garbage\n").unwrap();
+    let err = tokio::time::timeout(
+        T,
+        isfm_imu_ingest::run(&ingest_session, config, Shutdown::never()),
+    )
+    .await
+    .expect("in time")
+    .unwrap_err();
+    assert!(err.to_string().contains("holds no stamp"), "{err}");
+    assert_eq!(std::fs::read_to_string(&resume).unwrap(), "garbage\n");
 }

@@ -217,6 +217,14 @@ pub struct ValidatorArgs {
     /// Largest ground-truth gap interpolated across, ms.
     #[arg(long, default_value_t = 100.0, value_name = "MS")]
     pub max_gt_gap_ms: f64,
+    /// Keep the running sums of the metrics in FILE (replaced with each
+    /// metrics message), and go on from the ones in it when it is there: a
+    /// restarted validator goes on with the run's metrics, in the relation
+    /// of the two worlds taken at the run's start, instead of starting
+    /// them over from its own first pair (which hides the drift so far).
+    /// Not with `--live` (yet): refused there rather than ignored.
+    #[arg(long, value_name = "FILE", conflicts_with = "live")]
+    pub resume: Option<PathBuf>,
     /// How to reach the bus.
     #[command(flatten)]
     pub zenoh: isfm_bus::ZenohArgs,
@@ -259,7 +267,8 @@ impl ValidatorArgs {
 /// ctrl-c.
 pub fn run_validator(args: ValidatorArgs) -> anyhow::Result<()> {
     let config = args.config()?;
+    let resume = args.resume.clone();
     isfm_bus::run_cli(&args.zenoh, "validator", |session, shutdown| async move {
-        crate::service::run(&session, config, shutdown).await
+        crate::service::run_with_resume(&session, config, resume, shutdown).await
     })
 }

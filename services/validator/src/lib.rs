@@ -35,7 +35,7 @@ pub use associate::{associate, matching_time_indices};
 pub use consistency::{
     block_nees, calib_errors, gravity_dir_err_deg, nees, pose_error, rotation_error_deg, PoseError,
 };
-pub use running::{RunningConfig, RunningCounters, RunningMetrics};
-pub use service::{run, ValidatorConfig, ValidatorError, ValidatorReport};
+pub use running::{Checkpoint, RunningConfig, RunningCounters, RunningMetrics};
+pub use service::{run, run_with_resume, ValidatorConfig, ValidatorError, ValidatorReport};
 pub use stats::ErrorStats;
 pub use trajectory::{ate, rpe, Associated, AteResult, EvalError, RpeDelta, RpeResult};

@@ -35,6 +35,22 @@
 //! needs every orientation again, so it is computed over a stored sample of
 //! pairs, at most one per [`RunningConfig::rotation_sample_ns`].
 //!
+//! ## Resuming
+//!
+//! A restarted validator has none of the above: nothing on the bus holds
+//! the ground truth of the run's start, so the relation it would take at
+//! its own first pair absorbs the drift so far, and its NEES would then
+//! measure the error since the restart against the covariance of the
+//! whole run (measured: a position NEES of 0.84 after a restart 5 s into
+//! a run where it read 4.98 before). [`RunningMetrics::checkpoint`] is what a new process
+//! needs to go on as if it had not stopped: the relation of the two
+//! worlds and every running sum, O(1) in the run's length.
+//! [`RunningMetrics::resume`] takes it back; what is not in it is the
+//! stored sample of orientations, so that after a resume the orientation
+//! RMSE is over the pairs since (under the alignment of all of them).
+//! Pairs made between the last checkpoint and the kill, and states
+//! published while no validator ran, are in no sum.
+//!
 //! ## Consistency
 //!
 //! NEES of position and orientation use the state's covariance blocks at
@@ -50,6 +66,7 @@ use crate::consistency::{
 use isfm_proto::state::cov_index;
 use isfm_proto::{GroundTruth, Metrics, StateEstimate};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
 /// Settings of [`RunningMetrics`].
@@ -89,7 +106,7 @@ impl Default for RunningConfig {
 }
 
 /// Counts of what [`RunningMetrics`] could not use.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RunningCounters {
     /// States paired with ground truth.
     pub pairs: u64,
@@ -113,7 +130,7 @@ struct GtSample {
 
 /// Running sums for the position ATE under Umeyama SE(3) alignment,
 /// updated with Welford's method so that large coordinates do not cancel.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 struct AlignedAte {
     n: f64,
     mean_est: Vector3<f64>,
@@ -162,7 +179,7 @@ impl AlignedAte {
 
 /// The running mean of a NEES, and how many samples had no usable
 /// covariance.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 struct MeanNees {
     sum: f64,
     count: u64,
@@ -214,7 +231,102 @@ pub struct RunningMetrics {
     last_gravity_err_deg: Option<f64>,
 }
 
+/// What a restarted validator goes on from ([`RunningMetrics::checkpoint`]);
+/// see the module documentation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// The stamp of the newest state paired, ns.
+    pub newest_stamp_ns: i64,
+    /// The relation of the two worlds, taken at the run's first pair.
+    pub world_from_estimator_world: Isometry3<f64>,
+    counters: RunningCounters,
+    unaligned_sse: f64,
+    aligned: AlignedAte,
+    nees_pos: MeanNees,
+    nees_rot: MeanNees,
+    last_position_error_m: Option<f64>,
+    last_calib: Option<(f64, f64)>,
+    last_gravity_err_deg: Option<f64>,
+}
+
+impl Checkpoint {
+    /// The pairs its sums are of.
+    pub fn pairs(&self) -> u64 {
+        self.counters.pairs
+    }
+
+    /// Whether every figure in it is one a run could have produced (a
+    /// file read back is outside input).
+    pub fn is_plausible(&self) -> bool {
+        let w = &self.world_from_estimator_world;
+        let q = w.rotation.quaternion();
+        let finite = |xs: &[f64]| xs.iter().all(|x| x.is_finite());
+        let opt = |x: Option<f64>| x.is_none_or(|v| v.is_finite() && v >= 0.0);
+        let a = &self.aligned;
+        let nees_ok = |m: &MeanNees| m.sum.is_finite() && m.sum >= 0.0;
+        finite(w.translation.vector.as_slice())
+            && finite(q.coords.as_slice())
+            && (q.norm() - 1.0).abs() < 1e-6
+            && self.counters.pairs > 0
+            && a.n.is_finite()
+            && a.n >= 1.0
+            && finite(a.mean_est.as_slice())
+            && finite(a.mean_gt.as_slice())
+            && finite(a.co.as_slice())
+            && finite(&[a.s_est, a.s_gt, self.unaligned_sse])
+            && a.s_est >= 0.0
+            && a.s_gt >= 0.0
+            && self.unaligned_sse >= 0.0
+            && nees_ok(&self.nees_pos)
+            && nees_ok(&self.nees_rot)
+            && opt(self.last_position_error_m)
+            && opt(self.last_gravity_err_deg)
+            && opt(self.last_calib.map(|c| c.0))
+            && opt(self.last_calib.map(|c| c.1))
+    }
+}
+
 impl RunningMetrics {
+    /// What a new process needs to go on with these metrics, once the
+    /// first pair is made.
+    pub fn checkpoint(&self) -> Option<Checkpoint> {
+        Some(Checkpoint {
+            newest_stamp_ns: self.newest_stamp_ns?,
+            world_from_estimator_world: self.world_from_estimator_world?,
+            counters: self.counters(),
+            unaligned_sse: self.unaligned_sse,
+            aligned: self.aligned,
+            nees_pos: self.nees_pos,
+            nees_rot: self.nees_rot,
+            last_position_error_m: self.last_position_error_m,
+            last_calib: self.last_calib,
+            last_gravity_err_deg: self.last_gravity_err_deg,
+        })
+    }
+
+    /// Metrics that go on from `checkpoint`, with `config`: the states
+    /// that come next are compared in the checkpoint's relation of the
+    /// two worlds, and added to its sums.
+    pub fn resume(config: RunningConfig, checkpoint: &Checkpoint) -> RunningMetrics {
+        let c = checkpoint;
+        let mut m = RunningMetrics::new(config);
+        let w = &c.world_from_estimator_world;
+        m.world_from_estimator_world = Some(Isometry3::from_parts(
+            w.translation,
+            UnitQuaternion::new_normalize(*w.rotation.quaternion()),
+        ));
+        m.newest_stamp_ns = Some(c.newest_stamp_ns);
+        m.counters = c.counters;
+        m.unaligned_sse = c.unaligned_sse;
+        m.aligned = c.aligned;
+        m.nees_pos = c.nees_pos;
+        m.nees_rot = c.nees_rot;
+        m.last_position_error_m = c.last_position_error_m;
+        m.last_calib = c.last_calib;
+        m.last_gravity_err_deg = c.last_gravity_err_deg;
+        m
+    }
+
     /// Nothing compared yet.
     pub fn new(config: RunningConfig) -> RunningMetrics {
         RunningMetrics {

@@ -242,3 +242,60 @@ fn states_without_ground_truth_around_them_are_counted_not_paired() {
     let out = m.metrics();
     assert!(out.ate_rmse_m.is_some() && out.position_error_m.is_some());
 }
+
+/// A checkpoint taken half way and resumed (through its JSON, as the
+/// service keeps it) gives the metrics of a run that was never stopped:
+/// the same relation of the worlds, the same sums. Only the orientation
+/// RMSE, over the pairs stored since the resume, may differ.
+#[test]
+fn a_resumed_checkpoint_goes_on_as_if_never_stopped() {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let states: Vec<StateEstimate> = (0..400).map(|k| state(k * 10_000_000, &mut rng)).collect();
+    let feed = |m: &mut RunningMetrics, from: usize, to: usize| {
+        for (k, s) in states.iter().enumerate().take(to).skip(from) {
+            m.push_ground_truth(&ground_truth(s.stamp_ns));
+            if k + 1 < states.len() {
+                m.push_ground_truth(&ground_truth(s.stamp_ns + 5_000_000));
+            }
+            m.push_state(s);
+        }
+    };
+    let mut whole = RunningMetrics::new(config());
+    feed(&mut whole, 0, 400);
+
+    let mut killed = RunningMetrics::new(config());
+    assert!(
+        killed.checkpoint().is_none(),
+        "a checkpoint before any pair"
+    );
+    feed(&mut killed, 0, 200);
+    let c = killed.checkpoint().unwrap();
+    assert!(c.is_plausible());
+    assert_eq!(c.pairs(), 200);
+    let json = serde_json::to_string(&c).unwrap();
+    let read: isfm_validator::Checkpoint = serde_json::from_str(&json).unwrap();
+    let mut resumed = RunningMetrics::resume(config(), &read);
+    feed(&mut resumed, 200, 400);
+
+    let (a, b) = (whole.metrics(), resumed.metrics());
+    assert_eq!(a.pairs, b.pairs);
+    assert_eq!(a.stamp_ns, b.stamp_ns);
+    let close = |x: Option<f64>, y: Option<f64>| {
+        let (x, y) = (x.unwrap(), y.unwrap());
+        assert!((x - y).abs() <= 1e-9 * x.abs().max(1.0), "{x} vs {y}");
+    };
+    close(a.ate_rmse_m, b.ate_rmse_m);
+    close(a.position_error_m, b.position_error_m);
+    close(a.nees_pos, b.nees_pos);
+    close(a.nees_rot, b.nees_rot);
+    close(a.gravity_dir_err_deg, b.gravity_dir_err_deg);
+    close(a.calib_rot_err_deg, b.calib_rot_err_deg);
+    assert!(b.ate_rot_deg.is_some_and(f64::is_finite));
+    assert_eq!(whole.counters(), resumed.counters());
+
+    // A file whose figures no run gives is refused.
+    let mut bad: serde_json::Value = serde_json::from_str(&json).unwrap();
+    bad["unaligned_sse"] = serde_json::json!(-1.0);
+    let bad: isfm_validator::Checkpoint = serde_json::from_value(bad).unwrap();
+    assert!(!bad.is_plausible());
+}
