@@ -3,8 +3,8 @@
 //! rides out the death of its feature source.
 
 use crate::util::{
-    health_until, publish_sim, start_estimator, test_session, vehicle, within, write_dataset,
-    Service, WARM_UP,
+    ground_truth_poses, health_until, pose, publish_sim, start_estimator, test_session, vehicle,
+    within, write_dataset, Service, WARM_UP,
 };
 use isfm_bus::{HealthCounters, TypedSubscriber};
 use isfm_proto::state::cov_index;
@@ -27,10 +27,6 @@ async fn next(
         }
     })
     .await
-}
-
-fn pose(p: &isfm_proto::Pose) -> Isometry3<f64> {
-    p.to_nalgebra().expect("finite pose")
 }
 
 /// issue 6: a short simulated run end to end, checked against ground truth.
@@ -767,14 +763,7 @@ async fn a_restarted_feature_source_is_not_taken_for_its_old_tracks() {
     write_dataset(&data, "20", "6").await;
     let ds = isfm_dataset::Dataset::open(&data).expect("the simulated dataset");
     let frames = ds.read_features(0).expect("its features").rows;
-    let gt: HashMap<i64, Isometry3<f64>> = ds
-        .read_groundtruth()
-        .expect("its ground truth")
-        .expect("ground truth")
-        .rows
-        .iter()
-        .map(|g| (g.stamp_ns, pose(&g.world_from_body)))
-        .collect();
+    let gt = ground_truth_poses(&ds);
     let (session, ep) = test_session().await;
     let v = vehicle("feature-restart");
     let counters = HealthCounters::new("test");

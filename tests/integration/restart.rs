@@ -4,17 +4,11 @@
 //! arguments, as a supervisor would.
 
 use crate::util::{
-    count, health_of, health_until, publish_sim, start_estimator, test_session, vehicle, within,
-    write_dataset, Service, WARM_UP,
+    count, ground_truth_poses, health_of, health_until, pose, publish_sim, start_estimator,
+    test_session, vehicle, within, write_dataset, Service, WARM_UP,
 };
 use isfm_bus::{HealthCounters, TypedSubscriber};
 use isfm_proto::{topics, Health, ImuSample, Metrics, StateEstimate, StatusFlags};
-use nalgebra::Isometry3;
-use std::collections::HashMap;
-
-fn pose(p: &isfm_proto::Pose) -> Isometry3<f64> {
-    p.to_nalgebra().expect("finite pose")
-}
 
 /// What the test's own subscribers heard while it waited.
 #[derive(Default)]
@@ -79,14 +73,7 @@ async fn a_killed_imu_ingest_resumes_where_it_stopped() {
         .iter()
         .map(|s| s.stamp_ns)
         .collect();
-    let gt: HashMap<i64, Isometry3<f64>> = ds
-        .read_groundtruth()
-        .expect("its ground truth")
-        .expect("ground truth")
-        .rows
-        .iter()
-        .map(|g| (g.stamp_ns, pose(&g.world_from_body)))
-        .collect();
+    let gt = ground_truth_poses(&ds);
     let last_imu = *samples.last().expect("IMU samples");
 
     let (session, ep) = test_session().await;
@@ -352,14 +339,7 @@ async fn a_killed_validator_goes_on_with_the_runs_metrics() {
     let data = dir.path().join("sim");
     write_dataset(&data, "12", "13").await;
     let ds = isfm_dataset::Dataset::open(&data).expect("the simulated dataset");
-    let gt: HashMap<i64, Isometry3<f64>> = ds
-        .read_groundtruth()
-        .expect("its ground truth")
-        .expect("ground truth")
-        .rows
-        .iter()
-        .map(|g| (g.stamp_ns, pose(&g.world_from_body)))
-        .collect();
+    let gt = ground_truth_poses(&ds);
     let (session, ep) = test_session().await;
     let v = vehicle("validator-restart");
     let counters = HealthCounters::new("test");

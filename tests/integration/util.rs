@@ -289,3 +289,22 @@ pub fn publish_sim(
     let args = [&base[..], extra, &["--wait-for-subscriber", "20"]].concat();
     Service::start("sim", &args, ep, v)
 }
+
+/// A pose off the bus or out of a file, which the tests' own data makes
+/// finite.
+pub fn pose(p: &isfm_proto::Pose) -> nalgebra::Isometry3<f64> {
+    p.to_nalgebra().expect("finite pose")
+}
+
+/// A dataset's ground-truth poses by stamp.
+pub fn ground_truth_poses(
+    ds: &isfm_dataset::Dataset,
+) -> std::collections::HashMap<i64, nalgebra::Isometry3<f64>> {
+    ds.read_groundtruth()
+        .expect("its ground truth")
+        .expect("ground truth")
+        .rows
+        .iter()
+        .map(|g| (g.stamp_ns, pose(&g.world_from_body)))
+        .collect()
+}

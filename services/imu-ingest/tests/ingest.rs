@@ -24,12 +24,8 @@ const CSV: &str = "\
 1500000000,0,0,0,0,0,9.81
 ";
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn bad_samples_are_dropped_and_counted() {
-    let dir = tempfile::tempdir().unwrap();
-    let csv = dir.path().join("data.csv");
-    std::fs::write(&csv, CSV).unwrap();
-
+/// Two peers on loopback: the ingest's, listening, and the test's.
+async fn sessions() -> (isfm_bus::Session, isfm_bus::Session) {
     let ep = free_endpoint().unwrap();
     let open = |listen: Vec<String>, connect: Vec<String>| async move {
         tokio::time::timeout(
@@ -40,8 +36,18 @@ async fn bad_samples_are_dropped_and_counted() {
         .expect("open in time")
         .expect("open")
     };
-    let ingest_session = open(vec![ep.clone()], vec![]).await;
-    let test_session = open(vec![], vec![ep]).await;
+    let ingest = open(vec![ep.clone()], vec![]).await;
+    let test = open(vec![], vec![ep]).await;
+    (ingest, test)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_samples_are_dropped_and_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("data.csv");
+    std::fs::write(&csv, CSV).unwrap();
+
+    let (ingest_session, test_session) = sessions().await;
 
     let v = VehicleId::new("ingest-test").unwrap();
     let counters = HealthCounters::new("test");
@@ -126,18 +132,7 @@ async fn a_time_window_keeps_only_the_samples_inside() {
     let csv = dir.path().join("data.csv");
     std::fs::write(&csv, CSV).unwrap();
 
-    let ep = free_endpoint().unwrap();
-    let open = |listen: Vec<String>, connect: Vec<String>| async move {
-        tokio::time::timeout(
-            T,
-            isfm_bus::open(&ZenohArgs::loopback_peer(&listen, &connect)),
-        )
-        .await
-        .expect("open in time")
-        .expect("open")
-    };
-    let ingest_session = open(vec![ep.clone()], vec![]).await;
-    let test_session = open(vec![], vec![ep]).await;
+    let (ingest_session, test_session) = sessions().await;
 
     let v = VehicleId::new("ingest-window-test").unwrap();
     let counters = HealthCounters::new("test");
@@ -203,18 +198,7 @@ async fn a_resume_file_skips_what_was_published() {
     let resume = dir.path().join("ingest.resume");
     std::fs::write(&resume, "1500000000\n").unwrap();
 
-    let ep = free_endpoint().unwrap();
-    let open = |listen: Vec<String>, connect: Vec<String>| async move {
-        tokio::time::timeout(
-            T,
-            isfm_bus::open(&ZenohArgs::loopback_peer(&listen, &connect)),
-        )
-        .await
-        .expect("open in time")
-        .expect("open")
-    };
-    let ingest_session = open(vec![ep.clone()], vec![]).await;
-    let test_session = open(vec![], vec![ep]).await;
+    let (ingest_session, test_session) = sessions().await;
     let v = VehicleId::new("ingest-resume-test").unwrap();
     let counters = HealthCounters::new("test");
     let mut imu = TypedSubscriber::<ImuSample>::new(&test_session, topics::imu(&v), &counters)
