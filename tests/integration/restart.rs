@@ -281,12 +281,11 @@ async fn start_validator(
 /// and finite, the errors small (the run follows the truth within
 /// centimetres, its gravity within degrees) and, over a second of pairs
 /// or more, the NEES of the order of its ideal, 3 (over the first few
-/// pairs it is the mean of a handful of nearly zero errors: measured 0.04
-/// at 8 pairs). The rotation
-/// ATE only with `rotation`: over the first second or two of pairs the
-/// path is nearly a line, the alignment's rotation about it is anyone's,
-/// and the rotation ATE under it reads anything up to 180° (measured:
-/// 114° at 1.5 s), restart or not.
+/// pairs it is the mean of a handful of nearly zero errors, far below 3).
+/// The rotation ATE only with `rotation`: over the first second or two of
+/// pairs the path is nearly a line, the alignment's rotation about it is
+/// anyone's, and the rotation ATE under it reads anything up to 180°,
+/// restart or not.
 fn assert_sane(m: &Metrics, rotation: bool) {
     let get = |what: &str, x: Option<f64>| -> f64 {
         let x = x.unwrap_or_else(|| panic!("no {what} in {m:?}"));
@@ -298,9 +297,10 @@ fn assert_sane(m: &Metrics, rotation: bool) {
         assert!(get("rotation ATE", m.ate_rot_deg) < 1.0, "{m:?}");
     }
     assert!(get("position error", m.position_error_m) < 0.1, "{m:?}");
-    // Two seconds in, the filter's gravity is still settling (measured
-    // up to 1.03° there, with the validator never stopped): the bound is
-    // for a validator that computes the error wrongly, not for the filter.
+    // Two seconds in, the filter's gravity is still settling (past 1°
+    // there in a run where the validator was never stopped): the bound
+    // is for a validator that computes the error wrongly, not for the
+    // filter.
     assert!(get("gravity error", m.gravity_dir_err_deg) < 3.0, "{m:?}");
     assert!(
         get("mounting rotation error", m.calib_rot_err_deg) < 1.0,
@@ -330,8 +330,8 @@ fn assert_sane(m: &Metrics, rotation: bool) {
 /// pairs from 0 and took the relation of the two worlds at its own first
 /// pair, so that its errors were relative to the moment of the restart:
 /// the drift until then hidden, and its NEES that error against the
-/// covariance of the whole run (measured here: position / rotation NEES
-/// 4.98 / 3.76 at the kill, 0.84 / 1.15 at the end after the restart).
+/// covariance of the whole run (far below the run's own NEES; the
+/// figures: docs/experiments.md).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_validator_goes_on_with_the_runs_metrics() {
     let _machine = crate::util::sharing_the_machine().await;

@@ -4,8 +4,8 @@
 //! Read from the start again, a restarted ingest sends the estimator
 //! samples seconds old: the estimator takes the time going back for a
 //! source that started over and begins a new filter from nothing, while
-//! the tracker has gone on, so the new filter runs blind (measured: 94 m
-//! off 7 s after a restart 5 s into a run). With a resume file the ingest
+//! the tracker has gone on, so the new filter runs blind (the figures:
+//! docs/experiments.md). With a resume file the ingest
 //! writes, every [`PERIOD_NS`] of sensor time, the stamp of a sample it
 //! published, replacing the file atomically so that a kill at any instant
 //! leaves the previous one whole; started again on the same file, it

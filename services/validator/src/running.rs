@@ -41,9 +41,9 @@
 //! the ground truth of the run's start, so the relation it would take at
 //! its own first pair absorbs the drift so far, and its NEES would then
 //! measure the error since the restart against the covariance of the
-//! whole run (measured: a position NEES of 0.84 after a restart 5 s into
-//! a run where it read 4.98 before). [`RunningMetrics::checkpoint`] is what a new process
-//! needs to go on as if it had not stopped: the relation of the two
+//! whole run, reading far below the run's own (the figures:
+//! docs/experiments.md). [`RunningMetrics::checkpoint`] is what a new
+//! process needs to go on as if it had not stopped: the relation of the two
 //! worlds and every running sum, O(1) in the run's length.
 //! [`RunningMetrics::resume`] takes it back; what is not in it is the
 //! stored sample of orientations, so that after a resume the orientation
