@@ -112,12 +112,35 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    keep_freed_memory();
     match run() {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             // `{:#}` prints the whole context chain on one line.
             eprintln!("isfm: error: {err:#}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+/// Tells glibc's allocator to keep what is freed instead of handing it
+/// back to the kernel. Every frame allocates and frees image-sized
+/// buffers (a decoded JPEG, OpenCV's temporaries), and by default glibc
+/// returns them (`brk`, `munmap`) and the next frame faults fresh pages
+/// in: system time the size of the tracking itself. The heap then stays
+/// at its high-water mark, which for isfm is a few image buffers.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // glibc's largest allowed mmap threshold on 64-bit, above any
+        // image buffer.
+        const ABOVE_ANY_FRAME: libc::c_int = 32 << 20;
+        // SAFETY: mallopt only sets allocator parameters, under the
+        // allocator's lock. A refusal (0) leaves glibc's defaults, which
+        // only cost time.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, ABOVE_ANY_FRAME);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, ABOVE_ANY_FRAME);
         }
     }
 }
