@@ -342,6 +342,47 @@ fn variants() -> Vec<Variant> {
             true,
         ),
         v(
+            "defaults + imu, speed: window 15",
+            KltConfig {
+                window_px: 15,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu, speed: window 17",
+            KltConfig {
+                window_px: 17,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu, speed: epsilon 0.03 px",
+            KltConfig {
+                epsilon_px: 0.03,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu, speed: 1 pyramid level",
+            KltConfig {
+                pyramid_levels: 1,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu, speed: window 15, epsilon 0.03 px",
+            KltConfig {
+                window_px: 15,
+                epsilon_px: 0.03,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
             "defaults + imu + fb 3 px, no geometric check",
             KltConfig {
                 fb_threshold_px: 3.0,

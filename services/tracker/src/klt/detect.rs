@@ -192,28 +192,45 @@ impl KltTracker {
             let p = self.points.get(i)?;
             self.block_disc(p);
         }
-        let (w, h) = (self.work_width as i32, self.work_height as i32);
-        let mut corners = Vector::<Point2f>::new();
+        let (w, h) = (self.work_width as usize, self.work_height as usize);
+        if self.config.block_size == 3 {
+            let rows = (0..h)
+                .map(|y| image.at_row::<u8>(y as i32))
+                .collect::<std::result::Result<Vec<&[u8]>, _>>()?;
+            self.min_eigen.compute(w, h, |y| rows[y]);
+        }
+        let mut corners = Vec::new();
         // The quality level is relative to the strongest corner OpenCV
         // sees, and it sees only the unmasked image: on a first frame the
         // strongest corners of all set the bar, later the strongest left
         // untracked. So when too few pass, the bar is lowered once, for
         // this pass only.
         for quality in [self.config.quality_level, 0.1 * self.config.quality_level] {
-            let mask = Mat::new_rows_cols_with_data(h, w, &self.detect_mask)?;
             // More candidates than room, so each cell's share can be
             // picked from them before the strongest elsewhere.
-            imgproc::good_features_to_track(
-                image,
-                &mut corners,
-                (room * 3) as i32,
-                quality,
-                self.config.min_distance_px,
-                &mask,
-                self.config.block_size,
-                false,
-                0.04,
-            )?;
+            corners = if self.config.block_size == 3 {
+                self.min_eigen.select(
+                    &self.detect_mask,
+                    room * 3,
+                    quality,
+                    self.config.min_distance_px,
+                )
+            } else {
+                let mask = Mat::new_rows_cols_with_data(h as i32, w as i32, &self.detect_mask)?;
+                let mut found = Vector::<Point2f>::new();
+                imgproc::good_features_to_track(
+                    image,
+                    &mut found,
+                    (room * 3) as i32,
+                    quality,
+                    self.config.min_distance_px,
+                    &mask,
+                    self.config.block_size,
+                    false,
+                    0.04,
+                )?;
+                found.to_vec()
+            };
             if (self.tracks.len() + corners.len()) * 4 >= target * 3 {
                 break;
             }
@@ -222,7 +239,7 @@ impl KltTracker {
         let mut taken = vec![false; corners.len()];
         let mut counts = counts.to_vec();
         let mut chosen = Vec::with_capacity(room);
-        for (i, c) in corners.iter().enumerate() {
+        for (i, &c) in corners.iter().enumerate() {
             if chosen.len() == room {
                 break;
             }
@@ -233,7 +250,7 @@ impl KltTracker {
                 chosen.push(c);
             }
         }
-        for (i, c) in corners.iter().enumerate() {
+        for (i, &c) in corners.iter().enumerate() {
             if chosen.len() == room {
                 break;
             }

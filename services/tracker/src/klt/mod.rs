@@ -49,6 +49,7 @@ use opencv::{calib3d, imgproc, video};
 use std::path::Path;
 
 mod config;
+mod corners;
 mod detect;
 
 pub use config::{Detection, Equalize, GeometricCheck, KltConfig};
@@ -162,6 +163,9 @@ pub struct KltTracker {
     scaled: Mat,
     /// Reused buffer: 255 where a new feature may be detected.
     detect_mask: Vec<u8>,
+    /// The corner response of the image being detected in, and its
+    /// buffers.
+    min_eigen: corners::MinEigen,
     /// The border (and user mask) part of `detect_mask`, built once.
     static_mask: Vec<u8>,
     stats: KltStats,
@@ -224,6 +228,7 @@ impl KltTracker {
             scaled: Mat::default(),
             cell_retry_at: vec![0; cells],
             detect_mask: Vec::new(),
+            min_eigen: corners::MinEigen::default(),
             static_mask: Vec::new(),
             stats: KltStats::default(),
         };
