@@ -84,8 +84,11 @@ pub fn bag_mono(bag: &Bag, c: u8, sensor: &CameraSensor) -> anyhow::Result<Vec<F
 /// others did not.
 #[cfg(feature = "opencv")]
 fn log_tracked(camera: usize, s: &isfm_tracker::TrackSummary) {
+    let (decode_ms, track_ms) = s.ms_per_image();
     tracing::info!(
         camera,
+        decode_ms_per_image = format!("{decode_ms:.2}"),
+        track_ms_per_image = format!("{track_ms:.2}"),
         images = s.images,
         tracked = s.tracked,
         unreadable = s.unreadable,

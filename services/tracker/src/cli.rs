@@ -107,13 +107,19 @@ pub fn run_cli(args: TrackArgs) -> anyhow::Result<()> {
     let out = args.out.unwrap_or_else(|| dataset.features_csv(cam));
     euroc::write_features(&out, &tracked.frames)
         .with_context(|| format!("writing {}", out.display()))?;
+    let (decode_ms, track_ms) = s.ms_per_image();
+    let q = crate::eval::track_quality(&tracked.frames);
     println!(
-        "cam{cam}: {} of {} images tracked, {:.0} features per frame, {} tracks; \
+        "cam{cam}: {} of {} images tracked, {:.0} features per frame, {} tracks \
+         (median frame-to-frame survival {:.3}, mean length {:.1} frames), \
+         {decode_ms:.2} ms decoding + {track_ms:.2} ms tracking per image; \
          skipped: {} unreadable, {} wrong size, {} failed, {} bad rows in data.csv; wrote {}",
         s.tracked,
         s.images,
         tracked.mean_features(),
         s.klt.detected,
+        q.median_survival,
+        q.mean_track_length,
         s.unreadable,
         s.wrong_size,
         s.failed,

@@ -45,6 +45,21 @@ pub struct TrackSummary {
     pub failed: usize,
     /// The tracker's own counters at the end.
     pub klt: KltStats,
+    /// Wall time spent reading and decoding images, s.
+    pub decode_s: f64,
+    /// Wall time spent tracking decoded images, s.
+    pub track_s: f64,
+}
+
+impl TrackSummary {
+    /// Mean decoding and tracking time per image read, ms (0 with none).
+    pub fn ms_per_image(&self) -> (f64, f64) {
+        let n = (self.tracked + self.wrong_size + self.failed) as f64;
+        if n == 0.0 {
+            return (0.0, 0.0);
+        }
+        (1e3 * self.decode_s / n, 1e3 * self.track_s / n)
+    }
 }
 
 /// The result of tracking a camera of a dataset.
@@ -217,9 +232,13 @@ pub fn track_stereo<S: ImageSource>(
     let mut out = [Tracked::empty(l0.len()), Tracked::empty(l1.len())];
     let reduction = tracker.left_mut().reduction();
     for (i, e0) in l0.iter().enumerate() {
+        let started = std::time::Instant::now();
         let decoded0 = e0.gray_scaled(reduction);
+        out[0].summary.decode_s += started.elapsed().as_secs_f64();
+        let started = std::time::Instant::now();
         let partner = right.get(&e0.stamp_ns()).copied();
         let decoded1 = partner.map(|e1| (e1, e1.gray_scaled(reduction)));
+        out[1].summary.decode_s += started.elapsed().as_secs_f64();
         progress(Progress {
             done: i + 1,
             total: l0.len(),
@@ -245,6 +264,7 @@ pub fn track_stereo<S: ImageSource>(
                 data: &px0,
             }),
         };
+        let started = std::time::Instant::now();
         let result = match &decoded1 {
             Some((e1, Ok((w1, h1, px1)))) => {
                 let i1 = ImageInput {
@@ -265,6 +285,8 @@ pub fn track_stereo<S: ImageSource>(
             }
             None => tracker.track(&i0).map(|f| vec![f]),
         };
+        // Both cameras' tracking is one call: it goes to camera 0.
+        out[0].summary.track_s += started.elapsed().as_secs_f64();
         match result {
             Ok(frames) => {
                 for f in frames {
@@ -327,7 +349,10 @@ pub fn track_images_with_gyro<S: ImageSource>(
     for (i, entry) in images.iter().enumerate() {
         // Decoded straight at the size the tracker works at: a JPEG's DCT
         // scaling skips most of the decoder's work for a reduced tracker.
-        match entry.gray_scaled(tracker.reduction()) {
+        let started = std::time::Instant::now();
+        let decoded = entry.gray_scaled(tracker.reduction());
+        summary.decode_s += started.elapsed().as_secs_f64();
+        match decoded {
             Ok((width, height, pixels)) => {
                 let input = ImageInput {
                     stamp_ns: entry.stamp_ns(),
@@ -343,7 +368,10 @@ pub fn track_images_with_gyro<S: ImageSource>(
                     tracker.predict_body_rotation(r);
                 }
                 last_stamp = Some(entry.stamp_ns());
-                match tracker.track(&input) {
+                let started = std::time::Instant::now();
+                let result = tracker.track(&input);
+                summary.track_s += started.elapsed().as_secs_f64();
+                match result {
                     Ok(frame) => {
                         frames.push(frame);
                         summary.tracked += 1;
