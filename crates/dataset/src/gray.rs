@@ -28,7 +28,64 @@ pub fn decode_gray_bytes(bytes: &[u8]) -> std::result::Result<(u32, u32, Vec<u8>
             return Ok(decoded);
         }
     }
+    if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        if let Some(decoded) = decode_png_gray(bytes) {
+            return Ok(decoded);
+        }
+    }
     decode_gray_other(bytes)
+}
+
+/// A PNG as 8-bit grey by the `png` crate: palettes and bit depths under
+/// 8 expanded, 16 bits to their high byte, colour by [`luma_bt601`],
+/// alpha dropped. `None` when it cannot decode the file, so the caller
+/// can try the `image` crate's decoder, which names the reason.
+fn decode_png_gray(bytes: &[u8]) -> Option<(u32, u32, Vec<u8>)> {
+    use png::{BitDepth, ColorType, Transformations};
+    let limits = png::Limits {
+        bytes: 4 * MAX_SIDE_PX * MAX_SIDE_PX,
+    };
+    let mut dec = png::Decoder::new_with_limits(std::io::Cursor::new(bytes), limits);
+    dec.set_transformations(Transformations::EXPAND);
+    let mut reader = dec.read_info().ok()?;
+    let (w, h) = (reader.info().width, reader.info().height);
+    if w as usize > MAX_SIDE_PX || h as usize > MAX_SIDE_PX {
+        return None;
+    }
+    let mut buf = vec![0u8; reader.output_buffer_size()?];
+    let out = reader.next_frame(&mut buf).ok()?;
+    let (colour, depth) = (out.color_type, out.bit_depth);
+    let sample_bytes = match depth {
+        BitDepth::Eight => 1,
+        BitDepth::Sixteen => 2,
+        _ => return None,
+    };
+    let channels = match colour {
+        ColorType::Grayscale => 1,
+        ColorType::GrayscaleAlpha => 2,
+        ColorType::Rgb => 3,
+        ColorType::Rgba => 4,
+        ColorType::Indexed => return None,
+    };
+    let (width, height) = (out.width as usize, out.height as usize);
+    let pixel = channels * sample_bytes;
+    if pixel == 1 && out.line_size == width {
+        // 8-bit grey, the common camera case: the buffer is the image.
+        buf.truncate(width * height);
+        return (buf.len() == width * height).then_some((out.width, out.height, buf));
+    }
+    let mut px = Vec::with_capacity(width * height);
+    for row in buf.chunks_exact(out.line_size).take(height) {
+        // Big-endian samples: a 16-bit one's high byte comes first.
+        for p in row[..width * pixel].chunks_exact(pixel) {
+            px.push(if channels >= 3 {
+                luma_bt601(p[0], p[sample_bytes], p[2 * sample_bytes])
+            } else {
+                p[0]
+            });
+        }
+    }
+    (px.len() == width * height).then_some((out.width, out.height, px))
 }
 
 /// A JPEG is told by its start-of-image marker and the marker after it.
@@ -208,6 +265,74 @@ mod tests {
             decode_gray_bytes(b"\xff\xd8\xff\xc0\x00\x0b\x08\xff\xff\xff\xff\x01\x01\x11\x00")
                 .is_err()
         );
+    }
+
+    fn png_of(
+        w: u32,
+        h: u32,
+        colour: png::ColorType,
+        depth: png::BitDepth,
+        data: &[u8],
+    ) -> Vec<u8> {
+        let mut out = Vec::new();
+        {
+            let mut enc = png::Encoder::new(&mut out, w, h);
+            enc.set_color(colour);
+            enc.set_depth(depth);
+            if colour == png::ColorType::Indexed {
+                enc.set_palette(vec![0, 0, 0, 200, 100, 50, 10, 250, 30, 255, 255, 255]);
+            }
+            let mut writer = enc.write_header().expect("header");
+            writer.write_image_data(data).expect("data");
+        }
+        out
+    }
+
+    #[test]
+    fn every_kind_of_png_decodes_to_the_grey_the_image_crate_gives() {
+        use png::{BitDepth, ColorType};
+        let (w, h) = (9u32, 5u32);
+        let n = (w * h) as usize;
+        let ramp = |k: usize| {
+            (0..n * k)
+                .map(|i| (i * 53 % 256) as u8)
+                .collect::<Vec<u8>>()
+        };
+        let cases = [
+            (ColorType::Grayscale, BitDepth::Eight, ramp(1)),
+            (ColorType::Grayscale, BitDepth::Sixteen, ramp(2)),
+            (ColorType::GrayscaleAlpha, BitDepth::Eight, ramp(2)),
+            (ColorType::Rgb, BitDepth::Eight, ramp(3)),
+            (ColorType::Rgba, BitDepth::Eight, ramp(4)),
+            (ColorType::Rgb, BitDepth::Sixteen, ramp(6)),
+            (
+                ColorType::Indexed,
+                BitDepth::Eight,
+                (0..n).map(|i| (i % 4) as u8).collect(),
+            ),
+        ];
+        for (colour, depth, data) in cases {
+            let bytes = png_of(w, h, colour, depth, &data);
+            let ours = decode_gray_bytes(&bytes).expect("decodes");
+            let theirs = decode_gray_other(&bytes).expect("decodes");
+            assert_eq!((ours.0, ours.1), (w, h), "{colour:?} {depth:?}");
+            // 16-bit colour: the high byte here, the image crate rounds.
+            let worst = ours
+                .2
+                .iter()
+                .zip(&theirs.2)
+                .map(|(a, b)| a.abs_diff(*b))
+                .max();
+            assert!(
+                worst <= Some(1),
+                "{colour:?} {depth:?}: worst difference {worst:?}"
+            );
+        }
+        // A damaged PNG is an error, not a panic.
+        let mut bytes = png_of(w, h, ColorType::Grayscale, BitDepth::Eight, &ramp(1));
+        let mid = bytes.len() / 2;
+        bytes[mid..mid + 8].fill(0xff);
+        assert!(decode_gray_bytes(&bytes).is_err());
     }
 
     #[test]
