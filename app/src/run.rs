@@ -146,6 +146,7 @@ pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
             imu: args.imu_topic.clone(),
             images: args.image_topic.clone(),
         },
+        config: &settings.file,
     })?;
     if !args.all_imu {
         if let (Some(a), Some(b)) = (input.frames.first(), input.frames.last()) {
@@ -183,7 +184,15 @@ pub fn run_cli(args: RunArgs) -> anyhow::Result<()> {
         None => run(&input, &opts)?,
     };
     outputs::write_all(&args.out, &result)?;
-    settings.write_effective(&args.out, &result.config, &[])?;
+    // The tracker's section too, when this build can track images: what
+    // it used if the dataset had no features.csv, what it would use.
+    #[cfg(feature = "opencv")]
+    let tracker = isfm_offline::tracking::klt(&settings.file)?;
+    #[cfg(feature = "opencv")]
+    let extra: &[(&str, &dyn isfm_dataset::config::ErasedSection)] = &[("tracker", &tracker)];
+    #[cfg(not(feature = "opencv"))]
+    let extra: &[(&str, &dyn isfm_dataset::config::ErasedSection)] = &[];
+    settings.write_effective(&args.out, &result.config, extra)?;
     println!("{}", serde_json::to_string_pretty(&result.summary)?);
     if !args.no_vision && result.summary.camera_updates == 0 {
         bail!(

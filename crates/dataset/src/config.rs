@@ -14,7 +14,7 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 
 /// The sections a configuration file may have.
-pub const SECTIONS: &[&str] = &["filter", "startup", "estimator"];
+pub const SECTIONS: &[&str] = &["filter", "startup", "estimator", "tracker"];
 
 /// A configuration file, parsed.
 #[derive(Clone, Debug, Default)]

@@ -68,12 +68,14 @@ impl RunInput {
 /// `calibration.yaml`) gives every camera's intrinsics and mounting
 /// instead of the dataset's `mav0/cam<N>/sensor.yaml`: TUM-VI ships its
 /// calibration that way, and it is what a user's Kalibr run gives.
+/// Images are tracked as `config`'s [tracker] section says.
 pub fn load_dataset(
     dir: &std::path::Path,
     cams: &[u8],
     vision: bool,
     stereo: bool,
     camchain: Option<&std::path::Path>,
+    config: &isfm_dataset::ConfigFile,
 ) -> anyhow::Result<RunInput> {
     let mut ds = Dataset::open(dir).with_context(|| format!("opening {}", dir.display()))?;
     if let Some(path) = camchain {
@@ -115,7 +117,7 @@ pub fn load_dataset(
         && !ds.has_features(0)
         && !ds.has_features(1);
     if pair {
-        for frames_of in crate::tracking::stereo(&ds)? {
+        for frames_of in crate::tracking::stereo(&ds, config)? {
             frames.extend(frames_of);
         }
     }
@@ -152,7 +154,7 @@ pub fn load_dataset(
             }
             frames.extend(f.rows);
         } else {
-            frames.extend(crate::tracking::mono(&ds, c)?);
+            frames.extend(crate::tracking::mono(&ds, c, config)?);
         }
     }
     frames.sort_by_key(|f| (f.stamp_ns, f.camera));
@@ -210,6 +212,9 @@ pub struct Source<'a> {
     pub camchain: Option<&'a std::path::Path>,
     /// A bag's topics.
     pub topics: &'a TopicChoice,
+    /// The configuration file: its [tracker] section tunes the tracking
+    /// of images.
+    pub config: &'a isfm_dataset::ConfigFile,
 }
 
 /// Reads a run's input: a ROS 2 bag ([`load_bag`]) or a dataset in the
@@ -227,7 +232,14 @@ pub fn load_input(src: &Source<'_>) -> anyhow::Result<RunInput> {
             src.path.display()
         );
     }
-    load_dataset(src.path, src.cams, src.vision, src.stereo, src.camchain)
+    load_dataset(
+        src.path,
+        src.cams,
+        src.vision,
+        src.stereo,
+        src.camchain,
+        src.config,
+    )
 }
 
 /// Reads a ROS 2 bag (an `.mcap` file, or the folder `ros2 bag record`
@@ -246,6 +258,7 @@ pub fn load_bag(src: &Source<'_>) -> anyhow::Result<RunInput> {
         stereo,
         camchain,
         topics,
+        config,
     } = *src;
     let Some(camchain) = camchain else {
         bail!(
@@ -324,13 +337,13 @@ pub fn load_bag(src: &Source<'_>) -> anyhow::Result<RunInput> {
             _ => None,
         };
         if let Some(sensors) = pair {
-            for frames_of in crate::tracking::bag_stereo(&bag, sensors)? {
+            for frames_of in crate::tracking::bag_stereo(&bag, sensors, config)? {
                 frames.extend(frames_of);
             }
         }
         for (c, s) in &cameras {
             if pair.is_none() || *c > 1 {
-                frames.extend(crate::tracking::bag_mono(&bag, *c, s)?);
+                frames.extend(crate::tracking::bag_mono(&bag, *c, s, config)?);
             }
         }
         frames.sort_by_key(|f| (f.stamp_ns, f.camera));

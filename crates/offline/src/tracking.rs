@@ -5,18 +5,17 @@
 //! message that says what to do, rather than run inertial-only.
 
 use isfm_dataset::ros2::Bag;
-use isfm_dataset::{CameraSensor, Dataset};
+use isfm_dataset::{CameraSensor, ConfigFile, Dataset};
 use isfm_proto::FeatureFrame;
 
 /// Cameras 0 and 1 tracked as a stereo pair (camera 1's features under
 /// camera 0's ids): the frames of each.
 #[cfg(feature = "opencv")]
-pub fn stereo(ds: &Dataset) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
+pub fn stereo(ds: &Dataset, config: &ConfigFile) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
     use anyhow::Context;
     tracing::info!("no features.csv: tracking cameras 0 and 1 as a stereo pair");
-    let [a, b] =
-        isfm_tracker::track_dataset_stereo(ds, &isfm_tracker::KltConfig::default(), &mut |_| {})
-            .context("stereo tracking")?;
+    let [a, b] = isfm_tracker::track_dataset_stereo(ds, &klt(config)?, &mut |_| {})
+        .context("stereo tracking")?;
     log_tracked(0, &a.summary);
     log_tracked(1, &b.summary);
     Ok([a.frames, b.frames])
@@ -24,12 +23,11 @@ pub fn stereo(ds: &Dataset) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
 
 /// Camera `c` tracked alone.
 #[cfg(feature = "opencv")]
-pub fn mono(ds: &Dataset, c: u8) -> anyhow::Result<Vec<FeatureFrame>> {
+pub fn mono(ds: &Dataset, c: u8, config: &ConfigFile) -> anyhow::Result<Vec<FeatureFrame>> {
     use anyhow::Context;
     tracing::info!(camera = c, "no features.csv: tracking the images");
-    let tracked =
-        isfm_tracker::track_dataset(ds, c, &isfm_tracker::KltConfig::default(), &mut |_| {})
-            .with_context(|| format!("camera {c}: tracking"))?;
+    let tracked = isfm_tracker::track_dataset(ds, c, &klt(config)?, &mut |_| {})
+        .with_context(|| format!("camera {c}: tracking"))?;
     log_tracked(usize::from(c), &tracked.summary);
     Ok(tracked.frames)
 }
@@ -40,6 +38,7 @@ pub fn mono(ds: &Dataset, c: u8) -> anyhow::Result<Vec<FeatureFrame>> {
 pub fn bag_stereo(
     bag: &Bag,
     sensors: [&CameraSensor; 2],
+    config: &ConfigFile,
 ) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
     use anyhow::Context;
     let (Some((_, l0)), Some((_, l1))) = (bag.cameras.first(), bag.cameras.get(1)) else {
@@ -50,7 +49,7 @@ pub fn bag_stereo(
         sensors,
         [l0.as_slice(), l1.as_slice()],
         &bag.imu,
-        &isfm_tracker::KltConfig::default(),
+        &klt(config)?,
         &mut |_| {},
     )
     .context("stereo tracking")?;
@@ -61,23 +60,34 @@ pub fn bag_stereo(
 
 /// A ROS 2 bag's camera `c` tracked alone, with the calibration `sensor`.
 #[cfg(feature = "opencv")]
-pub fn bag_mono(bag: &Bag, c: u8, sensor: &CameraSensor) -> anyhow::Result<Vec<FeatureFrame>> {
+pub fn bag_mono(
+    bag: &Bag,
+    c: u8,
+    sensor: &CameraSensor,
+    config: &ConfigFile,
+) -> anyhow::Result<Vec<FeatureFrame>> {
     use anyhow::Context;
     let Some((topic, images)) = bag.cameras.get(usize::from(c)) else {
         anyhow::bail!("camera {c}: no image topic read from the bag");
     };
     tracing::info!(camera = c, topic, "tracking the bag's images");
-    let tracked = isfm_tracker::track_camera(
-        images,
-        c,
-        sensor,
-        &bag.imu,
-        &isfm_tracker::KltConfig::default(),
-        &mut |_| {},
-    )
-    .with_context(|| format!("camera {c} ({topic}): tracking"))?;
+    let tracked =
+        isfm_tracker::track_camera(images, c, sensor, &bag.imu, &klt(config)?, &mut |_| {})
+            .with_context(|| format!("camera {c} ({topic}): tracking"))?;
     log_tracked(usize::from(c), &tracked.summary);
     Ok(tracked.frames)
+}
+
+/// The tracker's tuning: the defaults where `config`'s [tracker] section
+/// is silent; an error naming the key when a value is unknown or out of
+/// its range.
+#[cfg(feature = "opencv")]
+pub fn klt(config: &ConfigFile) -> anyhow::Result<isfm_tracker::KltConfig> {
+    use anyhow::Context;
+    let klt: isfm_tracker::KltConfig = config.section("tracker")?;
+    klt.validate()
+        .context("the [tracker] section of the configuration")?;
+    Ok(klt)
 }
 
 /// One line per tracked camera: how many images became frames and why the
@@ -101,25 +111,34 @@ fn log_tracked(camera: usize, s: &isfm_tracker::TrackSummary) {
 
 /// Without OpenCV: refused, naming the way out.
 #[cfg(not(feature = "opencv"))]
-pub fn stereo(ds: &Dataset) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
+pub fn stereo(ds: &Dataset, _: &ConfigFile) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
     Err(without_opencv(ds, 0))
 }
 
 /// Without OpenCV: refused, naming the way out.
 #[cfg(not(feature = "opencv"))]
-pub fn mono(ds: &Dataset, c: u8) -> anyhow::Result<Vec<FeatureFrame>> {
+pub fn mono(ds: &Dataset, c: u8, _: &ConfigFile) -> anyhow::Result<Vec<FeatureFrame>> {
     Err(without_opencv(ds, c))
 }
 
 /// Without OpenCV: refused, naming the way out.
 #[cfg(not(feature = "opencv"))]
-pub fn bag_stereo(_: &Bag, _: [&CameraSensor; 2]) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
+pub fn bag_stereo(
+    _: &Bag,
+    _: [&CameraSensor; 2],
+    _: &ConfigFile,
+) -> anyhow::Result<[Vec<FeatureFrame>; 2]> {
     Err(bag_without_opencv())
 }
 
 /// Without OpenCV: refused, naming the way out.
 #[cfg(not(feature = "opencv"))]
-pub fn bag_mono(_: &Bag, _: u8, _: &CameraSensor) -> anyhow::Result<Vec<FeatureFrame>> {
+pub fn bag_mono(
+    _: &Bag,
+    _: u8,
+    _: &CameraSensor,
+    _: &ConfigFile,
+) -> anyhow::Result<Vec<FeatureFrame>> {
     Err(bag_without_opencv())
 }
 

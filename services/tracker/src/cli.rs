@@ -39,9 +39,16 @@ pub struct KltArgs {
     /// it is black.
     #[arg(long, value_name = "FILE")]
     pub mask: Option<PathBuf>,
-    /// Features to keep alive per frame.
-    #[arg(long, value_name = "N", default_value_t = KltConfig::default().target_features)]
-    pub features: usize,
+    /// The tracker's tuning from the [tracker] section of this
+    /// configuration file (TOML; every key in `deploy/isfm.toml`, all
+    /// optional); other sections are checked and left to the commands
+    /// that use them.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Features to keep alive per frame [default: the configuration's,
+    /// 200].
+    #[arg(long, value_name = "N")]
+    pub features: Option<usize>,
     /// Do not predict features from the gyro (`imu0`) between frames
     /// (`isfm track`; the bus service takes no IMU).
     #[arg(long)]
@@ -49,12 +56,20 @@ pub struct KltArgs {
 }
 
 impl KltArgs {
-    /// The tracker's tuning: the defaults with these options applied.
-    pub fn config(&self) -> KltConfig {
-        KltConfig {
-            target_features: self.features,
-            ..KltConfig::default()
+    /// The tracker's tuning: the defaults, then the configuration file's
+    /// [tracker] section, then `--features`; an error naming the file and
+    /// the key when a value is unknown or out of its range.
+    pub fn config(&self) -> anyhow::Result<KltConfig> {
+        let file = isfm_dataset::ConfigFile::read_optional(self.config.as_deref())?;
+        let mut config: KltConfig = file.section("tracker")?;
+        if let Some(n) = self.features {
+            config.target_features = n;
         }
+        config.validate().with_context(|| match &self.config {
+            Some(p) => format!("the tracker's configuration ({})", p.display()),
+            None => "the tracker's configuration".to_owned(),
+        })?;
+        Ok(config)
     }
 }
 
@@ -69,7 +84,7 @@ pub fn run_cli(args: TrackArgs) -> anyhow::Result<()> {
     let mut tracker = make_tracker(
         cam,
         intrinsics,
-        &args.klt.config(),
+        &args.klt.config()?,
         args.klt.mask.as_deref(),
     )
     .context("setting up the tracker")?;

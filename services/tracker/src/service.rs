@@ -627,7 +627,7 @@ impl TrackerServiceArgs {
                         self.klt.camchain.as_deref(),
                         self.cam,
                     )?,
-                    config: self.klt.config(),
+                    config: self.klt.config()?,
                     mask: self.klt.mask.clone(),
                 }
             }

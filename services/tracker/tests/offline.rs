@@ -28,7 +28,8 @@ fn args(ds: &Dataset, out: &Path) -> TrackArgs {
         klt: KltArgs {
             camchain: None,
             mask: None,
-            features: KltConfig::default().target_features,
+            config: None,
+            features: None,
             no_gyro: false,
         },
     }

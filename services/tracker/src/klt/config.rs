@@ -6,7 +6,8 @@ use crate::{Result, TrackError};
 /// images at 20 Hz and a handheld 1280×720 camera at 17–25 Hz (the choice
 /// is measured in `docs/experiments.md`, issue 23); each field says what
 /// it trades.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct KltConfig {
     /// Features to keep alive per frame. Default 200: enough that the
     /// estimator can drop outliers and still hold several dozen, few enough
@@ -132,7 +133,8 @@ pub struct KltConfig {
 
 /// How new corners are chosen (both keep [`KltConfig::min_distance_px`]
 /// from every live track and from each other).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Detection {
     /// `goodFeaturesToTrack` in each under-filled grid cell, its quality
     /// level relative to the cell's own strongest corner: a threshold that
@@ -150,7 +152,8 @@ pub enum Detection {
 }
 
 /// Contrast equalisation before tracking.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Equalize {
     /// The image as it is (with [`KltConfig::compensate_gain`]).
     None,
@@ -162,7 +165,8 @@ pub enum Equalize {
 }
 
 /// Which tracks the two-view geometry rejects.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum GeometricCheck {
     /// No geometric check: the forward–backward check only.
     None,
