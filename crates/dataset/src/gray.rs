@@ -94,8 +94,9 @@ fn is_jpeg(bytes: &[u8]) -> bool {
 }
 
 /// Images larger than this on a side are refused before any pixel is
-/// allocated: a damaged header can claim 65535 × 65535.
-const MAX_SIDE_PX: usize = 16_384;
+/// allocated: a damaged header can claim 65535 × 65535. Cameras a
+/// tracker runs on are far below it (8192² grey is 64 MiB).
+const MAX_SIDE_PX: usize = 8_192;
 
 /// A JPEG's luma as 8-bit grey, by `zune-jpeg`; `None` when it cannot
 /// decode the file (a coding it does not support, damage), so the caller
