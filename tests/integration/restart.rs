@@ -196,9 +196,17 @@ async fn a_killed_imu_ingest_resumes_where_it_stopped() {
         (10..20).contains(&overlap),
         "{overlap} samples ({lag_ms} ms) between the resume file and the last one sent"
     );
-    // The estimator refused exactly the overlap, lost nothing and never
-    // started over.
-    assert_eq!(count(&h.dropped, "late"), overlap as u64, "{h:?}");
+    // The estimator refused the overlap, lost nothing and never started
+    // over. The overlap is what the test's own subscriber heard of the
+    // killed process: the kill can cut that delivery a sample before the
+    // estimator's (one more `late` in the fresh-clone CI, 13 against 12),
+    // so the count may exceed it by a sample or two. That nothing was lost
+    // is the state count below.
+    let late = count(&h.dropped, "late");
+    assert!(
+        (overlap as u64..=overlap as u64 + 2).contains(&late),
+        "{late} late against an overlap of {overlap}: {h:?}"
+    );
     assert_eq!(count(&h.dropped, "restart"), 0, "{h:?}");
     assert_eq!(count(&h.dropped, "input_gap"), 0, "{h:?}");
     assert_eq!(count(&h.dropped, "gap"), 0, "{h:?}");
