@@ -3,8 +3,9 @@
 //! whichever way an image comes (a EuRoC file, a ROS 2 message), so that
 //! the same picture gives the same pixels.
 //!
-//! The decoders are Rust crates (`zune-jpeg` for JPEG, `image` for PNG
-//! and BMP and as a second try on a JPEG), not OpenCV's `imgcodecs`:
+//! The decoders are Rust crates (`zune-jpeg` for JPEG, `png` for PNG,
+//! `image` for BMP and as the second try on what those two refuse), not
+//! OpenCV's `imgcodecs`:
 //! that module links GDAL and with it over a hundred shared libraries,
 //! loaded at every start of every isfm command (the cost is in
 //! `docs/experiments.md`, "imgcodecs at start-up"), and which a vehicle
@@ -28,7 +29,7 @@ pub fn decode_gray_bytes(bytes: &[u8]) -> std::result::Result<(u32, u32, Vec<u8>
             return Ok(decoded);
         }
     }
-    if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+    if is_png(bytes) {
         if let Some(decoded) = decode_png_gray(bytes) {
             return Ok(decoded);
         }
@@ -91,6 +92,11 @@ fn decode_png_gray(bytes: &[u8]) -> Option<(u32, u32, Vec<u8>)> {
 /// A JPEG is told by its start-of-image marker and the marker after it.
 fn is_jpeg(bytes: &[u8]) -> bool {
     bytes.starts_with(&[0xff, 0xd8, 0xff])
+}
+
+/// A PNG is told by its eight-byte signature.
+fn is_png(bytes: &[u8]) -> bool {
+    bytes.starts_with(b"\x89PNG\r\n\x1a\n")
 }
 
 /// Images larger than this on a side are refused before any pixel is

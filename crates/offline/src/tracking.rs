@@ -84,10 +84,8 @@ pub fn bag_mono(
 #[cfg(feature = "opencv")]
 pub fn klt(config: &ConfigFile) -> anyhow::Result<isfm_tracker::KltConfig> {
     use anyhow::Context;
-    let klt: isfm_tracker::KltConfig = config.section("tracker")?;
-    klt.validate()
-        .context("the [tracker] section of the configuration")?;
-    Ok(klt)
+    isfm_tracker::KltConfig::from_config(config)
+        .context("the [tracker] section of the configuration")
 }
 
 /// One line per tracked camera: how many images became frames and why the

@@ -60,15 +60,16 @@ impl KltArgs {
     /// [tracker] section, then `--features`; an error naming the file and
     /// the key when a value is unknown or out of its range.
     pub fn config(&self) -> anyhow::Result<KltConfig> {
-        let file = isfm_dataset::ConfigFile::read_optional(self.config.as_deref())?;
-        let mut config: KltConfig = file.section("tracker")?;
-        if let Some(n) = self.features {
-            config.target_features = n;
-        }
-        config.validate().with_context(|| match &self.config {
+        let context = || match &self.config {
             Some(p) => format!("the tracker's configuration ({})", p.display()),
             None => "the tracker's configuration".to_owned(),
-        })?;
+        };
+        let file = isfm_dataset::ConfigFile::read_optional(self.config.as_deref())?;
+        let mut config = KltConfig::from_config(&file).with_context(context)?;
+        if let Some(n) = self.features {
+            config.target_features = n;
+            config.validate().with_context(context)?;
+        }
         Ok(config)
     }
 }

@@ -214,6 +214,14 @@ impl Default for KltConfig {
 }
 
 impl KltConfig {
+    /// The tuning a configuration file's [tracker] section gives: the
+    /// defaults where it is silent, checked ([`KltConfig::validate`]).
+    pub fn from_config(file: &isfm_dataset::ConfigFile) -> Result<KltConfig> {
+        let config: KltConfig = file.section("tracker")?;
+        config.validate()?;
+        Ok(config)
+    }
+
     /// Checks every value is in its range.
     pub fn validate(&self) -> Result<()> {
         let bad = |what: &str| Err(TrackError::Config(what.to_owned()));
