@@ -198,13 +198,14 @@ async fn a_killed_imu_ingest_resumes_where_it_stopped() {
     );
     // The estimator refused the overlap, lost nothing and never started
     // over. The overlap is what the test's own subscriber heard of the
-    // killed process: the kill can cut that delivery a sample before the
-    // estimator's (one more `late` in the fresh-clone CI, 13 against 12),
-    // so the count may exceed it by a sample or two. That nothing was lost
-    // is the state count below.
+    // killed process: the kill cuts that delivery and the estimator's at
+    // different samples, either way round (the fresh-clone CI saw one
+    // `late` more and, another time, one fewer than the test heard), so
+    // the count may differ from it by a sample or two. That nothing was
+    // lost is the state count below.
     let late = count(&h.dropped, "late");
     assert!(
-        (overlap as u64..=overlap as u64 + 2).contains(&late),
+        late.abs_diff(overlap as u64) <= 2,
         "{late} late against an overlap of {overlap}: {h:?}"
     );
     assert_eq!(count(&h.dropped, "restart"), 0, "{h:?}");
