@@ -165,6 +165,7 @@ fn before() -> KltConfig {
         ransac_threshold_px: 1.0,
         geometric_check: GeometricCheck::FundamentalAndHomography,
         detect_below_fraction: 1.0,
+        fb_fine_only_px: 0.0,
         ..KltConfig::default()
     }
 }
@@ -361,6 +362,14 @@ fn variants() -> Vec<Variant> {
             "defaults + imu, speed: epsilon 0.03 px",
             KltConfig {
                 epsilon_px: 0.03,
+                ..d.clone()
+            },
+            true,
+        ),
+        v(
+            "defaults + imu, speed: whole pyramid back",
+            KltConfig {
+                fb_fine_only_px: 0.0,
                 ..d.clone()
             },
             true,

@@ -59,6 +59,16 @@ pub struct KltConfig {
     /// its median forward–backward error, when that is larger than
     /// [`KltConfig::fb_threshold_px`]; 0 = a fixed threshold. Default 0.
     pub fb_relative: f64,
+    /// The backward pass of the forward–backward check searches the tracked
+    /// image alone, without the pyramid above it, for a track whose way
+    /// back (from where it landed, less the rotation's prediction) is at
+    /// most this long, pixels of the tracked image; 0 = always the whole
+    /// pyramid. Default 1: the coarse levels are two thirds of that
+    /// search's cost, and a way back this short needs none of their
+    /// reach; but they also weigh the window's wider surroundings, so a
+    /// longer limit lets through tracks dragged by a neighbour that moves
+    /// on its own (`tests/synthetic_motion.rs` fails at 2).
+    pub fb_fine_only_px: f64,
     /// Distance to the epipolar line above which a track is an outlier,
     /// ideal pixels of the full image. Default 4: a handheld camera's
     /// rolling shutter and the blur bend good tracks off a single two-view
@@ -193,6 +203,7 @@ impl Default for KltConfig {
             min_eigen_threshold: 1e-4,
             fb_threshold_px: 1.5,
             fb_relative: 0.0,
+            fb_fine_only_px: 1.0,
             ransac_threshold_px: 4.0,
             homography_threshold_px: 2.0,
             degenerate_ratio: 0.9,
@@ -282,6 +293,9 @@ impl KltConfig {
         }
         if !(self.fb_relative.is_finite() && self.fb_relative >= 0.0) {
             return bad("fb_relative must be non-negative");
+        }
+        if !(self.fb_fine_only_px.is_finite() && self.fb_fine_only_px >= 0.0) {
+            return bad("fb_fine_only_px must be non-negative");
         }
         if !(self.rotation_check_px.is_finite() && self.rotation_check_px >= 0.0) {
             return bad("rotation_check_px must be non-negative");

@@ -405,6 +405,19 @@ impl KltTracker {
         points: &Vector<Point2f>,
         initial: Option<&Vector<Point2f>>,
     ) -> Result<(Vector<Point2f>, Vector<u8>)> {
+        self.lucas_kanade_levels(from, to, points, initial, self.config.pyramid_levels)
+    }
+
+    /// [`KltTracker::lucas_kanade`] on the pyramids' `levels` lowest levels
+    /// above the tracked image (OpenCV uses no more than the pyramids have).
+    fn lucas_kanade_levels(
+        &self,
+        from: &Vector<Mat>,
+        to: &Vector<Mat>,
+        points: &Vector<Point2f>,
+        initial: Option<&Vector<Point2f>>,
+        levels: i32,
+    ) -> Result<(Vector<Point2f>, Vector<u8>)> {
         let (mut next, flags) = match initial {
             Some(i) => (i.clone(), video::OPTFLOW_USE_INITIAL_FLOW),
             None => (Vector::<Point2f>::new(), 0),
@@ -419,7 +432,7 @@ impl KltTracker {
             &mut status,
             &mut err,
             Size::new(self.config.window_px, self.config.window_px),
-            self.config.pyramid_levels,
+            levels,
             self.criteria()?,
             flags,
             self.config.min_eigen_threshold,
@@ -454,8 +467,7 @@ impl KltTracker {
             }
             None => None,
         };
-        let (back, back_status) =
-            self.lucas_kanade(pyramid, &self.prev_pyramid, &next, back_seed.as_ref())?;
+        let (back, back_status) = self.backward(pyramid, &next, back_seed.as_ref())?;
         let rot2 = (self.config.rotation_check_px * self.config.rotation_check_px) as f32;
 
         let fb2 = self.fb_threshold_squared(&next, &back, &status, &back_status)?;
@@ -511,6 +523,55 @@ impl KltTracker {
             self.points.push(p1);
         }
         Ok(())
+    }
+
+    /// The backward pass of the forward–backward check, from `next` (or
+    /// `seed`) in `pyramid` to the previous pyramid: the tracks whose way
+    /// back is within [`KltConfig::fb_fine_only_px`] on the tracked image
+    /// alone, the others on the whole pyramid. Both searches start at the
+    /// same point; the split is by the way a good track has to go back,
+    /// never by where the search ends.
+    fn backward(
+        &self,
+        pyramid: &Vector<Mat>,
+        next: &Vector<Point2f>,
+        seed: Option<&Vector<Point2f>>,
+    ) -> Result<(Vector<Point2f>, Vector<u8>)> {
+        let reach = self.config.fb_fine_only_px as f32;
+        let start = seed.unwrap_or(next);
+        let mut fine = Vec::with_capacity(next.len());
+        if reach > 0.0 && self.config.pyramid_levels > 0 {
+            for i in 0..next.len() {
+                let (p0, s) = (self.points.get(i)?, start.get(i)?);
+                let (dx, dy) = (s.x - p0.x, s.y - p0.y);
+                // A NaN is no short way: it goes the whole way, and fails.
+                fine.push(dx * dx + dy * dy <= reach * reach);
+            }
+        }
+        if !fine.iter().any(|&f| f) {
+            return self.lucas_kanade(pyramid, &self.prev_pyramid, next, seed);
+        }
+        let mut groups: [(Vec<usize>, Vector<Point2f>, Vector<Point2f>); 2] = Default::default();
+        for (i, &f) in fine.iter().enumerate() {
+            let g = &mut groups[usize::from(!f)];
+            g.0.push(i);
+            g.1.push(next.get(i)?);
+            g.2.push(start.get(i)?);
+        }
+        let mut back = next.clone();
+        let mut status = Vector::<u8>::from_elem(0, next.len());
+        for (g, levels) in groups.iter().zip([0, self.config.pyramid_levels]) {
+            if g.0.is_empty() {
+                continue;
+            }
+            let (b, st) =
+                self.lucas_kanade_levels(pyramid, &self.prev_pyramid, &g.1, Some(&g.2), levels)?;
+            for (k, &i) in g.0.iter().enumerate() {
+                back.set(i, b.get(k)?)?;
+                status.set(i, st.get(k)?)?;
+            }
+        }
+        Ok((back, status))
     }
 
     /// The squared forward–backward threshold of this frame: the fixed

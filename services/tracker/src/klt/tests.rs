@@ -50,6 +50,10 @@ fn the_defaults_are_valid_and_bad_values_are_refused() {
             rotation_check_px: f64::INFINITY,
             ..KltConfig::default()
         },
+        KltConfig {
+            fb_fine_only_px: -1.0,
+            ..KltConfig::default()
+        },
     ];
     for c in bad {
         assert!(
@@ -261,4 +265,109 @@ fn ids_are_never_reused_after_a_reset() {
     let b = t.track(&input).expect("tracks");
     let max_a = a.features.iter().map(|f| f.track_id).max().expect("some");
     assert!(b.features.iter().all(|f| f.track_id > max_a));
+}
+
+/// A smooth random texture (seeded): values on a 6 px lattice, bilinearly
+/// interpolated, read `shift` px to the left so the content moves right.
+fn texture(w: usize, h: usize, shift: usize) -> Vec<u8> {
+    assert!(shift <= 64);
+    let (cols, rows) = ((w + 64) / 6 + 2, h / 6 + 2);
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let lattice: Vec<f64> = (0..cols * rows)
+        .map(|_| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state % 200) as f64 + 28.0
+        })
+        .collect();
+    (0..w * h)
+        .map(|i| {
+            let (x, y) = ((i % w + 64 - shift) as f64 / 6.0, (i / w) as f64 / 6.0);
+            let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+            let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+            let at = |c: usize, r: usize| lattice[r * cols + c];
+            let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
+            let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
+            (top * (1.0 - fy) + bottom * fy).round() as u8
+        })
+        .collect()
+}
+
+/// Tracks of one pair of textures `shift` px apart with `config`: the
+/// first frame's features and the second's.
+fn track_pair(config: KltConfig, shift: usize) -> (FeatureFrame, FeatureFrame) {
+    let (w, h) = (240usize, 180usize);
+    let k = CameraIntrinsics {
+        width: w as u32,
+        height: h as u32,
+        ..CameraIntrinsics::euroc_cam0()
+    };
+    let config = KltConfig {
+        border_px: 11,
+        geometric_check: GeometricCheck::None,
+        ..config
+    };
+    let mut t = KltTracker::new(0, k, config).expect("tracker");
+    let mut frame = |data: &[u8], stamp_ns| {
+        t.track(&ImageInput {
+            stamp_ns,
+            camera: 0,
+            image: Some(GrayImage {
+                width: w as u32,
+                height: h as u32,
+                data,
+            }),
+        })
+        .expect("tracks")
+    };
+    let first = frame(&texture(w, h, 0), 0);
+    let second = frame(&texture(w, h, shift), 1);
+    (first, second)
+}
+
+#[test]
+fn a_short_way_back_is_checked_on_the_tracked_image_alone_with_the_same_result() {
+    let whole = KltConfig {
+        fb_fine_only_px: 0.0,
+        ..KltConfig::default()
+    };
+    // One pixel, within a limit of two: every way back is short, and the
+    // answers are the whole pyramid's.
+    let short = KltConfig {
+        fb_fine_only_px: 2.0,
+        ..KltConfig::default()
+    };
+    let (_, a) = track_pair(short, 1);
+    let (_, b) = track_pair(whole.clone(), 1);
+    assert!(a.features.len() > 50, "{} features", a.features.len());
+    assert_eq!(a.features.len(), b.features.len());
+    for (f, g) in a.features.iter().zip(&b.features) {
+        assert_eq!(f.track_id, g.track_id);
+        assert!((f.pixel[0] - g.pixel[0]).abs() < 1e-3 && (f.pixel[1] - g.pixel[1]).abs() < 1e-3);
+    }
+    // Fifteen pixels: too far for the tracked image alone, so those ways
+    // back go through the pyramid, and the tracks live as with it.
+    let survivors = |config: KltConfig| {
+        let (first, second) = track_pair(config, 15);
+        let kept = second
+            .features
+            .iter()
+            .filter(|f| first.features.iter().any(|g| g.track_id == f.track_id))
+            .count();
+        (kept, first.features.len())
+    };
+    let (kept, of) = survivors(KltConfig::default());
+    let (kept_whole, _) = survivors(whole);
+    assert!(kept * 2 >= of, "{kept} of {of} kept");
+    assert!(kept + 2 >= kept_whole, "{kept} against {kept_whole}");
+    // Were they searched on the tracked image alone, most would fail.
+    let (kept_fine, _) = survivors(KltConfig {
+        fb_fine_only_px: 100.0,
+        ..KltConfig::default()
+    });
+    assert!(
+        kept_fine * 3 < kept,
+        "{kept_fine} of {of} kept on one level, {kept} by the split"
+    );
 }
