@@ -56,10 +56,10 @@ pub struct DemoArgs {
     /// perturbed:DEG,M (rotated DEG degrees, moved M metres) or file:PATH.
     #[arg(long, value_name = "PRIOR", default_value = "perturbed:5,0.1")]
     pub calib_prior: CalibPrior,
-    /// Publish the state after every N-th IMU sample.
-    #[arg(long, value_name = "N", default_value_t = 1,
-          value_parser = clap::value_parser!(u32).range(1..))]
-    pub state_decimation: u32,
+    /// Publish the state after every N-th IMU sample (default: the
+    /// configuration's `[estimator] state_decimation`, 1).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub state_decimation: Option<u32>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -157,9 +157,19 @@ pub fn run_cli(args: DemoArgs) -> anyhow::Result<()> {
     let vehicle = VehicleId::new(VEHICLE).context("vehicle name")?;
     let mut config = EstimatorConfig::new(vehicle, filter, priors);
     config.intrinsics = sensors.iter().map(|(n, s)| (*n, s.intrinsics)).collect();
-    config.state_decimation = args.state_decimation;
+    // The [estimator] section (the points' and calibration's periods, the
+    // reorder window, …), then what the command line says.
+    let service: isfm_estimator::cli::ServiceOptions = settings.file.section("estimator")?;
+    service.apply(&mut config)?;
+    if let Some(n) = args.state_decimation {
+        config.state_decimation = n;
+    }
     config.startup = settings.startup.clone();
-    settings.write_effective(&args.out, &config.filter, &[])?;
+    let effective = isfm_estimator::cli::ServiceOptions {
+        state_decimation: config.state_decimation,
+        ..service
+    };
+    settings.write_effective(&args.out, &config.filter, &[("estimator", &effective)])?;
 
     let rt = isfm_bus::runtime().context("cannot start the tokio runtime")?;
     let live = rt.block_on(run_bus(&sim, config, &args))?;
@@ -306,6 +316,7 @@ async fn run_bus(
     args: &DemoArgs,
 ) -> anyhow::Result<Live> {
     let vehicle = config.vehicle.clone();
+    let decimation = config.state_decimation;
     let sessions = mesh(5).await?;
     let [est_s, log_s, val_s, sim_s, me] = <[zenoh::Session; 5]>::try_from(sessions)
         .map_err(|_| anyhow::anyhow!("expected five sessions"))?;
@@ -387,7 +398,7 @@ async fn run_bus(
     });
 
     let t0 = sim.imu.first().map_or(0, |m| m.stamp_ns);
-    let n = u64::from(args.state_decimation.max(1));
+    let n = u64::from(decimation.max(1));
     let total = sim.imu.len() as u64;
     // The stamp of the last state the estimator will publish (every n-th
     // IMU sample, the first counting as one).

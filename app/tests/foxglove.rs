@@ -66,6 +66,8 @@ fn the_demo_recording_opens_in_foxglove_s_reader_with_the_trajectory_s_poses() {
         "channel /isfm/demo/tf json foxglove.FrameTransform jsonschema",
         "channel /isfm/demo/groundtruth/pose json foxglove.PoseInFrame jsonschema",
         "channel isfm/demo/state isfm-bincode isfm.StateEstimate isfm-bincode",
+        "channel /isfm/demo/points json foxglove.PointCloud jsonschema",
+        "channel isfm/demo/points isfm-bincode isfm.MapPoints isfm-bincode",
     ] {
         assert!(stdout.contains(want), "no `{want}` in:\n{stdout}");
     }

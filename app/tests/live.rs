@@ -334,6 +334,7 @@ async fn demo_live_serves_the_poses_and_the_validator_s_metrics() {
             "/isfm/demo/pose",
             "/isfm/demo/metrics",
             "/isfm/demo/covariance",
+            "/isfm/demo/points",
         ],
     )
     .await;
@@ -349,4 +350,13 @@ async fn demo_live_serves_the_poses_and_the_validator_s_metrics() {
     );
     let ellipsoids = got.iter().filter(|g| g.0 == 2).count();
     assert!(ellipsoids > 0, "no covariance ellipsoid");
+    // The estimator's points, from the bus: a cloud of x, y, z, sigma.
+    let clouds: Vec<_> = got.iter().filter(|g| g.0 == 3).collect();
+    assert!(!clouds.is_empty(), "no point cloud");
+    assert!(
+        clouds.iter().any(|(_, _, m)| m["point_stride"] == 16
+            && m["data"].as_str().is_some_and(|d| d.len() > 100)),
+        "no points in {:?}",
+        clouds.last()
+    );
 }

@@ -40,6 +40,7 @@ pub mod health;
 pub mod image;
 pub mod imu;
 pub mod metrics;
+pub mod points;
 pub mod state;
 pub mod topics;
 mod validate;
@@ -53,6 +54,7 @@ pub use health::{CauseCount, Health};
 pub use image::{CameraImage, PixelFormat};
 pub use imu::{ImuNoise, ImuSample};
 pub use metrics::Metrics;
+pub use points::{MapPoint, MapPoints};
 pub use state::{CameraExtrinsics, Covariance, StateEstimate, StatusFlags};
 pub use topics::VehicleId;
 pub use validate::{Invalid, Validate};
@@ -66,6 +68,8 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 /// - 1: first version.
 /// - 2: the camera-IMU time offset and its σ in `StateEstimate` and
 ///   `CalibrationEstimate` (after `cameras` and after `gravity_sigma_m_s2`).
+///   Later in 2, a new kind, [`MapPoints`] (9): no message changed, and a
+///   reader without it refuses kind 9 as unknown.
 pub const SCHEMA_VERSION: u16 = 2;
 
 /// The largest encoded message accepted, in bytes. Big enough for an
@@ -102,11 +106,13 @@ pub enum MessageKind {
     Health = 7,
     /// [`Metrics`]
     Metrics = 8,
+    /// [`MapPoints`]
+    Points = 9,
 }
 
 impl MessageKind {
     /// Every kind, in wire-number order.
-    pub const ALL: [MessageKind; 8] = [
+    pub const ALL: [MessageKind; 9] = [
         MessageKind::Imu,
         MessageKind::Image,
         MessageKind::Features,
@@ -115,6 +121,7 @@ impl MessageKind {
         MessageKind::GroundTruth,
         MessageKind::Health,
         MessageKind::Metrics,
+        MessageKind::Points,
     ];
 
     /// The kind with this wire number, if any.
@@ -133,6 +140,7 @@ impl MessageKind {
             MessageKind::GroundTruth => "isfm.GroundTruth",
             MessageKind::Health => "isfm.Health",
             MessageKind::Metrics => "isfm.Metrics",
+            MessageKind::Points => "isfm.MapPoints",
         }
     }
 }

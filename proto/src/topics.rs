@@ -108,6 +108,11 @@ pub fn calibration(vehicle: &VehicleId) -> String {
     format!("isfm/{vehicle}/calibration")
 }
 
+/// `isfm/{vehicle}/points`: [`crate::MapPoints`].
+pub fn points(vehicle: &VehicleId) -> String {
+    format!("isfm/{vehicle}/points")
+}
+
 /// `isfm/{vehicle}/groundtruth`: [`crate::GroundTruth`].
 pub fn groundtruth(vehicle: &VehicleId) -> String {
     format!("isfm/{vehicle}/groundtruth")
@@ -173,6 +178,7 @@ pub fn parse(key: &str) -> Option<Topic> {
             topic(MessageKind::State, None, None).map(|t| Topic { fast: true, ..t })
         }
         ["calibration"] => topic(MessageKind::Calibration, None, None),
+        ["points"] => topic(MessageKind::Points, None, None),
         ["groundtruth"] => topic(MessageKind::GroundTruth, None, None),
         ["metrics"] => topic(MessageKind::Metrics, None, None),
         ["health", s] if !s.is_empty() => topic(MessageKind::Health, None, Some(s.to_string())),
@@ -196,6 +202,7 @@ mod tests {
             (state(&v), MessageKind::State),
             (state_fast(&v), MessageKind::State),
             (calibration(&v), MessageKind::Calibration),
+            (points(&v), MessageKind::Points),
             (groundtruth(&v), MessageKind::GroundTruth),
             (health(&v, "tracker"), MessageKind::Health),
             (metrics(&v), MessageKind::Metrics),

@@ -1,7 +1,7 @@
 //! Semantic checks of decoded messages: the codec guarantees a value is
 //! well-formed, these say whether it is plausible enough to use.
 
-use crate::{FeatureFrame, GroundTruth, ImuSample};
+use crate::{FeatureFrame, GroundTruth, ImuSample, MapPoints};
 
 /// Why a well-formed message is unusable.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -119,6 +119,19 @@ impl Validate for GroundTruth {
     }
 }
 
+impl Validate for MapPoints {
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.stamp_ns < 0 {
+            return Err(Invalid::NegativeStamp(self.stamp_ns));
+        }
+        for p in &self.points {
+            finite("position_world_m", &p.position_world_m)?;
+            finite("log_depth_sigma", &[p.log_depth_sigma])?;
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -142,6 +155,26 @@ mod tests {
             ..ok
         };
         assert_eq!(big.validate().unwrap_err().cause(), "implausible");
+    }
+
+    #[test]
+    fn a_point_that_is_not_finite_is_refused() {
+        let p = crate::MapPoint {
+            camera: 0,
+            track_id: 3,
+            position_world_m: [1.0, 2.0, 3.0],
+            log_depth_sigma: 0.1,
+        };
+        let mut m = MapPoints {
+            stamp_ns: 5,
+            points: vec![p],
+        };
+        assert!(m.validate().is_ok());
+        m.points[0].position_world_m[1] = f64::NAN;
+        assert_eq!(m.validate().unwrap_err().cause(), "non_finite");
+        m.points[0].position_world_m[1] = 2.0;
+        m.points[0].log_depth_sigma = f64::INFINITY;
+        assert_eq!(m.validate().unwrap_err().cause(), "non_finite");
     }
 
     #[test]

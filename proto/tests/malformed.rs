@@ -17,6 +17,7 @@ fn decode_as_everything(bytes: &[u8]) -> usize {
         decode::<GroundTruth>(bytes).is_ok(),
         decode::<Health>(bytes).is_ok(),
         decode::<Metrics>(bytes).is_ok(),
+        decode::<MapPoints>(bytes).is_ok(),
     ]
     .iter()
     .filter(|ok| **ok)
@@ -33,6 +34,7 @@ fn every_sample() -> Vec<Vec<u8>> {
         encode(1, &samples::groundtruth()).unwrap(),
         encode(1, &samples::health()).unwrap(),
         encode(1, &samples::metrics()).unwrap(),
+        encode(1, &samples::points()).unwrap(),
     ]
 }
 

@@ -137,4 +137,14 @@ proptest! {
             gravity_dir_err_deg: xs[7],
         });
     }
+
+    #[test]
+    fn points(stamp in any::<i64>(), ps in proptest::collection::vec((any::<u8>(), any::<u64>(), v3(), real()), 0..20)) {
+        roundtrip(6, &MapPoints {
+            stamp_ns: stamp,
+            points: ps.into_iter().map(|(camera, track_id, p, s)| MapPoint {
+                camera, track_id, position_world_m: p, log_depth_sigma: s,
+            }).collect(),
+        });
+    }
 }

@@ -204,6 +204,7 @@ async fn garbage_on_every_topic_is_counted_and_nothing_crashes() {
         topics::features(&v, 1),
         topics::state(&v),
         topics::calibration(&v),
+        topics::points(&v),
         topics::groundtruth(&v),
         topics::health(&v, "estimator"),
         topics::metrics(&v),

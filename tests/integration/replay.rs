@@ -8,7 +8,7 @@ use crate::util::{
     write_dataset, Service,
 };
 use isfm_bus::{HealthCounters, TypedSubscriber};
-use isfm_proto::{topics, MessageKind, StateEstimate, VehicleId};
+use isfm_proto::{topics, MapPoints, Message, StateEstimate, Validate, VehicleId};
 
 /// `state/fast` depends on when the inputs arrived, so a replay cannot
 /// reproduce it: the recording here holds only the filter's own stream.
@@ -18,6 +18,10 @@ const NO_FAST: &[&str] = &["--no-fast-state"];
 const SAMPLES: usize = 6 * 200 + 1;
 /// 6 s of one 20 Hz camera, both ends included.
 const FRAMES: u64 = 6 * 20 + 1;
+
+/// The fewest points messages of a run: one per 0.1 s of frames after the
+/// warm-up's 0.25 s, less a margin.
+const MIN_POINTS: u64 = (FRAMES - 10) / 2;
 
 /// The states of a run: one per IMU sample after the warm-up.
 const STATES: usize = SAMPLES - crate::util::WARM_UP;
@@ -32,6 +36,20 @@ async fn all_states(states: &mut TypedSubscriber<StateEstimate>, what: &str) -> 
     })
     .await;
     out
+}
+
+/// The recording's messages of type `T`, decoded.
+fn of_type<T: Message>(recording: &isfm_logger::Recording) -> Vec<T> {
+    recording
+        .messages
+        .iter()
+        .filter(|m| m.schema == T::KIND.schema_name())
+        .map(|m| {
+            isfm_proto::decode::<T>(&m.data)
+                .expect("recorded bytes decode")
+                .payload
+        })
+        .collect()
 }
 
 /// Waits until the estimator of `v` says it has used everything, and checks
@@ -88,9 +106,11 @@ async fn replaying_a_recording_into_a_fresh_estimator_reproduces_its_states() {
     let live = all_states(&mut states1, "the original run's states").await;
     assert!(sim.wait().await.success());
     assert_nothing_dropped(&session, &v1).await;
-    // IMU and ground truth at every sample, the states, and the frames: once
-    // the logger has written that many, the states are all on disk.
-    let expected = 2 * SAMPLES as u64 + STATES as u64 + FRAMES;
+    // IMU and ground truth at every sample, the states, the frames, and
+    // the points after every other frame the filter used (none in the
+    // warm-up): once the logger has written that many, the states are all
+    // on disk.
+    let expected = 2 * SAMPLES as u64 + STATES as u64 + FRAMES + MIN_POINTS;
     health_until(&mut logger_health, "the logger to write the run", |h| {
         h.published >= expected
     })
@@ -100,18 +120,26 @@ async fn replaying_a_recording_into_a_fresh_estimator_reproduces_its_states() {
 
     let recording = isfm_logger::read(&file).expect("the recording opens");
     assert!(recording.damage.is_none(), "{:?}", recording.damage);
-    let recorded: Vec<StateEstimate> = recording
-        .messages
-        .iter()
-        .filter(|m| m.schema == MessageKind::State.schema_name())
-        .map(|m| {
-            isfm_proto::decode::<StateEstimate>(&m.data)
-                .expect("recorded bytes decode")
-                .payload
-        })
-        .collect();
+    let recorded: Vec<StateEstimate> = of_type(&recording);
     assert_eq!(recorded.len(), STATES, "the recording lacks states");
     assert_eq!(recorded, live, "the recording is not what was published");
+    let points: Vec<MapPoints> = of_type(&recording);
+    assert!(
+        points.len() as u64 >= MIN_POINTS,
+        "{} points messages",
+        points.len()
+    );
+    assert!(points.iter().all(|m| m.validate().is_ok()));
+    assert!(
+        points
+            .windows(2)
+            .all(|w| w[1].stamp_ns - w[0].stamp_ns >= 100_000_000),
+        "points faster than their period"
+    );
+    assert!(
+        points.iter().any(|m| m.points.len() >= 10),
+        "no points in the state"
+    );
 
     // The replay, into a fresh estimator listening as another vehicle.
     let v2 = vehicle("replay-again");

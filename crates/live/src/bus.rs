@@ -1,16 +1,17 @@
 //! The live view of a vehicle on the bus: subscribes to its `state`,
-//! `groundtruth` and `metrics` and shows them, until shutdown. This is
+//! `points`, `groundtruth` and `metrics` and shows them, until shutdown. This is
 //! what `isfm demo --live` and `isfm validator --live` run; it needs
 //! nothing of the estimator but its topics, so it runs wherever the bus
 //! reaches (a base station).
 
 use crate::view::LiveView;
 use isfm_bus::{Event, Events, HealthCounters, Shutdown, TypedSubscriber};
-use isfm_proto::{topics, GroundTruth, Metrics, StateEstimate, VehicleId};
+use isfm_proto::{topics, GroundTruth, MapPoints, Metrics, StateEstimate, VehicleId};
 use nalgebra::Isometry3;
 
 enum Input {
     State(StateEstimate),
+    Points(MapPoints),
     Truth(GroundTruth),
     Metrics(Metrics),
 }
@@ -29,6 +30,9 @@ pub async fn show(
     let counters = HealthCounters::new("live");
     let states =
         TypedSubscriber::<StateEstimate>::new(session, topics::state(vehicle), &counters).await?;
+    let points = TypedSubscriber::<MapPoints>::new(session, topics::points(vehicle), &counters)
+        .await?
+        .validated();
     let truth =
         TypedSubscriber::<GroundTruth>::new(session, topics::groundtruth(vehicle), &counters)
             .await?
@@ -37,11 +41,20 @@ pub async fn show(
         TypedSubscriber::<Metrics>::new(session, topics::metrics(vehicle), &counters).await?;
     let mut events = Events::new(shutdown)
         .input(states, |e| Input::State(e.payload))
+        .input(points, |e| Input::Points(e.payload))
         .input(truth, |e| Input::Truth(e.payload))
         .input(metrics, |e| Input::Metrics(e.payload));
     while let Some(event) = events.next().await {
         match event {
             Event::Input(Input::State(s)) => view.state(&s),
+            Event::Input(Input::Points(m)) => {
+                let points: Vec<([f64; 3], f64)> = m
+                    .points
+                    .iter()
+                    .map(|p| (p.position_world_m, p.log_depth_sigma))
+                    .collect();
+                view.points(m.stamp_ns, &points);
+            }
             Event::Input(Input::Truth(g)) => {
                 if let Some(p) = g.world_from_body.to_nalgebra() {
                     match world_from_groundtruth {

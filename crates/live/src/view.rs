@@ -6,7 +6,7 @@
 //! | `/isfm/{v}/tf` | `foxglove.FrameTransform` (`isfm_world` → `isfm_imu`) | every state |
 //! | `/isfm/{v}/trajectory` | `foxglove.SceneUpdate`, a line strip | every 0.5 s of sensor time |
 //! | `/isfm/{v}/covariance` | `foxglove.SceneUpdate`, the position's 3σ ellipsoid | every 0.1 s |
-//! | `/isfm/{v}/points` | `foxglove.PointCloud` (x, y, z, sigma) | every 0.1 s, where the points are at hand (`isfm run`) |
+//! | `/isfm/{v}/points` | `foxglove.PointCloud` (x, y, z, sigma) | every 0.1 s: `isfm run`'s own, or the estimator's `points` topic |
 //! | `/isfm/{v}/calibration` | `isfm.CalibrationConvergence` | every 0.1 s |
 //! | `/isfm/{v}/metrics` | `isfm.Metrics` | each of the validator's |
 //! | `/isfm/{v}/groundtruth/pose` | `foxglove.PoseInFrame` | each sample |
@@ -72,7 +72,7 @@ pub fn channels(vehicle: &str) -> Vec<Channel> {
         ch(ids::TF, "tf", fixed(foxglove::FRAME_TRANSFORM)),
         ch(ids::TRAJECTORY, "trajectory", scene::scene_update_schema()),
         ch(ids::COVARIANCE, "covariance", scene::scene_update_schema()),
-        ch(ids::POINTS, "points", scene::point_cloud_schema()),
+        ch(ids::POINTS, "points", fixed(foxglove::POINT_CLOUD)),
         ch(ids::CALIBRATION, "calibration", scene::calibration_schema()),
         ch(ids::METRICS, "metrics", scene::metrics_schema()),
         ch(
@@ -233,8 +233,8 @@ impl LiveView {
         )
     }
 
-    /// The points in the state (world frame, m, with their depth's 1σ),
-    /// paced as the covariance.
+    /// The points in the state (world frame, m, with the 1σ of their
+    /// log-depth), paced as the covariance.
     pub fn points(&mut self, stamp_ns: i64, points: &[([f64; 3], f64)]) {
         if due(&mut self.last_points_ns, stamp_ns, DETAIL_PERIOD_NS)
             && self.handle.wants(ids::POINTS)

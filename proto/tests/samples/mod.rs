@@ -155,3 +155,15 @@ pub fn metrics() -> Metrics {
         gravity_dir_err_deg: None,
     }
 }
+
+pub fn points() -> MapPoints {
+    MapPoints {
+        stamp_ns: 10,
+        points: vec![MapPoint {
+            camera: 1,
+            track_id: 300,
+            position_world_m: [1.5, -2.0, 0.25],
+            log_depth_sigma: 0.125,
+        }],
+    }
+}

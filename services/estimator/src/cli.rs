@@ -81,6 +81,9 @@ pub struct ServiceOptions {
     pub fast_state: bool,
     /// Sensor time between two calibration messages, s.
     pub calibration_period_s: f64,
+    /// Sensor time between two messages of the points in the state, s
+    /// (after the frame that ends the period); 0 publishes none.
+    pub points_period_s: f64,
     /// A reader of the state and calibration that cannot keep up:
     /// `wait` for it (it loses nothing, and holds the estimator back),
     /// `drop` its messages (it counts them as sequence gaps; a stalled
@@ -102,9 +105,32 @@ impl Default for ServiceOptions {
             state_decimation: 1,
             fast_state: true,
             calibration_period_s: 1.0,
+            points_period_s: crate::service::DEFAULT_POINTS_PERIOD.as_secs_f64(),
             slow_readers: SlowReaders::Auto,
             state_cache: crate::service::DEFAULT_STATE_CACHE,
         }
+    }
+}
+
+impl ServiceOptions {
+    /// Sets these options in `config`, checked.
+    pub fn apply(&self, config: &mut EstimatorConfig) -> anyhow::Result<()> {
+        let duration = |what: &str, s: f64| {
+            Duration::try_from_secs_f64(s).with_context(|| format!("{what} {s} s"))
+        };
+        anyhow::ensure!(
+            self.state_decimation >= 1,
+            "state_decimation must be 1 or more"
+        );
+        config.reorder_window = duration("reorder window", self.reorder_window_ms * 1e-3)?;
+        config.calibration_period = duration("calibration period", self.calibration_period_s)?;
+        let points = duration("points period", self.points_period_s)?;
+        config.points_period = (!points.is_zero()).then_some(points);
+        config.state_decimation = self.state_decimation;
+        config.fast_state = self.fast_state;
+        config.slow_readers = self.slow_readers;
+        config.state_cache = self.state_cache;
+        Ok(())
     }
 }
 
@@ -157,14 +183,6 @@ impl EstimatorArgs {
             );
             filter.imu.rate_hz = hz;
         }
-        let window = Duration::try_from_secs_f64(service.reorder_window_ms * 1e-3)
-            .with_context(|| format!("reorder window {} ms", service.reorder_window_ms))?;
-        let period = Duration::try_from_secs_f64(service.calibration_period_s)
-            .with_context(|| format!("calibration period {} s", service.calibration_period_s))?;
-        anyhow::ensure!(
-            service.state_decimation >= 1,
-            "state_decimation must be 1 or more"
-        );
         let mut resumed_gravity = None;
         let old_from_new = match &self.resume {
             None => None,
@@ -195,13 +213,8 @@ impl EstimatorArgs {
         config.old_from_new = old_from_new;
         config.resumed_gravity = resumed_gravity;
         config.intrinsics = sensors.iter().map(|(n, s)| (*n, s.intrinsics)).collect();
-        config.reorder_window = window;
-        config.state_decimation = service.state_decimation;
-        config.fast_state = service.fast_state;
-        config.calibration_period = period;
+        service.apply(&mut config)?;
         config.startup = settings.startup;
-        config.slow_readers = service.slow_readers;
-        config.state_cache = service.state_cache;
         Ok(config)
     }
 }

@@ -55,8 +55,8 @@ use isfm_filter::predictor::Predictor;
 use isfm_filter::startup::{HandEyeOptions, HandEyeStartup, StartupStep};
 use isfm_filter::{CameraPrior, Filter, FilterConfig, FilterStats};
 use isfm_proto::{
-    topics, CalibrationEstimate, CameraIntrinsics, FeatureFrame, ImuSample, StateEstimate,
-    VehicleId,
+    topics, CalibrationEstimate, CameraIntrinsics, FeatureFrame, ImuSample, MapPoint, MapPoints,
+    StateEstimate, VehicleId,
 };
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -125,6 +125,10 @@ pub struct EstimatorConfig {
     pub fast_state: bool,
     /// Sensor time between two calibration messages.
     pub calibration_period: Duration,
+    /// Sensor time between two messages of the points in the state
+    /// ([`isfm_proto::MapPoints`], after the frame that ends the period);
+    /// `None` publishes none.
+    pub points_period: Option<Duration>,
     /// What the state and calibration publishers do with a reader that
     /// cannot keep up.
     pub slow_readers: SlowReaders,
@@ -143,6 +147,10 @@ pub struct EstimatorConfig {
     /// Where to send [`Diagnostic`]s, if anywhere (`isfm demo`'s plots).
     pub diagnostics: Option<std::sync::mpsc::Sender<Diagnostic>>,
 }
+
+/// [`EstimatorConfig::points_period`]'s default: a viewer's rate, and
+/// every point of the state each time.
+pub const DEFAULT_POINTS_PERIOD: Duration = Duration::from_millis(100);
 
 /// [`EstimatorConfig::state_cache`]'s default, in states: at the IMU's
 /// rate, long enough for a partition of several seconds and the
@@ -165,6 +173,7 @@ impl EstimatorConfig {
             state_decimation: 1,
             fast_state: true,
             calibration_period: Duration::from_secs(1),
+            points_period: Some(DEFAULT_POINTS_PERIOD),
             slow_readers: SlowReaders::Auto,
             state_cache: DEFAULT_STATE_CACHE,
             checkpoint: None,
@@ -249,8 +258,10 @@ struct Worker {
     clock: ImuClock,
     states: TypedPublisher<StateEstimate>,
     calibration: TypedPublisher<CalibrationEstimate>,
+    points: TypedPublisher<MapPoints>,
     imu_used: u64,
     last_calibration_ns: Option<i64>,
+    last_points_ns: Option<i64>,
     last: Option<StateEstimate>,
     warmup: Option<Warmup>,
     /// Shared with the `state/fast` callback.
@@ -675,8 +686,47 @@ impl Worker {
                         inliers: r.inliers,
                     });
                 }
+                self.publish_points(f.stamp_ns).await?;
             }
         }
+        Ok(())
+    }
+
+    /// The points in the state after the frame at `stamp_ns`, when a
+    /// [`EstimatorConfig::points_period`] has passed since the last ones.
+    async fn publish_points(&mut self, stamp_ns: i64) -> Result<(), EstimatorError> {
+        let Some(period) = self.config.points_period else {
+            return Ok(());
+        };
+        let period = i64::try_from(period.as_nanos()).unwrap_or(i64::MAX);
+        if self
+            .last_points_ns
+            .is_some_and(|t| stamp_ns.saturating_sub(t) < period)
+        {
+            return Ok(());
+        }
+        self.last_points_ns = Some(stamp_ns);
+        let old_from_new = self.config.old_from_new;
+        let points = self
+            .filter
+            .points()
+            .into_iter()
+            .map(|(camera, track_id, p, sigma)| {
+                // In the world the states are expressed in.
+                let p = match &old_from_new {
+                    Some(t) => t.transform_point(&p.into()).coords,
+                    None => p,
+                };
+                MapPoint {
+                    camera,
+                    track_id,
+                    position_world_m: p.into(),
+                    log_depth_sigma: sigma,
+                }
+            })
+            .collect();
+        let msg = MapPoints { stamp_ns, points };
+        self.points.put_as(&msg, self.congestion()).await?;
         Ok(())
     }
 }
@@ -741,6 +791,9 @@ pub async fn run(
         calibration: TypedPublisher::adaptive(session, topics::calibration(&v))
             .await?
             .with_counters(&counters),
+        points: TypedPublisher::adaptive(session, topics::points(&v))
+            .await?
+            .with_counters(&counters),
         pace: PaceMeter::default(),
         checkpoint: config
             .checkpoint
@@ -750,6 +803,7 @@ pub async fn run(
         config,
         imu_used: 0,
         last_calibration_ns: None,
+        last_points_ns: None,
         last: None,
         warmup: None,
         feature_seq: HashMap::new(),

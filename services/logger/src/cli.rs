@@ -37,7 +37,8 @@ pub struct ReplayArgs {
     #[command(flatten)]
     pub pacing: PacingArgs,
     /// Only these message kinds, comma-separated: imu, image, features,
-    /// state, calibration, groundtruth, health, metrics (default: all).
+    /// state, calibration, points, groundtruth, health, metrics (default:
+    /// all).
     #[arg(long, value_delimiter = ',', value_parser = parse_kind, value_name = "KIND,…")]
     pub only: Vec<MessageKind>,
     /// Publish onto this vehicle's topics instead of the recorded ones.
@@ -81,6 +82,7 @@ fn parse_kind(s: &str) -> Result<MessageKind, String> {
         "groundtruth" => MessageKind::GroundTruth,
         "health" => MessageKind::Health,
         "metrics" => MessageKind::Metrics,
+        "points" => MessageKind::Points,
         other => return Err(format!("unknown message kind {other:?}")),
     })
 }

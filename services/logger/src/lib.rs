@@ -159,6 +159,7 @@ pub fn check_payload(kind: MessageKind, bytes: &[u8]) -> Result<Header, DecodeEr
         MessageKind::GroundTruth => full::<p::GroundTruth>(bytes),
         MessageKind::Health => full::<p::Health>(bytes),
         MessageKind::Metrics => full::<p::Metrics>(bytes),
+        MessageKind::Points => full::<p::MapPoints>(bytes),
         // A kind added to proto after this match: the header at least.
         _ => isfm_proto::decode_header(bytes).map(|(h, _)| h),
     }

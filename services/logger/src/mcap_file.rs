@@ -146,7 +146,8 @@ impl RecordingWriter {
     }
 
     /// Beside a state estimate (the filter's stream) or a ground-truth
-    /// sample, the same pose in Foxglove's schemas ([`crate::foxglove`]).
+    /// sample, the same pose in Foxglove's schemas, beside the state's
+    /// points a point cloud ([`crate::foxglove`]).
     /// A payload that does not decode has none (the logger checked it).
     fn write_foxglove(
         &mut self,
@@ -167,6 +168,9 @@ impl RecordingWriter {
             }
             MessageKind::GroundTruth => isfm_proto::decode::<isfm_proto::GroundTruth>(data)
                 .map(|e| crate::foxglove::from_groundtruth(vehicle, &e.payload))
+                .unwrap_or_default(),
+            MessageKind::Points => isfm_proto::decode::<isfm_proto::MapPoints>(data)
+                .map(|e| crate::foxglove::from_points(vehicle, &e.payload))
                 .unwrap_or_default(),
             _ => return Ok(()),
         };

@@ -89,6 +89,7 @@ fn retarget(topic: &Topic, vehicle: &VehicleId) -> Option<String> {
         MessageKind::GroundTruth => topics::groundtruth(vehicle),
         MessageKind::Health => topics::health(vehicle, topic.service.as_deref()?),
         MessageKind::Metrics => topics::metrics(vehicle),
+        MessageKind::Points => topics::points(vehicle),
         _ => return None,
     })
 }
