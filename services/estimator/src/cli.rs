@@ -115,16 +115,19 @@ impl Default for ServiceOptions {
 impl ServiceOptions {
     /// Sets these options in `config`, checked.
     pub fn apply(&self, config: &mut EstimatorConfig) -> anyhow::Result<()> {
-        let duration = |what: &str, s: f64| {
-            Duration::try_from_secs_f64(s).with_context(|| format!("{what} {s} s"))
+        // The key and the value as the file has them, whatever the unit.
+        let duration = |key: &str, value: f64, seconds_per_unit: f64| {
+            Duration::try_from_secs_f64(value * seconds_per_unit)
+                .with_context(|| format!("[estimator] {key} = {value} is not a duration"))
         };
         anyhow::ensure!(
             self.state_decimation >= 1,
             "state_decimation must be 1 or more"
         );
-        config.reorder_window = duration("reorder window", self.reorder_window_ms * 1e-3)?;
-        config.calibration_period = duration("calibration period", self.calibration_period_s)?;
-        let points = duration("points period", self.points_period_s)?;
+        config.reorder_window = duration("reorder_window_ms", self.reorder_window_ms, 1e-3)?;
+        config.calibration_period =
+            duration("calibration_period_s", self.calibration_period_s, 1.0)?;
+        let points = duration("points_period_s", self.points_period_s, 1.0)?;
         config.points_period = (!points.is_zero()).then_some(points);
         config.state_decimation = self.state_decimation;
         config.fast_state = self.fast_state;
@@ -225,4 +228,64 @@ pub fn run_cli(args: EstimatorArgs) -> anyhow::Result<()> {
     isfm_bus::run_cli(&args.zenoh, SERVICE, |session, shutdown| async move {
         run(&session, config, shutdown).await
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use isfm_proto::VehicleId;
+
+    fn config() -> EstimatorConfig {
+        let v = VehicleId::new("t").expect("a vehicle name");
+        EstimatorConfig::new(v, FilterConfig::default(), Vec::new())
+    }
+
+    #[test]
+    fn the_options_set_the_periods_and_zero_turns_the_points_off() {
+        let mut c = config();
+        let o = ServiceOptions {
+            reorder_window_ms: 50.0,
+            points_period_s: 0.25,
+            ..ServiceOptions::default()
+        };
+        o.apply(&mut c).expect("valid options");
+        assert_eq!(c.reorder_window, Duration::from_millis(50));
+        assert_eq!(c.points_period, Some(Duration::from_millis(250)));
+        let off = ServiceOptions {
+            points_period_s: 0.0,
+            ..ServiceOptions::default()
+        };
+        off.apply(&mut c).expect("valid options");
+        assert_eq!(c.points_period, None);
+    }
+
+    #[test]
+    fn a_bad_option_is_refused_with_its_key() {
+        for (o, key) in [
+            (
+                ServiceOptions {
+                    reorder_window_ms: -5.0,
+                    ..ServiceOptions::default()
+                },
+                "reorder_window_ms = -5",
+            ),
+            (
+                ServiceOptions {
+                    points_period_s: f64::NAN,
+                    ..ServiceOptions::default()
+                },
+                "points_period_s = NaN",
+            ),
+            (
+                ServiceOptions {
+                    state_decimation: 0,
+                    ..ServiceOptions::default()
+                },
+                "state_decimation",
+            ),
+        ] {
+            let e = o.apply(&mut config()).expect_err("refused");
+            assert!(format!("{e:#}").contains(key), "{e:#}");
+        }
+    }
 }
