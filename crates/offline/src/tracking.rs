@@ -105,6 +105,10 @@ fn log_tracked(camera: usize, s: &isfm_tracker::TrackSummary) {
         listing_rejected = s.listing_rejected,
         "tracked"
     );
+    if let Some(share) = s.klt.prediction_hurts() {
+        let cam = u8::try_from(camera).unwrap_or(u8::MAX);
+        tracing::warn!("{}", isfm_tracker::cli::prediction_warning(cam, share));
+    }
 }
 
 /// Without OpenCV: refused, naming the way out.

@@ -142,7 +142,22 @@ pub fn run_cli(args: TrackArgs) -> anyhow::Result<()> {
         s.listing_rejected,
         out.display()
     );
+    if let Some(share) = s.klt.prediction_hurts() {
+        println!("{}", prediction_warning(cam, share));
+    }
     Ok(())
+}
+
+/// What `isfm track` and `isfm run` say when the gyro's prediction
+/// put most tracks farther off than no prediction
+/// ([`crate::KltStats::prediction_hurts`]).
+pub fn prediction_warning(cam: u8, share: f64) -> String {
+    format!(
+        "cam{cam}: warning: the gyro's prediction put {:.0} % of the tracks farther off than \
+         no prediction: check the IMU's axes, the camera-IMU rotation and the time stamps; \
+         at rest, the gyro's bias alone does it (the tracker does not estimate it)",
+        100.0 * share
+    )
 }
 
 /// The lens model of camera `cam`: from the Kalibr `camchain` when given,

@@ -123,6 +123,30 @@ pub struct KltStats {
     /// Tracks that ended too far from the rotation's prediction
     /// ([`KltConfig::rotation_check_px`]).
     pub lost_rotation: u64,
+    /// Tracks that passed the forward–backward check with a rotation
+    /// prediction.
+    pub predicted: u64,
+    /// Of those, the ones that ended farther from the prediction than
+    /// from where they started, by more than [`PREDICTION_SLACK_PX`]: the
+    /// prediction did worse than none ([`KltStats::prediction_hurts`]).
+    pub predicted_worse: u64,
+}
+
+/// How much farther from its prediction than from its start a track must
+/// end for the prediction to count as worse than none, pixels of the
+/// tracked image: below this, a still camera's tracks would count any
+/// sub-pixel prediction noise.
+pub const PREDICTION_SLACK_PX: f32 = 0.5;
+
+impl KltStats {
+    /// The share of predicted tracks the prediction put farther off than
+    /// no prediction, when there are enough to say (100) and it is most
+    /// of them: the gyro's axes, the camera–IMU rotation, the time stamps
+    /// or the gyro's bias (which the tracker does not estimate) are off.
+    pub fn prediction_hurts(&self) -> Option<f64> {
+        let share = self.predicted_worse as f64 / self.predicted.max(1) as f64;
+        (self.predicted >= 100 && share > 0.5).then_some(share)
+    }
 }
 
 /// One live track.
@@ -487,10 +511,15 @@ impl KltTracker {
                 self.stats.lost_forward_backward += 1;
                 continue;
             }
-            if let (Some(pred), true) = (&predicted, rot2 > 0.0) {
+            if let Some(pred) = &predicted {
                 let q = pred.get(i)?;
                 let (ex, ey) = (p1.x - q.x, p1.y - q.y);
-                if ex * ex + ey * ey > rot2 {
+                let (mx, my) = (p1.x - p0.x, p1.y - p0.y);
+                self.stats.predicted += 1;
+                if (ex * ex + ey * ey).sqrt() > (mx * mx + my * my).sqrt() + PREDICTION_SLACK_PX {
+                    self.stats.predicted_worse += 1;
+                }
+                if rot2 > 0.0 && ex * ex + ey * ey > rot2 {
                     self.stats.lost_rotation += 1;
                     continue;
                 }

@@ -294,6 +294,19 @@ fn texture(w: usize, h: usize, shift: usize) -> Vec<u8> {
         .collect()
 }
 
+/// A `w`×`h` grey image of camera 0 at `stamp_ns`.
+fn camera0(data: &[u8], w: usize, h: usize, stamp_ns: i64) -> ImageInput<'_> {
+    ImageInput {
+        stamp_ns,
+        camera: 0,
+        image: Some(GrayImage {
+            width: w as u32,
+            height: h as u32,
+            data,
+        }),
+    }
+}
+
 /// Tracks of one pair of textures `shift` px apart with `config`: the
 /// first frame's features and the second's.
 fn track_pair(config: KltConfig, shift: usize) -> (FeatureFrame, FeatureFrame) {
@@ -309,18 +322,8 @@ fn track_pair(config: KltConfig, shift: usize) -> (FeatureFrame, FeatureFrame) {
         ..config
     };
     let mut t = KltTracker::new(0, k, config).expect("tracker");
-    let mut frame = |data: &[u8], stamp_ns| {
-        t.track(&ImageInput {
-            stamp_ns,
-            camera: 0,
-            image: Some(GrayImage {
-                width: w as u32,
-                height: h as u32,
-                data,
-            }),
-        })
-        .expect("tracks")
-    };
+    let mut frame =
+        |data: &[u8], stamp_ns| t.track(&camera0(data, w, h, stamp_ns)).expect("tracks");
     let first = frame(&texture(w, h, 0), 0);
     let second = frame(&texture(w, h, shift), 1);
     (first, second)
@@ -370,4 +373,57 @@ fn a_short_way_back_is_checked_on_the_tracked_image_alone_with_the_same_result()
         kept_fine * 3 < kept,
         "{kept_fine} of {of} kept on one level, {kept} by the split"
     );
+}
+
+#[test]
+fn a_prediction_worse_than_none_is_counted() {
+    // The texture moves 4 px right; a gyro turn that predicts it, and one
+    // that predicts 4 px left.
+    let (w, h) = (240usize, 180usize);
+    let k = CameraIntrinsics {
+        width: w as u32,
+        height: h as u32,
+        fx: 300.0,
+        fy: 300.0,
+        cx: 120.0,
+        cy: 90.0,
+        distortion: isfm_proto::Distortion::RadTan {
+            k1: 0.0,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+        },
+    };
+    let stats = |angle: f64| {
+        let config = KltConfig {
+            border_px: 11,
+            geometric_check: GeometricCheck::None,
+            ..KltConfig::default()
+        };
+        let mut t = KltTracker::new(0, k, config)
+            .expect("tracker")
+            .with_body_from_camera(UnitQuaternion::identity());
+        for (stamp_ns, shift) in [(0, 0), (1, 4)] {
+            let data = texture(w, h, shift);
+            if stamp_ns > 0 {
+                t.predict_body_rotation(UnitQuaternion::from_scaled_axis(Vector3::new(
+                    0.0, -angle, 0.0,
+                )));
+            }
+            t.track(&camera0(&data, w, h, stamp_ns)).expect("tracks");
+        }
+        t.stats()
+    };
+    let angle = (4.0f64 / 300.0).atan();
+    let right = stats(angle);
+    assert!(right.predicted > 100, "{right:?}");
+    assert_eq!(right.predicted_worse, 0, "{right:?}");
+    let wrong = stats(-angle);
+    assert!(
+        wrong.predicted_worse * 10 >= wrong.predicted * 9,
+        "{wrong:?}"
+    );
+    // One frame of each is enough to judge with a hundred tracks.
+    assert!(right.prediction_hurts().is_none());
+    assert!(wrong.prediction_hurts().is_some());
 }
