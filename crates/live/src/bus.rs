@@ -48,12 +48,7 @@ pub async fn show(
         match event {
             Event::Input(Input::State(s)) => view.state(&s),
             Event::Input(Input::Points(m)) => {
-                let points: Vec<([f64; 3], f64)> = m
-                    .points
-                    .iter()
-                    .map(|p| (p.position_world_m, p.log_depth_sigma))
-                    .collect();
-                view.points(m.stamp_ns, &points);
+                view.points(m.stamp_ns, &isfm_logger::foxglove::cloud_of(&m));
             }
             Event::Input(Input::Truth(g)) => {
                 if let Some(p) = g.world_from_body.to_nalgebra() {

@@ -9,8 +9,8 @@
 //! panel knows its own schemas by name; the schema gives the plot panel
 //! its message paths). In JSON, Foxglove's `bytes` fields are base64.
 
-use isfm_logger::foxglove::time;
 pub use isfm_logger::foxglove::{base64, point_cloud};
+use isfm_logger::foxglove::{identity_pose, time};
 use nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
 
@@ -64,13 +64,6 @@ pub fn metrics_schema() -> (&'static str, String) {
 
 fn v3(v: &Vector3<f64>) -> Value {
     json!({ "x": v.x, "y": v.y, "z": v.z })
-}
-
-fn identity_pose() -> Value {
-    json!({
-        "position": { "x": 0.0, "y": 0.0, "z": 0.0 },
-        "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 },
-    })
 }
 
 /// One entity of a scene update, with every primitive list present (a

@@ -128,18 +128,30 @@ pub fn from_body_pose(vehicle: &str, stamp_ns: i64, p: &Pose) -> Vec<Derived> {
 /// The Foxglove message of the state's points recorded on
 /// `isfm/{v}/points`: a point cloud in the estimator's world.
 pub fn from_points(vehicle: &str, m: &MapPoints) -> Vec<Derived> {
-    let points: Vec<([f64; 3], f64)> = m
-        .points
-        .iter()
-        .map(|p| (p.position_world_m, p.log_depth_sigma))
-        .collect();
     vec![Derived {
         topic: format!("/isfm/{vehicle}/points"),
         schema: POINT_CLOUD,
-        data: point_cloud(m.stamp_ns, WORLD_FRAME, &points)
+        data: point_cloud(m.stamp_ns, WORLD_FRAME, &cloud_of(m))
             .to_string()
             .into_bytes(),
     }]
+}
+
+/// What [`point_cloud`] takes of a [`MapPoints`]: each position and its
+/// log-depth 1σ.
+pub fn cloud_of(m: &MapPoints) -> Vec<([f64; 3], f64)> {
+    m.points
+        .iter()
+        .map(|p| (p.position_world_m, p.log_depth_sigma))
+        .collect()
+}
+
+/// The identity as a `foxglove.Pose`.
+pub fn identity_pose() -> serde_json::Value {
+    json!({
+        "position": { "x": 0.0, "y": 0.0, "z": 0.0 },
+        "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 },
+    })
 }
 
 /// Points as a `foxglove.PointCloud` in `frame`: `x`, `y`, `z` and
@@ -156,10 +168,7 @@ pub fn point_cloud(stamp_ns: i64, frame: &str, points: &[([f64; 3], f64)]) -> se
     json!({
         "timestamp": time(stamp_ns),
         "frame_id": frame,
-        "pose": {
-            "position": { "x": 0.0, "y": 0.0, "z": 0.0 },
-            "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 },
-        },
+        "pose": identity_pose(),
         "point_stride": 16,
         "fields": [field("x", 0), field("y", 4), field("z", 8), field("sigma", 12)],
         "data": base64(&data),

@@ -67,7 +67,7 @@ pub struct KltConfig {
     /// search's cost, and a way back this short needs none of their
     /// reach; but they also weigh the window's wider surroundings, so a
     /// longer limit lets through tracks dragged by a neighbour that moves
-    /// on its own (`tests/synthetic_motion.rs` fails at 2).
+    /// on its own (`tests/synthetic_motion.rs`, `docs/experiments.md`).
     pub fb_fine_only_px: f64,
     /// Distance to the epipolar line above which a track is an outlier,
     /// ideal pixels of the full image. Default 4: a handheld camera's
