@@ -50,9 +50,14 @@ impl StatusFlags {
     /// until the camera has brought the velocity's σ back to within twice
     /// what it was before the gap (for good without vision).
     pub const MOTION_RESTARTED: StatusFlags = StatusFlags(1 << 11);
+    /// Most of a frame's established points were far from where the
+    /// IMU's prediction put them: the readings were not believed, the
+    /// pose's uncertainty was widened for the map to pull it back (and
+    /// the biases' as well when it persisted). Set until a frame agrees.
+    pub const IMU_CONTRADICTED: StatusFlags = StatusFlags(1 << 12);
 
     /// Every flag with its name, for printing.
-    pub const NAMES: [(StatusFlags, &'static str); 12] = [
+    pub const NAMES: [(StatusFlags, &'static str); 13] = [
         (StatusFlags::INITIALIZING, "initializing"),
         (StatusFlags::VISION_LOST, "vision_lost"),
         (
@@ -74,6 +79,7 @@ impl StatusFlags {
         (StatusFlags::PREDICTED, "predicted"),
         (StatusFlags::SCALE_UNOBSERVED, "scale_unobserved"),
         (StatusFlags::MOTION_RESTARTED, "motion_restarted"),
+        (StatusFlags::IMU_CONTRADICTED, "imu_contradicted"),
     ];
 
     /// No flag set.

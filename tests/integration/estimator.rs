@@ -466,6 +466,15 @@ impl HandFed {
     /// stamps `keep` says, as a real source does: the sample of a frame's
     /// instant before the frame.
     async fn feed(&mut self, keep: impl Fn(i64) -> bool) {
+        self.feed_altered(keep, |_| {}).await;
+    }
+
+    /// [`HandFed::feed`], with every IMU sample altered by `alter` first.
+    async fn feed_altered(
+        &mut self,
+        keep: impl Fn(i64) -> bool,
+        alter: impl Fn(&mut isfm_proto::ImuSample),
+    ) {
         let HandFed {
             sim, imu, frames, ..
         } = self;
@@ -474,7 +483,9 @@ impl HandFed {
             while let Some(fr) = f.next_if(|fr| fr.stamp_ns < s.stamp_ns) {
                 frames.put(fr).await.unwrap();
             }
-            imu.put(s).await.unwrap();
+            let mut s = *s;
+            alter(&mut s);
+            imu.put(&s).await.unwrap();
         }
         for fr in f {
             frames.put(fr).await.unwrap();
@@ -542,6 +553,42 @@ async fn stamps_far_from_the_clock_are_refused_and_counted() {
     assert_eq!(count(&h.invalid, "future_stamp"), 2, "{h:?}");
     assert_eq!(count(&h.invalid, "past_stamp"), 1, "{h:?}");
     assert_eq!(count(&h.dropped, "restart"), 0, "{h:?}");
+}
+
+/// issue 26: twenty plausible IMU samples that lie (1 rad/s and 5 m/s²
+/// off, 0.1 s), which used to diverge the estimator for good, are not
+/// believed once the images contradict them: the states say so, the
+/// health counts it, and the estimate comes back.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lying_imu_samples_are_flagged_and_not_believed() {
+    let _machine = crate::util::sharing_the_machine().await;
+    let mut t = hand_fed("lying-imu", 12.0, 9, &["--no-fast-state"]).await;
+    let t0 = t.sim.imu[0].stamp_ns;
+    t.feed_altered(
+        |_| true,
+        |s| {
+            if (6_000_000_000..6_100_000_000).contains(&(s.stamp_ns - t0)) {
+                s.gyro_rad_s[2] += 1.0;
+                s.accel_m_s2[0] += 5.0;
+            }
+        },
+    )
+    .await;
+    let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
+    let first = next(&mut t.states, "the first state", |_| true).await;
+    let flagged = std::cell::Cell::new(false);
+    let last = next(&mut t.states, "the last state", |s| {
+        flagged.set(flagged.get() || s.flags.contains(StatusFlags::IMU_CONTRADICTED));
+        s.stamp_ns == last_stamp
+    })
+    .await;
+    assert!(flagged.get(), "no state said IMU_CONTRADICTED");
+    assert!(!last.flags.contains(StatusFlags::IMU_CONTRADICTED));
+    // Believed, the same samples leave it metres off.
+    let err = t.position_error(&first, &last);
+    assert!(err < 0.2, "final position {err} m off");
+    let h = t.stop().await;
+    assert_eq!(count(&h.dropped, "imu_contradicted"), 1, "{h:?}");
 }
 
 /// issue 26: flat out, every input reaches the estimator: the source

@@ -487,6 +487,12 @@ pub struct HealthOptions {
     /// readings (`initial_window_s`, `initial_window_moving_s` when
     /// moving), which the filter holds before its next state.
     pub input_gap_restart_s: f64,
+    /// When more than this share of a frame's established points (updated
+    /// `camera.inlier_gate_below_updates` times) fail the camera update's
+    /// loose gate, the IMU's prediction is taken as contradicted by the
+    /// images: the pose's covariance is widened so that the map can pull
+    /// it back, and the state says `IMU_CONTRADICTED` (1: never).
+    pub imu_contradicted_share: f64,
     /// Calibration rotation counts as converged below this 1σ, rad.
     pub converged_rotation_sigma_rad: f64,
     /// Calibration translation, m.
@@ -515,6 +521,7 @@ impl Default for HealthOptions {
             vision_lost_after_s: 0.5,
             visual_restart_after_s: 1.0,
             input_gap_restart_s: 0.5,
+            imu_contradicted_share: 0.5,
             converged_rotation_sigma_rad: 0.3_f64.to_radians(),
             converged_translation_sigma_m: 0.02,
             converged_gravity_sigma_rad: 0.3_f64.to_radians(),

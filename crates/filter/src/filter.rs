@@ -63,6 +63,9 @@ pub struct Filter {
     /// The velocity's largest σ just before the last IMU gap, while the
     /// states say `MOTION_RESTARTED`.
     pub(crate) restart_velocity_sigma: Option<f64>,
+    /// While the images contradict the IMU's prediction
+    /// ([`crate::contradiction`]).
+    pub(crate) contradicted: Option<crate::contradiction::Contradicted>,
     /// When the mountings' random walk was last applied.
     pub(crate) last_mount_walk_ns: Option<i64>,
     /// Every live track, by (camera, track id).
@@ -170,6 +173,7 @@ impl Filter {
             last_motion_restart_ns: None,
             restart_gap_s: None,
             restart_velocity_sigma: None,
+            contradicted: None,
             last_mount_walk_ns: None,
             tracks: HashMap::new(),
             last_vision_ns: None,

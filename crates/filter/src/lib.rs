@@ -36,6 +36,7 @@
 pub mod adaptation;
 pub mod clones;
 pub mod config;
+mod contradiction;
 mod dense;
 pub mod features;
 pub mod filter;

@@ -106,6 +106,9 @@ impl Filter {
         if self.motion_restart_open() {
             f.set(StatusFlags::MOTION_RESTARTED, true);
         }
+        if self.imu_contradicted() {
+            f.set(StatusFlags::IMU_CONTRADICTED, true);
+        }
         if self.state.points.iter().filter(|p| p.reference).count() < 3 {
             f.set(StatusFlags::GAUGE_FREE, true);
         }

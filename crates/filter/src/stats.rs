@@ -97,6 +97,12 @@ pub struct FilterStats {
     pub motion_restarts: u64,
     /// The longest of those gaps, s.
     pub longest_input_gap_s: f64,
+    /// Times the images contradicted the IMU's prediction (most of a
+    /// frame's established points far outside their gate) after a frame
+    /// that did not: the pose's covariance was widened.
+    pub imu_contradictions: u64,
+    /// Frames that did so.
+    pub contradicted_frames: u64,
     /// Frames refused because no IMU sample came for longer than
     /// `health.input_gap_restart_s` before them.
     pub frames_across_imu_gaps: u64,

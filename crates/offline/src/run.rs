@@ -174,6 +174,11 @@ pub struct Summary {
     pub motion_restarts: u64,
     /// The longest such gap, s.
     pub longest_input_gap_s: f64,
+    /// Times the images contradicted the IMU's prediction and the pose's
+    /// uncertainty was widened for the map to pull it back.
+    pub imu_contradictions: u64,
+    /// Frames that contradicted it.
+    pub contradicted_frames: u64,
     /// Length of the estimated path, m.
     pub path_length_m: f64,
     /// Reference points handed over.
@@ -582,6 +587,8 @@ pub fn run_observed(
         visual_restarts: filter.stats().visual_restarts,
         motion_restarts: filter.stats().motion_restarts,
         longest_input_gap_s: filter.stats().longest_input_gap_s,
+        imu_contradictions: filter.stats().imu_contradictions,
+        contradicted_frames: filter.stats().contradicted_frames,
         path_length_m: path_len(&trajectory),
         reference_handovers: filter.stats().reference_handovers,
         zero_velocity_updates: filter.stats().zero_velocity_updates,

@@ -295,6 +295,46 @@ fn an_imu_gap_restarts_the_motion_and_does_not_diverge() {
     assert!(a_end > 10.0 * end, "{a_end} against {end}");
 }
 
+/// issue 26: readings that lie about the motion for a second (forged on
+/// the bus: 0.3 rad/s and 2 m/s² off, plausible each) are not believed
+/// once the images contradict them: the states say `IMU_CONTRADICTED`
+/// while they do, and the map pulls the pose back. Believed, the same
+/// readings diverge the filter for good; the untouched run never says it.
+#[test]
+fn an_imu_the_images_contradict_is_flagged_and_not_believed() {
+    let mut s = sim(Scenario::Generic, 20.0, 1);
+    let t0 = s.imu[0].stamp_ns;
+    let opts = known(&s, FilterConfig::default());
+    let clean = go("untouched", &s, &opts);
+    assert_eq!(clean.stats.imu_contradictions, 0, "{:?}", clean.stats);
+    let lying = |t: i64| (10_000_000_000..11_000_000_000).contains(&(t - t0));
+    for m in s.imu.iter_mut().filter(|m| lying(m.stamp_ns)) {
+        m.gyro_rad_s[2] += 0.3;
+        m.accel_m_s2[0] += 2.0;
+    }
+    let o = go("lied to", &s, &opts);
+    assert!(o.stats.imu_contradictions >= 1, "{:?}", o.stats);
+    let flagged: Vec<f64> = flags_over_time(&o)
+        .into_iter()
+        .filter(|(_, f)| f.contains(StatusFlags::IMU_CONTRADICTED))
+        .map(|(t, _)| t)
+        .collect();
+    assert!(!flagged.is_empty());
+    assert!(
+        flagged.iter().all(|t| (10.0..12.0).contains(t)),
+        "{flagged:?}"
+    );
+    let end = fig(o.summary.final_position_error_m, "final error");
+    assert!(end < 0.1, "{end}");
+
+    let mut believing = opts.clone();
+    believing.filter.health.imu_contradicted_share = 1.0;
+    let b = go("believed", &s, &believing);
+    assert_eq!(b.stats.imu_contradictions, 0);
+    let b_end = fig(b.summary.final_position_error_m, "final error");
+    assert!(b_end > 1.0 && b_end > 10.0 * end, "{b_end} against {end}");
+}
+
 /// From an identity prior the hand-eye start-up finds the rotation; held
 /// to a bound no estimate can meet, it refuses each, says how close the
 /// best came, and the filter starts from the prior.

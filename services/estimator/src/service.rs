@@ -676,6 +676,15 @@ impl Worker {
                     self.count_refusal(&before);
                     return Ok(());
                 }
+                if self.filter.stats().imu_contradictions > before.imu_contradictions
+                    && self.counters.dropped("imu_contradicted")
+                {
+                    tracing::warn!(
+                        stamp_ns = f.stamp_ns,
+                        "the images contradict the IMU's prediction: the pose widened for the map \
+                         to pull it back (logged once)"
+                    );
+                }
                 if let Some(tx) = &self.config.diagnostics {
                     let r = self.filter.last_camera_update();
                     let _ = tx.send(Diagnostic::Camera {

@@ -52,7 +52,18 @@ impl Filter {
         // `H_i·P·H_jᵀ` give RANSAC each hypothesis's prediction of every
         // other observation, and then the update its `S`, without another
         // pass over `P·Hᵀ`.
-        let all = self.linearise(obs);
+        let mut all = self.linearise(obs);
+        // A point refused while the prediction is contradicted is not
+        // held against it: the pose is what is off.
+        let contradicted = self.widen_if_contradicted(&all);
+        if contradicted {
+            let again: Vec<Obs> = all
+                .obs
+                .iter()
+                .filter_map(|o| self.observe(k, o.point, o.z, None))
+                .collect();
+            all = self.linearise(again);
+        }
         // At a standstill the same patches are tracked from the same
         // viewpoint, and their errors repeat from frame to frame instead
         // of being white: the innovations would say the noise is smaller
@@ -72,19 +83,10 @@ impl Filter {
         let block = |i: usize, j: usize| -> Matrix2<f64> {
             s_all.fixed_view::<2, 2>(2 * i, 2 * j).into_owned()
         };
-        // Its χ² (infinite when `S` is singular).
-        let chi2_of = |lin: &Linearised, j: usize| -> f64 {
-            let o = &lin.obs[j];
-            lin.s
-                .fixed_view::<2, 2>(2 * j, 2 * j)
-                .into_owned()
-                .try_inverse()
-                .map_or(f64::INFINITY, |si| (o.r.transpose() * si * o.r)[(0, 0)])
-        };
         // A loose individual gate (×4 the χ² gate: RANSAC decides, this
         // only removes the absurd), then 1-point RANSAC among the survivors.
         let gated: Vec<usize> = (0..obs.len())
-            .filter(|&i| chi2_of(&all, i) < 4.0 * self.cfg.camera.chi2_gate)
+            .filter(|&i| all.chi2(i) < 4.0 * self.cfg.camera.chi2_gate)
             .collect();
         // The threshold is in raw pixels: in normalised coordinates it is
         // the residual's Mahalanobis distance under the pixel noise (the
@@ -138,7 +140,7 @@ impl Filter {
         // 1.39 of 2 dof, the state is off for every track alike, and the
         // gate widens by as much, so that it never refuses the consensus
         // itself.
-        let chi2: Vec<f64> = best.iter().map(|&i| chi2_of(&all, i)).collect();
+        let chi2: Vec<f64> = best.iter().map(|&i| all.chi2(i)).collect();
         let mut sorted = chi2.clone();
         sorted.sort_by(f64::total_cmp);
         const CHI2_2DOF_MEDIAN: f64 = 1.386;
@@ -180,7 +182,7 @@ impl Filter {
                 let (idx, again_obs): (Vec<usize>, Vec<Obs>) = again.into_iter().unzip();
                 let again = self.linearise(again_obs);
                 let rescue: Vec<usize> = (0..idx.len())
-                    .filter(|&j| chi2_of(&again, j) < self.cfg.camera.chi2_gate)
+                    .filter(|&j| again.chi2(j) < self.cfg.camera.chi2_gate)
                     .collect();
                 for &j in &rescue {
                     accepted[idx[j]] = true;
@@ -207,7 +209,9 @@ impl Filter {
                     pt.first = Some((pt.y0, pt.rho));
                 }
             } else {
-                pt.rejections += 1;
+                if !contradicted {
+                    pt.rejections += 1;
+                }
                 self.stats.features_rejected += 1;
             }
         }

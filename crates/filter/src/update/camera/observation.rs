@@ -53,6 +53,17 @@ pub(crate) struct Linearised {
 }
 
 impl Linearised {
+    /// Observation `j`'s χ² against its own block of `S` (infinite when
+    /// that block is singular).
+    pub(crate) fn chi2(&self, j: usize) -> f64 {
+        let o = &self.obs[j];
+        self.s
+            .fixed_view::<2, 2>(2 * j, 2 * j)
+            .into_owned()
+            .try_inverse()
+            .map_or(f64::INFINITY, |si| (o.r.transpose() * si * o.r)[(0, 0)])
+    }
+
     /// Observations `idx` alone: their rows and columns.
     pub(crate) fn subset(&self, idx: &[usize]) -> Linearised {
         let rows: Vec<usize> = idx.iter().flat_map(|&i| [2 * i, 2 * i + 1]).collect();
