@@ -55,6 +55,9 @@ pub struct Filter {
     pub(crate) last_imu_tick_ns: Option<i64>,
     /// When the visual part last started over.
     pub(crate) last_restart_ns: Option<i64>,
+    /// The first and the last of the frames with tracks that have come
+    /// without a gap (see `restart_vision_if_stuck`).
+    pub(crate) tracked_frames: Option<(i64, i64)>,
     /// When the motion part last started over after an IMU gap.
     pub(crate) last_motion_restart_ns: Option<i64>,
     /// The length of the IMU gap the filter is restarting after, s,
@@ -171,6 +174,7 @@ impl Filter {
             last_imu_tick_ns: None,
             last_restart_ns: None,
             last_motion_restart_ns: None,
+            tracked_frames: None,
             restart_gap_s: None,
             restart_velocity_sigma: None,
             contradicted: None,
@@ -618,13 +622,28 @@ impl Filter {
     /// start; the calibration, gravity and the biases stay.
     fn restart_vision_if_stuck(&mut self, frame: &FeatureFrame, at_ns: i64) {
         let after = self.cfg.health.visual_restart_after_s;
-        if after <= 0.0 || frame.features.len() < self.cfg.stillness.min_tracks {
+        if frame.features.len() < self.cfg.stillness.min_tracks {
+            self.tracked_frames = None;
+            return;
+        }
+        // No frames, or frames without tracks (a dropout, a covered
+        // lens), are not updates refused: the wait starts when tracks
+        // came back, and a state the IMU carried well across the dropout
+        // is not thrown away at the first frame after it.
+        let lost = self.cfg.health.vision_lost_after_s;
+        let run_start = match self.tracked_frames {
+            Some((start, last)) if (at_ns - last) as f64 * 1e-9 <= lost => start,
+            _ => at_ns,
+        };
+        self.tracked_frames = Some((run_start, at_ns));
+        if after <= 0.0 {
             return;
         }
         let since = self
             .last_vision_ns
             .into_iter()
             .chain(self.last_restart_ns)
+            .chain([run_start])
             .max()
             .unwrap_or(self.start_ns);
         // Before any vision at all, or since the motion started over,
@@ -707,7 +726,7 @@ impl Filter {
             return;
         }
         self.last_imu_tick_ns = Some(stamp_ns);
-        if self.stillness.imu_only(stamp_ns) && o.zero_velocity_updates {
+        if self.stillness.imu_only(stamp_ns) && o.zero_velocity_updates && self.rest_fits() {
             self.zero_velocity_update();
         }
     }

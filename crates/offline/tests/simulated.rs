@@ -109,6 +109,33 @@ fn a_vision_dropout_is_survived_and_flagged() {
     assert!(end < 0.3, "{end}");
 }
 
+/// The circle's readings are constant (a turn at a constant rate and
+/// speed), which the IMU's stillness test alone cannot tell from rest:
+/// through a dropout it used to stop the body with zero-velocity updates,
+/// and the frames after it were taken for updates refused and the visual
+/// part started over, tens of metres off. The state's velocity vetoes the
+/// one, the wait for the other starts when tracks come back.
+#[test]
+fn a_vision_dropout_on_the_circle_does_not_stop_the_body() {
+    let mut sc = SimConfig::new(Scenario::Circle, 20.0, 5);
+    sc.dropouts = vec![(8.0, 3.0)];
+    let s = simulated(&sc);
+    let o = go("circle dropout", &s, &known(&s, FilterConfig::default()));
+    assert_eq!(o.stats.visual_restarts, 0, "{:?}", o.stats);
+    let slowest = o
+        .states
+        .iter()
+        .filter(|e| {
+            let t = (e.stamp_ns - o.states[0].stamp_ns) as f64 * 1e-9;
+            (8.5..11.0).contains(&t)
+        })
+        .map(|e| nalgebra::Vector3::from(e.velocity_world_m_s).norm())
+        .fold(f64::INFINITY, f64::min);
+    assert!(slowest > 1.0, "the body stopped in the dropout ({slowest} m/s)");
+    let end = fig(o.summary.final_position_error_m, "final error");
+    assert!(end < 1.0, "{end}");
+}
+
 /// Constant velocity: the accelerometer sees nothing of the motion, so the
 /// metric scale is not observable; the filter must say so rather than
 /// trust its σ. A run with acceleration must not say so.
