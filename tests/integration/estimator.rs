@@ -591,6 +591,42 @@ async fn lying_imu_samples_are_flagged_and_not_believed() {
     assert_eq!(count(&h.dropped, "imu_contradicted"), 1, "{h:?}");
 }
 
+/// issue 26: an IMU stream frozen for a second (every sample the same
+/// reading, to the bit) is refused and counted on the bus, sample by
+/// sample, beyond the few repeats a real stream may hold.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_frozen_imu_stream_is_refused_and_counted_on_the_bus() {
+    let _machine = crate::util::sharing_the_machine().await;
+    let mut t = hand_fed("frozen-imu", 12.0, 9, &["--no-fast-state"]).await;
+    let t0 = t.sim.imu[0].stamp_ns;
+    let frozen = |t: i64| (6_000_000_000..7_000_000_000).contains(&(t - t0));
+    let held = *t.sim.imu.iter().find(|s| frozen(s.stamp_ns)).unwrap();
+    let n = t.sim.imu.iter().filter(|s| frozen(s.stamp_ns)).count() as u64;
+    t.feed_altered(
+        |_| true,
+        |s| {
+            if frozen(s.stamp_ns) {
+                s.gyro_rad_s = held.gyro_rad_s;
+                s.accel_m_s2 = held.accel_m_s2;
+            }
+        },
+    )
+    .await;
+    let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
+    let first = next(&mut t.states, "the first state", |_| true).await;
+    let last = next(&mut t.states, "the last state", |s| {
+        s.stamp_ns == last_stamp
+    })
+    .await;
+    let err = t.position_error(&first, &last);
+    assert!(err < 0.2, "final position {err} m off");
+    let h = t.stop().await;
+    // `[filter.health] frozen_imu_repeats`, its default: the reading
+    // and that many repeats are taken.
+    let limit = 10;
+    assert_eq!(count(&h.dropped, "frozen_imu"), n - 1 - limit, "{h:?}");
+}
+
 /// issue 26: flat out, every input reaches the estimator: the source
 /// waits until the estimator's health says it has handled the last stamp
 /// before it closes its session (which used to take the last few

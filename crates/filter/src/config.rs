@@ -493,6 +493,12 @@ pub struct HealthOptions {
     /// images: the pose's covariance is widened so that the map can pull
     /// it back, and the state says `IMU_CONTRADICTED` (1: never).
     pub imu_contradicted_share: f64,
+    /// An IMU reading repeated exactly, all six values, more than this
+    /// many times in a row is a frozen stream (a driver repeating its last
+    /// sample), not a sensor: the repeats are refused, and the stretch is
+    /// a gap (0: never; a noiseless simulation standing still, or turning
+    /// at a constant rate, is such a stream too).
+    pub frozen_imu_repeats: u32,
     /// Calibration rotation counts as converged below this 1σ, rad.
     pub converged_rotation_sigma_rad: f64,
     /// Calibration translation, m.
@@ -522,6 +528,7 @@ impl Default for HealthOptions {
             visual_restart_after_s: 1.0,
             input_gap_restart_s: 0.5,
             imu_contradicted_share: 0.5,
+            frozen_imu_repeats: 10,
             converged_rotation_sigma_rad: 0.3_f64.to_radians(),
             converged_translation_sigma_m: 0.02,
             converged_gravity_sigma_rad: 0.3_f64.to_radians(),

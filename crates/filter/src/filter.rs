@@ -55,6 +55,9 @@ pub struct Filter {
     pub(crate) last_imu_tick_ns: Option<i64>,
     /// When the visual part last started over.
     pub(crate) last_restart_ns: Option<i64>,
+    /// The last IMU reading and how many times in a row it has come
+    /// again (see [`Filter::is_frozen`]).
+    pub(crate) repeated: Option<(ImuSample, u32)>,
     /// The first and the last of the frames with tracks that have come
     /// without a gap (see `restart_vision_if_stuck`).
     pub(crate) tracked_frames: Option<(i64, i64)>,
@@ -175,6 +178,7 @@ impl Filter {
             last_restart_ns: None,
             last_motion_restart_ns: None,
             tracked_frames: None,
+            repeated: None,
             restart_gap_s: None,
             restart_velocity_sigma: None,
             contradicted: None,
@@ -467,6 +471,10 @@ impl Filter {
             .all(|x| x.is_finite())
         {
             self.stats.invalid_inputs += 1;
+            return false;
+        }
+        if self.is_frozen(s) {
+            self.stats.frozen_inputs += 1;
             return false;
         }
         if !self.initialized || self.restart_gap_s.is_some() {
@@ -974,6 +982,29 @@ mod tests {
         assert_eq!(f.tracks.len(), 3);
         assert_eq!(f.state.cov.dim(), f.state.dim());
         assert_eq!(f.stats.feature_source_restarts, 1);
+    }
+
+    #[test]
+    fn a_reading_repeated_to_the_bit_is_refused_as_frozen() {
+        let mut f = Filter::new(crate::tests::fixtures::started_at_once(), vec![]);
+        let limit = f.cfg.health.frozen_imu_repeats;
+        let at = |k: i64, gz: f64| ImuSample {
+            stamp_ns: k * 5_000_000,
+            gyro_rad_s: [0.01, -0.02, gz],
+            accel_m_s2: [0.1, 0.2, 9.8],
+        };
+        let n = i64::from(limit) + 20;
+        let taken = (0..n).filter(|&k| f.process_imu(&at(k, 0.3))).count();
+        // The reading and its first `limit` repeats.
+        assert_eq!(taken, limit as usize + 1);
+        assert_eq!(f.stats.frozen_inputs, (n as usize - taken) as u64);
+        // Another reading ends it; the old one again is not frozen yet.
+        assert!(f.process_imu(&at(n, 0.31)));
+        assert!(f.process_imu(&at(n + 1, 0.3)));
+        let mut off = crate::tests::fixtures::started_at_once();
+        off.health.frozen_imu_repeats = 0;
+        let mut f = Filter::new(off, vec![]);
+        assert!((0..n).all(|k| f.process_imu(&at(k, 0.3))));
     }
 
     #[test]

@@ -29,6 +29,27 @@ impl Filter {
         bound > 0.0 && dt > bound
     }
 
+    /// Whether sample `s` repeats a reading that has already come
+    /// `health.frozen_imu_repeats` times in a row, to the last bit of all
+    /// six values: no real sensor's noise does that (the micro set, V1_02
+    /// and the handheld recording have no two such readings in a row), a
+    /// driver that repeats its last sample, or a forger, does. Refused,
+    /// the frozen stretch is a gap: shorter than the gap bound it is
+    /// predicted across, longer it starts the motion over.
+    pub(crate) fn is_frozen(&mut self, s: &ImuSample) -> bool {
+        let limit = self.cfg.health.frozen_imu_repeats;
+        if limit == 0 {
+            return false;
+        }
+        let same = |a: &ImuSample| a.gyro_rad_s == s.gyro_rad_s && a.accel_m_s2 == s.accel_m_s2;
+        let n = match &self.repeated {
+            Some((last, n)) if same(last) => n + 1,
+            _ => 0,
+        };
+        self.repeated = Some((*s, n));
+        n > limit
+    }
+
     /// Starts the motion part over at sample `s`, which comes `gap_s`
     /// after the filter's time, with the mean specific force of the
     /// window of readings from it (in its frame) and that mean's spread.

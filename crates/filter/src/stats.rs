@@ -72,6 +72,9 @@ pub struct FilterStats {
     pub late_inputs: u64,
     /// Inputs refused: non-finite values.
     pub invalid_inputs: u64,
+    /// IMU samples refused: the same reading, to the bit, more than
+    /// `health.frozen_imu_repeats` times in a row.
+    pub frozen_inputs: u64,
     /// Frames of a camera the filter was not configured with.
     pub unknown_camera: u64,
     /// Updates skipped because the innovation covariance was not positive

@@ -605,6 +605,7 @@ pub fn run_observed(
         stereo_points: filter.stats().stereo_points,
         inputs_refused: filter.stats().late_inputs
             + filter.stats().invalid_inputs
+            + filter.stats().frozen_inputs
             + filter.stats().unknown_camera,
         unconverged: StatusFlags::NAMES
             .iter()

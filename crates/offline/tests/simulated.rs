@@ -131,7 +131,10 @@ fn a_vision_dropout_on_the_circle_does_not_stop_the_body() {
         })
         .map(|e| nalgebra::Vector3::from(e.velocity_world_m_s).norm())
         .fold(f64::INFINITY, f64::min);
-    assert!(slowest > 1.0, "the body stopped in the dropout ({slowest} m/s)");
+    assert!(
+        slowest > 1.0,
+        "the body stopped in the dropout ({slowest} m/s)"
+    );
     let end = fig(o.summary.final_position_error_m, "final error");
     assert!(end < 1.0, "{end}");
 }
@@ -360,6 +363,41 @@ fn an_imu_the_images_contradict_is_flagged_and_not_believed() {
     assert_eq!(b.stats.imu_contradictions, 0);
     let b_end = fig(b.summary.final_position_error_m, "final error");
     assert!(b_end > 1.0 && b_end > 10.0 * end, "{b_end} against {end}");
+}
+
+/// issue 26: a stream frozen at a reading taken in motion (a driver
+/// repeating its last sample for 2 s) is refused as a gap: vision carries
+/// the state across it. Believed, the same readings are a turn and an
+/// acceleration that do not end, which the images undo only in part.
+#[test]
+fn a_frozen_imu_stream_is_refused_and_counted() {
+    let mut s = sim(Scenario::Generic, 20.0, 1);
+    let t0 = s.imu[0].stamp_ns;
+    let frozen = |t: i64| (10_000_000_000..12_000_000_000).contains(&(t - t0));
+    let held = *s
+        .imu
+        .iter()
+        .find(|m| frozen(m.stamp_ns))
+        .expect("a sample at 10 s");
+    let mut n = 0;
+    for m in s.imu.iter_mut().filter(|m| frozen(m.stamp_ns)) {
+        m.gyro_rad_s = held.gyro_rad_s;
+        m.accel_m_s2 = held.accel_m_s2;
+        n += 1;
+    }
+    let opts = known(&s, FilterConfig::default());
+    let o = go("frozen", &s, &opts);
+    let limit = u64::from(opts.filter.health.frozen_imu_repeats);
+    assert_eq!(o.stats.frozen_inputs, n - 1 - limit, "{:?}", o.stats);
+    let ate = fig(o.summary.ate_rmse_m, "ATE");
+    assert!(ate < 0.02, "{ate}");
+
+    let mut believing = opts.clone();
+    believing.filter.health.frozen_imu_repeats = 0;
+    let b = go("frozen, believed", &s, &believing);
+    assert_eq!(b.stats.frozen_inputs, 0);
+    let b_ate = fig(b.summary.ate_rmse_m, "ATE");
+    assert!(b_ate > 10.0 * ate, "{b_ate} against {ate}");
 }
 
 /// From an identity prior the hand-eye start-up finds the rotation; held

@@ -576,6 +576,8 @@ impl Worker {
             "unknown_camera"
         } else if after.invalid_inputs > before.invalid_inputs {
             "non_finite"
+        } else if after.frozen_inputs > before.frozen_inputs {
+            "frozen_imu"
         } else if after.frames_across_imu_gaps > before.frames_across_imu_gaps {
             "imu_gap"
         } else {

@@ -52,7 +52,9 @@ pub struct SimKnobs {
     /// Pixel noise σ, px.
     #[arg(long, value_name = "PX", default_value_t = 0.5)]
     pub pixel_sigma: f64,
-    /// No IMU white noise, no bias random walk, no pixel noise.
+    /// No IMU white noise, no bias random walk, no pixel noise (standing
+    /// still, the IMU then repeats one reading, which the estimator refuses
+    /// as a frozen stream unless `[filter.health] frozen_imu_repeats = 0`).
     #[arg(long)]
     pub noiseless: bool,
     /// Zero IMU biases (with --noiseless: perfect readings).
