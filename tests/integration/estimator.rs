@@ -492,6 +492,21 @@ impl HandFed {
         }
     }
 
+    /// Waits for the first state and for the state of the last sample,
+    /// showing `watch` every state until then; returns the last and how
+    /// far it is from the truth, m.
+    async fn run_to_the_end(&mut self, watch: impl Fn(&StateEstimate)) -> (StateEstimate, f64) {
+        let last_stamp = self.sim.imu.last().map_or(0, |s| s.stamp_ns);
+        let first = next(&mut self.states, "the first state", |_| true).await;
+        let last = next(&mut self.states, "the last state", |s| {
+            watch(s);
+            s.stamp_ns == last_stamp
+        })
+        .await;
+        let err = self.position_error(&first, &last);
+        (last, err)
+    }
+
     /// Stops the estimator and returns its last health.
     async fn stop(&mut self) -> isfm_proto::Health {
         self.est.signal("-INT");
@@ -541,13 +556,7 @@ async fn stamps_far_from_the_clock_are_refused_and_counted() {
     for fr in f {
         t.frames.put(fr).await.unwrap();
     }
-    let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
-    let first = next(&mut t.states, "the first state", |_| true).await;
-    let last = next(&mut t.states, "the last state", |s| {
-        s.stamp_ns == last_stamp
-    })
-    .await;
-    let err = t.position_error(&first, &last);
+    let (_, err) = t.run_to_the_end(|_| {}).await;
     assert!(err < 0.5, "final position {err} m off");
     let h = t.stop().await;
     assert_eq!(count(&h.invalid, "future_stamp"), 2, "{h:?}");
@@ -574,18 +583,15 @@ async fn lying_imu_samples_are_flagged_and_not_believed() {
         },
     )
     .await;
-    let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
-    let first = next(&mut t.states, "the first state", |_| true).await;
     let flagged = std::cell::Cell::new(false);
-    let last = next(&mut t.states, "the last state", |s| {
-        flagged.set(flagged.get() || s.flags.contains(StatusFlags::IMU_CONTRADICTED));
-        s.stamp_ns == last_stamp
-    })
-    .await;
+    let (last, err) = t
+        .run_to_the_end(|s| {
+            flagged.set(flagged.get() || s.flags.contains(StatusFlags::IMU_CONTRADICTED));
+        })
+        .await;
     assert!(flagged.get(), "no state said IMU_CONTRADICTED");
     assert!(!last.flags.contains(StatusFlags::IMU_CONTRADICTED));
     // Believed, the same samples leave it metres off.
-    let err = t.position_error(&first, &last);
     assert!(err < 0.2, "final position {err} m off");
     let h = t.stop().await;
     assert_eq!(count(&h.dropped, "imu_contradicted"), 1, "{h:?}");
@@ -612,13 +618,7 @@ async fn a_frozen_imu_stream_is_refused_and_counted_on_the_bus() {
         },
     )
     .await;
-    let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
-    let first = next(&mut t.states, "the first state", |_| true).await;
-    let last = next(&mut t.states, "the last state", |s| {
-        s.stamp_ns == last_stamp
-    })
-    .await;
-    let err = t.position_error(&first, &last);
+    let (_, err) = t.run_to_the_end(|_| {}).await;
     assert!(err < 0.2, "final position {err} m off");
     let h = t.stop().await;
     // `[filter.health] frozen_imu_repeats`, its default: the reading
@@ -671,16 +671,13 @@ async fn a_gap_in_the_input_restarts_the_motion_on_the_bus() {
     // Three seconds of nothing from 5 s on, as a router restart leaves.
     let in_gap = |t: i64| (5_000_000_000..8_000_000_000).contains(&t);
     t.feed(|s| !in_gap(s)).await;
-    let last_stamp = t.sim.imu.last().map_or(0, |s| s.stamp_ns);
-    let first = next(&mut t.states, "the first state", |_| true).await;
     let restarted = std::cell::Cell::new(false);
-    let last = next(&mut t.states, "the last state", |s| {
-        restarted.set(restarted.get() || s.flags.contains(StatusFlags::MOTION_RESTARTED));
-        s.stamp_ns == last_stamp
-    })
-    .await;
+    let (last, err) = t
+        .run_to_the_end(|s| {
+            restarted.set(restarted.get() || s.flags.contains(StatusFlags::MOTION_RESTARTED));
+        })
+        .await;
     let restarted = restarted.get();
-    let err = t.position_error(&first, &last);
     let speed = nalgebra::Vector3::from(last.velocity_world_m_s).norm();
     // Propagated across in one step, the same gap left the state at
     // hundreds of metres and m/s; carried across, the pose is a guess of
