@@ -41,7 +41,12 @@
 //! source started over, its sequence numbers back to an earlier one: a
 //! restarted tracker numbers its tracks from 0 again, so the filter
 //! forgets that camera's tracks and points before its first frame),
-//! `gap` (messages lost on the way, from the sequence numbers).
+//! `gap` (messages lost on the way, from the sequence numbers),
+//! `frozen_imu` (an IMU reading repeated to the bit beyond the filter's
+//! `frozen_imu_repeats`: a frozen driver, refused as a gap),
+//! `imu_contradicted` (an episode of the images contradicting the IMU's
+//! prediction: the pose widened for the map to pull it back, the states
+//! flagged `IMU_CONTRADICTED`).
 
 pub use crate::cli::{run_cli, EstimatorArgs, ServiceOptions};
 use crate::clock::{ClockStep, ImuClock};
