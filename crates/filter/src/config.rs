@@ -495,8 +495,8 @@ pub struct HealthOptions {
     pub imu_contradicted_share: f64,
     /// An IMU reading repeated exactly, all six values, more than this
     /// many times in a row is a frozen stream (a driver repeating its last
-    /// sample), not a sensor: the repeats are refused, and the stretch is
-    /// a gap (0: never; a noiseless simulation standing still, or turning
+    /// sample), not a sensor: the repeats are refused, as if the IMU had
+    /// stopped (0: never; a noiseless simulation standing still, or turning
     /// at a constant rate, is such a stream too).
     pub frozen_imu_repeats: u32,
     /// Calibration rotation counts as converged below this 1σ, rad.

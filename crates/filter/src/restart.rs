@@ -34,8 +34,9 @@ impl Filter {
     /// six values: no real sensor's noise does that (the micro set, V1_02
     /// and the handheld recording have no two such readings in a row), a
     /// driver that repeats its last sample, or a forger, does. Refused,
-    /// the frozen stretch is a gap: shorter than the gap bound it is
-    /// predicted across, longer it starts the motion over.
+    /// the frozen stretch is as if the IMU had stopped: frames that still
+    /// come carry the state across it with the motion model, and without
+    /// them a stretch longer than the gap bound starts the motion over.
     pub(crate) fn is_frozen(&mut self, s: &ImuSample) -> bool {
         let limit = self.cfg.health.frozen_imu_repeats;
         if limit == 0 {

@@ -43,7 +43,8 @@
 //! forgets that camera's tracks and points before its first frame),
 //! `gap` (messages lost on the way, from the sequence numbers),
 //! `frozen_imu` (an IMU reading repeated to the bit beyond the filter's
-//! `frozen_imu_repeats`: a frozen driver, refused as a gap),
+//! `frozen_imu_repeats`: a frozen driver, refused as if the IMU had
+//! stopped),
 //! `imu_contradicted` (an episode of the images contradicting the IMU's
 //! prediction: the pose widened for the map to pull it back, the states
 //! flagged `IMU_CONTRADICTED`).
