@@ -985,29 +985,6 @@ mod tests {
     }
 
     #[test]
-    fn a_reading_repeated_to_the_bit_is_refused_as_frozen() {
-        let mut f = Filter::new(crate::tests::fixtures::started_at_once(), vec![]);
-        let limit = f.cfg.health.frozen_imu_repeats;
-        let at = |k: i64, gz: f64| ImuSample {
-            stamp_ns: k * 5_000_000,
-            gyro_rad_s: [0.01, -0.02, gz],
-            accel_m_s2: [0.1, 0.2, 9.8],
-        };
-        let n = i64::from(limit) + 20;
-        let taken = (0..n).filter(|&k| f.process_imu(&at(k, 0.3))).count();
-        // The reading and its first `limit` repeats.
-        assert_eq!(taken, limit as usize + 1);
-        assert_eq!(f.stats.frozen_inputs, (n as usize - taken) as u64);
-        // Another reading ends it; the old one again is not frozen yet.
-        assert!(f.process_imu(&at(n, 0.31)));
-        assert!(f.process_imu(&at(n + 1, 0.3)));
-        let mut off = crate::tests::fixtures::started_at_once();
-        off.health.frozen_imu_repeats = 0;
-        let mut f = Filter::new(off, vec![]);
-        assert!((0..n).all(|k| f.process_imu(&at(k, 0.3))));
-    }
-
-    #[test]
     fn a_known_gravity_starts_at_the_first_sample_even_in_motion() {
         let mut cfg = FilterConfig::default();
         cfg.gravity.prior = GravityPrior::Known {

@@ -31,9 +31,9 @@ impl Filter {
 
     /// Whether sample `s` repeats a reading that has already come
     /// `health.frozen_imu_repeats` times in a row, to the last bit of all
-    /// six values: no real sensor's noise does that (the micro set, V1_02
-    /// and the handheld recording have no two such readings in a row), a
-    /// driver that repeats its last sample, or a forger, does. Refused,
+    /// six values: no real sensor's noise does that (`docs/experiments.md`,
+    /// "A frozen IMU stream"), a driver that repeats its last sample, or
+    /// a forger, does. Refused,
     /// the frozen stretch is as if the IMU had stopped: frames that still
     /// come carry the state across it with the motion model, and without
     /// them a stretch longer than the gap bound starts the motion over.
@@ -176,5 +176,33 @@ impl Filter {
         if now <= 2.0 * before {
             self.restart_velocity_sigma = None;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_reading_repeated_to_the_bit_is_refused_as_frozen() {
+        let mut f = Filter::new(crate::tests::fixtures::started_at_once(), vec![]);
+        let limit = f.cfg.health.frozen_imu_repeats;
+        let at = |k: i64, gz: f64| ImuSample {
+            stamp_ns: k * 5_000_000,
+            gyro_rad_s: [0.01, -0.02, gz],
+            accel_m_s2: [0.1, 0.2, 9.8],
+        };
+        let n = i64::from(limit) + 20;
+        let taken = (0..n).filter(|&k| f.process_imu(&at(k, 0.3))).count();
+        // The reading and its first `limit` repeats.
+        assert_eq!(taken, limit as usize + 1);
+        assert_eq!(f.stats.frozen_inputs, (n as usize - taken) as u64);
+        // Another reading ends it; the old one again is not frozen yet.
+        assert!(f.process_imu(&at(n, 0.31)));
+        assert!(f.process_imu(&at(n + 1, 0.3)));
+        let mut off = crate::tests::fixtures::started_at_once();
+        off.health.frozen_imu_repeats = 0;
+        let mut f = Filter::new(off, vec![]);
+        assert!((0..n).all(|k| f.process_imu(&at(k, 0.3))));
     }
 }

@@ -121,7 +121,7 @@ impl Spread {
 }
 
 /// The 99.9 % point of χ²₃.
-const CHI2_3_999: f64 = 16.27;
+pub(crate) const CHI2_3_999: f64 = 16.27;
 
 /// The detector: feed it every IMU sample and the frames of one camera.
 #[derive(Clone, Debug)]

@@ -5,16 +5,26 @@
 
 use crate::filter::Filter;
 use crate::state::layout::*;
+use crate::stillness::CHI2_3_999;
 use nalgebra::{Matrix3, SMatrix, SVector};
-
-/// The 99.9 % point of χ²₃: a velocity this far from zero is a motion.
-const CHI2_3_999: f64 = 16.27;
 
 impl Filter {
     /// `v = 0`, while the body stands still (see [`crate::stillness`]): a
     /// core measurement, so it costs what an IMU update does.
     pub(crate) fn zero_velocity_update(&mut self) {
-        let (h, r, noise) = self.zero_velocity_measurement();
+        let mut h = SMatrix::<f64, 6, CORE>::zeros();
+        h.fixed_view_mut::<3, 3>(0, VEL)
+            .copy_from(&Matrix3::identity());
+        h.fixed_view_mut::<3, 3>(3, OMEGA)
+            .copy_from(&Matrix3::identity());
+        let mut r = SVector::<f64, 6>::zeros();
+        r.fixed_rows_mut::<3>(0).copy_from(&(-self.state.v));
+        r.fixed_rows_mut::<3>(3).copy_from(&(-self.state.omega));
+        let (sv, sw) = (
+            self.cfg.stillness.zero_velocity_sigma_m_s.powi(2),
+            self.cfg.stillness.zero_rate_sigma_rad_s.powi(2),
+        );
+        let noise = SVector::<f64, 6>::from([sv, sv, sv, sw, sw, sw]);
         if self.core_update(&h, &r, &noise).is_some() {
             self.stats.zero_velocity_updates += 1;
         }
@@ -38,25 +48,5 @@ impl Filter {
         let v = self.state.v;
         p.cholesky()
             .is_some_and(|c| v.dot(&c.solve(&v)) <= CHI2_3_999)
-    }
-
-    /// The rows of `v = 0, ω = 0` on the core, the innovation and the
-    /// noise.
-    fn zero_velocity_measurement(
-        &self,
-    ) -> (SMatrix<f64, 6, CORE>, SVector<f64, 6>, SVector<f64, 6>) {
-        let mut h = SMatrix::<f64, 6, CORE>::zeros();
-        h.fixed_view_mut::<3, 3>(0, VEL)
-            .copy_from(&Matrix3::identity());
-        h.fixed_view_mut::<3, 3>(3, OMEGA)
-            .copy_from(&Matrix3::identity());
-        let mut r = SVector::<f64, 6>::zeros();
-        r.fixed_rows_mut::<3>(0).copy_from(&(-self.state.v));
-        r.fixed_rows_mut::<3>(3).copy_from(&(-self.state.omega));
-        let (sv, sw) = (
-            self.cfg.stillness.zero_velocity_sigma_m_s.powi(2),
-            self.cfg.stillness.zero_rate_sigma_rad_s.powi(2),
-        );
-        (h, r, SVector::<f64, 6>::from([sv, sv, sv, sw, sw, sw]))
     }
 }
