@@ -37,6 +37,13 @@ pub struct AdaptationOptions {
     /// The IMU scales stay within `[1 / imu_scale_max, imu_scale_max]`
     /// (on σ).
     pub imu_scale_max: f64,
+    /// Length of the windows over which the images' corrections of each
+    /// bias are summed and tested against what its covariance allowed
+    /// ([`crate::drift`]), s (0: never).
+    pub bias_drift_window_s: f64,
+    /// The χ² (3 dof) of a window's sum beyond which the bias has moved
+    /// by more than its model says and is widened by what it moved.
+    pub bias_drift_chi2: f64,
 }
 
 impl Default for AdaptationOptions {
@@ -49,6 +56,9 @@ impl Default for AdaptationOptions {
             imu_noise: false,
             imu_window_s: 10.0,
             imu_scale_max: 10.0,
+            bias_drift_window_s: 0.25,
+            // χ² with 3 dof beyond its 99.99 % point.
+            bias_drift_chi2: 21.11,
         }
     }
 }
@@ -56,7 +66,7 @@ impl Default for AdaptationOptions {
 /// The median of χ² with two degrees of freedom.
 const CHI2_2_MEDIAN: f64 = 1.386_294_361;
 /// The median of χ² with three degrees of freedom.
-const CHI2_3_MEDIAN: f64 = 2.365_973_884;
+pub(crate) const CHI2_3_MEDIAN: f64 = 2.365_973_884;
 /// An observation counts when `R` is at least this share of `S`.
 const MIN_NOISE_SHARE: f64 = 0.5;
 /// Observations a frame needs before it says anything of the noise.

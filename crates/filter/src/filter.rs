@@ -72,6 +72,8 @@ pub struct Filter {
     /// While the images contradict the IMU's prediction
     /// ([`crate::contradiction`]).
     pub(crate) contradicted: Option<crate::contradiction::Contradicted>,
+    /// The images' corrections of the current window ([`crate::drift`]).
+    pub(crate) drift: crate::drift::DriftWindow,
     /// When the mountings' random walk was last applied.
     pub(crate) last_mount_walk_ns: Option<i64>,
     /// Every live track, by (camera, track id).
@@ -182,6 +184,7 @@ impl Filter {
             restart_gap_s: None,
             restart_velocity_sigma: None,
             contradicted: None,
+            drift: Default::default(),
             last_mount_walk_ns: None,
             tracks: HashMap::new(),
             last_vision_ns: None,

@@ -38,6 +38,7 @@ pub mod clones;
 pub mod config;
 mod contradiction;
 mod dense;
+mod drift;
 pub mod features;
 pub mod filter;
 pub mod model;

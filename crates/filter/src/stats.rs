@@ -106,6 +106,10 @@ pub struct FilterStats {
     pub imu_contradictions: u64,
     /// Frames that did so.
     pub contradicted_frames: u64,
+    /// Times a bias was found to have moved by more than its covariance
+    /// allowed over a window of frames, and was widened
+    /// ([`crate::drift`]).
+    pub bias_drifts: u64,
     /// Frames refused because no IMU sample came for longer than
     /// `health.input_gap_restart_s` before them.
     pub frames_across_imu_gaps: u64,

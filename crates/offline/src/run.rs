@@ -179,6 +179,9 @@ pub struct Summary {
     pub imu_contradictions: u64,
     /// Frames that contradicted it.
     pub contradicted_frames: u64,
+    /// Times a bias had moved by more than its covariance allowed over a
+    /// window of frames and was widened.
+    pub bias_drifts: u64,
     /// Length of the estimated path, m.
     pub path_length_m: f64,
     /// Reference points handed over.
@@ -588,6 +591,7 @@ pub fn run_observed(
         motion_restarts: filter.stats().motion_restarts,
         longest_input_gap_s: filter.stats().longest_input_gap_s,
         imu_contradictions: filter.stats().imu_contradictions,
+        bias_drifts: filter.stats().bias_drifts,
         contradicted_frames: filter.stats().contradicted_frames,
         path_length_m: path_len(&trajectory),
         reference_handovers: filter.stats().reference_handovers,

@@ -556,11 +556,13 @@ impl Filter {
         for &i in &consider {
             dx[i] = 0.0;
         }
+        let before = *self.state.cov.core();
         if !self.state.cov.ekf_update(&hp, &chol, &consider) {
             self.stats.singular_updates += 1;
             return report;
         }
         self.state.inject(&dx);
+        self.note_correction(&dx, &before);
         report.used = kept.len();
         self.stats.window_tracks_used += kept.len() as u64;
         self.stats.window_updates += 1;

@@ -315,10 +315,12 @@ impl Filter {
             self.stats.singular_updates += 1;
             return;
         };
+        let before = *self.state.cov.core();
         if !self.state.cov.ekf_update(&hp, &chol, &consider) {
             self.stats.singular_updates += 1;
         }
         self.state.inject(&dx);
+        self.note_correction(&dx, &before);
     }
 }
 
