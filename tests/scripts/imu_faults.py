@@ -2,9 +2,10 @@
 """The IMU fault table of docs/experiments.md ("An IMU the images
 contradict", "A frozen IMU stream"): a 30 s generic simulation (seed 1)
 whose IMU csv is edited from 10 s on, run by `isfm run` with its defaults
-(NEW) and with the two defences off (OLD: `imu_contradicted_share = 1`,
-`frozen_imu_repeats = 0`). Prints the final position error and the ATE of
-each, and the contradiction episodes and frozen samples refused of NEW.
+(NEW) and with the three defences off (OLD: `imu_contradicted_share = 1`,
+`frozen_imu_repeats = 0`, `bias_drift_window_s = 0`). Prints the final
+position error and the ATE of each, and the contradiction episodes, bias
+drifts found and frozen samples refused of NEW.
 
 Usage: tests/scripts/imu_faults.py [ISFM_BINARY] [WORK_DIR]
 (defaults target/release/isfm and a fresh temporary folder).
@@ -40,7 +41,8 @@ FAULTS = [
      lambda x, first: x[:4] + [x[4] + 0.3, x[5]]),
 ]
 
-OFF = "[filter.health]\nimu_contradicted_share = 1.0\nfrozen_imu_repeats = 0\n"
+OFF = ("[filter.health]\nimu_contradicted_share = 1.0\nfrozen_imu_repeats = 0\n"
+       "[filter.adapt]\nbias_drift_window_s = 0.0\n")
 
 
 def inject(clean, out, count, alter):
@@ -84,8 +86,8 @@ def main():
     with open(off, "w") as f:
         f.write(OFF)
     print("| readings from 10 s | OLD final (ATE), m | NEW final (ATE), m "
-          "| episodes / frames | frozen refused |")
-    print("| --- | --- | --- | --- | --- |")
+          "| episodes / frames | bias drifts | frozen refused |")
+    print("| --- | --- | --- | --- | --- | --- |")
     cases = [("none", clean)]
     for i, (name, count, alter) in enumerate(FAULTS):
         d = os.path.join(work, "fault%d" % i)
@@ -95,11 +97,11 @@ def main():
     for i, (name, d) in enumerate(cases):
         old = run(isfm, d, os.path.join(work, "old%d" % i), off)
         new = run(isfm, d, os.path.join(work, "new%d" % i))
-        print("| %s | %.3f (%.3f) | %.3f (%.3f) | %d / %d | %d |" % (
+        print("| %s | %.3f (%.3f) | %.3f (%.3f) | %d / %d | %d | %d |" % (
             name, old["final_position_error_m"], old["ate_rmse_m"],
             new["final_position_error_m"], new["ate_rmse_m"],
             new["imu_contradictions"], new["contradicted_frames"],
-            new["inputs_refused"]))
+            new["bias_drifts"], new["inputs_refused"]))
 
 
 if __name__ == "__main__":

@@ -16,10 +16,10 @@
 //! attitude by twice their median angle, the position by that at their
 //! median depth, the velocity back to its initial uncertainty), the frame
 //! is linearised again and the update goes on against the map. The state
-//! says `IMU_CONTRADICTED` until a frame passes without. When frames keep
-//! contradicting it, the reading stays wrong: a bias the filter must
-//! learn again, and the biases are widened by what the innovations'
-//! angle and offset over the contradiction's length allow.
+//! says `IMU_CONTRADICTED` until a frame passes without. The reading may
+//! stay wrong (a bias that jumped): the biases are widened too, by what
+//! the innovations' angle and offset over the contradiction's length
+//! allow, so that the update can put the error where it is.
 
 use crate::filter::Filter;
 use crate::state::layout::{BA, BG, POS, TH, VEL};
@@ -27,8 +27,9 @@ use crate::update::camera::observation::Linearised;
 
 /// Established points a frame must observe before their verdict counts.
 const MIN_ESTABLISHED: usize = 8;
-/// Contradicted frames after which the biases are widened too, and
-/// agreeing frames in a row after which a contradiction is over.
+/// Contradicted frames after which the biases are widened even while a
+/// mounting is unconverged, and agreeing frames in a row after which a
+/// contradiction is over.
 const SETTLED_FRAMES: u32 = 3;
 
 /// An open contradiction.
@@ -94,6 +95,17 @@ impl Filter {
         c.frames += 1;
         c.agreeing = 0;
         let (since, frames) = (c.since_ns, c.frames);
+        // While a mounting's rotation is still being learnt, the images
+        // are weaker evidence against the IMU: the biases wait for the
+        // contradiction to persist (a start from an identity guess met
+        // one at once, and a bias widened by its angle lost vision).
+        let learnt = (0..self.state.mounts.len()).all(|k| {
+            let i = self.state.mount_index(k);
+            self.state
+                .sigma3(i)
+                .into_iter()
+                .all(|s| s <= self.cfg.health.converged_rotation_sigma_rad)
+        });
         self.stats.contradicted_frames += 1;
         let att = 2.0 * v.angle;
         let pos = att * v.depth;
@@ -104,10 +116,13 @@ impl Filter {
             cov.widen_core(POS + d, pos * pos);
             cov.widen_core(VEL + d, vel * vel);
         }
-        if frames >= SETTLED_FRAMES {
-            // The whole error over the contradiction's length, as a rate
-            // and as an acceleration: what a bias that jumped at its
-            // start has done by now.
+        // The biases too, from the first contradicted frame: the whole
+        // error since the last frame that updated, as a rate and as an
+        // acceleration, is what a bias that jumped then has done by now.
+        // Left tight, a gyro that jumped is explained by a sideways
+        // velocity that makes the same flow (the rate times the scene's
+        // depth), which the next frames then hold with confidence.
+        if learnt || frames >= SETTLED_FRAMES {
             let t = ((now - since) as f64 * 1e-9).max(1e-3);
             let bg = att / t;
             let ba = 2.0 * pos / (t * t);

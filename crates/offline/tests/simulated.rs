@@ -365,6 +365,74 @@ fn an_imu_the_images_contradict_is_flagged_and_not_believed() {
     assert!(b_end > 1.0 && b_end > 10.0 * end, "{b_end} against {end}");
 }
 
+/// The gyro's x bias the run ends with.
+fn final_gyro_bias_x(r: &isfm_offline::run::RunResult) -> f64 {
+    r.states.last().expect("states").gyro_bias_rad_s[0]
+}
+
+/// issue 26: a gyro bias that jumps by 0.02 rad/s and stays is learnt
+/// again in seconds: the images' corrections of the bias keep one sign
+/// (`crate::drift` in the filter), its covariance is widened by what it
+/// moved, and the run ends where the untouched one does. Without the
+/// test, the bias creeps at its random walk's pace and the pose with it.
+#[test]
+fn a_gyro_bias_that_jumps_is_learnt_again() {
+    let mut s = sim(Scenario::Generic, 20.0, 1);
+    let t0 = s.imu[0].stamp_ns;
+    let opts = known(&s, FilterConfig::default());
+    let clean = go("untouched", &s, &opts);
+    assert_eq!(clean.stats.bias_drifts, 0, "{:?}", clean.stats);
+    for m in s
+        .imu
+        .iter_mut()
+        .filter(|m| m.stamp_ns - t0 >= 8_000_000_000)
+    {
+        m.gyro_rad_s[0] += 0.02;
+    }
+    let o = go("bias jumped", &s, &opts);
+    assert!(o.stats.bias_drifts >= 1, "{:?}", o.stats);
+    let learnt = final_gyro_bias_x(&o) - final_gyro_bias_x(&clean);
+    assert!((learnt - 0.02).abs() < 0.002, "{learnt}");
+    let end = fig(o.summary.final_position_error_m, "final error");
+    assert!(end < 0.1, "{end}");
+
+    let mut slow = opts.clone();
+    slow.filter.adapt.bias_drift_window_s = 0.0;
+    let b = go("at the random walk's pace", &s, &slow);
+    assert_eq!(b.stats.bias_drifts, 0);
+    let b_learnt = final_gyro_bias_x(&b) - final_gyro_bias_x(&clean);
+    assert!(b_learnt < 0.5 * 0.02, "{b_learnt}");
+    let b_end = fig(b.summary.final_position_error_m, "final error");
+    assert!(b_end > 3.0 * end, "{b_end} against {end}");
+}
+
+/// issue 26: biases that jump by more than a frame's worth of the map's
+/// patience (0.1 rad/s on the gyro, 1 m/s² on the accelerometer)
+/// contradict the images at once: the contradicted frame widens the
+/// biases with the pose, so that the update puts the error in the bias
+/// and not in a velocity that explains the same flow.
+#[test]
+fn a_large_bias_jump_contradicts_the_images_and_is_learnt() {
+    let clean = sim(Scenario::Generic, 20.0, 1);
+    let t0 = clean.imu[0].stamp_ns;
+    let opts = known(&clean, FilterConfig::default());
+    for (what, gyro, accel) in [("gyro", 0.1, 0.0), ("accelerometer", 0.0, 1.0)] {
+        let mut s = clean.clone();
+        for m in s
+            .imu
+            .iter_mut()
+            .filter(|m| m.stamp_ns - t0 >= 8_000_000_000)
+        {
+            m.gyro_rad_s[0] += gyro;
+            m.accel_m_s2[1] += accel;
+        }
+        let o = go(what, &s, &opts);
+        assert!(o.stats.imu_contradictions >= 1, "{what}: {:?}", o.stats);
+        let end = fig(o.summary.final_position_error_m, "final error");
+        assert!(end < 0.1, "{what}: {end}");
+    }
+}
+
 /// issue 26: a stream frozen at a reading taken in motion (a driver
 /// repeating its last sample for 2 s) is refused as a gap: vision carries
 /// the state across it. Believed, the same readings are a turn and an
