@@ -39,10 +39,12 @@ pub struct AdaptationOptions {
     pub imu_scale_max: f64,
     /// Length of the windows over which the images' corrections of each
     /// bias are summed and tested against what its covariance allowed
-    /// ([`crate::drift`]), s (0: never).
+    /// (`drift.rs`), s (0: never).
     pub bias_drift_window_s: f64,
     /// The χ² (3 dof) of a window's sum beyond which the bias has moved
-    /// by more than its model says and is widened by what it moved.
+    /// by more than its model says (raised by how far the recent windows'
+    /// median is above χ²'s); twice in a row, the same way, it is widened
+    /// by what it moved.
     pub bias_drift_chi2: f64,
 }
 

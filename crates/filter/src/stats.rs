@@ -108,7 +108,7 @@ pub struct FilterStats {
     pub contradicted_frames: u64,
     /// Times a bias was found to have moved by more than its covariance
     /// allowed over a window of frames, and was widened
-    /// ([`crate::drift`]).
+    /// (`drift.rs`).
     pub bias_drifts: u64,
     /// Frames refused because no IMU sample came for longer than
     /// `health.input_gap_restart_s` before them.
