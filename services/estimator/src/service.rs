@@ -693,6 +693,16 @@ impl Worker {
                          to pull it back (logged once)"
                     );
                 }
+                let drifts = self.filter.stats().bias_drifts;
+                if drifts > before.bias_drifts {
+                    // Learnt, not refused: the bias's σ widened for the
+                    // images to move it (see `[filter.adapt]`).
+                    tracing::info!(
+                        stamp_ns = f.stamp_ns,
+                        drifts,
+                        "a bias moved by more than its random walk allows: widened"
+                    );
+                }
                 if let Some(tx) = &self.config.diagnostics {
                     let r = self.filter.last_camera_update();
                     let _ = tx.send(Diagnostic::Camera {
