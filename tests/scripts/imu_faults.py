@@ -35,10 +35,16 @@ FAULTS = [
      lambda x, first: [x[0] + 0.1] + x[1:]),
     ("gyro x bias +0.02 rad/s for good", None,
      lambda x, first: [x[0] + 0.02] + x[1:]),
+    ("gyro x bias +0.01 rad/s for good", None,
+     lambda x, first: [x[0] + 0.01] + x[1:]),
+    ("gyro x bias +0.005 rad/s for good", None,
+     lambda x, first: [x[0] + 0.005] + x[1:]),
     ("accel y bias +1 m/s² for good", None,
      lambda x, first: x[:4] + [x[4] + 1.0, x[5]]),
     ("accel y bias +0.3 m/s² for good", None,
      lambda x, first: x[:4] + [x[4] + 0.3, x[5]]),
+    ("accel y bias +0.1 m/s² for good", None,
+     lambda x, first: x[:4] + [x[4] + 0.1, x[5]]),
 ]
 
 OFF = ("[filter.health]\nimu_contradicted_share = 1.0\nfrozen_imu_repeats = 0\n"
