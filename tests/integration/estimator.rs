@@ -597,6 +597,35 @@ async fn lying_imu_samples_are_flagged_and_not_believed() {
     assert_eq!(count(&h.dropped, "imu_contradicted"), 1, "{h:?}");
 }
 
+/// issue 26: a gyro bias that steps by 0.02 rad/s on the bus, too little
+/// to contradict a frame, is learnt by the estimator service in seconds:
+/// the states it publishes end with the bias the sensor now has.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gyro_bias_step_on_the_bus_is_learnt() {
+    let _machine = crate::util::sharing_the_machine().await;
+    let mut t = hand_fed("bias-step", 12.0, 9, &["--no-fast-state"]).await;
+    let t0 = t.sim.imu[0].stamp_ns;
+    let truth = t.sim.groundtruth.last().unwrap().gyro_bias_rad_s[0] + 0.02;
+    t.feed_altered(
+        |_| true,
+        |s| {
+            if s.stamp_ns - t0 >= 4_000_000_000 {
+                s.gyro_rad_s[0] += 0.02;
+            }
+        },
+    )
+    .await;
+    let (last, err) = t.run_to_the_end(|_| {}).await;
+    let learnt = last.gyro_bias_rad_s[0];
+    eprintln!("gyro x bias {learnt} rad/s, truth {truth}, final position {err} m off");
+    assert!(
+        (learnt - truth).abs() < 0.004,
+        "gyro x bias {learnt}, truth {truth}"
+    );
+    assert!(err < 0.2, "final position {err} m off");
+    t.stop().await;
+}
+
 /// issue 26: an IMU stream frozen for a second (every sample the same
 /// reading, to the bit) is refused and counted on the bus, sample by
 /// sample, beyond the few repeats a real stream may hold.
