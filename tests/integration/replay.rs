@@ -26,15 +26,21 @@ const MIN_POINTS: u64 = (FRAMES - 10) / 2;
 /// The states of a run: one per IMU sample after the warm-up.
 const STATES: usize = SAMPLES - crate::util::WARM_UP;
 
-/// Collects `STATES` states of `v`.
+/// Collects `STATES` states of `v`, failing when one does not come within
+/// the longest wait, saying which: the whole stream of a debug-built
+/// estimator under the rest of the suite's load can take longer than one
+/// such wait (a CI run failed so, and passed alone).
 async fn all_states(states: &mut TypedSubscriber<StateEstimate>, what: &str) -> Vec<StateEstimate> {
     let mut out = Vec::with_capacity(STATES);
-    within(what, async {
-        while out.len() < STATES {
-            out.push(states.recv().await.expect("session open").payload);
-        }
-    })
-    .await;
+    while out.len() < STATES {
+        let next = format!("{what} (state {} of {STATES})", out.len() + 1);
+        out.push(
+            within(&next, states.recv())
+                .await
+                .expect("session open")
+                .payload,
+        );
+    }
     out
 }
 
