@@ -77,7 +77,7 @@ const MIN_OBSERVATIONS: usize = 8;
 const MAX_STEP: f64 = 0.5;
 
 /// The median of `x` (sorted in place), `None` if empty.
-fn median(x: &mut [f64]) -> Option<f64> {
+pub(crate) fn median(x: &mut [f64]) -> Option<f64> {
     if x.is_empty() {
         return None;
     }

@@ -21,11 +21,12 @@
 //! windows in a row, the same way, the bias has moved by more than its
 //! model says, in the direction of `s`: its covariance is widened by
 //! `s·sᵀ` (what it moved in the window, along where it moved), so that the
-//! next window's updates move it faster. A bias that has jumped is widened window after window until
-//! its corrections are white again; one that wanders faster than its
-//! model gets the random walk the images say it has.
+//! next window's updates move it faster. A bias that has jumped is widened
+//! window after window until its corrections are white again; one that
+//! wanders faster than its model gets the random walk the images say it
+//! has.
 
-use crate::adaptation::CHI2_3_MEDIAN;
+use crate::adaptation::{median, CHI2_3_MEDIAN};
 use crate::filter::Filter;
 use crate::state::layout::{BA, BG, CORE};
 use nalgebra::{DVector, Matrix3, SMatrix, Vector3};
@@ -37,15 +38,23 @@ const HISTORY: usize = 40;
 /// Windows of history before their median counts.
 const MIN_HISTORY: usize = 8;
 
-/// The biases' corrections by the images over the current window.
+/// The biases' corrections by the images over one window.
 #[derive(Clone, Debug, Default)]
-pub(crate) struct DriftWindow {
+struct Window {
     /// The first update of the window, ns.
     since_ns: Option<i64>,
     /// The sums of the gyro's and the accelerometer's bias corrections.
     sums: [Vector3<f64>; 2],
     /// The sums of what each update took from their covariances.
     taken: [Matrix3<f64>; 2],
+}
+
+/// The drift test's state: the current window and what the past ones
+/// leave to it.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct DriftWindow {
+    /// The window being summed.
+    window: Window,
     /// The last window's sum of each bias's corrections, when it failed
     /// the test.
     failed: [Option<Vector3<f64>>; 2],
@@ -65,7 +74,7 @@ impl Filter {
         }
         let now = self.stamp_ns;
         let after = self.state.cov.core();
-        let w = &mut self.drift;
+        let w = &mut self.drift.window;
         for (b, at) in [BG, BA].into_iter().enumerate() {
             w.sums[b] += Vector3::new(dx[at], dx[at + 1], dx[at + 2]);
             w.taken[b] += before.fixed_view::<3, 3>(at, at) - after.fixed_view::<3, 3>(at, at);
@@ -74,7 +83,8 @@ impl Filter {
         if ((now - since) as f64) * 1e-9 < length {
             return;
         }
-        let mut done = std::mem::take(w);
+        let done = std::mem::take(w);
+        let d = &mut self.drift;
         for (b, at) in [BG, BA].into_iter().enumerate() {
             let s = done.sums[b];
             // A window that took nothing from the bias says nothing of it.
@@ -85,11 +95,10 @@ impl Filter {
             else {
                 continue;
             };
-            let past = &mut done.history[b];
+            let past = &mut d.history[b];
             let usual = if past.len() >= MIN_HISTORY {
                 let mut v: Vec<f64> = past.iter().copied().collect();
-                v.sort_by(f64::total_cmp);
-                (v[v.len() / 2] / CHI2_3_MEDIAN).max(1.0)
+                median(&mut v).map_or(1.0, |m| (m / CHI2_3_MEDIAN).max(1.0))
             } else {
                 1.0
             };
@@ -101,16 +110,12 @@ impl Filter {
             // Twice in a row, the same way: one window's excursion can be
             // a manoeuvre the model fits badly; a bias that moved keeps
             // moving where it went.
-            let again = done.failed[b].is_some_and(|p| p.dot(&s) > SAME_WAY * p.norm() * s.norm());
+            let again = d.failed[b].is_some_and(|p| p.dot(&s) > SAME_WAY * p.norm() * s.norm());
             if failed && again {
                 self.state.cov.widen_core_block(at, &(s * s.transpose()));
                 self.stats.bias_drifts += 1;
             }
-            done.failed[b] = failed.then_some(s);
+            d.failed[b] = failed.then_some(s);
         }
-        // The next window starts empty, with what this one leaves to it.
-        let w = &mut self.drift;
-        w.failed = done.failed;
-        w.history = done.history;
     }
 }
