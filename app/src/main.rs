@@ -67,10 +67,11 @@ enum Command {
     /// where. A recording cut short is replayed up to the cut.
     Replay(isfm_logger::ReplayArgs),
     /// Publish isfm/{vehicle}/state for ROS 2: nav_msgs/Odometry on Zenoh
-    /// key `odom` and TF on `tf` and `tf_static` (CDR, the keys
-    /// zenoh-bridge-ros2dds maps to /odom, /tf, /tf_static); --namespace,
-    /// --odom-frame, --body-frame move them. States that cannot be
-    /// published are counted on isfm/{vehicle}/health/ros2-bridge.
+    /// key `odom`, TF on `tf` and `tf_static` and the state's points as
+    /// sensor_msgs/PointCloud2 on `points` (CDR, the keys
+    /// zenoh-bridge-ros2dds maps to /odom, /tf, /tf_static, /points);
+    /// --namespace, --odom-frame, --body-frame move them. States that
+    /// cannot be published are counted on isfm/{vehicle}/health/ros2-bridge.
     Ros2Bridge(isfm_ros2_bridge::Ros2BridgeArgs),
     /// Export the state estimates of a recording: --tum OUT.tum.
     Export(isfm_logger::ExportArgs),

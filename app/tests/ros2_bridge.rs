@@ -1,10 +1,10 @@
 //! `isfm ros2-bridge` as a process on loopback, checked by a reference that
 //! knows nothing of isfm: the test publishes known states on the bus,
-//! captures the raw payloads the bridge puts on `odom`, `tf` and
-//! `tf_static` with its own Zenoh subscribers, and
+//! captures the raw payloads the bridge puts on `odom`, `tf`,
+//! `tf_static` and `points` with its own Zenoh subscribers, and
 //! `tests/scripts/check_ros2_odometry.py` decodes them with `rosbags`' CDR
 //! deserialiser (ROS 2 Humble) and compares every position, quaternion,
-//! covariance and frame with the states sent, converted to ROS
+//! covariance, point and frame with the messages sent, converted to ROS
 //! conventions by numpy. Skips, saying so, without a Python that has
 //! `rosbags` and numpy (`.ci/install-deps`).
 
@@ -13,7 +13,8 @@ mod common;
 use isfm_bus::testing::free_endpoint;
 use isfm_bus::{HealthCounters, TypedPublisher, TypedSubscriber, ZenohArgs};
 use isfm_proto::{
-    topics, CameraExtrinsics, Covariance, Health, Pose, Quat, StateEstimate, StatusFlags, VehicleId,
+    topics, CameraExtrinsics, Covariance, Health, MapPoint, MapPoints, Pose, Quat, StateEstimate,
+    StatusFlags, VehicleId,
 };
 use nalgebra::{DMatrix, UnitQuaternion};
 use std::path::{Path, PathBuf};
@@ -28,6 +29,9 @@ const T: Duration = Duration::from_secs(30);
 
 /// States sent; one more is a NaN and one more does not decode.
 const STATES: usize = 40;
+
+/// Point sets sent, at the stamps of every eighth state.
+const POINT_SETS: usize = 5;
 
 async fn within<F: std::future::Future>(what: &str, f: F) -> F::Output {
     match tokio::time::timeout(T, f).await {
@@ -104,6 +108,35 @@ fn state(i: usize) -> StateEstimate {
     }
 }
 
+/// Point set `i`: `3 + i` points at the stamp of state `8·i`, track ids
+/// past 2³² in the second, a point with a NaN in the third, an empty set
+/// last.
+fn point_set(i: usize) -> MapPoints {
+    let n = if i + 1 == POINT_SETS { 0 } else { 3 + i };
+    MapPoints {
+        stamp_ns: state(8 * i).stamp_ns,
+        points: (0..n)
+            .map(|k| {
+                let x = (i * 10 + k) as f64;
+                MapPoint {
+                    camera: (k % 2) as u8,
+                    track_id: if i == 1 {
+                        (1 << 32) + k as u64
+                    } else {
+                        100 * i as u64 + k as u64
+                    },
+                    position_world_m: if i == 2 && k == 1 {
+                        [f64::NAN, 0.0, 1.0]
+                    } else {
+                        [0.1 * x, -2.5 + 0.01 * x, 3.0 + 1e-3 * x]
+                    },
+                    log_depth_sigma: 0.05 * (k + 1) as f64,
+                }
+            })
+            .collect(),
+    }
+}
+
 async fn raw_subscriber(
     session: &zenoh::Session,
     key: &str,
@@ -152,6 +185,7 @@ fn python(test: &str) -> Option<PathBuf> {
 fn rosbags_check(
     python: &Path,
     sent: &[StateEstimate],
+    points: &[MapPoints],
     dir: &Path,
     flag: &str,
     source: &Path,
@@ -159,12 +193,20 @@ fn rosbags_check(
     let states = dir.join("states.json");
     std::fs::write(&states, serde_json::to_vec(sent).expect("states as JSON"))
         .expect("write states.json");
+    let points_file = dir.join("points.json");
+    std::fs::write(
+        &points_file,
+        serde_json::to_vec(points).expect("points as JSON"),
+    )
+    .expect("write points.json");
     let script =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/scripts/check_ros2_odometry.py");
     let o = Command::new(python)
         .arg(script)
         .arg("--states")
         .arg(&states)
+        .arg("--points")
+        .arg(&points_file)
         .arg(flag)
         .arg(source)
         .output()
@@ -199,6 +241,7 @@ async fn the_bridge_s_odometry_and_tf_decode_with_rosbags_to_the_states_sent() {
     let odom = raw_subscriber(&session, &format!("{ns}/odom")).await;
     let tf = raw_subscriber(&session, &format!("{ns}/tf")).await;
     let tf_static = raw_subscriber(&session, &format!("{ns}/tf_static")).await;
+    let clouds = raw_subscriber(&session, &format!("{ns}/points")).await;
     let mut health = TypedSubscriber::<Health>::new(
         &session,
         topics::health(&vehicle, "ros2-bridge"),
@@ -231,8 +274,22 @@ async fn the_bridge_s_odometry_and_tf_decode_with_rosbags_to_the_states_sent() {
             .expect("matching status"),
         "the bridge never subscribed to the state"
     );
+    let mut points = TypedPublisher::<MapPoints>::new(&session, topics::points(&vehicle))
+        .await
+        .expect("a points publisher");
+    assert!(
+        points
+            .wait_for_subscriber(T)
+            .await
+            .expect("matching status"),
+        "the bridge never subscribed to the points"
+    );
     let sent: Vec<StateEstimate> = (0..STATES).map(state).collect();
+    let sent_points: Vec<MapPoints> = (0..POINT_SETS).map(point_set).collect();
     for (i, s) in sent.iter().enumerate() {
+        if i % 8 == 0 {
+            points.put(&sent_points[i / 8]).await.expect("put");
+        }
         if i == 10 {
             // A state with a NaN: counted and skipped.
             let mut bad = state(1000);
@@ -249,19 +306,20 @@ async fn the_bridge_s_odometry_and_tf_decode_with_rosbags_to_the_states_sent() {
     capture(&tf, STATES, dir.path(), "tf").await;
     // The first state's mounting at once, then the newest every period.
     capture(&tf_static, 2, dir.path(), "tf_static").await;
+    capture(&clouds, POINT_SETS, dir.path(), "points").await;
 
     let h = within("the bridge's health to count the bad states", async {
         loop {
             let h = health.recv().await.expect("session open").payload;
             let invalid: u64 = h.invalid.iter().map(|c| c.count).sum();
-            if count(&h, "non_finite") == 1 && invalid >= 2 {
+            if count(&h, "non_finite") == 1 && count(&h, "non_finite_points") == 1 && invalid >= 3 {
                 return h;
             }
         }
     })
     .await;
     assert!(
-        h.published >= 2 * STATES as u64 + 2,
+        h.published >= 2 * STATES as u64 + 2 + POINT_SETS as u64,
         "published {}",
         h.published
     );
@@ -283,8 +341,18 @@ async fn the_bridge_s_odometry_and_tf_decode_with_rosbags_to_the_states_sent() {
     .expect("wait");
     assert!(status.success(), "the bridge exited with {status}");
 
-    let report = rosbags_check(&python, &sent, dir.path(), "--payloads", dir.path());
+    let report = rosbags_check(
+        &python,
+        &sent,
+        &sent_points,
+        dir.path(),
+        "--payloads",
+        dir.path(),
+    );
     assert_eq!(report["odom"], STATES, "{report}");
+    assert_eq!(report["points"], POINT_SETS, "{report}");
+    assert_eq!(report["points_matched"], POINT_SETS, "{report}");
+    assert_eq!(report["points_left_out"], 1, "{report}");
     assert_eq!(report["tf"], STATES, "{report}");
     assert_eq!(report["states_matched"], STATES, "{report}");
     assert_eq!(report["tf_static"], 2, "{report}");
@@ -295,7 +363,7 @@ async fn the_bridge_s_odometry_and_tf_decode_with_rosbags_to_the_states_sent() {
 /// `isfm export --ros2-bag` of a recording: rosbags opens the bag, its
 /// schemas are the ROS 2 Humble definitions rosbags itself generates, and
 /// the messages are the states recorded on the filter's own stream (not
-/// `state/fast`, not the NaN).
+/// `state/fast`, not the NaN) and every point set recorded.
 #[test]
 fn a_recording_exported_as_a_ros2_bag_reads_with_rosbags() {
     let test = "a_recording_exported_as_a_ros2_bag_reads_with_rosbags";
@@ -329,6 +397,21 @@ fn a_recording_exported_as_a_ros2_bag_reads_with_rosbags() {
         )
         .expect("written");
     }
+    let sent_points: Vec<MapPoints> = (0..POINT_SETS).map(point_set).collect();
+    for (seq, p) in sent_points.iter().enumerate() {
+        let data = isfm_proto::encode(seq as u64, p).expect("encodes");
+        let header = isfm_proto::decode::<MapPoints>(&data)
+            .expect("decodes")
+            .header;
+        w.write(
+            &topics::points(&vehicle),
+            isfm_proto::MessageKind::Points,
+            &header,
+            p.stamp_ns as u64,
+            &data,
+        )
+        .expect("written");
+    }
     w.finish().expect("closed");
 
     let bag = dir.path().join("out.mcap");
@@ -344,8 +427,11 @@ fn a_recording_exported_as_a_ros2_bag_reads_with_rosbags() {
         "the NaN state is not reported: {}",
         common::text(&o.stderr)
     );
-    let report = rosbags_check(&python, &sent, dir.path(), "--bag", &bag);
+    let report = rosbags_check(&python, &sent, &sent_points, dir.path(), "--bag", &bag);
     assert_eq!(report["odom"], STATES, "{report}");
+    assert_eq!(report["points"], POINT_SETS, "{report}");
+    assert_eq!(report["points_matched"], POINT_SETS, "{report}");
+    assert_eq!(report["points_left_out"], 1, "{report}");
     assert_eq!(report["tf"], STATES, "{report}");
     assert_eq!(report["states_matched"], STATES, "{report}");
     // 0.2 s of states: the mountings once.

@@ -12,16 +12,22 @@ geometry_msgs definitions:
 - twist in child_frame_id (the IMU): linear = R^T v_world, angular as it
   is; covariance of (R^T v, omega) over (dtheta, v, omega);
 - /tf: odom -> imu, the same pose; /tf_static: imu -> cam<n> from each
-  camera's body_from_camera.
+  camera's body_from_camera;
+- /points (sensor_msgs/msg/PointCloud2, with --points): each cloud is read
+  through the field table it carries (name, offset, datatype), not a layout
+  assumed here, and must hold, in order, every point of the isfm point set
+  of its stamp whose position is finite in float32: x y z, log_depth_sigma,
+  track_id modulo 2^32 and camera.
 
 The covariance mapping is checked twice: against the linearisation to
 1e-9, and by sampling (the state perturbed on the manifold, R = R_hat
 Exp(dtheta), the ROS quantities computed from each sample), which knows
 no Jacobian at all.
 
-Input: --states FILE (isfm states as JSON, serde's field names) and either
---payloads DIR (files odom-*.cdr, tf-*.cdr, tf_static-*.cdr: raw Zenoh
-payloads) or --bag FILE.mcap (a ROS 2 bag with /odom, /tf, /tf_static).
+Input: --states FILE (isfm states as JSON, serde's field names), optionally
+--points FILE (isfm point sets as JSON), and either --payloads DIR (files
+odom-*.cdr, tf-*.cdr, tf_static-*.cdr, points-*.cdr: raw Zenoh payloads) or
+--bag FILE.mcap (a ROS 2 bag with /odom, /tf, /tf_static, /points).
 Prints one JSON line of counts; exits 1 with the reason on any mismatch.
 """
 
@@ -35,6 +41,9 @@ from rosbags.typesys import Stores, get_typestore
 
 ODOM = "nav_msgs/msg/Odometry"
 TF = "tf2_msgs/msg/TFMessage"
+CLOUD = "sensor_msgs/msg/PointCloud2"
+# sensor_msgs/msg/PointField's datatypes as numpy types (little endian).
+POINT_TYPES = {1: "i1", 2: "u1", 3: "<i2", 4: "<u2", 5: "<i4", 6: "<u4", 7: "<f4", 8: "<f8"}
 TOL = 1e-9
 
 
@@ -145,6 +154,57 @@ def sampled(state, sigma, rng, n=200_000):
     return np.cov(pose.T), np.cov(twist.T)
 
 
+def cloud_points(m):
+    """The points of a PointCloud2 as a numpy structured array, laid out
+    by the message's own field table."""
+    if m.is_bigendian:
+        fail("a big-endian cloud")
+    if m.height * m.row_step != len(m.data) or m.row_step != m.width * m.point_step:
+        fail(f"cloud sizes: {m.height} x {m.width}, step {m.point_step}, row "
+             f"{m.row_step}, {len(m.data)} bytes")
+    dtype = np.dtype({
+        "names": [f.name for f in m.fields],
+        "formats": [POINT_TYPES[f.datatype] for f in m.fields],
+        "offsets": [f.offset for f in m.fields],
+        "itemsize": m.point_step,
+    })
+    return np.frombuffer(np.asarray(m.data, dtype=np.uint8).tobytes(), dtype=dtype)
+
+
+def check_clouds(clouds, sets, frame):
+    """Each cloud against the isfm point set of its stamp; the point sets
+    matched and the points left out for a non-finite position."""
+    by_stamp = {p["stamp_ns"]: p for p in sets}
+    matched, left_out = set(), 0
+    for m in clouds:
+        t = stamp_ns(m.header)
+        want = by_stamp.get(t)
+        if want is None:
+            fail(f"a PointCloud2 stamped {t} matches no point set sent")
+        if m.header.frame_id != frame:
+            fail(f"PointCloud2 frame {m.header.frame_id!r}, want {frame!r}")
+        if not m.is_dense:
+            fail(f"{t}: a cloud that says it holds invalid points")
+        with np.errstate(over="ignore", invalid="ignore"):
+            pts = [p for p in want["points"]
+                   if np.all(np.isfinite(np.float32(p["position_world_m"])))]
+        left_out += len(want["points"]) - len(pts)
+        got = cloud_points(m)
+        if len(got) != len(pts):
+            fail(f"{t}: {len(got)} points in the cloud, {len(pts)} finite points sent")
+        if pts:
+            pos = np.array([p["position_world_m"] for p in pts], dtype=np.float32)
+            close(f"{t} cloud xyz", np.stack([got["x"], got["y"], got["z"]], 1), pos, 1e-7)
+            close(f"{t} cloud log_depth_sigma", got["log_depth_sigma"],
+                  np.float32([p["log_depth_sigma"] for p in pts]), 1e-7)
+            if list(got["track_id"]) != [p["track_id"] % 2**32 for p in pts]:
+                fail(f"{t}: track ids {list(got['track_id'])}")
+            if list(got["camera"]) != [p["camera"] for p in pts]:
+                fail(f"{t}: cameras {list(got['camera'])}")
+        matched.add(t)
+    return len(matched), left_out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--states", required=True, type=Path)
@@ -155,13 +215,14 @@ def main():
     ap.add_argument("--body-frame", default="imu")
     ap.add_argument("--camera-prefix", default="cam")
     ap.add_argument("--sampled", type=int, default=1, help="states checked by sampling")
+    ap.add_argument("--points", type=Path, help="isfm point sets (JSON) the clouds came from")
     a = ap.parse_args()
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     states = {s["stamp_ns"]: s for s in json.loads(a.states.read_text())}
-    msgs = {"odom": [], "tf": [], "tf_static": []}
+    msgs = {"odom": [], "tf": [], "tf_static": [], "points": []}
     if a.payloads:
-        for kind, typ in [("odom", ODOM), ("tf", TF), ("tf_static", TF)]:
+        for kind, typ in [("odom", ODOM), ("tf", TF), ("tf_static", TF), ("points", CLOUD)]:
             for f in sorted(a.payloads.glob(f"{kind}-*.cdr")):
                 msgs[kind].append(ts.deserialize_cdr(f.read_bytes(), typ))
         schemas = None
@@ -176,7 +237,8 @@ def main():
                 kind = conn.topic.lstrip("/")
                 if kind in msgs:
                     msgs[kind].append(reader.deserialize(raw, conn.msgtype))
-        for topic, typ in [("/odom", ODOM), ("/tf", TF)]:
+        topics = [("/odom", ODOM), ("/tf", TF)] + ([("/points", CLOUD)] if a.points else [])
+        for topic, typ in topics:
             if schemas.get(topic, (None,))[0] != typ:
                 fail(f"the bag's {topic} is {schemas.get(topic)}, not {typ}")
 
@@ -252,13 +314,18 @@ def main():
                           quat(cam["body_from_camera"]["rotation"]))
 
     out = {k: len(v) for k, v in msgs.items()}
+    if a.points:
+        out["points_matched"], out["points_left_out"] = check_clouds(
+            msgs["points"], json.loads(a.points.read_text()), a.odom_frame)
+    elif msgs["points"]:
+        fail("PointCloud2 messages but no --points to check them against")
     out["states_matched"] = len(seen)
     out["sampled"] = checked_sampled
     out["worst_sampled_relative"] = worst_sampled
     if schemas is not None:
         out["msgdef_matches_rosbags"] = all(
             schemas[topic][1] == ts.generate_msgdef(typ, ros_version=2)[0]
-            for topic, typ in [("/odom", ODOM), ("/tf", TF)]
+            for topic, typ in topics
         )
     print(json.dumps(out))
 

@@ -64,9 +64,10 @@ pub struct ExportArgs {
     #[arg(long, value_name = "OUT.tum")]
     pub groundtruth: Option<PathBuf>,
     /// Write the recorded state estimates here as a ROS 2 bag (one MCAP
-    /// file, CDR): `/odom` as nav_msgs/Odometry, `/tf` (odom → imu) and
-    /// `/tf_static` (imu → cam<n>), what `isfm ros2-bridge` publishes, for
-    /// rosbags, `ros2 bag play` or `evo_traj bag2`.
+    /// file, CDR): `/odom` as nav_msgs/Odometry, `/tf` (odom → imu),
+    /// `/tf_static` (imu → cam<n>) and `/points` (the state's points as
+    /// sensor_msgs/PointCloud2), what `isfm ros2-bridge` publishes, for
+    /// rosbags, `ros2 bag play`, RViz or `evo_traj bag2`.
     #[arg(long, value_name = "OUT.mcap")]
     pub ros2_bag: Option<PathBuf>,
 }
@@ -141,21 +142,19 @@ pub fn export_cli(args: ExportArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The filter's own state stream of a recording (not `state/fast`, which
-/// no replay reproduces) as a ROS 2 bag in the default frames.
-fn export_ros2_bag(input: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
-    use isfm_proto::StateEstimate;
-    let recording = crate::read(input)?;
-    if let Some(d) = &recording.damage {
-        tracing::warn!(damage = %d, "recording cut short; exporting what it holds");
-    }
-    let schema = MessageKind::State.schema_name();
+/// The messages of one kind in a recording (on `keep`'s keys), decoded;
+/// those that do not decode are counted in a warning and skipped.
+fn decoded<T: isfm_proto::Message>(
+    recording: &crate::Recording,
+    keep: impl Fn(&str) -> bool,
+) -> Vec<T> {
+    let schema = T::KIND.schema_name();
     let mut undecodable = 0usize;
-    let states: Vec<StateEstimate> = recording
+    let out = recording
         .messages
         .iter()
-        .filter(|m| m.schema == schema && isfm_proto::topics::parse(&m.key).is_none_or(|t| !t.fast))
-        .filter_map(|m| match isfm_proto::decode::<StateEstimate>(&m.data) {
+        .filter(|m| m.schema == schema && keep(&m.key))
+        .filter_map(|m| match isfm_proto::decode::<T>(&m.data) {
             Ok(e) => Some(e.payload),
             Err(_) => {
                 undecodable += 1;
@@ -166,9 +165,26 @@ fn export_ros2_bag(input: &std::path::Path, out: &std::path::Path) -> anyhow::Re
     if undecodable > 0 {
         tracing::warn!(
             undecodable,
-            "state messages that did not decode were skipped"
+            schema,
+            "messages that did not decode were skipped"
         );
     }
+    out
+}
+
+/// The filter's own state stream of a recording (not `state/fast`, which
+/// no replay reproduces) and the state's points as a ROS 2 bag in the
+/// default frames.
+fn export_ros2_bag(input: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
+    use isfm_proto::{MapPoints, StateEstimate};
+    let recording = crate::read(input)?;
+    if let Some(d) = &recording.damage {
+        tracing::warn!(damage = %d, "recording cut short; exporting what it holds");
+    }
+    let states: Vec<StateEstimate> = decoded(&recording, |key| {
+        isfm_proto::topics::parse(key).is_none_or(|t| !t.fast)
+    });
+    let points: Vec<MapPoints> = decoded(&recording, |_| true);
     anyhow::ensure!(
         !states.is_empty(),
         "{}: no state messages ({} messages in all)",
@@ -176,14 +192,16 @@ fn export_ros2_bag(input: &std::path::Path, out: &std::path::Path) -> anyhow::Re
         recording.messages.len()
     );
     let frames = isfm_dataset::ros2::Frames::default();
-    let report = isfm_dataset::ros2::write_state_bag(out, &states, &frames)?;
+    let report = isfm_dataset::ros2::write_state_bag(out, &states, &points, &frames)?;
     if let Some((stamp, e)) = report.skipped.first() {
         tracing::warn!(skipped = report.skipped.len(), first_stamp_ns = stamp, cause = %e,
-            "states that are no ROS message were left out");
+            "states or point sets that are no ROS message were left out");
     }
     tracing::info!(
         odometry = report.odometry,
         tf_static = report.tf_static,
+        point_clouds = report.point_clouds,
+        points_left_out = report.points_left_out,
         file = %out.display(),
         "ROS 2 bag written"
     );

@@ -30,6 +30,12 @@ pub struct Ros2BridgeArgs {
     /// Publish no camera mountings.
     #[arg(long)]
     pub no_tf_static: bool,
+    /// The state's points' ROS topic (`sensor_msgs/msg/PointCloud2`).
+    #[arg(long, default_value = "/points", value_name = "TOPIC")]
+    pub points_topic: String,
+    /// Publish no points.
+    #[arg(long)]
+    pub no_points: bool,
     /// The ROS frame of isfm's world (the IMU frame at start; not
     /// gravity-aligned): the Odometry's header frame.
     #[arg(long, default_value = "odom", value_name = "FRAME")]
@@ -66,6 +72,9 @@ impl Ros2BridgeArgs {
             tf: (!self.no_tf).then(|| key(&self.tf_topic)).transpose()?,
             tf_static: (!self.no_tf_static)
                 .then(|| key(&self.tf_static_topic))
+                .transpose()?,
+            points: (!self.no_points)
+                .then(|| key(&self.points_topic))
                 .transpose()?,
         };
         let frames = Frames {
@@ -104,7 +113,8 @@ pub fn run_cli(args: Ros2BridgeArgs) -> anyhow::Result<()> {
         odom = config.keys.odom,
         tf = config.keys.tf.as_deref().unwrap_or("-"),
         tf_static = config.keys.tf_static.as_deref().unwrap_or("-"),
-        "publishing the state as ROS 2 Odometry and TF on these Zenoh keys"
+        points = config.keys.points.as_deref().unwrap_or("-"),
+        "publishing the state as ROS 2 Odometry, TF and PointCloud2 on these Zenoh keys"
     );
     isfm_bus::run_cli(&args.zenoh, "ros2 bridge", |session, shutdown| async move {
         crate::run(&session, config, shutdown).await
@@ -141,6 +151,8 @@ mod tests {
             "--namespace",
             "/mav1",
             "--no-tf-static",
+            "--points-topic",
+            "map/points",
             "--odom-frame",
             "world",
             "--body-frame",
@@ -150,6 +162,8 @@ mod tests {
         assert_eq!(c.keys.odom, "mav1/odom");
         assert_eq!(c.keys.tf.as_deref(), Some("mav1/tf"));
         assert_eq!(c.keys.tf_static, None);
+        assert_eq!(c.keys.points.as_deref(), Some("mav1/map/points"));
+        assert_eq!(config(&["--no-points"]).expect("valid").keys.points, None);
         assert_eq!(
             (c.frames.odom.as_str(), c.frames.body.as_str()),
             ("world", "imu_link")

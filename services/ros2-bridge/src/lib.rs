@@ -10,6 +10,7 @@
 //! | `odom` | `/odom` | `nav_msgs/msg/Odometry`, one per state |
 //! | `tf` | `/tf` | `tf2_msgs/msg/TFMessage`: `odom → imu`, one per state |
 //! | `tf_static` | `/tf_static` | `tf2_msgs/msg/TFMessage`: `imu → cam{n}` for every camera, at the first state and then every [`BridgeConfig::static_period`] |
+//! | `points` | `/points` | `sensor_msgs/msg/PointCloud2`: the points in the state (`isfm/{vehicle}/points`), in `odom`, as often as the estimator publishes them ([`isfm_dataset::ros2::points`] has the fields) |
 //!
 //! The keys are what `zenoh-bridge-ros2dds` maps to those topics (ROS
 //! topic `/a/b` ↔ Zenoh key `a/b`, the payload the CDR bytes with their
@@ -25,7 +26,10 @@
 //! A state that does not decode is counted by the bus subscriber; one
 //! that decodes but cannot be published (a NaN, a zero quaternion, a
 //! stamp before the epoch) is counted `invalid` by cause on
-//! `isfm/{vehicle}/health/ros2-bridge` and skipped. Both are survived.
+//! `isfm/{vehicle}/health/ros2-bridge` and skipped. A point set is
+//! treated the same way, but a point with a non-finite position only
+//! leaves itself out of its cloud (counted `non_finite_points`, once per
+//! cloud). All are survived.
 #![deny(missing_docs)]
 
 mod cli;
@@ -34,8 +38,8 @@ pub use cli::{run_cli, Ros2BridgeArgs};
 pub use isfm_dataset::ros2::Frames;
 
 use isfm_bus::{BusError, Congestion, Event, Events, HealthCounters, Shutdown, TypedSubscriber};
-use isfm_dataset::ros2::odometry;
-use isfm_proto::{Health, StateEstimate, VehicleId};
+use isfm_dataset::ros2::{odometry, points};
+use isfm_proto::{Health, MapPoints, StateEstimate, VehicleId};
 use std::time::Duration;
 use zenoh::pubsub::Publisher;
 
@@ -80,6 +84,8 @@ pub struct Ros2Keys {
     pub tf: Option<String>,
     /// The cameras' transforms.
     pub tf_static: Option<String>,
+    /// The points in the state.
+    pub points: Option<String>,
 }
 
 impl Default for Ros2Keys {
@@ -88,6 +94,7 @@ impl Default for Ros2Keys {
             odom: "odom".to_owned(),
             tf: Some("tf".to_owned()),
             tf_static: Some("tf_static".to_owned()),
+            points: Some("points".to_owned()),
         }
     }
 }
@@ -113,6 +120,8 @@ pub struct BridgeConfig {
 pub struct BridgeReport {
     /// States published as Odometry.
     pub states: u64,
+    /// Point sets published as PointCloud2.
+    pub point_clouds: u64,
     /// The final health counters.
     pub health: Health,
 }
@@ -121,8 +130,9 @@ impl std::fmt::Display for BridgeReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{} states published as Odometry; {}",
+            "{} states published as Odometry, {} point sets as PointCloud2; {}",
             self.states,
+            self.point_clouds,
             self.health.summary()
         )
     }
@@ -145,7 +155,7 @@ pub async fn run(
     shutdown: Shutdown,
 ) -> Result<BridgeReport, BridgeError> {
     let counters = HealthCounters::new(SERVICE);
-    let states = isfm_bus::with_health(
+    let (states, point_clouds) = isfm_bus::with_health(
         session,
         &config.vehicle,
         &counters,
@@ -158,6 +168,7 @@ pub async fn run(
     .await?;
     Ok(BridgeReport {
         states,
+        point_clouds,
         health: counters.snapshot(),
     })
 }
@@ -178,6 +189,18 @@ impl Raw {
             publisher: isfm_bus::declare_publisher_with(session, key, congestion).await?,
             key: key.to_owned(),
         })
+    }
+
+    /// A publisher on `key`, or none for no key.
+    async fn optional(
+        session: &isfm_bus::Session,
+        key: &Option<String>,
+        congestion: Congestion,
+    ) -> Result<Option<Raw>, BusError> {
+        match key {
+            Some(k) => Ok(Some(Raw::new(session, k, congestion).await?)),
+            None => Ok(None),
+        }
     }
 
     async fn put(&self, bytes: Vec<u8>, counters: &HealthCounters) -> Result<(), BusError> {
@@ -202,12 +225,18 @@ fn refused(counters: &HealthCounters, e: &isfm_proto::Invalid, stamp_ns: i64) {
     }
 }
 
+/// What the bridge reads.
+enum Input {
+    State(Box<StateEstimate>),
+    Points(MapPoints),
+}
+
 async fn bridge(
     session: &isfm_bus::Session,
     config: &BridgeConfig,
     counters: &HealthCounters,
     shutdown: Shutdown,
-) -> Result<u64, BridgeError> {
+) -> Result<(u64, u64), BridgeError> {
     let v = &config.vehicle;
     let key = if config.fast {
         isfm_proto::topics::state_fast(v)
@@ -215,30 +244,32 @@ async fn bridge(
         isfm_proto::topics::state(v)
     };
     let states = TypedSubscriber::<StateEstimate>::new(session, key, counters).await?;
-    // Odometry and /tf follow the state's clock: a ROS reader that stalls
-    // loses messages rather than holding the bridge (and, behind it, the
-    // estimator's publisher) back. The static transforms are rare and
-    // each one matters.
+    // Odometry, /tf and the points follow the state's clock: a ROS reader
+    // that stalls loses messages rather than holding the bridge (and,
+    // behind it, the estimator's publisher) back. The static transforms
+    // are rare and each one matters.
     let odom = Raw::new(session, &config.keys.odom, Congestion::Drop).await?;
-    let tf = match &config.keys.tf {
-        Some(k) => Some(Raw::new(session, k, Congestion::Drop).await?),
-        None => None,
-    };
-    let tf_static = match &config.keys.tf_static {
-        Some(k) => Some(Raw::new(session, k, Congestion::Block).await?),
-        None => None,
-    };
+    let tf = Raw::optional(session, &config.keys.tf, Congestion::Drop).await?;
+    let tf_static = Raw::optional(session, &config.keys.tf_static, Congestion::Block).await?;
+    let cloud = Raw::optional(session, &config.keys.points, Congestion::Drop).await?;
     let mut events = Events::new(shutdown)
-        .input(states, |e| e.payload)
+        .input(states, |e| Input::State(Box::new(e.payload)))
         .every(config.static_period);
+    if cloud.is_some() {
+        let points =
+            TypedSubscriber::<MapPoints>::new(session, isfm_proto::topics::points(v), counters)
+                .await?;
+        events = events.input(points, |e| Input::Points(e.payload));
+    }
     let frames = &config.frames;
     let mut published = 0u64;
+    let mut clouds = 0u64;
     // The cameras' transforms of the newest state that had any.
     let mut cameras: Option<Vec<u8>> = None;
     counters.set_status("bridging");
     while let Some(event) = events.next().await {
         match event {
-            Event::Input(s) => {
+            Event::Input(Input::State(s)) => {
                 let odometry = match odometry::odometry(&s, frames) {
                     Ok(m) => m,
                     Err(e) => {
@@ -271,6 +302,24 @@ async fn bridge(
                     cameras = Some(bytes);
                 }
             }
+            Event::Input(Input::Points(p)) => {
+                let Some(out) = &cloud else { continue };
+                match points::point_cloud(&p, frames) {
+                    Ok(c) => {
+                        if c.left_out > 0 && counters.invalid("non_finite_points") {
+                            tracing::warn!(
+                                left_out = c.left_out,
+                                stamp_ns = p.stamp_ns,
+                                "points with a non-finite position left out of their cloud \
+                                 (logged once)"
+                            );
+                        }
+                        out.put(c.cloud.encode(), counters).await?;
+                        clouds += 1;
+                    }
+                    Err(e) => refused(counters, &e, p.stamp_ns),
+                }
+            }
             Event::Tick => {
                 if let (Some(p), Some(bytes)) = (&tf_static, &cameras) {
                     p.put(bytes.clone(), counters).await?;
@@ -279,8 +328,8 @@ async fn bridge(
             Event::Stop => break,
         }
     }
-    tracing::info!(published, "ros2 bridge stopped");
-    Ok(published)
+    tracing::info!(published, clouds, "ros2 bridge stopped");
+    Ok((published, clouds))
 }
 
 #[cfg(test)]

@@ -209,6 +209,19 @@ impl TfMessage {
     }
 }
 
+/// A sensor stamp as a ROS time, or why it is none: before the epoch, or
+/// past `int32` seconds (2038).
+pub(crate) fn ros_time(stamp_ns: i64) -> Result<Time, Invalid> {
+    if stamp_ns < 0 {
+        return Err(Invalid::NegativeStamp(stamp_ns));
+    }
+    Time::from_ns(stamp_ns).map_err(|_| Invalid::Implausible {
+        field: "stamp_ns",
+        value: stamp_ns as f64,
+        limit: f64::from(i32::MAX) * 1e9,
+    })
+}
+
 /// A state checked and taken apart for publishing.
 struct Checked {
     stamp: Time,
@@ -219,14 +232,7 @@ struct Checked {
 /// The state's stamp and pose, or why it cannot be published: a NaN or a
 /// zero quaternion, or a stamp that is no ROS time.
 fn check(s: &StateEstimate) -> Result<Checked, Invalid> {
-    if s.stamp_ns < 0 {
-        return Err(Invalid::NegativeStamp(s.stamp_ns));
-    }
-    let stamp = Time::from_ns(s.stamp_ns).map_err(|_| Invalid::Implausible {
-        field: "stamp_ns",
-        value: s.stamp_ns as f64,
-        limit: f64::from(i32::MAX) * 1e9,
-    })?;
+    let stamp = ros_time(s.stamp_ns)?;
     let iso = s.world_from_body.to_nalgebra().ok_or(Invalid::NonFinite {
         field: "world_from_body",
     })?;

@@ -1,8 +1,10 @@
 //! isfm's states as a ROS 2 bag: one MCAP file (profile `ros2`, schemas
 //! in `ros2msg`, messages in `cdr`) with `/odom` (`nav_msgs/msg/Odometry`),
-//! `/tf` (`odom → imu`) and `/tf_static` (`imu → cam{n}`), the messages
-//! the ROS 2 bridge publishes ([`super::odometry`]), so that `rosbags`,
-//! `ros2 bag play` and `evo_traj bag2` read isfm's trajectory.
+//! `/tf` (`odom → imu`), `/tf_static` (`imu → cam{n}`) and `/points`
+//! (`sensor_msgs/msg/PointCloud2`, the points in the state), the messages
+//! the ROS 2 bridge publishes ([`super::odometry`], [`super::points`]), so
+//! that `rosbags`, `ros2 bag play`, RViz and `evo_traj bag2` read isfm's
+//! trajectory and map.
 //!
 //! Every message's log time is its sensor stamp: a bag written after the
 //! fact has no reception time, and tools that go by log time then still
@@ -13,8 +15,9 @@
 use super::odometry::{
     self, Frames, ODOMETRY_MSGDEF, ODOMETRY_TYPE, TF_MESSAGE_MSGDEF, TF_MESSAGE_TYPE,
 };
+use super::points::{self, POINT_CLOUD2_MSGDEF, POINT_CLOUD2_TYPE};
 use crate::{Error, Result};
-use isfm_proto::{Invalid, StateEstimate};
+use isfm_proto::{Invalid, MapPoints, StateEstimate};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::Path;
@@ -29,7 +32,11 @@ pub struct StateBagReport {
     pub odometry: usize,
     /// `/tf_static` messages.
     pub tf_static: usize,
-    /// States left out, with their stamp and why.
+    /// `/points` messages.
+    pub point_clouds: usize,
+    /// Points with a non-finite position, left out of their cloud.
+    pub points_left_out: usize,
+    /// States and point sets left out, with their stamp and why.
     pub skipped: Vec<(i64, Invalid)>,
 }
 
@@ -43,11 +50,61 @@ fn qos(transient_local: bool) -> String {
     )
 }
 
-/// Writes `states` (in their order) to `path` as a ROS 2 bag in `frames`.
-/// A state that cannot be published is left out and listed in the report.
+/// An MCAP writer that numbers its messages and stamps them with their
+/// sensor time.
+struct Out<'a> {
+    w: mcap::Writer<BufWriter<std::fs::File>>,
+    sequence: u32,
+    path: &'a Path,
+}
+
+impl Out<'_> {
+    fn error(&self, e: mcap::McapError) -> Error {
+        Error::invalid(self.path, format!("writing the bag: {e}"))
+    }
+
+    fn put(&mut self, channel_id: u16, stamp_ns: i64, data: &[u8]) -> Result<()> {
+        // Checked non-negative by the conversions to ROS messages.
+        let time = u64::try_from(stamp_ns).unwrap_or(0);
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time: time,
+            publish_time: time,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.w
+            .write_to_known_channel(&header, data)
+            .map_err(|e| self.error(e))
+    }
+
+    fn cloud(
+        &mut self,
+        channel_id: u16,
+        p: &MapPoints,
+        frames: &Frames,
+        report: &mut StateBagReport,
+    ) -> Result<()> {
+        match points::point_cloud(p, frames) {
+            Ok(c) => {
+                self.put(channel_id, p.stamp_ns, &c.cloud.encode())?;
+                report.point_clouds += 1;
+                report.points_left_out += c.left_out;
+            }
+            Err(e) => report.skipped.push((p.stamp_ns, e)),
+        }
+        Ok(())
+    }
+}
+
+/// Writes `states` and `points` to `path` as a ROS 2 bag in `frames`,
+/// each in its order, the two merged by stamp (a state before the points
+/// of its own instant). A state or point set that cannot be published is
+/// left out and listed in the report.
 pub fn write_state_bag(
     path: &Path,
     states: &[StateEstimate],
+    points: &[MapPoints],
     frames: &Frames,
 ) -> Result<StateBagReport> {
     let bad = |e: mcap::McapError| Error::invalid(path, format!("writing the bag: {e}"));
@@ -72,10 +129,27 @@ pub fn write_state_bag(
     let tf_static = w
         .add_channel(tf_schema, "/tf_static", "cdr", &meta(true))
         .map_err(bad)?;
+    let cloud = if points.is_empty() {
+        0
+    } else {
+        let schema = w
+            .add_schema(POINT_CLOUD2_TYPE, "ros2msg", POINT_CLOUD2_MSGDEF.as_bytes())
+            .map_err(bad)?;
+        w.add_channel(schema, "/points", "cdr", &meta(false))
+            .map_err(bad)?
+    };
+    let mut out = Out {
+        w,
+        sequence: 0,
+        path,
+    };
     let mut report = StateBagReport::default();
-    let mut sequence = 0u32;
+    let mut pending = points.iter().peekable();
     let mut last_static: Option<i64> = None;
     for s in states {
+        while let Some(p) = pending.next_if(|p| p.stamp_ns < s.stamp_ns) {
+            out.cloud(cloud, p, frames, &mut report)?;
+        }
         let messages = odometry::odometry(s, frames).and_then(|o| {
             Ok((
                 o,
@@ -90,27 +164,19 @@ pub fn write_state_bag(
                 continue;
             }
         };
-        // Checked non-negative by the conversion.
-        let time = u64::try_from(s.stamp_ns).unwrap_or(0);
         let due = last_static.is_none_or(|t| s.stamp_ns - t >= STATIC_PERIOD_NS);
-        let mut out = vec![(odom, o.encode()), (tf, body.encode())];
+        out.put(odom, s.stamp_ns, &o.encode())?;
+        out.put(tf, s.stamp_ns, &body.encode())?;
         if !cams.transforms.is_empty() && due {
-            out.push((tf_static, cams.encode()));
+            out.put(tf_static, s.stamp_ns, &cams.encode())?;
             last_static = Some(s.stamp_ns);
             report.tf_static += 1;
         }
-        for (channel_id, data) in out {
-            let header = mcap::records::MessageHeader {
-                channel_id,
-                sequence,
-                log_time: time,
-                publish_time: time,
-            };
-            w.write_to_known_channel(&header, &data).map_err(bad)?;
-            sequence = sequence.wrapping_add(1);
-        }
         report.odometry += 1;
     }
-    w.finish().map_err(bad)?;
+    for p in pending {
+        out.cloud(cloud, p, frames, &mut report)?;
+    }
+    out.w.finish().map_err(bad)?;
     Ok(report)
 }
