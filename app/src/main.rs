@@ -48,7 +48,8 @@ enum Command {
     /// Track features in one camera's images of an EuRoC dataset (OpenCV
     /// KLT: bucketed corners, forward-backward and epipolar checks) and
     /// write mav0/cam<N>/features.csv or --out FILE; unreadable images are
-    /// skipped and counted. --camchain takes a Kalibr calibration.
+    /// skipped and counted. --camchain takes a Kalibr or OpenVINS camchain
+    /// or isfm's calibration.yaml.
     #[cfg(feature = "opencv")]
     Track(isfm_tracker::cli::TrackArgs),
     /// The tracker service: images of camera --cam from --dataset DIR (paced
@@ -73,7 +74,8 @@ enum Command {
     /// --namespace, --odom-frame, --body-frame move them. States that
     /// cannot be published are counted on isfm/{vehicle}/health/ros2-bridge.
     Ros2Bridge(isfm_ros2_bridge::Ros2BridgeArgs),
-    /// Export the state estimates of a recording: --tum OUT.tum.
+    /// Export the state estimates of a recording: --tum OUT.tum, --groundtruth
+    /// OUT.tum, or --ros2-bag OUT.mcap (Odometry, TF and PointCloud2).
     Export(isfm_logger::ExportArgs),
     /// Simulate a rig (IMU + cameras) with ground truth and write it as an
     /// EuRoC dataset: the paper's circle, generic exciting motion, the

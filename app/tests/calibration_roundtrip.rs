@@ -7,49 +7,64 @@
 mod common;
 
 use common::{isfm, simulate, text};
+use std::path::Path;
+
+/// `isfm track --camchain file` on the simulation `data` takes the file:
+/// the simulation has no images, and the camchain is read first, so
+/// failing on the image listing (and not on the file) means it was taken.
+fn track_takes(data: &Path, file: &Path, out: &Path, what: &str) {
+    let o = isfm(&[
+        "track",
+        "--dataset",
+        data.to_str().expect("utf-8 path"),
+        "--camchain",
+        file.to_str().expect("utf-8 path"),
+        "--out",
+        out.to_str().expect("utf-8 path"),
+    ]);
+    let err = text(&o.stderr);
+    assert!(
+        err.contains("listing the images") && !err.contains("camchain"),
+        "track --camchain on the {what} file: {err}"
+    );
+}
+
+/// `isfm run` over `data` from `prior` into `out`; its summary. Fails the
+/// test, with what the run said, if it fails.
+fn run_from(data: &Path, prior: &str, out: &Path) -> serde_json::Value {
+    let o = isfm(&[
+        "run",
+        "--dataset",
+        data.to_str().expect("utf-8 path"),
+        "--calib-prior",
+        prior,
+        "--out",
+        out.to_str().expect("utf-8 path"),
+    ]);
+    assert!(
+        o.status.success(),
+        "run --calib-prior {prior}: {}",
+        text(&o.stderr)
+    );
+    serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary.json"))
+        .expect("summary JSON")
+}
 
 #[test]
 fn a_runs_calibration_is_the_next_runs_prior() {
     let dir = tempfile::tempdir().expect("a temporary folder");
     let data = dir.path().join("data");
     simulate(&data, "6", "4");
-    let first = dir.path().join("first");
-    let out = isfm(&[
-        "run",
-        "--dataset",
-        data.to_str().expect("utf-8 path"),
-        "--calib-prior",
-        "perturbed:3,0.05",
-        "--out",
-        first.to_str().expect("utf-8 path"),
-    ]);
-    assert!(out.status.success(), "{}", text(&out.stderr));
-    let yaml = first.join("calibration.yaml");
-    let written = std::fs::read_to_string(&yaml).expect("calibration.yaml");
+    let a = run_from(&data, "perturbed:3,0.05", &dir.path().join("first"));
+    let yaml = dir.path().join("first/calibration.yaml");
 
     // From isfm's own file, the run starts where the first one ended: its
     // summary's starting calibration error is the first run's final one.
-    let second = dir.path().join("second");
-    let prior = format!("file:{}", yaml.display());
-    let out = isfm(&[
-        "run",
-        "--dataset",
-        data.to_str().expect("utf-8 path"),
-        "--calib-prior",
-        &prior,
-        "--out",
-        second.to_str().expect("utf-8 path"),
-    ]);
-    assert!(
-        out.status.success(),
-        "run --calib-prior {prior}: {}\n{written}",
-        text(&out.stderr)
+    let b = run_from(
+        &data,
+        &format!("file:{}", yaml.display()),
+        &dir.path().join("second"),
     );
-    let summary = |d: &std::path::Path| -> serde_json::Value {
-        serde_json::from_slice(&std::fs::read(d.join("summary.json")).expect("summary.json"))
-            .expect("summary JSON")
-    };
-    let (a, b) = (summary(&first), summary(&second));
     let num = |v: &serde_json::Value, k: &str| {
         v[k].as_f64()
             .unwrap_or_else(|| panic!("no {k} in the summary: {v}"))
@@ -70,23 +85,7 @@ fn a_runs_calibration_is_the_next_runs_prior() {
     );
 
     // The same file as the tracker's camchain.
-    let features = dir.path().join("features.csv");
-    let out = isfm(&[
-        "track",
-        "--dataset",
-        data.to_str().expect("utf-8 path"),
-        "--camchain",
-        yaml.to_str().expect("utf-8 path"),
-        "--out",
-        features.to_str().expect("utf-8 path"),
-    ]);
-    // The simulated dataset has no images: the camchain is read first, so
-    // failing on the image listing means it was taken.
-    let err = text(&out.stderr);
-    assert!(
-        err.contains("listing the images") && !err.contains("camchain"),
-        "track --camchain on isfm's own file: {err}"
-    );
+    track_takes(&data, &yaml, &dir.path().join("features.csv"), "isfm's own");
 
     // And as the validator's reference: it reads the files before it
     // checks its other flags, so a refusal of --period (and not of the
@@ -143,11 +142,121 @@ fn a_runs_calibration_is_the_next_runs_prior() {
     );
     let (ok, out) = run_tumvi(&["--camchain", yaml.to_str().expect("utf-8 path")]);
     assert!(ok.status.success(), "{}", text(&ok.stderr));
-    let s = summary(&out);
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary.json"))
+            .expect("summary JSON");
     let ate = num(&s, "ate_rmse_m");
     // Scored against mocap0: the same millimetres as against EuRoC's file.
     assert!(
         ate < 0.05 && num(&a, "ate_rmse_m") < 0.05,
         "ATE {ate} m: {s}"
+    );
+}
+
+/// The simulation's true `T_BS` (body from camera, EuRoC's row-major 4×4)
+/// from its `cam0/sensor.yaml`.
+fn true_body_from_camera(data: &Path) -> [[f64; 4]; 4] {
+    let yaml = std::fs::read_to_string(data.join("mav0/cam0/sensor.yaml")).expect("sensor.yaml");
+    let start = yaml.find("data: [").expect("T_BS's data") + "data: [".len();
+    let end = start + yaml[start..].find(']').expect("the data's end");
+    let v: Vec<f64> = yaml[start..end]
+        .split(',')
+        .map(|x| x.trim().parse().expect("a number"))
+        .collect();
+    assert_eq!(v.len(), 16, "{yaml}");
+    std::array::from_fn(|r| std::array::from_fn(|c| v[r * 4 + c]))
+}
+
+/// The inverse of a rigid transform: `[Rᵀ, -Rᵀt]`.
+fn inverse(t: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
+    let mut out = [[0.0; 4]; 4];
+    for r in 0..3 {
+        for c in 0..3 {
+            out[r][c] = t[c][r];
+        }
+        out[r][3] = -(0..3).map(|k| t[k][r] * t[k][3]).sum::<f64>();
+    }
+    out[3][3] = 1.0;
+    out
+}
+
+/// A 4×4 as YAML rows, each line starting with `indent`.
+fn rows(t: &[[f64; 4]; 4], indent: &str) -> String {
+    t.iter()
+        .map(|r| {
+            let r: Vec<String> = r.iter().map(|x| format!("{x:.15}")).collect();
+            format!("{indent}- [{}]\n", r.join(", "))
+        })
+        .collect()
+}
+
+/// The simulated camera as the peers write it: Kalibr's
+/// `camchain-imucam.yaml` (`T_cam_imu`, IMU to camera) and OpenVINS's
+/// `kalibr_imucam_chain.yaml` (`T_imu_cam`, camera to IMU, with its
+/// `%YAML:1.0` line and comments): each is a prior that starts the filter
+/// on the true mounting, and a camchain the tracker takes. The same
+/// matrix under the other convention's key starts it far off, so the key
+/// is read, not guessed.
+#[test]
+fn kalibr_and_openvins_chains_are_priors_and_camchains() {
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let data = dir.path().join("data");
+    simulate(&data, "4", "5");
+    let t_bs = true_body_from_camera(&data);
+    let camera = "  camera_model: pinhole\n  intrinsics: [458.654, 457.296, 367.215, 248.375]\n  \
+                  distortion_model: radtan\n  \
+                  distortion_coeffs: [-2.8340811e-1, 7.395907e-2, 1.9359e-4, 1.76187114e-5]\n  \
+                  resolution: [752, 480]\n  timeshift_cam_imu: 0.0\n";
+    let write = |name: &str, body: String| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, body).expect("write a calibration");
+        p
+    };
+    let kalibr = write(
+        "camchain-imucam.yaml",
+        format!(
+            "cam0:\n  T_cam_imu:\n{}{camera}  cam_overlaps: []\n  rostopic: /cam0/image_raw\n",
+            rows(&inverse(&t_bs), "  ")
+        ),
+    );
+    let openvins = write(
+        "kalibr_imucam_chain.yaml",
+        format!(
+            "%YAML:1.0\n\ncam0:\n  T_imu_cam: # rotation from camera to IMU R_CtoI, position of camera in IMU p_CinI\n{}  cam_overlaps: [1]\n{camera}",
+            rows(&t_bs, "    ")
+        ),
+    );
+    // OpenVINS's matrix under Kalibr's key: the inverse of the truth.
+    let swapped = write(
+        "swapped.yaml",
+        format!("cam0:\n  T_cam_imu:\n{}{camera}", rows(&t_bs, "  ")),
+    );
+    let start = |file: &Path, name: &str| -> (f64, f64) {
+        let s = run_from(
+            &data,
+            &format!("file:{}", file.display()),
+            &dir.path().join(name),
+        );
+        let num = |k: &str| s[k].as_f64().unwrap_or_else(|| panic!("no {k}: {s}"));
+        (
+            num("calib_rot_err_start_deg"),
+            num("calib_trans_err_start_m"),
+        )
+    };
+    for (file, name) in [(&kalibr, "kalibr"), (&openvins, "openvins")] {
+        let (rot, trans) = start(file, name);
+        // The summary's starting error is sampled at the first recorded
+        // state, after the first update has moved the mounting a little
+        // (as in the test above).
+        assert!(
+            rot < 0.01 && trans < 1e-3,
+            "{name}: the run started {rot}° and {trans} m off the truth it was given"
+        );
+        track_takes(&data, file, &dir.path().join(format!("{name}.csv")), name);
+    }
+    let (rot, trans) = start(&swapped, "swapped");
+    assert!(
+        rot > 1.0 || trans > 0.05,
+        "a mounting given the wrong way round started {rot}° / {trans} m off"
     );
 }

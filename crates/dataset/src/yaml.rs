@@ -236,30 +236,6 @@ pub fn read_imu_sensor(path: &Path) -> Result<ImuNoise> {
     Ok(n)
 }
 
-/// Reads every camera of a Kalibr camchain (`cam0:`, `cam1:`, … with
-/// `T_cam_imu`), in index order. The rate is not in a camchain; it is taken
-/// from `rate_hz`.
-pub fn read_kalibr_camchain(path: &Path, rate_hz: f64) -> Result<Vec<CameraSensor>> {
-    let v = parse_yaml(path)?;
-    let mut out = Vec::new();
-    for i in 0.. {
-        let Some(cam) = v.get(format!("cam{i}")) else {
-            break;
-        };
-        let m = numbers_of(cam, "T_cam_imu", path)?;
-        let camera_from_body = rigid_from_rows(&m, path, &format!("cam{i}.T_cam_imu"))?;
-        out.push(CameraSensor {
-            intrinsics: camera_from_yaml_value(cam, path, "distortion_model", "distortion_coeffs")?,
-            body_from_camera: camera_from_body.inverse(),
-            rate_hz,
-        });
-    }
-    if out.is_empty() {
-        return Err(Error::invalid(path, "no cam0 in the camchain"));
-    }
-    Ok(out)
-}
-
 fn matrix_rows(iso: &Isometry3<f64>) -> String {
     let m = iso.to_homogeneous();
     let mut s = String::new();
@@ -407,9 +383,9 @@ mod tests {
             "cam0:\n  T_cam_imu:\n  - [0.0, 1.0, 0.0, 0.1]\n  - [-1.0, 0.0, 0.0, 0.2]\n  - [0.0, 0.0, 1.0, 0.3]\n  - [0.0, 0.0, 0.0, 1.0]\n  camera_model: pinhole\n  distortion_coeffs: [0.1, 0.01, 0.001, 0.0001]\n  distortion_model: equidistant\n  intrinsics: [400.0, 400.0, 320.0, 240.0]\n  resolution: [640, 480]\n",
         )
         .unwrap();
-        let cams = read_kalibr_camchain(&p, 30.0).unwrap();
+        let cams = crate::calibration::read_cameras(&p, 30.0).unwrap();
         assert_eq!(cams.len(), 1);
-        let c = &cams[0];
+        let c = &cams[0].sensor;
         assert!(matches!(
             c.intrinsics.distortion,
             Distortion::Equidistant { .. }

@@ -5,7 +5,7 @@
 use crate::offline::{make_tracker, read_gyro, track_images_with_gyro};
 use crate::{KltConfig, Progress};
 use anyhow::{bail, Context as _};
-use isfm_dataset::{euroc, yaml, Dataset};
+use isfm_dataset::{calibration, euroc, Dataset};
 use isfm_proto::CameraIntrinsics;
 use std::path::{Path, PathBuf};
 
@@ -31,8 +31,10 @@ pub struct TrackArgs {
 /// The KLT tracker's options, shared by `isfm track` and `isfm tracker`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct KltArgs {
-    /// Take the camera model from this Kalibr camchain instead of
-    /// `mav0/cam<N>/sensor.yaml`.
+    /// Take the camera model (and the mounting the gyro's prediction
+    /// needs) from this file instead of `mav0/cam<N>/sensor.yaml`: a
+    /// Kalibr or OpenVINS camchain, isfm's calibration.yaml, a EuRoC
+    /// sensor.yaml.
     #[arg(long, value_name = "FILE")]
     pub camchain: Option<PathBuf>,
     /// Mask image of the camera's size: features are never tracked where
@@ -91,9 +93,10 @@ pub fn run_cli(args: TrackArgs) -> anyhow::Result<()> {
     .context("setting up the tracker")?;
     // The gyro's prediction needs the camera's mounting and the IMU.
     let mount = match args.klt.camchain.as_deref() {
-        Some(path) => yaml::read_kalibr_camchain(path, 20.0)
+        // Read (and checked) by `camera_intrinsics` above.
+        Some(path) => calibration::read_camera(path, cam, 20.0)
             .ok()
-            .and_then(|c| c.get(cam as usize).map(|s| s.body_from_camera.rotation)),
+            .map(|c| c.sensor.body_from_camera.rotation),
         None => dataset.camera(cam).map(|s| s.body_from_camera.rotation),
     };
     let imu = match (args.klt.no_gyro, mount) {
@@ -160,7 +163,7 @@ pub fn prediction_warning(cam: u8, share: f64) -> String {
     )
 }
 
-/// The lens model of camera `cam`: from the Kalibr `camchain` when given,
+/// The lens model of camera `cam`: from the `camchain` when given,
 /// else from the dataset's `mav0/cam<N>/sensor.yaml`. Shared by `isfm
 /// track` and `isfm tracker`.
 pub fn camera_intrinsics(
@@ -173,12 +176,11 @@ pub fn camera_intrinsics(
         Some(path) => {
             // A camchain has no rate; it does not matter for tracking.
             let rate = from_yaml.map_or(20.0, |s| s.rate_hz);
-            let cams = yaml::read_kalibr_camchain(path, rate)
+            // Any calibration isfm reads: Kalibr's or OpenVINS's camchain,
+            // isfm's own calibration.yaml, a EuRoC sensor.yaml.
+            let c = calibration::read_camera(path, cam, rate)
                 .with_context(|| format!("reading camchain {}", path.display()))?;
-            match cams.get(cam as usize) {
-                Some(c) => Ok(c.intrinsics),
-                None => bail!("{}: no cam{cam} in the camchain", path.display()),
-            }
+            Ok(c.sensor.intrinsics)
         }
         None => match (from_yaml, dataset) {
             (Some(s), _) => Ok(s.intrinsics),
