@@ -322,7 +322,7 @@ pub struct CameraOptions {
     /// With `depth_second_order`, integrate the log-depth by Gauss–Hermite
     /// quadrature (five points along it, the rest of the state moved with
     /// it) instead of the second-order Taylor terms
-    /// ([`crate::update::camera::depth`]).
+    /// (`update/camera/depth.rs`).
     pub depth_sigma_points: bool,
 }
 

@@ -68,7 +68,7 @@ impl RunInput {
 /// `calibration.yaml`) gives every camera's intrinsics and mounting
 /// instead of the dataset's `mav0/cam<N>/sensor.yaml`: TUM-VI ships its
 /// calibration that way, and it is what a user's Kalibr run gives.
-/// Images are tracked as `config`'s [tracker] section says.
+/// Images are tracked as `config`'s `[tracker]` section says.
 pub fn load_dataset(
     dir: &std::path::Path,
     cams: &[u8],
@@ -212,7 +212,7 @@ pub struct Source<'a> {
     pub camchain: Option<&'a std::path::Path>,
     /// A bag's topics.
     pub topics: &'a TopicChoice,
-    /// The configuration file: its [tracker] section tunes the tracking
+    /// The configuration file: its `[tracker]` section tunes the tracking
     /// of images.
     pub config: &'a isfm_dataset::ConfigFile,
 }

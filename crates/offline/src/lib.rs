@@ -7,7 +7,7 @@
 //! where there is one.
 //!
 //! - [`input`]: a [`RunInput`] from a dataset or a simulation;
-//! - [`run`]: one run over a [`RunInput`], its [`run::Summary`]
+//! - [`mod@run`]: one run over a [`RunInput`], its [`run::Summary`]
 //!   (ATE as `evo_ape -a` gives it, NEES, calibration and gravity errors,
 //!   timing) and its trajectories;
 //! - [`montecarlo`]: many seeds of a simulated scenario, and the

@@ -78,7 +78,7 @@ pub fn bag_mono(
     Ok(tracked.frames)
 }
 
-/// The tracker's tuning: the defaults where `config`'s [tracker] section
+/// The tracker's tuning: the defaults where `config`'s `[tracker]` section
 /// is silent; an error naming the key when a value is unknown or out of
 /// its range.
 #[cfg(feature = "opencv")]

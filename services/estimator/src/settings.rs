@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 pub struct ConfigArgs {
     /// A configuration file (TOML; every key of `deploy/isfm.toml`, all
     /// optional): the filter's tuning ([filter.*]), the hand-eye start-up
-    /// ([startup]) and the estimator service ([estimator]). The
+    /// (`[startup]`) and the estimator service (`[estimator]`). The
     /// configuration a run used is written next to its outputs.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,

@@ -10,7 +10,7 @@
 //! | --- | --- | --- |
 //! | `malformed` | invalid | a csv row that does not parse |
 //! | `non_finite` | invalid | a NaN or infinity |
-//! | `implausible` | invalid | a reading beyond any sensor of the kind ([`isfm_proto::validate`] limits) |
+//! | `implausible` | invalid | a reading beyond any sensor of the kind ([`isfm_proto::Validate`]'s limits) |
 //! | `negative_stamp` | invalid | a time stamp before the epoch |
 //! | `time_backwards` | invalid | a time stamp before the previous one |
 //! | `duplicate_time` | invalid | a time stamp equal to the previous one |

@@ -65,7 +65,7 @@ pub struct ExportArgs {
     pub groundtruth: Option<PathBuf>,
     /// Write the recorded state estimates here as a ROS 2 bag (one MCAP
     /// file, CDR): `/odom` as nav_msgs/Odometry, `/tf` (odom → imu),
-    /// `/tf_static` (imu → cam<n>) and `/points` (the state's points as
+    /// `/tf_static` (`imu → cam<n>`) and `/points` (the state's points as
     /// sensor_msgs/PointCloud2), what `isfm ros2-bridge` publishes, for
     /// rosbags, `ros2 bag play`, RViz or `evo_traj bag2`.
     #[arg(long, value_name = "OUT.mcap")]

@@ -517,7 +517,7 @@ pub struct SimOutput {
 impl SimOutput {
     /// The ground truth at an exact stamp (every IMU stamp; camera stamps
     /// too when the IMU rate is a multiple of the camera rate, as by
-    /// default). For other times, evaluate [`motion`] instead.
+    /// default). For other times, evaluate [`motion()`] instead.
     pub fn groundtruth_at(&self, stamp_ns: i64) -> Option<&GroundTruth> {
         self.groundtruth
             .binary_search_by_key(&stamp_ns, |g| g.stamp_ns)

@@ -41,7 +41,7 @@ pub struct KltArgs {
     /// it is black.
     #[arg(long, value_name = "FILE")]
     pub mask: Option<PathBuf>,
-    /// The tracker's tuning from the [tracker] section of this
+    /// The tracker's tuning from the `[tracker]` section of this
     /// configuration file (TOML; every key in `deploy/isfm.toml`, all
     /// optional); other sections are checked and left to the commands
     /// that use them.
@@ -59,7 +59,7 @@ pub struct KltArgs {
 
 impl KltArgs {
     /// The tracker's tuning: the defaults, then the configuration file's
-    /// [tracker] section, then `--features`; an error naming the file and
+    /// `[tracker]` section, then `--features`; an error naming the file and
     /// the key when a value is unknown or out of its range.
     pub fn config(&self) -> anyhow::Result<KltConfig> {
         let context = || match &self.config {

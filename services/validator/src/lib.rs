@@ -2,7 +2,7 @@
 //!
 //! Accuracy and consistency metrics for isfm, offline and live:
 //!
-//! - [`associate`]: evo's timestamp association, reproduced exactly;
+//! - [`mod@associate`]: evo's timestamp association, reproduced exactly;
 //! - [`umeyama`], [`posyaw`] and [`Alignment`]: trajectory alignment;
 //! - [`ate`] and [`rpe`]: `evo_ape` / `evo_rpe` figures (pinned against evo
 //!   itself in `tests/evo_crosscheck.rs`);

@@ -3,7 +3,7 @@
 //! specific force `Rᵀ(α − γ) + b_a`. The norm of gravity is a
 //! pseudo-measurement `‖γ‖ = g`, applied when the filter's own σ of it has
 //! grown (at the start, after a restart) or when the estimate has left it,
-//! not at every sample: see [`Filter::hold_gravity_norm`].
+//! not at every sample: see `Filter::hold_gravity_norm`.
 
 use crate::filter::Filter;
 use crate::model::{predict_imu, ImuPrediction};

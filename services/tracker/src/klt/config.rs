@@ -2,7 +2,7 @@
 
 use crate::{Result, TrackError};
 
-/// Tuning of the [`KltTracker`]. The defaults suit both EuRoC's 752×480
+/// Tuning of the [`crate::KltTracker`]. The defaults suit both EuRoC's 752×480
 /// images at 20 Hz and a handheld 1280×720 camera at 17–25 Hz (the choice
 /// is measured in `docs/experiments.md`, issue 23); each field says what
 /// it trades.
@@ -133,7 +133,7 @@ pub struct KltConfig {
     /// 0.9: a detection pass over the whole image for one or two lost
     /// tracks costs more than it brings.
     pub detect_below_fraction: f64,
-    /// With a rotation prediction ([`KltTracker::predict_body_rotation`]):
+    /// With a rotation prediction ([`crate::KltTracker::predict_body_rotation`]):
     /// drop a track that ends farther than this from where the rotation
     /// put it, pixels of the tracked image; 0 = no such check.
     /// Translation moves near points off the prediction, so this is a
@@ -225,7 +225,7 @@ impl Default for KltConfig {
 }
 
 impl KltConfig {
-    /// The tuning a configuration file's [tracker] section gives: the
+    /// The tuning a configuration file's `[tracker]` section gives: the
     /// defaults where it is silent, checked ([`KltConfig::validate`]).
     pub fn from_config(file: &isfm_dataset::ConfigFile) -> Result<KltConfig> {
         let config: KltConfig = file.section("tracker")?;
