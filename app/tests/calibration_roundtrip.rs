@@ -69,18 +69,22 @@ fn a_runs_calibration_is_the_next_runs_prior() {
         v[k].as_f64()
             .unwrap_or_else(|| panic!("no {k} in the summary: {v}"))
     };
-    // The first run moved the mounting away from its 3° prior; the second
-    // starts where it ended (to the writer's rounding and the summary's
-    // last-frame sampling).
-    assert!(num(&a, "calib_rot_err_start_deg") > 2.5, "{a}");
+    // The summary's starting error is the prior's: 3° and 5 cm exactly.
     assert!(
-        (num(&b, "calib_rot_err_start_deg") - num(&a, "calib_rot_err_deg")).abs() < 0.01,
+        (num(&a, "calib_rot_err_start_deg") - 3.0).abs() < 1e-9
+            && (num(&a, "calib_trans_err_start_m") - 0.05).abs() < 1e-9,
+        "{a}"
+    );
+    // The first run moved the mounting away from its prior; the second
+    // starts where it ended, to the writer's rounding.
+    assert!(
+        (num(&b, "calib_rot_err_start_deg") - num(&a, "calib_rot_err_deg")).abs() < 1e-6,
         "the second run started {}° off, the first ended {}°",
         num(&b, "calib_rot_err_start_deg"),
         num(&a, "calib_rot_err_deg")
     );
     assert!(
-        (num(&b, "calib_trans_err_start_m") - num(&a, "calib_trans_err_m")).abs() < 1e-3,
+        (num(&b, "calib_trans_err_start_m") - num(&a, "calib_trans_err_m")).abs() < 1e-9,
         "{a}\n{b}"
     );
 
@@ -245,11 +249,9 @@ fn kalibr_and_openvins_chains_are_priors_and_camchains() {
     };
     for (file, name) in [(&kalibr, "kalibr"), (&openvins, "openvins")] {
         let (rot, trans) = start(file, name);
-        // The summary's starting error is sampled at the first recorded
-        // state, after the first update has moved the mounting a little
-        // (as in the test above).
+        // To the 15 decimals written and the rotation's projection.
         assert!(
-            rot < 0.01 && trans < 1e-3,
+            rot < 1e-5 && trans < 1e-9,
             "{name}: the run started {rot}° and {trans} m off the truth it was given"
         );
         track_takes(&data, file, &dir.path().join(format!("{name}.csv")), name);

@@ -104,7 +104,7 @@ pub struct Summary {
     /// Camera-IMU rotation error at the start (the prior), degrees.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calib_rot_err_start_deg: Option<f64>,
-    /// Camera-IMU translation error at the start, m.
+    /// Camera-IMU translation error at the start (the prior), m.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calib_trans_err_start_m: Option<f64>,
     /// Camera-IMU rotation error after the hand-eye calibration, when the
@@ -280,6 +280,10 @@ pub struct Prepared {
     pub handeye_err_deg: Option<f64>,
     /// Hand-eye estimates refused, and the best refused residual, degrees.
     pub handeye_refused: (u32, Option<f64>),
+    /// The worst camera's rotation (degrees) and translation (m) error of
+    /// the prior the run was given, before the hand-eye start-up or any
+    /// update moved it.
+    pub prior_calib_err: Option<(f64, f64)>,
     /// The filter's world (the IMU frame at the first sample) from the
     /// ground truth's, where there is ground truth then.
     pub world_from_gt: Option<Isometry3<f64>>,
@@ -331,6 +335,12 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
         cameras.push((c, sensor.clone()));
     }
     let mut priors = isfm_estimator::camera_priors(&cameras, &opts.calib_prior, opts.seed)?;
+    let prior_calib_err = worst_calib_err(&cameras, |c| {
+        priors
+            .iter()
+            .find(|p| p.camera == c)
+            .map(|p| p.body_from_camera)
+    });
     // A rotation prior wider than a few degrees is beyond the filter's
     // linearisation: the start-up finds the rotation first, gyro against
     // the visual rotations of the first seconds, as the estimator service
@@ -411,9 +421,28 @@ pub fn prepare(input: &RunInput, opts: &RunOptions) -> anyhow::Result<Prepared> 
         cameras,
         handeye_err_deg: handeye_err,
         handeye_refused,
+        prior_calib_err,
         world_from_gt,
         gravity_truth,
     })
+}
+
+/// The worst camera's rotation (degrees) and translation (m) error of the
+/// mountings `mount` gives against the cameras' references; `None` when a
+/// camera has none.
+fn worst_calib_err(
+    cameras: &[(u8, CameraSensor)],
+    mount: impl Fn(u8) -> Option<Isometry3<f64>>,
+) -> Option<(f64, f64)> {
+    let mut worst: Option<(f64, f64)> = None;
+    for (c, sensor) in cameras {
+        let (r, t) = calib_errors(&mount(*c)?, &sensor.body_from_camera);
+        worst = Some(match worst {
+            None => (r, t),
+            Some((wr, wt)) => (wr.max(r), wt.max(t)),
+        });
+    }
+    worst
 }
 
 /// What [`run_observed`] shows its observer after each IMU sample that
@@ -449,6 +478,7 @@ pub fn run_observed(
         cameras,
         handeye_err_deg: handeye_err,
         handeye_refused,
+        prior_calib_err,
         world_from_gt,
         gravity_truth,
     } = prepare(input, opts)?;
@@ -459,16 +489,13 @@ pub fn run_observed(
         rows: &input.groundtruth,
     };
     let calib_err = |est: &StateEstimate| -> Option<(f64, f64)> {
-        let mut worst: Option<(f64, f64)> = None;
-        for (c, sensor) in &cameras {
-            let e = est.cameras.iter().find(|e| e.camera == *c)?;
-            let (r, t) = calib_errors(&e.body_from_camera.to_nalgebra()?, &sensor.body_from_camera);
-            worst = Some(match worst {
-                None => (r, t),
-                Some((wr, wt)) => (wr.max(r), wt.max(t)),
-            });
-        }
-        worst
+        worst_calib_err(&cameras, |c| {
+            est.cameras
+                .iter()
+                .find(|e| e.camera == c)?
+                .body_from_camera
+                .to_nalgebra()
+        })
     };
     let frames: &[FeatureFrame] = if opts.no_vision { &[] } else { &input.frames };
     let bar = if opts.progress {
@@ -488,7 +515,6 @@ pub fn run_observed(
     let mut states = Vec::new();
     let (mut nees_p, mut nees_r, mut n_nees) = (0.0, 0.0, 0usize);
     let mut consistency = Vec::new();
-    let mut start_calib = None;
     let wall = Instant::now();
     let frames = &frames[frames.partition_point(|f| f.stamp_ns < t0)..];
     let timing = replay(&mut filter, imu, frames, |f, step| {
@@ -530,9 +556,6 @@ pub fn run_observed(
         }
         let est = f.estimate();
         observe(observed(Some(&est)));
-        if start_calib.is_none() {
-            start_calib = Some(calib_err(&est));
-        }
         if index > 0 {
             if let (Some(w), Some(g)) = (world_from_gt, truth.pose(stamp)) {
                 let e = isfm_validator::pose_error(&r, &(w * g));
@@ -650,7 +673,7 @@ pub fn run_observed(
         summary.nees_pos = Some(nees_p / n_nees as f64);
         summary.nees_rot = Some(nees_r / n_nees as f64);
     }
-    if let Some(Some((r, t))) = start_calib {
+    if let Some((r, t)) = prior_calib_err {
         summary.calib_rot_err_start_deg = Some(r);
         summary.calib_trans_err_start_m = Some(t);
     }
