@@ -58,11 +58,12 @@ struct Out<'a> {
     path: &'a Path,
 }
 
-impl Out<'_> {
-    fn error(&self, e: mcap::McapError) -> Error {
-        Error::invalid(self.path, format!("writing the bag: {e}"))
-    }
+/// Why writing the bag at `path` failed.
+fn bag_error(path: &Path, e: mcap::McapError) -> Error {
+    Error::invalid(path, format!("writing the bag: {e}"))
+}
 
+impl Out<'_> {
     fn put(&mut self, channel_id: u16, stamp_ns: i64, data: &[u8]) -> Result<()> {
         // Checked non-negative by the conversions to ROS messages.
         let time = u64::try_from(stamp_ns).unwrap_or(0);
@@ -75,7 +76,7 @@ impl Out<'_> {
         self.sequence = self.sequence.wrapping_add(1);
         self.w
             .write_to_known_channel(&header, data)
-            .map_err(|e| self.error(e))
+            .map_err(|e| bag_error(self.path, e))
     }
 
     fn cloud(
@@ -107,7 +108,7 @@ pub fn write_state_bag(
     points: &[MapPoints],
     frames: &Frames,
 ) -> Result<StateBagReport> {
-    let bad = |e: mcap::McapError| Error::invalid(path, format!("writing the bag: {e}"));
+    let bad = |e| bag_error(path, e);
     let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
     let mut w = mcap::WriteOptions::new()
         .profile("ros2")
@@ -129,6 +130,8 @@ pub fn write_state_bag(
     let tf_static = w
         .add_channel(tf_schema, "/tf_static", "cdr", &meta(true))
         .map_err(bad)?;
+    // No /points channel for a recording without points; the channel id
+    // is then never used, since only points are written to it.
     let cloud = if points.is_empty() {
         0
     } else {
